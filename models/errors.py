@@ -1,0 +1,25 @@
+"""The one error hierarchy of worldplan; the service maps it to HTTP problem responses."""
+
+
+class WorldplanError(Exception):
+    """Base class of every error worldplan raises on purpose."""
+
+
+class InvalidArgument(WorldplanError, ValueError):
+    """A field has a value the core cannot accept; the message names the field and the value."""
+
+    def __init__(self, field: str, value: object, reason: str) -> None:
+        self.field = field
+        self.value = value
+        self.reason = reason
+        super().__init__(f"{field}={_short(value)!s}: {reason}")
+
+
+class SolverError(WorldplanError, RuntimeError):
+    """A numerical solver failed in a way no plan can be recovered from."""
+
+
+def _short(value: object, limit: int = 80) -> str:
+    """Return `repr(value)` cut to `limit` characters, so messages stay one readable line."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."

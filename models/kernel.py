@@ -1,0 +1,133 @@
+"""CasADi Functions called through preallocated buffers, and compiled to C in the background.
+
+Calling a Function the ordinary way costs several microseconds of argument conversion; a
+`Kernel` keeps Fortran-ordered numpy arrays bound to the Function's buffer, so a call is a
+copy of the inputs that changed plus `trigger()`. With `jit=True` the Function is also
+generated as C, compiled with gcc into a cache folder and swapped in when ready: planning
+never waits for the compiler, and a second process finds the library already built.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+log = logging.getLogger(__name__)
+
+COMPILER_FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
+_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="worldplan-jit")
+_compiled: dict[int, tuple[ca.Function, Future[ca.Function | None]]] = {}
+_compiled_lock = threading.Lock()
+
+
+def cache_dir() -> Path:
+    """Folder of compiled kernels: $WORLDPLAN_CACHE_DIR, else ~/.cache/worldplan/jit."""
+    default = Path.home() / ".cache" / "worldplan" / "jit"
+    return Path(os.environ.get("WORLDPLAN_CACHE_DIR", default))
+
+
+def jit_available() -> bool:
+    """Whether a C compiler is on the PATH."""
+    return shutil.which("gcc") is not None
+
+
+def _compile(function: ca.Function) -> ca.Function | None:
+    """Generate C for `function`, build it (or reuse the cached build) and load it."""
+    name = function.name()
+    with tempfile.TemporaryDirectory() as scratch:
+        generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        generator.add(function)
+        generator.generate(scratch + os.sep)
+        source = Path(scratch, f"{name}.c").read_bytes()
+        digest = hashlib.sha256(source + " ".join(COMPILER_FLAGS).encode()).hexdigest()[:20]
+        library = cache_dir() / f"{name}-{digest}.so"
+        if not library.exists():
+            library.parent.mkdir(parents=True, exist_ok=True)
+            partial = library.with_suffix(f".{os.getpid()}.tmp")
+            command = ["gcc", *COMPILER_FLAGS, str(Path(scratch, f"{name}.c")), "-o", str(partial)]
+            done = subprocess.run(command, capture_output=True, text=True, check=False)
+            if done.returncode != 0:
+                log.warning("JIT of %s failed: %s", name, done.stderr[-2000:])
+                return None
+            partial.replace(library)
+    return ca.external(name, str(library))
+
+
+def compile_async(function: ca.Function) -> Future[ca.Function | None]:
+    """Start (or join) the background compilation of `function`."""
+    with _compiled_lock:
+        entry = _compiled.get(id(function))
+        if entry is None or entry[0] is not function:
+            entry = (function, _executor.submit(_compile, function))
+            _compiled[id(function)] = entry
+        return entry[1]
+
+
+class Kernel:
+    """One CasADi Function with bound input and output arrays, owned by one thread at a time."""
+
+    def __init__(self, function: ca.Function, jit: bool = False) -> None:
+        self.function = function
+        self.inputs: list[NDArray[np.float64]] = []
+        self.outputs: list[NDArray[np.float64]] = []
+        self._future = compile_async(function) if jit and jit_available() else None
+        self.compiled = False
+        self._bind(function)
+
+    def _bind(self, function: ca.Function) -> None:
+        buffer, trigger = function.buffer()
+        inputs = [np.zeros(function.size_in(i), order="F") for i in range(function.n_in())]
+        outputs = [np.zeros(function.size_out(i), order="F") for i in range(function.n_out())]
+        for i, array in enumerate(inputs):
+            if self.inputs:
+                array[...] = self.inputs[i]
+            if array.size:  # an empty input stays unbound; CasADi reads it as empty
+                buffer.set_arg(i, memoryview(array.reshape(-1, order="F")))
+        for i, array in enumerate(outputs):
+            if array.size:
+                buffer.set_res(i, memoryview(array.reshape(-1, order="F")))
+        self._buffer, self._trigger = buffer, trigger
+        self.inputs, self.outputs = inputs, outputs
+
+    def _swap_if_compiled(self) -> None:
+        if self._future is not None and self._future.done():
+            compiled = self._future.result()
+            self._future = None
+            if compiled is not None:
+                self._bind(compiled)
+                self.compiled = True
+
+    def wait_compiled(self, timeout: float | None = None) -> bool:
+        """Block until the compiled version is in use (for benchmarks); False if none comes."""
+        if self._future is not None:
+            self._future.result(timeout)
+        self._swap_if_compiled()
+        return self.compiled
+
+    def set(self, index: int, value: ArrayLike) -> None:
+        """Copy `value` into input `index` (any array with the input's number of elements)."""
+        target = self.inputs[index]
+        target[...] = np.reshape(value, target.shape, order="F")
+
+    def __call__(self, *values: ArrayLike | None) -> list[NDArray[np.float64]]:
+        """Set the inputs given (None keeps the bound value), evaluate, return the outputs.
+
+        The outputs are the kernel's own arrays: copy what must outlive the next call.
+        """
+        self._swap_if_compiled()
+        for index, value in enumerate(values):
+            if value is not None:
+                self.set(index, value)
+        self._trigger()
+        return self.outputs

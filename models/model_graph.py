@@ -1,0 +1,185 @@
+"""The CasADi graph of one world-model architecture (section 2.1): one step, its tangents, its loss.
+
+Weights and normalisation statistics are Function inputs, never constants, so learning
+changes numbers and never rebuilds or recompiles a graph. Graphs are cached by architecture:
+every model of the same shape shares them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+
+import casadi as ca
+
+from models.networks import Network, logistic
+
+
+@dataclass(frozen=True, slots=True)
+class Architecture:
+    """What fixes the shape of a world model's graph."""
+
+    state_dim: int
+    """Number of state components."""
+    action_dim: int
+    """Number of action components."""
+    reinforcement_dim: int
+    """Number of reinforcement outputs."""
+    hidden_sizes: tuple[int, ...]
+    """Units per hidden layer."""
+    activation: str
+    """Hidden-unit nonlinearity."""
+    recurrent: bool
+    """Elman network: the first hidden layer is fed back as context (section 3)."""
+    predict_delta: bool
+    """Predict s(t+1) - s(t) instead of s(t+1)."""
+    binary_reinforcement: bool
+    """Logistic reinforcement outputs, trained by cross-entropy (section 4)."""
+    window: int
+    """Transitions per training window (truncated backpropagation through time)."""
+    batch_size: int
+    """Windows per gradient step."""
+
+    @property
+    def context_dim(self) -> int:
+        """Number of context units (0 for a feed-forward model)."""
+        return self.hidden_sizes[0] if self.recurrent else 0
+
+    @property
+    def norm_dim(self) -> int:
+        """Length of the normalisation vector: mean and std of s, a, target and reinforcement."""
+        return 2 * (2 * self.state_dim + self.action_dim + self.reinforcement_dim)
+
+
+class ModelGraph:
+    """Symbolic world model: `step`, `tangent_step(width)` and `training_loss`."""
+
+    def __init__(self, arch: Architecture) -> None:
+        self.arch = arch
+        ns, na, nr, nc = arch.state_dim, arch.action_dim, arch.reinforcement_dim, arch.context_dim
+        layers = (ns + na + nc, *arch.hidden_sizes, ns + nr)
+        activations = (arch.activation,) * len(arch.hidden_sizes) + ("linear",)
+        self.network = Network(layers, activations)
+        self.n_weights = self.network.n_weights
+        s, a, c = ca.SX.sym("s", ns), ca.SX.sym("a", na), ca.SX.sym("c", nc)
+        theta, norm = ca.SX.sym("theta", self.n_weights), ca.SX.sym("norm", arch.norm_dim)
+        s_next, r, c_next, _ = self.expressions(s, a, c, theta, norm)
+        self.step = ca.Function(
+            "step",
+            [s, a, c, theta, norm],
+            [s_next, r, c_next],
+            ["s", "a", "c", "theta", "norm"],
+            ["s_next", "r", "c_next"],
+        )
+        self.training_loss = self._training_loss()
+
+    def split_norm(self, norm: ca.SX) -> list[ca.SX]:
+        """Split the normalisation vector into s_mean, s_std, a_mean, a_std, y_mean, y_std,
+        r_mean, r_std."""
+        ns, na, nr = self.arch.state_dim, self.arch.action_dim, self.arch.reinforcement_dim
+        sizes = [ns, ns, na, na, ns, ns, nr, nr]
+        offsets = [0]
+        for size in sizes:
+            offsets.append(offsets[-1] + size)
+        return [norm[offsets[k] : offsets[k + 1]] for k in range(len(sizes))]
+
+    def expressions(self, s, a, c, theta, norm, tangents=None):
+        """Next state, reinforcement, next context and network output for one model copy.
+
+        With `tangents` = (Xs, Xa, Xc), the gradients of the inputs with respect to the plan,
+        also returns (Xs', Xr, Xc'): the forward recursion of eq. (2) through normalisation,
+        network and output transform.
+        """
+        arch, ns = self.arch, self.arch.state_dim
+        s_mean, s_std, a_mean, a_std, y_mean, y_std, r_mean, r_std = self.split_norm(norm)
+        x = ca.vertcat((s - s_mean) / s_std, (a - a_mean) / a_std, c)
+        tangent_in = None
+        if tangents is not None:
+            xs, xa, xc = tangents
+            width = xs.shape[1]
+            tangent_in = ca.vertcat(xs / ca.repmat(s_std, 1, width), xa / ca.repmat(a_std, 1, width), xc)
+        acts, tans = self.network.forward(theta, x, tangent_in)
+        out = acts[-1]
+        y = out[:ns] * y_std + y_mean
+        s_next = s + y if arch.predict_delta else y
+        r_net = out[ns:]
+        r = logistic(r_net) if arch.binary_reinforcement else r_net * r_std + r_mean
+        c_next = acts[1] if arch.recurrent else ca.SX(0, 1)
+        if tans is None:
+            return s_next, r, c_next, out
+        width = tans[-1].shape[1]
+        xy = ca.repmat(y_std, 1, width) * tans[-1][:ns, :]
+        xs_next = xs + xy if arch.predict_delta else xy
+        r_slope = r * (1 - r) if arch.binary_reinforcement else r_std
+        xr = ca.repmat(r_slope, 1, width) * tans[-1][ns:, :]
+        xc_next = tans[1] if arch.recurrent else ca.SX(0, width)
+        return s_next, r, c_next, out, (xs_next, xr, xc_next)
+
+    def tangent_step(self, width: int) -> ca.Function:
+        """One model copy that carries d(inputs)/d(plan), `width` columns, to its outputs."""
+        return _tangent_step(self, width)
+
+    def _training_loss(self) -> ca.Function:
+        """Mean loss over a batch of windows and its gradient in the weights."""
+        arch = self.arch
+        ns, na, nr, nc, length = (
+            arch.state_dim, arch.action_dim, arch.reinforcement_dim, arch.context_dim, arch.window
+        )
+        theta, norm = ca.SX.sym("theta", self.n_weights), ca.SX.sym("norm", arch.norm_dim)
+        S, A = ca.SX.sym("S", ns, length), ca.SX.sym("A", na, length)
+        S1, R = ca.SX.sym("S1", ns, length), ca.SX.sym("R", nr, length)
+        c0, mask = ca.SX.sym("c0", nc), ca.SX.sym("mask", 1, length)
+        _, _, _, _, y_mean, y_std, r_mean, r_std = self.split_norm(norm)
+        total, context = 0, c0
+        for k in range(length):  # truncated BPTT: the window is unrolled, c0 held fixed
+            _, _, context, out = self.expressions(S[:, k], A[:, k], context, theta, norm)
+            target = S1[:, k] - S[:, k] if arch.predict_delta else S1[:, k]
+            state_error = ca.sumsqr(out[:ns] - (target - y_mean) / y_std)
+            r_net = out[ns:]
+            if arch.binary_reinforcement:  # cross-entropy of logistic units, computed stably
+                r_error = ca.sum1(ca.log1p(ca.exp(-ca.fabs(r_net))) + ca.fmax(r_net, 0)
+                                  - R[:, k] * r_net)
+            else:
+                r_error = ca.sumsqr(r_net - (R[:, k] - r_mean) / r_std)
+            total += mask[k] * (state_error + r_error)
+        window = ca.Function("window_loss", [theta, norm, S, A, S1, R, c0, mask], [total])
+        batch = window.map(arch.batch_size)
+        thetas, norms = ca.MX.sym("theta", self.n_weights), ca.MX.sym("norm", arch.norm_dim)
+        args = [
+            ca.MX.sym(name, rows, cols * arch.batch_size)
+            for name, rows, cols in (
+                ("S", ns, length), ("A", na, length), ("S1", ns, length), ("R", nr, length),
+                ("c0", nc, 1), ("mask", 1, length),
+            )
+        ]
+        loss = ca.sum2(batch(thetas, norms, *args)) / ca.fmax(ca.sum2(args[-1]), 1)
+        return ca.Function(
+            "training_loss",
+            [thetas, norms, *args],
+            [loss, ca.gradient(loss, thetas)],
+            ["theta", "norm", "S", "A", "S1", "R", "c0", "mask"],
+            ["loss", "grad"],
+        )
+
+
+@cache
+def _tangent_step(graph: ModelGraph, width: int) -> ca.Function:
+    arch = graph.arch
+    ns, na, nc = arch.state_dim, arch.action_dim, arch.context_dim
+    s, a, c = ca.SX.sym("s", ns), ca.SX.sym("a", na), ca.SX.sym("c", nc)
+    theta, norm = ca.SX.sym("theta", graph.n_weights), ca.SX.sym("norm", arch.norm_dim)
+    xs, xa, xc = ca.SX.sym("Xs", ns, width), ca.SX.sym("Xa", na, width), ca.SX.sym("Xc", nc, width)
+    s_next, r, c_next, _, (xs1, xr, xc1) = graph.expressions(s, a, c, theta, norm, (xs, xa, xc))
+    return ca.Function(
+        "tangent_step",
+        [s, a, c, theta, norm, xs, xa, xc],
+        [s_next, r, c_next, xs1, xr, xc1],
+        ["s", "a", "c", "theta", "norm", "Xs", "Xa", "Xc"],
+        ["s_next", "r", "c_next", "Xs_next", "Xr", "Xc_next"],
+    )
+
+
+@cache
+def model_graph(arch: Architecture) -> ModelGraph:
+    """The shared graph for `arch`, built on first use."""
+    return ModelGraph(arch)

@@ -1,0 +1,353 @@
+"""The adaptive world model (section 2.1): predicts, and learns online from every transition.
+
+A `WorldModel` holds the numbers of a world model: weights, normalisation statistics,
+optimiser state, replay memory, the running context of a recurrent model and its current
+error. The symbolic graph it evaluates is shared by every model of the same architecture.
+With `smoothing_weight_decay` set, a twin network is trained on the same patterns with
+weight decay; it supplies the plan gradients when the reinforcement is binary (section 4).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from models import validation as check
+from models.errors import InvalidArgument
+from models.kernel import Kernel
+from models.model_graph import Architecture, ModelGraph, model_graph
+from models.networks import ACTIVATIONS
+from models.normalizer import RunningNormalizer
+from models.optimizers import Optimizer, make_optimizer
+from models.replay import ReplayBuffer
+
+MAX_DIM = 256
+MAX_HIDDEN_UNITS = 1024
+MAX_HIDDEN_LAYERS = 4
+
+
+@dataclass(frozen=True, slots=True)
+class ModelConfig:
+    """Architecture and learning settings of a world model."""
+
+    state_dim: int
+    """Number of state components the world reports."""
+    action_dim: int
+    """Number of action components."""
+    reinforcement_dim: int = 1
+    """Number of reinforcement signals."""
+    kind: str = "mlp"
+    """"mlp" (feed-forward) or "elman" (recurrent, context units fed back)."""
+    hidden_sizes: tuple[int, ...] = (32,)
+    """Units per hidden layer."""
+    activation: str = "tanh"
+    """Hidden-unit nonlinearity: tanh, logistic or softplus."""
+    predict_delta: bool = True
+    """Predict the state change instead of the next state."""
+    binary_reinforcement: bool = False
+    """Logistic reinforcement outputs for 0/1 reinforcement (section 4)."""
+    optimizer: str = "adam"
+    """Online learning rule: "adam" or "momentum" (SGD with momentum)."""
+    learning_rate: float = 1e-3
+    """Step size of the online weight updates."""
+    batch_size: int = 32
+    """Windows per gradient step: the newest transition plus a replay sample."""
+    updates_per_transition: int = 1
+    """Gradient steps taken for each new transition."""
+    window: int = 1
+    """Transitions per training window; the Elman network trains by truncated BPTT over it."""
+    replay_capacity: int = 20_000
+    """Transitions kept for replay."""
+    smoothing_weight_decay: float = 0.0
+    """Weight decay of the smoothed twin; 0 disables the twin (section 4)."""
+    error_rate: float = 0.05
+    """Rate of the exponential average behind `error` (about 1/rate recent patterns)."""
+    min_std: float = 1e-3
+    """Floor of the normalisation standard deviations."""
+    seed: int = 0
+    """Seed of weight initialisation and replay sampling."""
+
+    def __post_init__(self) -> None:
+        check.positive_int("state_dim", self.state_dim, maximum=MAX_DIM)
+        check.positive_int("action_dim", self.action_dim, maximum=MAX_DIM)
+        check.positive_int("reinforcement_dim", self.reinforcement_dim, maximum=MAX_DIM)
+        check.choice("kind", self.kind, ("mlp", "elman"))
+        if not isinstance(self.hidden_sizes, tuple) or not 1 <= len(self.hidden_sizes) <= 4:
+            raise InvalidArgument(
+                "hidden_sizes", self.hidden_sizes, f"must be a tuple of 1 to {MAX_HIDDEN_LAYERS}"
+            )
+        for size in self.hidden_sizes:
+            check.positive_int("hidden_sizes", size, maximum=MAX_HIDDEN_UNITS)
+        check.choice("activation", self.activation, tuple(a for a in ACTIVATIONS if a != "linear"))
+        check.choice("optimizer", self.optimizer, ("adam", "momentum"))
+        check.finite_float("learning_rate", self.learning_rate, low=0.0, high=10.0)
+        check.positive_int("batch_size", self.batch_size, maximum=1024)
+        check.positive_int("updates_per_transition", self.updates_per_transition, maximum=100)
+        check.positive_int("window", self.window, maximum=64)
+        check.positive_int("replay_capacity", self.replay_capacity, maximum=1_000_000)
+        check.finite_float("smoothing_weight_decay", self.smoothing_weight_decay, low=0.0)
+        check.finite_float("error_rate", self.error_rate, low=1e-6, high=1.0)
+        check.finite_float("min_std", self.min_std, low=1e-12)
+        check.non_negative_int("seed", self.seed)
+        if self.kind == "mlp" and self.window != 1:
+            raise InvalidArgument("window", self.window, "must be 1 for a feed-forward model")
+
+    @property
+    def architecture(self) -> Architecture:
+        """The fields that fix the graph."""
+        return Architecture(
+            self.state_dim, self.action_dim, self.reinforcement_dim, self.hidden_sizes,
+            self.activation, self.kind == "elman", self.predict_delta,
+            self.binary_reinforcement, self.window, self.batch_size,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready data."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        """Inverse of `to_dict`."""
+        data = dict(data)
+        if isinstance(data.get("hidden_sizes"), list):
+            data["hidden_sizes"] = tuple(data["hidden_sizes"])
+        return cls(**data)
+
+
+@dataclass(slots=True)
+class Prediction:
+    """One model step."""
+
+    next_state: NDArray[np.float64]
+    reinforcement: NDArray[np.float64]
+    context: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+
+
+class WorldModel:
+    """A world model learned online by gradient descent (section 2.1)."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        self.config = config
+        self.graph: ModelGraph = model_graph(config.architecture)
+        arch = self.graph.arch
+        self.rng = np.random.default_rng(config.seed)
+        self.theta = self.graph.network.initial_weights(self.rng)
+        self.twin_theta = self.theta.copy() if self.has_twin else None
+        self.optimizers: list[Optimizer] = [
+            make_optimizer(config.optimizer, self.graph.n_weights, config.learning_rate)
+            for _ in range(2 if self.has_twin else 1)
+        ]
+        ns, na, nr = arch.state_dim, arch.action_dim, arch.reinforcement_dim
+        self.normalizers = {
+            "s": RunningNormalizer(ns, config.min_std),
+            "a": RunningNormalizer(na, config.min_std),
+            "y": RunningNormalizer(ns, config.min_std),
+            "r": RunningNormalizer(nr, config.min_std),
+        }
+        self.replay = ReplayBuffer(
+            config.replay_capacity,
+            {"states": ns, "actions": na, "next_states": ns, "reinforcements": nr,
+             "contexts": arch.context_dim},
+        )
+        self.context = np.zeros(arch.context_dim)
+        self.error: float | None = None
+        self.reinforcement_error: float | None = None
+        self.transitions = 0
+        self._step = Kernel(self.graph.step)
+        self._loss = Kernel(self.graph.training_loss)
+
+    @property
+    def has_twin(self) -> bool:
+        """Whether a weight-decayed twin supplies plan gradients (section 4)."""
+        return self.config.smoothing_weight_decay > 0
+
+    @property
+    def gradient_theta(self) -> NDArray[np.float64]:
+        """Weights that plan gradients are taken through: the twin's if there is one."""
+        return self.twin_theta if self.twin_theta is not None else self.theta
+
+    def norm_vector(self) -> NDArray[np.float64]:
+        """Normalisation statistics in the graph's layout."""
+        parts = []
+        for key in ("s", "a", "y", "r"):
+            stats = self.normalizers[key]
+            if key == "r" and self.config.binary_reinforcement:
+                parts += [np.zeros(stats.size), np.ones(stats.size)]
+            else:
+                parts += [stats.mean, stats.std]
+        return np.concatenate(parts)
+
+    def predict(
+        self, state: ArrayLike, action: ArrayLike, context: ArrayLike | None = None
+    ) -> Prediction:
+        """Predict the next state and reinforcement; `context` None means an episode's start."""
+        arch = self.graph.arch
+        s = check.array("state", state, (arch.state_dim,))
+        a = check.array("action", action, (arch.action_dim,))
+        c = self._context_or_zero(context)
+        s1, r, c1 = self._step(s, a, c, self.theta, self.norm_vector())
+        return Prediction(s1.ravel().copy(), r.ravel().copy(), c1.ravel().copy())
+
+    def _context_or_zero(self, context: ArrayLike | None) -> NDArray[np.float64]:
+        size = self.graph.arch.context_dim
+        return np.zeros(size) if context is None else check.array("context", context, (size,))
+
+    def reset_context(self) -> None:
+        """Forget the running context: the next transition starts an episode."""
+        self.context = np.zeros(self.graph.arch.context_dim)
+        self.replay.end_episode()
+
+    def update(
+        self,
+        states: ArrayLike,
+        actions: ArrayLike,
+        next_states: ArrayLike,
+        reinforcements: ArrayLike,
+        terminals: ArrayLike | None = None,
+    ) -> float | None:
+        """Learn from consecutive transitions (one row each) and return the current error.
+
+        Each transition is first predicted (its error feeds `error`), then stored, then
+        trained on in `updates_per_transition` gradient steps on a batch made of the window
+        ending at it plus a replay sample. `terminals` marks transitions that end an episode.
+        """
+        arch = self.graph.arch
+        s = check.rows("states", states, arch.state_dim)
+        n = s.shape[0]
+        a = self._rows_of("actions", actions, arch.action_dim, n)
+        s1 = self._rows_of("next_states", next_states, arch.state_dim, n)
+        r = self._rows_of("reinforcements", reinforcements, arch.reinforcement_dim, n)
+        done = np.zeros(n, dtype=bool) if terminals is None else np.asarray(terminals, dtype=bool)
+        if done.shape != (n,):
+            raise InvalidArgument("terminals", terminals, f"must have shape ({n},)")
+        if self.config.binary_reinforcement and not np.all((r >= 0) & (r <= 1)):
+            raise InvalidArgument("reinforcements", r.tolist(), "must lie in [0, 1] when binary")
+        self.normalizers["s"].observe(s)
+        self.normalizers["a"].observe(a)
+        self.normalizers["y"].observe(s1 - s if self.config.predict_delta else s1)
+        self.normalizers["r"].observe(r)
+        for k in range(n):
+            self._record(s[k], a[k], s1[k], r[k], bool(done[k]))
+        newest = self.replay.newest_starts(n, arch.window)
+        for start in np.repeat(newest, self.config.updates_per_transition):
+            self._train_step(int(start))
+        return self.error
+
+    def _rows_of(self, name: str, value: ArrayLike, width: int, n: int) -> NDArray[np.float64]:
+        result = check.rows(name, value, width)
+        if result.shape[0] != n:
+            raise InvalidArgument(name, value, f"must have {n} rows like states")
+        return result
+
+    def _record(self, s, a, s1, r, terminal: bool) -> None:
+        """Predict one transition, track the error, store it and advance the context."""
+        norm = self.norm_vector()
+        pred_s, pred_r, c1 = (x.ravel().copy() for x in self._step(s, a, self.context, self.theta, norm))
+        y_std, r_std = self.normalizers["y"].std, norm[-len(r):]
+        errors = np.concatenate([np.abs(pred_s - s1) / y_std, np.abs(pred_r - r) / r_std])
+        rate = self.config.error_rate
+        self.error = _average(self.error, float(errors.mean()), rate)
+        self.reinforcement_error = _average(self.reinforcement_error, float(np.abs(pred_r - r).mean()), rate)
+        self.replay.append(
+            {"states": s, "actions": a, "next_states": s1, "reinforcements": r,
+             "contexts": self.context}, terminal,
+        )
+        self.transitions += 1
+        self.context = np.zeros_like(c1) if terminal else c1
+
+    def _train_step(self, newest: int) -> None:
+        """One gradient step for the model (and its twin): the window at `newest` plus replay."""
+        arch = self.graph.arch
+        starts = self.replay.random_starts(self.rng, arch.batch_size)
+        starts[0] = newest
+        batch = self.replay.windows(starts, arch.window)
+        columns = [
+            _columns(x)
+            for x in (batch.states, batch.actions, batch.next_states, batch.reinforcements)
+        ]
+        norm = self.norm_vector()
+        mask = batch.mask.reshape(1, -1)
+        thetas = [self.theta] if self.twin_theta is None else [self.theta, self.twin_theta]
+        for k, (theta, optimizer) in enumerate(zip(thetas, self.optimizers, strict=True)):
+            _, grad = self._loss(theta, norm, *columns, batch.contexts.T, mask)
+            grad = grad.ravel().copy()
+            if k == 1:
+                grad += self.config.smoothing_weight_decay * theta
+            optimizer.step(theta, grad)
+
+    # ---- persistence -------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, NDArray]:
+        """Every number of the model, flat, for `np.savez` or a database."""
+        state: dict[str, NDArray] = {
+            "config": np.array(json.dumps(self.config.to_dict())),
+            "theta": self.theta,
+            "context": self.context,
+            "transitions": np.array(self.transitions),
+            "error": np.array(np.nan if self.error is None else self.error),
+            "reinforcement_error": np.array(
+                np.nan if self.reinforcement_error is None else self.reinforcement_error
+            ),
+            "rng": np.array(json.dumps(self.rng.bit_generator.state)),
+        }
+        if self.twin_theta is not None:
+            state["twin_theta"] = self.twin_theta
+        for name, normalizer in self.normalizers.items():
+            state.update({f"norm.{name}.{k}": v for k, v in normalizer.state_dict().items()})
+        for index, optimizer in enumerate(self.optimizers):
+            state.update({f"opt{index}.{k}": v for k, v in optimizer.state_dict().items()})
+        state.update({f"replay.{k}": v for k, v in self.replay.state_dict().items()})
+        return state
+
+    @classmethod
+    def from_state_dict(cls, state: dict[str, NDArray]) -> WorldModel:
+        """Rebuild a model from `state_dict` output."""
+        model = cls(ModelConfig.from_dict(json.loads(str(state["config"]))))
+        model.theta = np.array(state["theta"], dtype=np.float64)
+        if model.twin_theta is not None:
+            model.twin_theta = np.array(state["twin_theta"], dtype=np.float64)
+        model.context = np.array(state["context"], dtype=np.float64)
+        model.transitions = int(state["transitions"])
+        model.error = _optional(state["error"])
+        model.reinforcement_error = _optional(state["reinforcement_error"])
+        model.rng.bit_generator.state = json.loads(str(state["rng"]))
+        for name, normalizer in model.normalizers.items():
+            normalizer.load_state_dict(_section(state, f"norm.{name}."))
+        for index, optimizer in enumerate(model.optimizers):
+            optimizer.load_state_dict(_section(state, f"opt{index}."))
+        model.replay.load_state_dict(_section(state, "replay."))
+        return model
+
+    def save(self, path: str | Path) -> None:
+        """Write the whole model to an .npz file."""
+        with open(path, "wb") as handle:
+            np.savez(handle, **self.state_dict())
+
+    @classmethod
+    def load(cls, path: str | Path) -> WorldModel:
+        """Read a model written by `save`."""
+        with np.load(path, allow_pickle=False) as data:
+            return cls.from_state_dict({key: data[key] for key in data.files})
+
+
+def _columns(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(B, L, d) windows to the (d, B*L) column layout of the mapped loss."""
+    return x.reshape(-1, x.shape[-1]).T
+
+
+def _average(old: float | None, new: float, rate: float) -> float:
+    return new if old is None else (1 - rate) * old + rate * new
+
+
+def _optional(value: NDArray) -> float | None:
+    number = float(value)
+    return None if np.isnan(number) else number
+
+
+def _section(state: dict[str, NDArray], prefix: str) -> dict[str, NDArray]:
+    return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
