@@ -99,8 +99,10 @@ class Kernel:
                 buffer.set_res(i, memoryview(array.reshape(-1, order="F")))
         self._buffer, self._trigger = buffer, trigger
         self.inputs, self.outputs = inputs, outputs
+        self._flat = [array.reshape(-1, order="F") for array in inputs]  # views
 
-    def _swap_if_compiled(self) -> None:
+    def refresh(self) -> None:
+        """Swap in the compiled Function if it is ready (rebinds `inputs` and `outputs`)."""
         if self._future is not None and self._future.done():
             compiled = self._future.result()
             self._future = None
@@ -112,22 +114,26 @@ class Kernel:
         """Block until the compiled version is in use (for benchmarks); False if none comes."""
         if self._future is not None:
             self._future.result(timeout)
-        self._swap_if_compiled()
+        self.refresh()
         return self.compiled
 
     def set(self, index: int, value: ArrayLike) -> None:
         """Copy `value` into input `index` (any array with the input's number of elements)."""
-        target = self.inputs[index]
-        target[...] = np.reshape(value, target.shape, order="F")
+        flat = value.ravel(order="F") if isinstance(value, np.ndarray) else np.ravel(value, "F")
+        self._flat[index][:] = flat
 
     def __call__(self, *values: ArrayLike | None) -> list[NDArray[np.float64]]:
         """Set the inputs given (None keeps the bound value), evaluate, return the outputs.
 
         The outputs are the kernel's own arrays: copy what must outlive the next call.
         """
-        self._swap_if_compiled()
+        self.refresh()
         for index, value in enumerate(values):
             if value is not None:
                 self.set(index, value)
         self._trigger()
         return self.outputs
+
+    def trigger(self) -> None:
+        """Evaluate on the bound inputs as they are (no refresh: array references stay valid)."""
+        self._trigger()

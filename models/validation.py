@@ -53,6 +53,13 @@ def choice(field: str, value: Any, options: Sequence[str]) -> str:
 
 def array(field: str, value: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
     """Convert `value` to a finite float64 array of exactly `shape` (a scalar fits shape (1,))."""
+    if (
+        type(value) is np.ndarray
+        and value.dtype == np.float64
+        and value.shape == shape
+        and np.isfinite(value).all()
+    ):
+        return value  # the hot path: already a clean array
     try:
         result = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:

@@ -46,7 +46,7 @@ class ModelConfig:
     hidden_sizes: tuple[int, ...] = (32,)
     """Units per hidden layer."""
     activation: str = "tanh"
-    """Hidden-unit nonlinearity: tanh, logistic or softplus."""
+    """Hidden-unit nonlinearity: tanh, logistic, softplus or linear (a linear model)."""
     predict_delta: bool = True
     """Predict the state change instead of the next state."""
     binary_reinforcement: bool = False
@@ -83,7 +83,7 @@ class ModelConfig:
             )
         for size in self.hidden_sizes:
             check.positive_int("hidden_sizes", size, maximum=MAX_HIDDEN_UNITS)
-        check.choice("activation", self.activation, tuple(a for a in ACTIVATIONS if a != "linear"))
+        check.choice("activation", self.activation, tuple(ACTIVATIONS))
         check.choice("optimizer", self.optimizer, ("adam", "momentum"))
         check.finite_float("learning_rate", self.learning_rate, low=0.0, high=10.0)
         check.positive_int("batch_size", self.batch_size, maximum=1024)
@@ -155,6 +155,7 @@ class WorldModel:
              "contexts": arch.context_dim},
         )
         self.context = np.zeros(arch.context_dim)
+        self._norm: NDArray[np.float64] | None = None
         self.error: float | None = None
         self.reinforcement_error: float | None = None
         self.transitions = 0
@@ -172,7 +173,12 @@ class WorldModel:
         return self.twin_theta if self.twin_theta is not None else self.theta
 
     def norm_vector(self) -> NDArray[np.float64]:
-        """Normalisation statistics in the graph's layout."""
+        """Normalisation statistics in the graph's layout (do not modify the array)."""
+        if self._norm is None:
+            self._norm = self._build_norm_vector()
+        return self._norm
+
+    def _build_norm_vector(self) -> NDArray[np.float64]:
         parts = []
         for key in ("s", "a", "y", "r"):
             stats = self.normalizers[key]
@@ -231,6 +237,7 @@ class WorldModel:
         self.normalizers["a"].observe(a)
         self.normalizers["y"].observe(s1 - s if self.config.predict_delta else s1)
         self.normalizers["r"].observe(r)
+        self._norm = None
         for k in range(n):
             self._record(s[k], a[k], s1[k], r[k], bool(done[k]))
         newest = self.replay.newest_starts(n, arch.window)
@@ -318,6 +325,7 @@ class WorldModel:
         model.rng.bit_generator.state = json.loads(str(state["rng"]))
         for name, normalizer in model.normalizers.items():
             normalizer.load_state_dict(_section(state, f"norm.{name}."))
+        model._norm = None
         for index, optimizer in enumerate(model.optimizers):
             optimizer.load_state_dict(_section(state, f"opt{index}."))
         model.replay.load_state_dict(_section(state, "replay."))

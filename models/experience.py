@@ -1,0 +1,202 @@
+"""The experience network (section 2.3): proposes initial plans, learned from planning results.
+
+An MLP from state (and the model's context) to action, bounded by a tanh output scaled to
+the action bounds, trained online on (state, optimised first action) pairs. It proposes
+the action appended to a shifted plan, and whole plans by rolling itself through the chain
+of world models.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from functools import cache
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from models import validation as check
+from models.errors import InvalidArgument
+from models.kernel import Kernel
+from models.model_graph import ModelGraph
+from models.networks import ACTIVATIONS, Network
+from models.normalizer import RunningNormalizer
+from models.optimizers import Adam
+
+
+@dataclass(frozen=True, slots=True)
+class ExperienceConfig:
+    """Shape and learning settings of the experience network."""
+
+    hidden_sizes: tuple[int, ...] = (32,)
+    """Units per hidden layer."""
+    activation: str = "tanh"
+    """Hidden-unit nonlinearity."""
+    learning_rate: float = 3e-3
+    """Adam step size."""
+    batch_size: int = 32
+    """Pairs per gradient step: the newest plus a replay sample."""
+    updates_per_sample: int = 1
+    """Gradient steps per new pair."""
+    replay_capacity: int = 5_000
+    """Pairs kept for replay."""
+    min_samples: int = 32
+    """Pairs seen before its proposals are used."""
+    seed: int = 0
+    """Seed of initialisation and sampling."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.hidden_sizes, tuple) or not 1 <= len(self.hidden_sizes) <= 4:
+            raise InvalidArgument("hidden_sizes", self.hidden_sizes, "must be 1 to 4 sizes")
+        for size in self.hidden_sizes:
+            check.positive_int("hidden_sizes", size, maximum=1024)
+        check.choice("activation", self.activation, tuple(a for a in ACTIVATIONS if a != "linear"))
+        check.finite_float("learning_rate", self.learning_rate, low=0.0, high=10.0)
+        check.positive_int("batch_size", self.batch_size, maximum=1024)
+        check.positive_int("updates_per_sample", self.updates_per_sample, maximum=100)
+        check.positive_int("replay_capacity", self.replay_capacity, maximum=1_000_000)
+        check.non_negative_int("min_samples", self.min_samples)
+        check.non_negative_int("seed", self.seed)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready data."""
+        return asdict(self)
+
+
+class ExperienceNetwork:
+    """Maps (state, context) to a proposed action inside [low, high]."""
+
+    def __init__(
+        self,
+        config: ExperienceConfig,
+        state_dim: int,
+        context_dim: int,
+        action_low: ArrayLike,
+        action_high: ArrayLike,
+    ) -> None:
+        self.config = config
+        self.low, self.high = np.asarray(action_low, float), np.asarray(action_high, float)
+        self.dims = (state_dim, context_dim, self.low.size)
+        self.graph = _policy_graph(self.dims, config.hidden_sizes, config.activation, config.batch_size)
+        self.rng = np.random.default_rng(config.seed)
+        self.phi = self.graph.network.initial_weights(self.rng)
+        self.optimizer = Adam(self.phi.size, config.learning_rate)
+        self.normalizer = RunningNormalizer(state_dim + context_dim)
+        self.inputs = np.zeros((config.replay_capacity, state_dim + context_dim))
+        self.targets = np.zeros((config.replay_capacity, self.low.size))
+        self.samples = 0
+        self._policy = Kernel(self.graph.policy)
+        self._loss = Kernel(self.graph.loss)
+
+    @property
+    def ready(self) -> bool:
+        """Whether enough pairs were seen for proposals to be used."""
+        return self.samples >= max(self.config.min_samples, 1)
+
+    def _bounds_vector(self) -> NDArray[np.float64]:
+        return np.concatenate([(self.high + self.low) / 2, (self.high - self.low) / 2])
+
+    def _norm_vector(self) -> NDArray[np.float64]:
+        return np.concatenate([self.normalizer.mean, self.normalizer.std])
+
+    def propose_action(self, state: NDArray, context: NDArray) -> NDArray[np.float64]:
+        """The action the network expects planning to choose in `state`."""
+        (action,) = self._policy(state, context, self.phi, self._norm_vector(), self._bounds_vector())
+        return action.ravel().copy()
+
+    def propose_plan(
+        self, model: Any, state: NDArray, context: NDArray, horizon: int
+    ) -> NDArray[np.float64]:
+        """A whole initial plan (horizon, action_dim): the network rolled through the chain."""
+        rollout = _plan_rollout(self.graph, model.graph, horizon)
+        plan = rollout(
+            state, context, self.phi, self._norm_vector(), self._bounds_vector(),
+            model.theta, model.norm_vector(),
+        )
+        return np.array(plan).T
+
+    def train(self, state: NDArray, context: NDArray, action: NDArray) -> None:
+        """Learn one (state, optimised first action) pair: store it, take gradient steps."""
+        x = np.concatenate([state, context])
+        slot = self.samples % self.config.replay_capacity
+        self.inputs[slot], self.targets[slot] = x, action
+        self.samples += 1
+        self.normalizer.observe(x)
+        stored = min(self.samples, self.config.replay_capacity)
+        for _ in range(self.config.updates_per_sample):
+            picks = self.rng.integers(0, stored, self.config.batch_size)
+            picks[0] = slot
+            _, grad = self._loss(
+                self.phi, self._norm_vector(), self._bounds_vector(),
+                self.inputs[picks].T, self.targets[picks].T,
+            )
+            self.optimizer.step(self.phi, grad.ravel().copy())
+
+    def state_dict(self) -> dict[str, NDArray]:
+        """Every number of the network."""
+        stored = min(self.samples, self.config.replay_capacity)
+        state = {"phi": self.phi, "samples": np.array(self.samples),
+                 "inputs": self.inputs[:stored], "targets": self.targets[:stored]}
+        state.update({f"opt.{k}": v for k, v in self.optimizer.state_dict().items()})
+        state.update({f"norm.{k}": v for k, v in self.normalizer.state_dict().items()})
+        return state
+
+    def load_state_dict(self, state: dict[str, NDArray]) -> None:
+        """Restore what `state_dict` returned."""
+        self.phi = np.array(state["phi"], dtype=np.float64)
+        self.samples = int(state["samples"])
+        stored = min(self.samples, self.config.replay_capacity)
+        self.inputs[:stored], self.targets[:stored] = state["inputs"], state["targets"]
+        self.optimizer.load_state_dict({k[4:]: v for k, v in state.items() if k.startswith("opt.")})
+        self.normalizer.load_state_dict({k[5:]: v for k, v in state.items() if k.startswith("norm.")})
+
+
+class PolicyGraph:
+    """CasADi Functions of one experience-network shape: `policy` and its batch `loss`."""
+
+    def __init__(self, dims: tuple[int, int, int], hidden: tuple[int, ...], activation: str,
+                 batch_size: int) -> None:
+        ns, nc, na = dims
+        self.network = Network(
+            (ns + nc, *hidden, na), (activation,) * len(hidden) + ("tanh",)
+        )
+        s, c = ca.SX.sym("s", ns), ca.SX.sym("c", nc)
+        phi = ca.SX.sym("phi", self.network.n_weights)
+        norm, bounds = ca.SX.sym("norm", 2 * (ns + nc)), ca.SX.sym("bounds", 2 * na)
+        x = ca.vertcat(s, c)
+        activations, _ = self.network.forward(phi, (x - norm[: ns + nc]) / norm[ns + nc :])
+        action = bounds[:na] + bounds[na:] * activations[-1]
+        self.policy = ca.Function("experience_policy", [s, c, phi, norm, bounds], [action],
+                                  ["s", "c", "phi", "norm", "bounds"], ["a"])
+        X, A = ca.MX.sym("X", ns + nc, batch_size), ca.MX.sym("A", na, batch_size)
+        phis, norms, boundss = ca.MX.sym("phi", phi.numel()), ca.MX.sym("norm", norm.numel()), ca.MX.sym("bounds", 2 * na)
+        predicted = self.policy.map(batch_size)(X[:ns, :], X[ns:, :], phis, norms, boundss)
+        scale = ca.repmat(boundss[na:], 1, batch_size)
+        loss = ca.sumsqr((predicted - A) / scale) / batch_size
+        self.loss = ca.Function("experience_loss", [phis, norms, boundss, X, A],
+                                [loss, ca.gradient(loss, phis)])
+
+
+@cache
+def _policy_graph(dims: tuple[int, int, int], hidden: tuple[int, ...], activation: str,
+                  batch_size: int) -> PolicyGraph:
+    return PolicyGraph(dims, hidden, activation, batch_size)
+
+
+@cache
+def _plan_rollout(policy: PolicyGraph, model: ModelGraph, horizon: int) -> ca.Function:
+    """(x0, c0, phi, norm, bounds, theta, model_norm) -> plan (na x horizon), Fig. 3a."""
+    arch = model.arch
+    s, c = ca.SX.sym("s", arch.state_dim), ca.SX.sym("c", arch.context_dim)
+    phi = ca.SX.sym("phi", policy.network.n_weights)
+    norm = ca.SX.sym("norm", 2 * (arch.state_dim + arch.context_dim))
+    bounds = ca.SX.sym("bounds", 2 * arch.action_dim)
+    theta, model_norm = ca.SX.sym("theta", model.n_weights), ca.SX.sym("mnorm", arch.norm_dim)
+    action = policy.policy(s, c, phi, norm, bounds)
+    s1, _, c1 = model.step(s, action, c, theta, model_norm)
+    copy = ca.Function("experience_copy", [s, c, phi, norm, bounds, theta, model_norm], [s1, c1, action])
+    x0, c0 = ca.MX.sym("x0", arch.state_dim), ca.MX.sym("c0", arch.context_dim)
+    params = [ca.MX.sym(v.name(), v.shape) for v in (phi, norm, bounds, theta, model_norm)]
+    _, _, plan = copy.mapaccum("experience_chain", horizon, 2)(x0, c0, *params)
+    return ca.Function("experience_rollout", [x0, c0, *params], [plan])

@@ -1,0 +1,83 @@
+"""The plan gradient of eq. (3): reverse mode, the forward recursion of eqs. (1), (2), (4),
+and central finite differences agree."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from models import Objective, Planner, PlannerConfig, StateTerm
+from tests.conftest import random_model
+
+CASES = [
+    ("mlp", {}),
+    ("mlp", {"predict_delta": False, "activation": "logistic"}),
+    ("mlp", {"binary_reinforcement": True, "activation": "softplus"}),
+    ("elman", {}),
+    ("elman", {"binary_reinforcement": True, "window": 3}),
+]
+IDS = ["mlp-delta-tanh", "mlp-absolute-logistic", "mlp-binary-softplus", "elman", "elman-binary"]
+
+
+def _planner(kind: str, overrides: dict, horizon: int = 5) -> Planner:
+    model = random_model(kind, seed=3, **overrides)
+    objective = Objective(
+        reinforcement_target=(1.0, 0.5),
+        reinforcement_weight=(1.0, 2.0),
+        stage_weight_base=1.3,
+        terms=(StateTerm((1.0, -1.0, 0.5), target=0.2, weight=0.7, stage_weight_base=1.1),),
+    )
+    config = PlannerConfig(horizon=horizon, action_low=-5.0, action_high=5.0, jit=False)
+    return Planner(model, config, objective)
+
+
+def _central_differences(planner: Planner, state, plan, context, h: float = 1e-6) -> np.ndarray:
+    grad = np.zeros_like(plan)
+    for index in np.ndindex(plan.shape):
+        up, down = plan.copy(), plan.copy()
+        up[index] += h
+        down[index] -= h
+        e_up, _ = planner.energy_and_gradient(state, up, context=context)
+        e_down, _ = planner.energy_and_gradient(state, down, context=context)
+        grad[index] = (e_up - e_down) / (2 * h)
+    return grad
+
+
+@pytest.mark.parametrize(("kind", "overrides"), CASES, ids=IDS)
+def test_reverse_forward_and_finite_differences_agree(kind, overrides):
+    planner = _planner(kind, overrides)
+    rng = np.random.default_rng(7)
+    state = rng.normal(size=3)
+    context = rng.normal(size=planner.model.graph.arch.context_dim) if kind == "elman" else None
+    plan = rng.normal(size=(5, 2))
+
+    e_rev, g_rev = planner.energy_and_gradient(state, plan, mode="reverse", context=context)
+    e_fwd, g_fwd = planner.energy_and_gradient(state, plan, mode="forward", context=context)
+    fd = _central_differences(planner, state, plan, context)
+
+    scale = np.abs(g_rev).max()
+    assert g_rev.shape == plan.shape
+    assert e_rev == pytest.approx(e_fwd, rel=1e-12)
+    assert np.abs(g_rev - g_fwd).max() <= 1e-8 * scale
+    assert np.abs(g_rev - fd).max() <= 1e-5 * scale
+
+
+def test_context_changes_the_gradient_of_an_elman_model():
+    planner = _planner("elman", {})
+    state, plan = np.ones(3), np.zeros((5, 2))
+    _, without = planner.energy_and_gradient(state, plan)
+    _, with_context = planner.energy_and_gradient(
+        state, plan, context=np.full(planner.model.graph.arch.context_dim, 0.5)
+    )
+    assert not np.allclose(without, with_context)
+
+
+def test_gradient_vanishes_for_actions_outside_the_active_stages():
+    planner = _planner("mlp", {})
+    state, plan = np.ones(3), np.zeros((5, 2))
+    inputs = planner._arrays_for(2)
+    energy, grad = planner._gradients["forward"](
+        state, np.zeros(0), plan.T, planner.gradient_theta, planner.model.norm_vector(), *inputs
+    )
+    assert np.all(grad[:, 2:] == 0.0)
+    assert np.any(grad[:, :2] != 0.0)
