@@ -25,18 +25,39 @@ class ModelChain:
         self.graph, self.horizon, self.max_terms = graph, horizon, max_terms
         arch = graph.arch
         ns, na, nr, nc, n = (
-            arch.state_dim, arch.action_dim, arch.reinforcement_dim, arch.context_dim, horizon
+            arch.state_dim,
+            arch.action_dim,
+            arch.reinforcement_dim,
+            arch.context_dim,
+            horizon,
         )
         self.x0, self.c0 = ca.MX.sym("x0", ns), ca.MX.sym("c0", nc)
         self.U = ca.MX.sym("U", na, n)
-        self.theta, self.norm = ca.MX.sym("theta", graph.n_weights), ca.MX.sym("norm", arch.norm_dim)
+        self.theta, self.norm = (
+            ca.MX.sym("theta", graph.n_weights),
+            ca.MX.sym("norm", arch.norm_dim),
+        )
         self.objective = [
-            ca.MX.sym("reinf_target", nr), ca.MX.sym("G", nr, n), ca.MX.sym("C", ns, max_terms),
-            ca.MX.sym("targets", max_terms), ca.MX.sym("W", max_terms, n),
+            ca.MX.sym("reinf_target", nr),
+            ca.MX.sym("G", nr, n),
+            ca.MX.sym("C", ns, max_terms),
+            ca.MX.sym("targets", max_terms),
+            ca.MX.sym("W", max_terms, n),
         ]
         self.model_inputs = [self.x0, self.c0, self.U, self.theta, self.norm]
         self.inputs = self.model_inputs + self.objective
-        self.input_names = ["x0", "c0", "U", "theta", "norm", "reinf_target", "G", "C", "targets", "W"]
+        self.input_names = [
+            "x0",
+            "c0",
+            "U",
+            "theta",
+            "norm",
+            "reinf_target",
+            "G",
+            "C",
+            "targets",
+            "W",
+        ]
 
         self._S, self._R, self._contexts = self._rollout_expressions()
 
@@ -47,8 +68,11 @@ class ModelChain:
     def rollout(self) -> ca.Function:
         """(x0, c0, U, theta, norm) -> predicted states S, reinforcements R, contexts."""
         return ca.Function(
-            "rollout", self.model_inputs, [self._S, self._R, self._contexts],
-            self.input_names[:5], ["S", "R", "contexts"],
+            "rollout",
+            self.model_inputs,
+            [self._S, self._R, self._contexts],
+            self.input_names[:5],
+            ["S", "R", "contexts"],
         ).expand()
 
     @cached_property
@@ -73,16 +97,24 @@ class ModelChain:
     def first_action_effect(self) -> ca.Function:
         """(x0, c0, U, theta, norm) -> max_i,k |xi_i,1^k(tau)| for each stage tau."""
         return ca.Function(
-            "first_action_effect", self.model_inputs, [self._first_action_effect()],
-            self.input_names[:5], ["effect"],
+            "first_action_effect",
+            self.model_inputs,
+            [self._first_action_effect()],
+            self.input_names[:5],
+            ["effect"],
         ).expand()
 
     def _rollout_expressions(self) -> tuple[ca.MX, ca.MX, ca.MX]:
         """Predicted states S (ns x N), reinforcements R (nr x N), contexts: Fig. 2."""
         graph = self.graph
-        s, a, c = (ca.SX.sym(k, n) for k, n in (
-            ("s", graph.arch.state_dim), ("a", graph.arch.action_dim), ("c", graph.arch.context_dim)
-        ))
+        s, a, c = (
+            ca.SX.sym(k, n)
+            for k, n in (
+                ("s", graph.arch.state_dim),
+                ("a", graph.arch.action_dim),
+                ("c", graph.arch.context_dim),
+            )
+        )
         theta, norm = ca.SX.sym("theta", graph.n_weights), ca.SX.sym("norm", graph.arch.norm_dim)
         s1, r, c1 = graph.step(s, a, c, theta, norm)
         # mapaccum feeds its first inputs back: order (s, c) first.
@@ -111,7 +143,11 @@ class ModelChain:
         ns, na, nc = arch.state_dim, arch.action_dim, arch.context_dim
         step = graph.tangent_step(width)
         s, a, c = ca.SX.sym("s", ns), ca.SX.sym("a", na), ca.SX.sym("c", nc)
-        xs, xa, xc = ca.SX.sym("Xs", ns, width), ca.SX.sym("Xa", na, width), ca.SX.sym("Xc", nc, width)
+        xs, xa, xc = (
+            ca.SX.sym("Xs", ns, width),
+            ca.SX.sym("Xa", na, width),
+            ca.SX.sym("Xc", nc, width),
+        )
         theta, norm = ca.SX.sym("theta", graph.n_weights), ca.SX.sym("norm", arch.norm_dim)
         s1, r, c1, xs1, xr, xc1 = step(s, a, c, theta, norm, xs, xa, xc)
         copy = ca.Function(
@@ -170,7 +206,10 @@ def _descent(chain: ModelChain, mode: str, iterations: int | None) -> ca.Functio
         stepped = chain.U - ca.repmat(eta, na, 1) * grad
         projected = ca.fmin(ca.fmax(stepped, ca.repmat(low, 1, n)), ca.repmat(high, 1, n))
         return ca.Function(
-            f"descent_{mode}", [chain.U, *others, eta, low, high], [projected, energy], names,
+            f"descent_{mode}",
+            [chain.U, *others, eta, low, high],
+            [projected, energy],
+            names,
             ["U_next", "E"],
         ).expand()
     plans, energies = _descent(chain, mode, None).mapaccum("descent_steps", iterations)(
@@ -178,9 +217,14 @@ def _descent(chain: ModelChain, mode: str, iterations: int | None) -> ca.Functio
     )
     final = chain.energy(chain.x0, chain.c0, plans[:, -n:], *others[2:])
     return ca.Function(
-        f"descent_{mode}_x{iterations}", [chain.U, *others, eta, low, high],
-        [plans, ca.horzcat(energies, final)], names, ["plans", "energies"],
+        f"descent_{mode}_x{iterations}",
+        [chain.U, *others, eta, low, high],
+        [plans, ca.horzcat(energies, final)],
+        names,
+        ["plans", "energies"],
     ).expand()
+
+
 @cache
 def model_chain(graph: ModelGraph, horizon: int, max_terms: int) -> ModelChain:
     """The shared chain for a graph, horizon and number of state terms."""

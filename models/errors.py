@@ -20,6 +20,8 @@ class SolverError(WorldplanError, RuntimeError):
 
 
 def _short(value: object, limit: int = 80) -> str:
-    """Return `repr(value)` cut to `limit` characters, so messages stay one readable line."""
-    text = repr(value)
+    """Return `repr(value)` on one line, arrays as lists, cut to `limit` characters."""
+    if hasattr(value, "tolist"):
+        value = value.tolist()
+    text = " ".join(repr(value).split())
     return text if len(text) <= limit else text[: limit - 3] + "..."

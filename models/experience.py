@@ -78,7 +78,9 @@ class ExperienceNetwork:
         self.config = config
         self.low, self.high = np.asarray(action_low, float), np.asarray(action_high, float)
         self.dims = (state_dim, context_dim, self.low.size)
-        self.graph = _policy_graph(self.dims, config.hidden_sizes, config.activation, config.batch_size)
+        self.graph = _policy_graph(
+            self.dims, config.hidden_sizes, config.activation, config.batch_size
+        )
         self.rng = np.random.default_rng(config.seed)
         self.phi = self.graph.network.initial_weights(self.rng)
         self.optimizer = Adam(self.phi.size, config.learning_rate)
@@ -102,7 +104,9 @@ class ExperienceNetwork:
 
     def propose_action(self, state: NDArray, context: NDArray) -> NDArray[np.float64]:
         """The action the network expects planning to choose in `state`."""
-        (action,) = self._policy(state, context, self.phi, self._norm_vector(), self._bounds_vector())
+        (action,) = self._policy(
+            state, context, self.phi, self._norm_vector(), self._bounds_vector()
+        )
         return action.ravel().copy()
 
     def propose_plan(
@@ -111,8 +115,13 @@ class ExperienceNetwork:
         """A whole initial plan (horizon, action_dim): the network rolled through the chain."""
         rollout = _plan_rollout(self.graph, model.graph, horizon)
         plan = rollout(
-            state, context, self.phi, self._norm_vector(), self._bounds_vector(),
-            model.theta, model.norm_vector(),
+            state,
+            context,
+            self.phi,
+            self._norm_vector(),
+            self._bounds_vector(),
+            model.theta,
+            model.norm_vector(),
         )
         return np.array(plan).T
 
@@ -128,16 +137,23 @@ class ExperienceNetwork:
             picks = self.rng.integers(0, stored, self.config.batch_size)
             picks[0] = slot
             _, grad = self._loss(
-                self.phi, self._norm_vector(), self._bounds_vector(),
-                self.inputs[picks].T, self.targets[picks].T,
+                self.phi,
+                self._norm_vector(),
+                self._bounds_vector(),
+                self.inputs[picks].T,
+                self.targets[picks].T,
             )
             self.optimizer.step(self.phi, grad.ravel().copy())
 
     def state_dict(self) -> dict[str, NDArray]:
         """Every number of the network."""
         stored = min(self.samples, self.config.replay_capacity)
-        state = {"phi": self.phi, "samples": np.array(self.samples),
-                 "inputs": self.inputs[:stored], "targets": self.targets[:stored]}
+        state = {
+            "phi": self.phi,
+            "samples": np.array(self.samples),
+            "inputs": self.inputs[:stored],
+            "targets": self.targets[:stored],
+        }
         state.update({f"opt.{k}": v for k, v in self.optimizer.state_dict().items()})
         state.update({f"norm.{k}": v for k, v in self.normalizer.state_dict().items()})
         return state
@@ -149,38 +165,50 @@ class ExperienceNetwork:
         stored = min(self.samples, self.config.replay_capacity)
         self.inputs[:stored], self.targets[:stored] = state["inputs"], state["targets"]
         self.optimizer.load_state_dict({k[4:]: v for k, v in state.items() if k.startswith("opt.")})
-        self.normalizer.load_state_dict({k[5:]: v for k, v in state.items() if k.startswith("norm.")})
+        self.normalizer.load_state_dict(
+            {k[5:]: v for k, v in state.items() if k.startswith("norm.")}
+        )
 
 
 class PolicyGraph:
     """CasADi Functions of one experience-network shape: `policy` and its batch `loss`."""
 
-    def __init__(self, dims: tuple[int, int, int], hidden: tuple[int, ...], activation: str,
-                 batch_size: int) -> None:
+    def __init__(
+        self, dims: tuple[int, int, int], hidden: tuple[int, ...], activation: str, batch_size: int
+    ) -> None:
         ns, nc, na = dims
-        self.network = Network(
-            (ns + nc, *hidden, na), (activation,) * len(hidden) + ("tanh",)
-        )
+        self.network = Network((ns + nc, *hidden, na), (activation,) * len(hidden) + ("tanh",))
         s, c = ca.SX.sym("s", ns), ca.SX.sym("c", nc)
         phi = ca.SX.sym("phi", self.network.n_weights)
         norm, bounds = ca.SX.sym("norm", 2 * (ns + nc)), ca.SX.sym("bounds", 2 * na)
         x = ca.vertcat(s, c)
         activations, _ = self.network.forward(phi, (x - norm[: ns + nc]) / norm[ns + nc :])
         action = bounds[:na] + bounds[na:] * activations[-1]
-        self.policy = ca.Function("experience_policy", [s, c, phi, norm, bounds], [action],
-                                  ["s", "c", "phi", "norm", "bounds"], ["a"])
+        self.policy = ca.Function(
+            "experience_policy",
+            [s, c, phi, norm, bounds],
+            [action],
+            ["s", "c", "phi", "norm", "bounds"],
+            ["a"],
+        )
         X, A = ca.MX.sym("X", ns + nc, batch_size), ca.MX.sym("A", na, batch_size)
-        phis, norms, boundss = ca.MX.sym("phi", phi.numel()), ca.MX.sym("norm", norm.numel()), ca.MX.sym("bounds", 2 * na)
+        phis, norms, boundss = (
+            ca.MX.sym("phi", phi.numel()),
+            ca.MX.sym("norm", norm.numel()),
+            ca.MX.sym("bounds", 2 * na),
+        )
         predicted = self.policy.map(batch_size)(X[:ns, :], X[ns:, :], phis, norms, boundss)
         scale = ca.repmat(boundss[na:], 1, batch_size)
         loss = ca.sumsqr((predicted - A) / scale) / batch_size
-        self.loss = ca.Function("experience_loss", [phis, norms, boundss, X, A],
-                                [loss, ca.gradient(loss, phis)])
+        self.loss = ca.Function(
+            "experience_loss", [phis, norms, boundss, X, A], [loss, ca.gradient(loss, phis)]
+        )
 
 
 @cache
-def _policy_graph(dims: tuple[int, int, int], hidden: tuple[int, ...], activation: str,
-                  batch_size: int) -> PolicyGraph:
+def _policy_graph(
+    dims: tuple[int, int, int], hidden: tuple[int, ...], activation: str, batch_size: int
+) -> PolicyGraph:
     return PolicyGraph(dims, hidden, activation, batch_size)
 
 
@@ -195,8 +223,12 @@ def _plan_rollout(policy: PolicyGraph, model: ModelGraph, horizon: int) -> ca.Fu
     theta, model_norm = ca.SX.sym("theta", model.n_weights), ca.SX.sym("mnorm", arch.norm_dim)
     action = policy.policy(s, c, phi, norm, bounds)
     s1, _, c1 = model.step(s, action, c, theta, model_norm)
-    copy = ca.Function("experience_copy", [s, c, phi, norm, bounds, theta, model_norm], [s1, c1, action])
+    copy = ca.Function(
+        "experience_copy", [s, c, phi, norm, bounds, theta, model_norm], [s1, c1, action]
+    )
     x0, c0 = ca.MX.sym("x0", arch.state_dim), ca.MX.sym("c0", arch.context_dim)
-    params = [ca.MX.sym(v.name(), v.shape) for v in (phi, norm, bounds, theta, model_norm)]
+    names = ("phi", "norm", "bounds", "theta", "model_norm")
+    symbols = (phi, norm, bounds, theta, model_norm)
+    params = [ca.MX.sym(name, v.shape) for name, v in zip(names, symbols, strict=True)]
     _, _, plan = copy.mapaccum("experience_chain", horizon, 2)(x0, c0, *params)
     return ca.Function("experience_rollout", [x0, c0, *params], [plan])

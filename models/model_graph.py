@@ -97,7 +97,9 @@ class ModelGraph:
         if tangents is not None:
             xs, xa, xc = tangents
             width = xs.shape[1]
-            tangent_in = ca.vertcat(xs / ca.repmat(s_std, 1, width), xa / ca.repmat(a_std, 1, width), xc)
+            tangent_in = ca.vertcat(
+                xs / ca.repmat(s_std, 1, width), xa / ca.repmat(a_std, 1, width), xc
+            )
         acts, tans = self.network.forward(theta, x, tangent_in)
         out = acts[-1]
         y = out[:ns] * y_std + y_mean
@@ -123,7 +125,11 @@ class ModelGraph:
         """Mean loss over a batch of windows and its gradient in the weights."""
         arch = self.arch
         ns, na, nr, nc, length = (
-            arch.state_dim, arch.action_dim, arch.reinforcement_dim, arch.context_dim, arch.window
+            arch.state_dim,
+            arch.action_dim,
+            arch.reinforcement_dim,
+            arch.context_dim,
+            arch.window,
         )
         theta, norm = ca.SX.sym("theta", self.n_weights), ca.SX.sym("norm", arch.norm_dim)
         S, A = ca.SX.sym("S", ns, length), ca.SX.sym("A", na, length)
@@ -137,8 +143,9 @@ class ModelGraph:
             state_error = ca.sumsqr(out[:ns] - (target - y_mean) / y_std)
             r_net = out[ns:]
             if arch.binary_reinforcement:  # cross-entropy of logistic units, computed stably
-                r_error = ca.sum1(ca.log1p(ca.exp(-ca.fabs(r_net))) + ca.fmax(r_net, 0)
-                                  - R[:, k] * r_net)
+                r_error = ca.sum1(
+                    ca.log1p(ca.exp(-ca.fabs(r_net))) + ca.fmax(r_net, 0) - R[:, k] * r_net
+                )
             else:
                 r_error = ca.sumsqr(r_net - (R[:, k] - r_mean) / r_std)
             total += mask[k] * (state_error + r_error)
@@ -148,8 +155,12 @@ class ModelGraph:
         args = [
             ca.MX.sym(name, rows, cols * arch.batch_size)
             for name, rows, cols in (
-                ("S", ns, length), ("A", na, length), ("S1", ns, length), ("R", nr, length),
-                ("c0", nc, 1), ("mask", 1, length),
+                ("S", ns, length),
+                ("A", na, length),
+                ("S1", ns, length),
+                ("R", nr, length),
+                ("c0", nc, 1),
+                ("mask", 1, length),
             )
         ]
         loss = ca.sum2(batch(thetas, norms, *args)) / ca.fmax(ca.sum2(args[-1]), 1)

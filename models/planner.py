@@ -77,7 +77,9 @@ class PlannerConfig:
         check.positive_int("horizon", self.horizon, maximum=MAX_HORIZON)
         check.non_negative_int("iterations", self.iterations)
         if self.iterations > MAX_ITERATIONS:
-            raise InvalidArgument("iterations", self.iterations, f"must be at most {MAX_ITERATIONS}")
+            raise InvalidArgument(
+                "iterations", self.iterations, f"must be at most {MAX_ITERATIONS}"
+            )
         check.finite_float("step_size", self.step_size, low=0.0)
         check.finite_float("step_decay", self.step_decay, low=0.0, high=10.0)
         check.choice("gradient", self.gradient, MODES)
@@ -102,9 +104,14 @@ class PlannerConfig:
         for name, value in (("action_low", low), ("action_high", high)):
             if value.size not in (1, action_dim):
                 raise InvalidArgument(name, value.tolist(), f"needs 1 or {action_dim} entries")
-        low, high = np.broadcast_to(low, action_dim).copy(), np.broadcast_to(high, action_dim).copy()
+        low, high = (
+            np.broadcast_to(low, action_dim).copy(),
+            np.broadcast_to(high, action_dim).copy(),
+        )
         if np.any(low > high):
-            raise InvalidArgument("action_low", low.tolist(), f"exceeds action_high={high.tolist()}")
+            raise InvalidArgument(
+                "action_low", low.tolist(), f"exceeds action_high={high.tolist()}"
+            )
         return low, high
 
 
@@ -197,8 +204,11 @@ class Planner:
     def _objective_arrays(self, objective: Objective, active: int) -> list[NDArray[np.float64]]:
         arch = self.model.graph.arch
         return objective.arrays(
-            arch.state_dim, arch.reinforcement_dim, self.config.horizon,
-            self.config.max_objective_terms, active,
+            arch.state_dim,
+            arch.reinforcement_dim,
+            self.config.horizon,
+            self.config.max_objective_terms,
+            active,
         )
 
     def _arrays_for(self, active: int) -> list[NDArray[np.float64]]:
@@ -233,7 +243,9 @@ class Planner:
     def _plan_rows(self, name: str, plan: ArrayLike) -> NDArray[np.float64]:
         return check.array(name, plan, (self.config.horizon, self.model.graph.arch.action_dim))
 
-    def default_plan(self, state: ArrayLike, context: ArrayLike | None = None) -> NDArray[np.float64]:
+    def default_plan(
+        self, state: ArrayLike, context: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
         """The initial plan used when none is given: the experience network's, else zeros."""
         x0, c0 = self._state_and_context(state, context)
         if self.experience is not None and self.experience.ready:
@@ -261,14 +273,14 @@ class Planner:
         return float(energy[0, 0]), grad.T.copy()
 
     def horizon_for(self, x0: NDArray, c0: NDArray, columns: NDArray, norm: NDArray) -> int:
-        """Variable plan length (section 2.2): stages while the first action's effect on the
-        reinforcement predictions, xi_i,1^k(tau), exceeds the model's current error."""
+        """Variable plan length (section 2.2): look ahead as far as the first action's effect
+        on the reinforcement predictions, max |xi_i,1^k(tau)|, exceeds the model's error."""
         error = self.model.reinforcement_error
         if not self.config.variable_horizon or error is None:
             return self.config.horizon
         (effect,) = self._effect(x0, c0, columns, self.model.theta, norm)
-        below = np.flatnonzero(effect.ravel() <= error)
-        return self.config.horizon if below.size == 0 else max(1, int(below[0]))
+        above = np.flatnonzero(effect.ravel() > error)
+        return int(above[-1]) + 1 if above.size else 1
 
     def plan(
         self,
@@ -294,9 +306,16 @@ class Planner:
         best, energies, iterations, status, plans = outcome
         S, R, C = (x.T.copy() for x in self._rollout(x0, c0, best, self.model.theta, norm))
         return PlanResult(
-            actions=best.T.copy(), states=S, reinforcements=R, contexts=C, energies=energies,
-            iterations=iterations, horizon=horizon, status=status,
-            solve_time=time.perf_counter() - start, initial_plan=initial.T.copy(),
+            actions=best.T.copy(),
+            states=S,
+            reinforcements=R,
+            contexts=C,
+            energies=energies,
+            iterations=iterations,
+            horizon=horizon,
+            status=status,
+            solve_time=time.perf_counter() - start,
+            initial_plan=initial.T.copy(),
             plans=[p.T.copy() for p in plans] if self.config.record_plans else None,
         )
 
@@ -307,7 +326,9 @@ class Planner:
         for index, value in enumerate([initial, *inputs]):
             kernel.set(index, value)
         if self._loaded != (self._objective_version, horizon):  # objective, eta and bounds
-            for index, value in enumerate([*self._arrays_for(horizon), self.eta, self.low, self.high]):
+            for index, value in enumerate(
+                [*self._arrays_for(horizon), self.eta, self.low, self.high]
+            ):
                 kernel.set(5 + index, value)
             self._loaded = (self._objective_version, horizon)
         if self._fused:
@@ -319,7 +340,9 @@ class Planner:
             best = initial if index == 0 else plans[:, (index - 1) * n : index * n].copy()
             recorded = []
             if config.record_plans:
-                recorded = [initial] + [plans[:, k * n : (k + 1) * n].copy() for k in range(len(trace) - 1)]
+                recorded = [initial] + [
+                    plans[:, k * n : (k + 1) * n].copy() for k in range(len(trace) - 1)
+                ]
             return best, trace, config.iterations, status, recorded
         plan, (stepped, energy) = kernel.inputs[0], kernel.outputs
         best, best_energy = plan.copy(), np.inf

@@ -101,9 +101,16 @@ class ModelConfig:
     def architecture(self) -> Architecture:
         """The fields that fix the graph."""
         return Architecture(
-            self.state_dim, self.action_dim, self.reinforcement_dim, self.hidden_sizes,
-            self.activation, self.kind == "elman", self.predict_delta,
-            self.binary_reinforcement, self.window, self.batch_size,
+            self.state_dim,
+            self.action_dim,
+            self.reinforcement_dim,
+            self.hidden_sizes,
+            self.activation,
+            self.kind == "elman",
+            self.predict_delta,
+            self.binary_reinforcement,
+            self.window,
+            self.batch_size,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -151,8 +158,13 @@ class WorldModel:
         }
         self.replay = ReplayBuffer(
             config.replay_capacity,
-            {"states": ns, "actions": na, "next_states": ns, "reinforcements": nr,
-             "contexts": arch.context_dim},
+            {
+                "states": ns,
+                "actions": na,
+                "next_states": ns,
+                "reinforcements": nr,
+                "contexts": arch.context_dim,
+            },
         )
         self.context = np.zeros(arch.context_dim)
         self._norm: NDArray[np.float64] | None = None
@@ -254,15 +266,25 @@ class WorldModel:
     def _record(self, s, a, s1, r, terminal: bool) -> None:
         """Predict one transition, track the error, store it and advance the context."""
         norm = self.norm_vector()
-        pred_s, pred_r, c1 = (x.ravel().copy() for x in self._step(s, a, self.context, self.theta, norm))
-        y_std, r_std = self.normalizers["y"].std, norm[-len(r):]
+        pred_s, pred_r, c1 = (
+            x.ravel().copy() for x in self._step(s, a, self.context, self.theta, norm)
+        )
+        y_std, r_std = self.normalizers["y"].std, norm[-len(r) :]
         errors = np.concatenate([np.abs(pred_s - s1) / y_std, np.abs(pred_r - r) / r_std])
         rate = self.config.error_rate
         self.error = _average(self.error, float(errors.mean()), rate)
-        self.reinforcement_error = _average(self.reinforcement_error, float(np.abs(pred_r - r).mean()), rate)
+        self.reinforcement_error = _average(
+            self.reinforcement_error, float(np.abs(pred_r - r).mean()), rate
+        )
         self.replay.append(
-            {"states": s, "actions": a, "next_states": s1, "reinforcements": r,
-             "contexts": self.context}, terminal,
+            {
+                "states": s,
+                "actions": a,
+                "next_states": s1,
+                "reinforcements": r,
+                "contexts": self.context,
+            },
+            terminal,
         )
         self.transitions += 1
         self.context = np.zeros_like(c1) if terminal else c1
@@ -280,12 +302,11 @@ class WorldModel:
         norm = self.norm_vector()
         mask = batch.mask.reshape(1, -1)
         thetas = [self.theta] if self.twin_theta is None else [self.theta, self.twin_theta]
-        for k, (theta, optimizer) in enumerate(zip(thetas, self.optimizers, strict=True)):
+        for theta, optimizer in zip(thetas, self.optimizers, strict=True):
             _, grad = self._loss(theta, norm, *columns, batch.contexts.T, mask)
-            grad = grad.ravel().copy()
-            if k == 1:
-                grad += self.config.smoothing_weight_decay * theta
-            optimizer.step(theta, grad)
+            optimizer.step(theta, grad.ravel().copy())
+        if self.twin_theta is not None:  # decoupled weight decay smooths the twin (section 4)
+            self.twin_theta *= 1.0 - self.config.learning_rate * self.config.smoothing_weight_decay
 
     # ---- persistence -------------------------------------------------------------------
 
@@ -358,4 +379,4 @@ def _optional(value: NDArray) -> float | None:
 
 
 def _section(state: dict[str, NDArray], prefix: str) -> dict[str, NDArray]:
-    return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+    return {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}

@@ -8,9 +8,7 @@ import pytest
 from models import ModelConfig, WorldModel
 
 
-def linear_model(
-    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray
-) -> WorldModel:
+def linear_model(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> WorldModel:
     """A world model that is exactly s' = A s + B a, r = C s + D a.
 
     Linear hidden units copy the (unnormalised, as no data was seen) input; the output
@@ -19,8 +17,12 @@ def linear_model(
     ns, na = B.shape
     nr = C.shape[0]
     config = ModelConfig(
-        state_dim=ns, action_dim=na, reinforcement_dim=nr, hidden_sizes=(ns + na,),
-        activation="linear", predict_delta=False,
+        state_dim=ns,
+        action_dim=na,
+        reinforcement_dim=nr,
+        hidden_sizes=(ns + na,),
+        activation="linear",
+        predict_delta=False,
     )
     model = WorldModel(config)
     network = model.graph.network
@@ -48,7 +50,12 @@ def double_integrator() -> WorldModel:
 def random_model(kind: str, seed: int = 0, **overrides) -> WorldModel:
     """A model with random weights and random normalisation statistics."""
     config = ModelConfig(
-        state_dim=3, action_dim=2, reinforcement_dim=2, kind=kind, hidden_sizes=(7, 5), seed=seed,
+        state_dim=3,
+        action_dim=2,
+        reinforcement_dim=2,
+        kind=kind,
+        hidden_sizes=(7, 5),
+        seed=seed,
         **overrides,
     )
     model = WorldModel(config)
