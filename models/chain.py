@@ -16,6 +16,9 @@ import casadi as ca
 from models.model_graph import ModelGraph
 
 MODES = ("reverse", "forward")
+EXPAND_LIMIT = 400_000
+"""Functions estimated to need more SX instructions than this stay MX graphs (which loop
+over the stages instead of unrolling them, so they compile in seconds at any size)."""
 
 
 class ModelChain:
@@ -61,8 +64,18 @@ class ModelChain:
 
         self._S, self._R, self._contexts = self._rollout_expressions()
 
-    # Each Function is built on first use and expanded to an SX graph: for networks of this
-    # size, CasADi's scalar virtual machine and the C it generates beat the MX graph.
+    # Each Function is built on first use and, unless too large, expanded to an SX graph:
+    # for networks of this size CasADi's scalar virtual machine and its generated C beat MX.
+
+    def estimated_instructions(self, what: str) -> int:
+        """Rough SX size of "rollout", "reverse" or "forward" for this chain."""
+        graph, n = self.graph, self.horizon
+        if what == "forward":
+            return graph.tangent_step(n * graph.arch.action_dim).n_instructions() * n
+        return graph.step.n_instructions() * n * (3 if what == "reverse" else 1)
+
+    def _finish(self, function: ca.Function, what: str) -> ca.Function:
+        return function.expand() if self.estimated_instructions(what) <= EXPAND_LIMIT else function
 
     @cached_property
     def rollout(self) -> ca.Function:
@@ -79,7 +92,8 @@ class ModelChain:
     def energy(self) -> ca.Function:
         """(x0, c0, U, theta, norm, objective...) -> E, eq. (3) plus state terms."""
         energy = self.energy_expression(self._S, self._R)
-        return ca.Function("energy", self.inputs, [energy], self.input_names, ["E"]).expand()
+        energy = ca.Function("energy", self.inputs, [energy], self.input_names, ["E"])
+        return self._finish(energy, "rollout")
 
     @cached_property
     def gradients(self) -> dict[str, ca.Function]:
@@ -87,9 +101,12 @@ class ModelChain:
         energy = self.energy_expression(self._S, self._R)
         reverse = [energy, ca.gradient(energy, self.U)]
         return {
-            mode: ca.Function(
-                f"energy_{mode}", self.inputs, outputs, self.input_names, ["E", "dE_dU"]
-            ).expand()
+            mode: self._finish(
+                ca.Function(
+                    f"energy_{mode}", self.inputs, outputs, self.input_names, ["E", "dE_dU"]
+                ),
+                mode,
+            )
             for mode, outputs in (("reverse", reverse), ("forward", self._forward_gradient()))
         }
 
@@ -189,8 +206,9 @@ class ModelChain:
 
         With `iterations` None: one step, (U, x0, c0, theta, norm, objective..., eta, low,
         high) -> (U_next, E), E being the energy of U. With a number: that many steps fused
-        into one Function, returning every plan (na x N*iterations) and the energy of the
-        initial plan and after each step (1 x iterations+1).
+        into one Function, returning every plan (na x N*iterations), the energy of the
+        initial plan and after each step (1 x iterations+1), and the rollout of the final
+        plan through the weights `theta_predict` (an extra last input).
         """
         return _descent(self, mode, iterations)
 
@@ -215,14 +233,23 @@ def _descent(chain: ModelChain, mode: str, iterations: int | None) -> ca.Functio
     plans, energies = _descent(chain, mode, None).mapaccum("descent_steps", iterations)(
         chain.U, *others, eta, low, high
     )
-    final = chain.energy(chain.x0, chain.c0, plans[:, -n:], *others[2:])
-    return ca.Function(
+    final = plans[:, -n:]
+    theta_predict = ca.MX.sym("theta_predict", chain.graph.n_weights)
+    S, R, contexts = chain.rollout(chain.x0, chain.c0, final, theta_predict, chain.norm)
+    fused = ca.Function(
         f"descent_{mode}_x{iterations}",
-        [chain.U, *others, eta, low, high],
-        [plans, ca.horzcat(energies, final)],
-        names,
-        ["plans", "energies"],
-    ).expand()
+        [chain.U, *others, eta, low, high, theta_predict],
+        [
+            plans,
+            ca.horzcat(energies, chain.energy(chain.x0, chain.c0, final, *others[2:])),
+            S,
+            R,
+            contexts,
+        ],
+        [*names, "theta_predict"],
+        ["plans", "energies", "S", "R", "contexts"],
+    )
+    return fused.expand() if _descent(chain, mode, None).is_a("SXFunction") else fused
 
 
 @cache

@@ -43,7 +43,8 @@ class IpoptSolver:
         low: NDArray[np.float64],
         high: NDArray[np.float64],
     ) -> tuple[NDArray[np.float64], list[float], int, str, list[NDArray[np.float64]]]:
-        """Warm-start from `initial` (action_dim x N); returns the planner's Outcome tuple."""
+        """Warm-start from `initial` (action_dim x N): (plan, energies, iterations, status,
+        plans), the fields of the planner's `Outcome`."""
         p = np.concatenate([np.ravel(x, order="F") for x in inputs])
         n = self.shape[1]
         try:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import resource
 import shutil
 import subprocess
 import tempfile
@@ -42,6 +43,11 @@ def jit_available() -> bool:
     return shutil.which("gcc") is not None
 
 
+def _unlimited_stack() -> None:
+    """gcc recurses deeply on large generated functions; give it all the stack it wants."""
+    resource.setrlimit(resource.RLIMIT_STACK, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+
+
 def _compile(function: ca.Function) -> ca.Function | None:
     """Generate C for `function`, build it (or reuse the cached build) and load it."""
     name = function.name()
@@ -56,7 +62,9 @@ def _compile(function: ca.Function) -> ca.Function | None:
             library.parent.mkdir(parents=True, exist_ok=True)
             partial = library.with_suffix(f".{os.getpid()}.tmp")
             command = ["gcc", *COMPILER_FLAGS, str(Path(scratch, f"{name}.c")), "-o", str(partial)]
-            done = subprocess.run(command, capture_output=True, text=True, check=False)
+            done = subprocess.run(
+                command, capture_output=True, text=True, check=False, preexec_fn=_unlimited_stack
+            )
             if done.returncode != 0:
                 log.warning("JIT of %s failed: %s", name, done.stderr[-2000:])
                 return None

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -24,8 +25,20 @@ from models.kernel import Kernel
 from models.objective import Objective
 from models.world_model import WorldModel
 
-Outcome = tuple[NDArray[np.float64], list[float], int, str, list[NDArray[np.float64]]]
-"""(best plan columns, energy trace, iterations, status, recorded plans) of one solver."""
+Predictions = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+
+
+class Outcome(NamedTuple):
+    """What one solver returns, in the chain's column layout."""
+
+    plan: NDArray[np.float64]
+    energies: list[float]
+    iterations: int
+    status: str
+    plans: list[NDArray[np.float64]]
+    predictions: Predictions | None = None
+    """(S, R, contexts) of `plan` under the model's own weights, when already computed."""
+
 
 FUSED_INSTRUCTION_LIMIT = 150_000
 """Fixed-iteration descents up to this many SX instructions are unrolled into one Function."""
@@ -172,6 +185,7 @@ class Planner:
         stops_early = config.tolerance > 0 or config.min_improvement > 0
         self._fused = (  # small fixed-iteration problems run as one straight-line Function
             not stops_early
+            and single.is_a("SXFunction")
             and 0 < config.iterations * single.n_instructions() <= FUSED_INSTRUCTION_LIMIT
         )
         if self._fused:
@@ -248,6 +262,9 @@ class Planner:
     ) -> NDArray[np.float64]:
         """The initial plan used when none is given: the experience network's, else zeros."""
         x0, c0 = self._state_and_context(state, context)
+        return self._initial_rows(x0, c0)
+
+    def _initial_rows(self, x0: NDArray, c0: NDArray) -> NDArray[np.float64]:
         if self.experience is not None and self.experience.ready:
             plan = self.experience.propose_plan(self.model, x0, c0, self.config.horizon)
             return np.clip(plan, self.low, self.high)
@@ -292,7 +309,7 @@ class Planner:
         start = time.perf_counter()
         x0, c0 = self._state_and_context(state, context)
         if initial_plan is None:
-            rows = self.default_plan(x0, c0)
+            rows = self._initial_rows(x0, c0)
         else:
             rows = np.clip(self._plan_rows("initial_plan", initial_plan), self.low, self.high)
         initial = rows.T  # the chain's (action_dim, N) columns, Fortran-ordered
@@ -303,20 +320,22 @@ class Planner:
             outcome = self._solve_ipopt(initial, inputs + self._arrays_for(horizon))
         else:
             outcome = self._descend(initial, inputs, horizon)
-        best, energies, iterations, status, plans = outcome
-        S, R, C = (x.T.copy() for x in self._rollout(x0, c0, best, self.model.theta, norm))
+        predictions = outcome.predictions or self._rollout(
+            x0, c0, outcome.plan, self.model.theta, norm
+        )
+        S, R, C = (x.T.copy() for x in predictions)
         return PlanResult(
-            actions=best.T.copy(),
+            actions=outcome.plan.T.copy(),
             states=S,
             reinforcements=R,
             contexts=C,
-            energies=energies,
-            iterations=iterations,
+            energies=outcome.energies,
+            iterations=outcome.iterations,
             horizon=horizon,
-            status=status,
+            status=outcome.status,
             solve_time=time.perf_counter() - start,
             initial_plan=initial.T.copy(),
-            plans=[p.T.copy() for p in plans] if self.config.record_plans else None,
+            plans=[p.T.copy() for p in outcome.plans] if self.config.record_plans else None,
         )
 
     def _descend(self, initial: NDArray, inputs: list[NDArray], horizon: int) -> Outcome:
@@ -332,8 +351,9 @@ class Planner:
                 kernel.set(5 + index, value)
             self._loaded = (self._objective_version, horizon)
         if self._fused:
+            kernel.set(13, self.model.theta)  # theta_predict: the final plan's rollout
             kernel.trigger()
-            plans, energies = kernel.outputs
+            plans, energies, *predictions = kernel.outputs
             trace = energies.ravel().tolist()
             index, status = _best(trace, "max_iterations")
             n = config.horizon
@@ -343,7 +363,15 @@ class Planner:
                 recorded = [initial] + [
                     plans[:, k * n : (k + 1) * n].copy() for k in range(len(trace) - 1)
                 ]
-            return best, trace, config.iterations, status, recorded
+            final = index == len(trace) - 1
+            return Outcome(
+                best,
+                trace,
+                config.iterations,
+                status,
+                recorded,
+                tuple(predictions) if final else None,
+            )
         plan, (stepped, energy) = kernel.inputs[0], kernel.outputs
         best, best_energy = plan.copy(), np.inf
         every, trace, status = [initial], [], "max_iterations"
@@ -365,15 +393,15 @@ class Planner:
             plan[...] = stepped
             if config.record_plans:
                 every.append(stepped.copy())
-        return best, trace, len(trace) - 1, _best(trace, status)[1], every
+        return Outcome(best, trace, len(trace) - 1, _best(trace, status)[1], every)
 
-    def _solve_ipopt(self, initial: NDArray, inputs: list[NDArray]):
+    def _solve_ipopt(self, initial: NDArray, inputs: list[NDArray]) -> Outcome:
         """IPOPT over the same chain and energy, bounds as box constraints."""
         if self._ipopt is None:
             self._ipopt = IpoptSolver(
                 self.chain, self.config.iterations, self.config.ipopt_max_wall_time
             )
-        return self._ipopt.solve(initial, inputs, self.low, self.high)
+        return Outcome(*self._ipopt.solve(initial, inputs, self.low, self.high))
 
 
 def _best(trace: list[float], status: str) -> tuple[int, str]:

@@ -95,6 +95,8 @@ def test_fused_and_stepwise_descent_give_the_same_plan(double_integrator):
     a, b = fused.plan(np.zeros(2)), stepwise.plan(np.zeros(2))
     np.testing.assert_allclose(a.energies, b.energies, rtol=1e-12)
     np.testing.assert_allclose(a.actions, b.actions, rtol=1e-12)
+    np.testing.assert_allclose(a.states, b.states, rtol=1e-12)
+    np.testing.assert_allclose(a.reinforcements, b.reinforcements, rtol=1e-12)
 
 
 def test_tolerance_stops_early_and_reports_it(double_integrator):

@@ -1,0 +1,205 @@
+"""`worldplan bench engine`: warm in-process plan latency of the CasADi planner, side by side
+with the numpy reference, and plan time against the horizon N."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from bench.numpy_planner import NumpyPlanner
+from bench.report import percentiles, print_table
+from models import ModelConfig, Objective, Planner, PlannerConfig, StateTerm, WorldModel
+
+
+@dataclass(frozen=True, slots=True)
+class Case:
+    """One benchmark configuration."""
+
+    name: str
+    state_dim: int
+    action_dim: int
+    hidden: int
+    horizon: int
+    iterations: int
+    repeats: int
+
+
+CASES = (
+    Case("small", 5, 1, 32, 4, 10, 3000),
+    Case("large", 6, 2, 64, 30, 50, 200),
+)
+SCALING_HORIZONS = (4, 8, 16, 32, 64)
+
+
+def trained_looking_model(case: Case, seed: int = 0) -> WorldModel:
+    """A model with random weights and normalisation statistics from random data."""
+    model = WorldModel(
+        ModelConfig(
+            state_dim=case.state_dim,
+            action_dim=case.action_dim,
+            hidden_sizes=(case.hidden,),
+            seed=seed,
+        )
+    )
+    rng = np.random.default_rng(seed)
+    model.theta[:] = rng.normal(0.0, 1.0 / np.sqrt(case.hidden), model.theta.size)
+    model.normalizers["s"].observe(rng.normal(size=(100, case.state_dim)))
+    model.normalizers["a"].observe(rng.uniform(-1, 1, (100, case.action_dim)))
+    model.normalizers["y"].observe(0.1 * rng.normal(size=(100, case.state_dim)))
+    model.normalizers["r"].observe(rng.uniform(0, 1, (100, 1)))
+    model._norm = None
+    return model
+
+
+def _objective(state_dim: int) -> Objective:
+    coefficients = tuple(1.0 if k == 0 else 0.0 for k in range(state_dim))
+    return Objective(stage_weight_base=1.3, terms=(StateTerm(coefficients, weight=0.1),))
+
+
+def _time(function, states: np.ndarray, repeats: int, warmup: int = 20) -> list[float]:
+    """Wall times in seconds of `function(state)`, cycling through `states`."""
+    for k in range(warmup):
+        function(states[k % len(states)])
+    times = []
+    for k in range(repeats):
+        start = time.perf_counter()
+        function(states[k % len(states)])
+        times.append(time.perf_counter() - start)
+    return times
+
+
+def _planner(model: WorldModel, case: Case, **overrides) -> Planner:
+    config = PlannerConfig(horizon=case.horizon, iterations=case.iterations, **overrides)
+    return Planner(model, config, _objective(case.state_dim))
+
+
+def bench_case(case: Case, progress: tqdm) -> list[dict]:
+    """Reverse, forward, IPOPT and numpy for one case."""
+    model = trained_looking_model(case)
+    states = np.random.default_rng(1).normal(size=(16, case.state_dim))
+    rows = []
+    reference = None
+    for variant, overrides, repeats in (
+        ("reverse", {"gradient": "reverse"}, case.repeats),
+        ("forward", {"gradient": "forward"}, case.repeats),
+        ("ipopt", {"solver": "ipopt"}, max(case.repeats // 20, 10)),
+    ):
+        progress.set_description(f"{case.name} {variant}")
+        planner = _planner(model, case, **overrides)
+        start = time.perf_counter()
+        planner.plan(states[0])  # the first plan never waits for the compiler
+        cold = time.perf_counter() - start
+        compiled = planner.wait_compiled() if variant != "ipopt" else False
+        rows.append(
+            {
+                "case": case.name,
+                "variant": variant,
+                "compiled": compiled,
+                "first_plan_ms": cold * 1e3,
+                **percentiles(_time(planner.plan, states, repeats)),
+            }
+        )
+        if variant == "reverse":
+            reference = NumpyPlanner(planner)
+            ours = planner.plan(states[0])
+            theirs, _ = reference.plan(states[0], np.zeros_like(ours.actions))
+            rows[-1]["max_abs_diff_vs_numpy"] = float(np.abs(ours.actions - theirs).max())
+        progress.update()
+    progress.set_description(f"{case.name} numpy")
+    zeros = np.zeros((case.horizon, case.action_dim))
+    numpy_times = _time(lambda s: reference.plan(s, zeros), states, max(case.repeats // 10, 20), 3)
+    rows.append(
+        {"case": case.name, "variant": "numpy", "compiled": False, **percentiles(numpy_times)}
+    )
+    progress.update()
+    for row in rows:
+        row["speedup_vs_numpy_p50"] = rows[-1]["p50_us"] / row["p50_us"]
+    return rows
+
+
+def bench_scaling(progress: tqdm) -> list[dict]:
+    """Reverse-mode plan time against N, small network, 10 iterations."""
+    rows = []
+    for horizon in SCALING_HORIZONS:
+        progress.set_description(f"scaling N={horizon}")
+        case = Case(f"N={horizon}", 5, 1, 32, horizon, 10, 1000)
+        planner = _planner(trained_looking_model(case), case)
+        compiled = planner.wait_compiled()
+        states = np.random.default_rng(1).normal(size=(16, 5))
+        rows.append(
+            {
+                "horizon": horizon,
+                "compiled": compiled,
+                **percentiles(_time(planner.plan, states, case.repeats)),
+            }
+        )
+        progress.update()
+    horizons = np.array([r["horizon"] for r in rows], dtype=float)
+    p50 = np.array([r["p50_us"] for r in rows])
+    slope, intercept = np.polyfit(horizons, p50, 1)
+    fitted = slope * horizons + intercept
+    r2 = 1 - np.sum((p50 - fitted) ** 2) / np.sum((p50 - p50.mean()) ** 2)
+    exponent = np.polyfit(np.log(horizons), np.log(p50), 1)[0]
+    for row, fit in zip(rows, fitted, strict=True):
+        row["linear_fit_us"] = float(fit)
+    return rows, {
+        "us_per_stage": float(slope),
+        "intercept_us": float(intercept),
+        "linear_r2": float(r2),
+        "loglog_exponent": float(exponent),
+    }
+
+
+def main(output: Path) -> dict:
+    """Run everything, print tables, write JSON to `output`."""
+    total = len(CASES) * 4 + len(SCALING_HORIZONS)
+    with tqdm(total=total, unit="bench", leave=False) as progress:
+        rows = [row for case in CASES for row in bench_case(case, progress)]
+        scaling, fit = bench_scaling(progress)
+    print_table(
+        "Plan latency, warm, in process (microseconds)",
+        rows,
+        [
+            "case",
+            "variant",
+            "compiled",
+            "p50_us",
+            "p99_us",
+            "speedup_vs_numpy_p50",
+            "first_plan_ms",
+        ],
+    )
+    print_table(
+        "Plan time against N (reverse, hidden 32, 10 iterations)",
+        scaling,
+        ["horizon", "p50_us", "p99_us", "linear_fit_us"],
+    )
+    print(
+        f"linear fit: {fit['us_per_stage']:.2f} us per stage + {fit['intercept_us']:.1f} us, "
+        f"R^2 = {fit['linear_r2']:.4f}; log-log exponent {fit['loglog_exponent']:.2f}"
+    )
+    result = {"machine": _machine(), "latency": rows, "scaling": scaling, "scaling_fit": fit}
+    output.parent.mkdir(parents=True, exist_ok=True)
+    output.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {output}")
+    return result
+
+
+def _machine() -> dict:
+    import os
+    import platform
+
+    import casadi
+
+    return {
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "casadi": casadi.__version__,
+        "numpy": np.__version__,
+        "processor": platform.processor() or platform.machine(),
+    }
