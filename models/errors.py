@@ -15,6 +15,17 @@ class InvalidArgument(WorldplanError, ValueError):
         super().__init__(f"{field}={_short(value)!s}: {reason}")
 
 
+class NotFound(WorldplanError, KeyError):
+    """A named thing (an agent, say) does not exist."""
+
+    def __init__(self, kind: str, name: str) -> None:
+        self.kind, self.name = kind, name
+        super().__init__(f"{kind} {name!r} not found")
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
 class SolverError(WorldplanError, RuntimeError):
     """A numerical solver failed in a way no plan can be recovered from."""
 

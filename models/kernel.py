@@ -39,8 +39,8 @@ def cache_dir() -> Path:
 
 
 def jit_available() -> bool:
-    """Whether a C compiler is on the PATH."""
-    return shutil.which("gcc") is not None
+    """Whether kernels may be compiled: gcc is on the PATH and $WORLDPLAN_JIT is not "0"."""
+    return os.environ.get("WORLDPLAN_JIT", "1") != "0" and shutil.which("gcc") is not None
 
 
 def _unlimited_stack() -> None:

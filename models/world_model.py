@@ -71,6 +71,8 @@ class ModelConfig:
     """Floor of the normalisation standard deviations."""
     seed: int = 0
     """Seed of weight initialisation and replay sampling."""
+    jit: bool = True
+    """Compile the training and prediction Functions to C in the background."""
 
     def __post_init__(self) -> None:
         check.positive_int("state_dim", self.state_dim, maximum=MAX_DIM)
@@ -171,8 +173,8 @@ class WorldModel:
         self.error: float | None = None
         self.reinforcement_error: float | None = None
         self.transitions = 0
-        self._step = Kernel(self.graph.step)
-        self._loss = Kernel(self.graph.training_loss)
+        self._step = Kernel(self.graph.step, config.jit)
+        self._loss = Kernel(self.graph.training_loss, config.jit)
 
     @property
     def has_twin(self) -> bool:
@@ -214,6 +216,11 @@ class WorldModel:
     def _context_or_zero(self, context: ArrayLike | None) -> NDArray[np.float64]:
         size = self.graph.arch.context_dim
         return np.zeros(size) if context is None else check.array("context", context, (size,))
+
+    def advance_context(self, state: ArrayLike, action: ArrayLike) -> None:
+        """Move the running context past a transition without learning from it."""
+        if self.graph.arch.recurrent:
+            self.context = self.predict(state, action, self.context).context
 
     def reset_context(self) -> None:
         """Forget the running context: the next transition starts an episode."""

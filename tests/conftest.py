@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
 from models import ModelConfig, WorldModel
+
+
+# Unit tests run the interpreted graphs; tests of the compiled kernels switch this back on.
+os.environ.setdefault("WORLDPLAN_JIT", "0")
 
 
 def linear_model(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> WorldModel:
