@@ -9,7 +9,6 @@ import pytest
 
 from models import ModelConfig, WorldModel
 
-
 # Unit tests run the interpreted graphs; tests of the compiled kernels switch this back on.
 os.environ.setdefault("WORLDPLAN_JIT", "0")
 
