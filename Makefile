@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test bench lint format
+.PHONY: install test bench openapi lint format
 
 install: $(STAMP)
 
@@ -19,6 +19,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/worldplan bench engine
+	$(BIN)/worldplan bench service
+
+openapi: $(STAMP)
+	$(BIN)/worldplan openapi --output openapi/openapi.json
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -192,6 +192,10 @@ class WorldModel:
             self._norm = self._build_norm_vector()
         return self._norm
 
+    def invalidate_norm(self) -> None:
+        """Call after changing normaliser statistics by hand."""
+        self._norm = None
+
     def _build_norm_vector(self) -> NDArray[np.float64]:
         parts = []
         for key in ("s", "a", "y", "r"):
@@ -237,8 +241,8 @@ class WorldModel:
     ) -> float | None:
         """Learn from consecutive transitions (one row each) and return the current error.
 
-        Each transition is first predicted (its error feeds `error`), then stored, then
-        trained on in `updates_per_transition` gradient steps on a batch made of the window
+        Each transition is first predicted (its error feeds `error`), then stored and folded
+        into the normalisation statistics, then trained on in `updates_per_transition` gradient steps on a batch made of the window
         ending at it plus a replay sample. `terminals` marks transitions that end an episode.
         """
         arch = self.graph.arch
@@ -252,13 +256,13 @@ class WorldModel:
             raise InvalidArgument("terminals", terminals, f"must have shape ({n},)")
         if self.config.binary_reinforcement and not np.all((r >= 0) & (r <= 1)):
             raise InvalidArgument("reinforcements", r.tolist(), "must lie in [0, 1] when binary")
+        for k in range(n):  # errors first, with the statistics the model had before
+            self._record(s[k], a[k], s1[k], r[k], bool(done[k]))
         self.normalizers["s"].observe(s)
         self.normalizers["a"].observe(a)
         self.normalizers["y"].observe(s1 - s if self.config.predict_delta else s1)
         self.normalizers["r"].observe(r)
         self._norm = None
-        for k in range(n):
-            self._record(s[k], a[k], s1[k], r[k], bool(done[k]))
         newest = self.replay.newest_starts(n, arch.window)
         for start in np.repeat(newest, self.config.updates_per_transition):
             self._train_step(int(start))

@@ -1,27 +1,86 @@
-"""The `worldplan` command line: benchmarks now; serving and simulators as they arrive."""
+"""The `worldplan` command line: serve the planner, write its OpenAPI contract, benchmark."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 from pathlib import Path
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="worldplan", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
+
+    serve = commands.add_parser("serve", help="run the planning service (uvicorn)")
+    serve.add_argument("--host", default=None, help="default 127.0.0.1 or $WORLDPLAN_HOST")
+    serve.add_argument("--port", type=int, default=None, help="default 8000 or $WORLDPLAN_PORT")
+    serve.add_argument("--workers", type=int, default=None, help="uvicorn worker processes")
+    serve.add_argument("--log-level", default=None, help="uvicorn log level")
+
+    spec = commands.add_parser("openapi", help="write the OpenAPI contract generated from the app")
+    spec.add_argument("--output", type=Path, default=Path("openapi/openapi.json"))
+
     bench = commands.add_parser("bench", help="run a benchmark, print a table, write JSON")
-    bench.add_argument("target", choices=["engine"], help="what to measure")
+    bench.add_argument("target", choices=["engine", "service"], help="what to measure")
     bench.add_argument("--output", type=Path, default=None, help="JSON file to write")
     return parser
+
+
+def serve(args: argparse.Namespace) -> None:
+    """Start uvicorn on `create_app(settings)`, settings from flags over WORLDPLAN_*."""
+    import uvicorn
+
+    from service.settings import Settings
+
+    overrides = {
+        k: v
+        for k, v in {
+            "host": args.host,
+            "port": args.port,
+            "workers": args.workers,
+            "log_level": args.log_level,
+        }.items()
+        if v is not None
+    }
+    settings = Settings(**overrides)
+    for key, value in overrides.items():  # the app, maybe in worker processes, reads these
+        os.environ[f"WORLDPLAN_{key.upper()}"] = str(value)
+    uvicorn.run(
+        "service.main:app",
+        host=settings.host,
+        port=settings.port,
+        workers=settings.workers,
+        log_level=settings.log_level,
+        loop="uvloop",
+        http="httptools",
+        access_log=False,
+        env_file=None,
+    )
+
+
+def write_openapi(output: Path) -> None:
+    """Write the app's OpenAPI document, formatted stably."""
+    from service.app import create_app
+
+    output.parent.mkdir(parents=True, exist_ok=True)
+    output.write_text(json.dumps(create_app().openapi(), indent=2, sort_keys=True) + "\n")
+    print(f"wrote {output}")
 
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the `worldplan` console script."""
     args = _parser().parse_args(argv)
-    if args.command == "bench" and args.target == "engine":
-        from bench import engine
-
-        engine.main(args.output or Path("bench/results/engine.json"))
+    if args.command == "serve":
+        serve(args)
+    elif args.command == "openapi":
+        write_openapi(args.output)
+    elif args.command == "bench":
+        if args.target == "engine":
+            from bench import engine as bench_module
+        else:
+            from bench import service as bench_module
+        bench_module.main(args.output or Path(f"bench/results/{args.target}.json"))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,157 @@
+"""An agent: a world model, an experience network and a planner behind one lock.
+
+Routes only translate JSON; everything an agent does to its numbers happens here. Each
+agent serialises its own requests; different agents run in parallel (CasADi releases the
+GIL while a Function runs).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from models import (
+    ExperienceConfig,
+    ExperienceNetwork,
+    ModelConfig,
+    Objective,
+    Planner,
+    PlannerConfig,
+    PlanResult,
+    RecedingHorizon,
+    WorldModel,
+)
+from models import validation as check
+
+
+@dataclass(frozen=True, slots=True)
+class AgentConfig:
+    """Everything an agent is built from."""
+
+    model: ModelConfig
+    planner: PlannerConfig
+    objective: Objective
+    experience: ExperienceConfig | None
+    exploration_noise: float = 0.0
+    learning: bool = True
+    seed: int = 0
+
+
+@dataclass(slots=True)
+class Statistics:
+    """Counters shown by GET /v1/agents/{id}."""
+
+    steps: int = 0
+    episodes: int = 0
+    transitions: int = 0
+    plans: int = 0
+    last_plan_ms: float | None = None
+    created: float = field(default_factory=time.time)
+
+
+class Agent:
+    """Learns from every step it is told about and plans the next action."""
+
+    def __init__(self, agent_id: str, config: AgentConfig, request: dict | None = None) -> None:
+        self.id = agent_id
+        self.config = config
+        self.request = request or {}
+        """The creation body with every default filled in, as the service shows it."""
+        self.lock = threading.Lock()
+        self.model = WorldModel(config.model)
+        low, high = config.planner.bounds(config.model.action_dim)
+        self.experience = (
+            ExperienceNetwork(
+                config.experience,
+                config.model.state_dim,
+                self.model.graph.arch.context_dim,
+                low,
+                high,
+            )
+            if config.experience is not None
+            else None
+        )
+        self.planner = Planner(self.model, config.planner, config.objective, self.experience)
+        self.controller = RecedingHorizon(
+            self.planner, config.exploration_noise, config.seed, train_experience=config.learning
+        )
+        self.stats = Statistics()
+        self.previous: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+
+    # ---- what the routes call ---------------------------------------------------------
+
+    def step(
+        self, state: list[float], reinforcement: list[float] | None, terminal: bool
+    ) -> PlanResult | None:
+        """Record the transition into `state`, learn, and plan from it (None if terminal)."""
+        arch = self.model.graph.arch
+        s = check.array("state", state, (arch.state_dim,))
+        r = (
+            None
+            if reinforcement is None
+            else check.array("reinforcement", reinforcement, (arch.reinforcement_dim,))
+        )
+        if self.previous is not None and r is None:
+            self._end_episode()  # a new episode began without a terminal step
+        if self.previous is not None and r is not None:
+            self._record(s, r, terminal)
+        self.stats.steps += 1
+        if terminal:
+            self._end_episode()
+            return None
+        action, result = self.controller.act(s, self.model.context if arch.recurrent else None)
+        self.previous = (s, action)
+        self._count_plan(result)
+        result.actions[0] = action  # the executed action, exploration noise included
+        return result
+
+    def plan(self, state: list[float], initial_plan: list[list[float]] | None) -> PlanResult:
+        """Plan from `state` with the current context; nothing is recorded or learned."""
+        arch = self.model.graph.arch
+        context = self.model.context if arch.recurrent else None
+        result = self.planner.plan(state, context, initial_plan)
+        self._count_plan(result)
+        return result
+
+    def add_transitions(self, batch: dict[str, NDArray]) -> int:
+        """Learn from a batch of recorded transitions; returns how many were accepted."""
+        self.model.update(
+            batch["states"],
+            batch["actions"],
+            batch["next_states"],
+            batch["reinforcements"],
+            batch["terminals"],
+        )
+        accepted = len(batch["states"])
+        self.stats.transitions += accepted
+        return accepted
+
+    def set_objective(self, objective: Objective) -> None:
+        """Swap the objective (section 3): no model or network changes."""
+        self.planner.objective = objective
+
+    # ---- internals ----------------------------------------------------------------------
+
+    def _record(self, state: NDArray, reinforcement: NDArray, terminal: bool) -> None:
+        previous_state, previous_action = self.previous
+        if self.config.learning:
+            self.model.update(previous_state, previous_action, state, reinforcement, [terminal])
+        elif terminal:
+            self.model.reset_context()
+        else:
+            self.model.advance_context(previous_state, previous_action)
+        self.stats.transitions += 1
+
+    def _end_episode(self) -> None:
+        self.previous = None
+        self.controller.reset()
+        self.model.reset_context()
+        self.stats.episodes += 1
+
+    def _count_plan(self, result: PlanResult) -> None:
+        self.stats.plans += 1
+        self.stats.last_plan_ms = result.solve_time * 1e3

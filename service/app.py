@@ -1,0 +1,35 @@
+"""The FastAPI application factory."""
+
+from __future__ import annotations
+
+from fastapi import FastAPI
+
+from service import problems
+from service.limits import BodyLimitMiddleware
+from service.metrics import Metrics, MetricsMiddleware
+from service.registry import AgentRegistry, MemoryRegistry
+from service.routes import agents, health, stream
+from service.settings import Settings
+
+DESCRIPTION = """Trajectory optimisation with a world model learned while it controls
+(Thrun, Möller and Linden, *Planning with an Adaptive World Model*, NIPS 1990).
+
+A simulator creates an agent, then calls `step` once per control step: the agent learns from
+the transition, plans N actions by gradient descent through a chain of N model copies and
+answers the first. Errors are `application/problem+json` bodies naming the field and value."""
+
+
+def create_app(settings: Settings | None = None, registry: AgentRegistry | None = None) -> FastAPI:
+    """Build the planning service."""
+    settings = settings or Settings()
+    app = FastAPI(title="worldplan", version="0.1.0", description=DESCRIPTION)
+    app.state.settings = settings
+    app.state.registry = registry or MemoryRegistry(settings.max_agents)
+    app.state.metrics = Metrics()
+    problems.install(app)
+    app.include_router(health.router)
+    app.include_router(agents.router)
+    app.include_router(stream.router)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(MetricsMiddleware, metrics=app.state.metrics)
+    return app

@@ -1,0 +1,90 @@
+"""RFC 9457 problem responses: every error leaves the service as application/problem+json."""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException
+
+from models.errors import InvalidArgument, NotFound, WorldplanError
+
+log = logging.getLogger(__name__)
+PROBLEM = "application/problem+json"
+
+
+def problem(status: int, title: str, detail: str, instance: str = "", **extra) -> JSONResponse:
+    """A problem+json response."""
+    body = {"type": "about:blank", "title": title, "status": status, "detail": detail}
+    if instance:
+        body["instance"] = instance
+    body.update(extra)
+    return JSONResponse(body, status_code=status, media_type=PROBLEM)
+
+
+def _location(loc: tuple) -> str:
+    parts = [str(p) for p in loc if p not in ("body",)]
+    return ".".join(parts) or "body"
+
+
+def _short(value: object, limit: int = 80) -> str:
+    text = " ".join(repr(value).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def validation_detail(errors: list[dict]) -> tuple[str, list[dict]]:
+    """One line per error, each naming the field and the value received."""
+    lines, items = [], []
+    for error in errors:
+        if error.get("type") == "json_invalid":
+            position = error.get("loc", ("body", "?"))[-1]
+            reason = (error.get("ctx") or {}).get("error", "invalid JSON")
+            message = f"malformed JSON at character {position}: {reason}"
+            lines.append(f"body: {message}")
+            items.append({"field": "body", "message": message, "value": ""})
+            continue
+        field = _location(tuple(error.get("loc", ())))
+        value = error.get("input")
+        lines.append(f"{field}={_short(value)}: {error.get('msg', 'invalid')}")
+        items.append({"field": field, "message": error.get("msg", ""), "value": _short(value)})
+    return "; ".join(lines), items
+
+
+def install(app: FastAPI) -> None:
+    """Register the one set of exception handlers."""
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
+        detail, items = validation_detail(list(exc.errors()))
+        return problem(422, "Invalid request", detail, request.url.path, errors=items)
+
+    @app.exception_handler(InvalidArgument)
+    async def _invalid_argument(request: Request, exc: InvalidArgument) -> JSONResponse:
+        return problem(
+            422,
+            "Invalid value",
+            str(exc),
+            request.url.path,
+            errors=[{"field": exc.field, "message": exc.reason, "value": _short(exc.value)}],
+        )
+
+    @app.exception_handler(NotFound)
+    async def _not_found(request: Request, exc: NotFound) -> JSONResponse:
+        return problem(404, "Not found", str(exc), request.url.path)
+
+    @app.exception_handler(WorldplanError)
+    async def _worldplan_error(request: Request, exc: WorldplanError) -> JSONResponse:
+        return problem(409, "Cannot do that", str(exc), request.url.path)
+
+    @app.exception_handler(HTTPException)
+    async def _http(request: Request, exc: HTTPException) -> JSONResponse:
+        return problem(exc.status_code, "HTTP error", str(exc.detail), request.url.path)
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unexpected error on %s", request.url.path)
+        return problem(
+            500, "Internal error", "the server failed; nothing was changed", request.url.path
+        )

@@ -1,0 +1,157 @@
+"""/v1/agents: create, inspect, step, plan, learn from batches, swap objectives, weights."""
+
+from __future__ import annotations
+
+import numpy as np
+from fastapi import APIRouter, Response, status
+
+from models import validation as check
+from service.agent import Agent
+from service.deps import AgentDep, MetricsDep, RegistryDep, SettingsDep
+from service.schemas import (
+    AgentCreate,
+    AgentInfo,
+    AgentList,
+    AgentStatistics,
+    ModelWeights,
+    ObjectiveSchema,
+    PlanRequest,
+    PlanResponse,
+    StepRequest,
+    TransitionBatch,
+    TransitionsAccepted,
+)
+from service.weights import export_weights, import_weights
+
+router = APIRouter(prefix="/v1/agents", tags=["agents"])
+PROBLEMS = {
+    404: {"description": "Unknown agent (application/problem+json)"},
+    422: {"description": "Invalid request (application/problem+json)"},
+}
+
+
+def info(agent: Agent) -> AgentInfo:
+    """An agent as the API shows it."""
+    stats = agent.stats
+    return AgentInfo(
+        agent_id=agent.id,
+        config=AgentCreate.model_validate(agent.request),
+        statistics=AgentStatistics(
+            steps=stats.steps,
+            episodes=stats.episodes,
+            transitions=stats.transitions,
+            plans=stats.plans,
+            model_error=agent.model.error,
+            last_plan_ms=stats.last_plan_ms,
+        ),
+    )
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, responses={422: PROBLEMS[422]})
+def create_agent(body: AgentCreate, registry: RegistryDep, settings: SettingsDep) -> AgentInfo:
+    """Create an agent: a world model, an experience network and a planner."""
+    config = body.to_core(jit=settings.jit)
+    return info(registry.create(config, body.model_dump()))
+
+
+@router.get("")
+def list_agents(registry: RegistryDep) -> AgentList:
+    """Every agent."""
+    return AgentList(agents=[info(agent) for agent in registry.all()])
+
+
+@router.get("/{agent_id}", responses={404: PROBLEMS[404]})
+def get_agent(agent: AgentDep) -> AgentInfo:
+    """An agent's configuration and statistics."""
+    with agent.lock:
+        return info(agent)
+
+
+@router.delete(
+    "/{agent_id}", status_code=status.HTTP_204_NO_CONTENT, responses={404: PROBLEMS[404]}
+)
+def delete_agent(agent_id: str, registry: RegistryDep) -> Response:
+    """Forget an agent."""
+    registry.delete(agent_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.post("/{agent_id}/step", responses=PROBLEMS)
+def step(body: StepRequest, agent: AgentDep, metrics: MetricsDep) -> PlanResponse:
+    """One simulator step: record the transition, learn, plan, answer the next action."""
+    reinforcement = body.reinforcement
+    if isinstance(reinforcement, float | int):
+        reinforcement = [reinforcement]
+    with agent.lock:
+        result = agent.step(body.state, reinforcement, body.terminal)
+        error = agent.model.error
+    if result is not None:
+        metrics.plan.observe(result.solve_time)
+    if error is not None:
+        metrics.model_error.labels(agent.id).set(error)
+    return PlanResponse.from_result(result, error)
+
+
+@router.post("/{agent_id}/plan", responses=PROBLEMS)
+def plan(body: PlanRequest, agent: AgentDep, metrics: MetricsDep) -> PlanResponse:
+    """Plan from a given state without recording or learning anything."""
+    with agent.lock:
+        result = agent.plan(body.state, body.initial_plan)
+        error = agent.model.error
+    metrics.plan.observe(result.solve_time)
+    return PlanResponse.from_result(result, error)
+
+
+@router.post("/{agent_id}/transitions", responses=PROBLEMS)
+def add_transitions(body: TransitionBatch, agent: AgentDep) -> TransitionsAccepted:
+    """Learn from a batch of recorded (offline or replayed) transitions."""
+    arch = agent.model.graph.arch
+    batch = {
+        "states": [t.state for t in body.transitions],
+        "actions": [t.action for t in body.transitions],
+        "next_states": [t.next_state for t in body.transitions],
+        "reinforcements": [
+            [t.reinforcement] if isinstance(t.reinforcement, float | int) else t.reinforcement
+            for t in body.transitions
+        ],
+        "terminals": np.array([t.terminal for t in body.transitions]),
+    }
+    for name, width in (
+        ("states", arch.state_dim),
+        ("actions", arch.action_dim),
+        ("next_states", arch.state_dim),
+        ("reinforcements", arch.reinforcement_dim),
+    ):
+        for k, row in enumerate(batch[name]):
+            if len(row) != width:
+                check.array(f"transitions.{k}.{name[:-1]}", row, (width,))
+    with agent.lock:
+        accepted = agent.add_transitions(batch)
+        return TransitionsAccepted(
+            accepted=accepted, transitions=agent.stats.transitions, model_error=agent.model.error
+        )
+
+
+@router.put("/{agent_id}/objective", responses=PROBLEMS)
+def set_objective(body: ObjectiveSchema, agent: AgentDep) -> AgentInfo:
+    """Replace the objective at run time; no model or network is retrained (section 3)."""
+    objective = body.to_core()
+    with agent.lock:
+        agent.set_objective(objective)
+        agent.request = {**agent.request, "objective": body.model_dump()}
+        return info(agent)
+
+
+@router.get("/{agent_id}/model", responses={404: PROBLEMS[404]})
+def get_model(agent: AgentDep) -> ModelWeights:
+    """The learned weights and normalisation statistics as JSON."""
+    with agent.lock:
+        return export_weights(agent)
+
+
+@router.put("/{agent_id}/model", responses=PROBLEMS)
+def put_model(body: ModelWeights, agent: AgentDep) -> AgentInfo:
+    """Replace the learned weights (all checked before any is changed)."""
+    with agent.lock:
+        import_weights(agent, body)
+        return info(agent)

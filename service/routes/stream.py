@@ -1,0 +1,60 @@
+"""WebSocket /v1/agents/{agent_id}/stream: step messages over one connection."""
+
+from __future__ import annotations
+
+import json
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from pydantic import ValidationError
+from starlette.concurrency import run_in_threadpool
+
+from models.errors import InvalidArgument, NotFound
+from service.problems import validation_detail
+from service.schemas import PlanResponse, StepRequest
+
+router = APIRouter(tags=["agents"])
+
+
+@router.websocket("/v1/agents/{agent_id}/stream")
+async def stream(websocket: WebSocket, agent_id: str) -> None:
+    """Each text message is a step request; each answer a plan response or a problem."""
+    try:
+        agent = websocket.app.state.registry.get(agent_id)
+    except NotFound as exc:
+        await websocket.close(code=4404, reason=str(exc))
+        return
+    await websocket.accept()
+
+    def step(body: StepRequest) -> str:
+        reinforcement = body.reinforcement
+        if isinstance(reinforcement, float | int):
+            reinforcement = [reinforcement]
+        with agent.lock:
+            result = agent.step(body.state, reinforcement, body.terminal)
+            return PlanResponse.from_result(result, agent.model.error).model_dump_json()
+
+    try:
+        while True:
+            message = await websocket.receive_text()
+            try:
+                body = StepRequest.model_validate_json(message)
+                await websocket.send_text(await run_in_threadpool(step, body))
+            except ValidationError as exc:
+                detail, items = validation_detail(exc.errors())
+                await websocket.send_text(_problem(422, detail, errors=items))
+            except InvalidArgument as exc:
+                await websocket.send_text(_problem(422, str(exc)))
+    except WebSocketDisconnect:
+        return
+
+
+def _problem(status: int, detail: str, **extra) -> str:
+    return json.dumps(
+        {
+            "type": "about:blank",
+            "title": "Invalid message",
+            "status": status,
+            "detail": detail,
+            **extra,
+        }
+    )

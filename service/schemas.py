@@ -1,0 +1,344 @@
+"""Request and response bodies of the REST contract, one class per direction.
+
+Every size a request can ask for is capped here, so the caps appear in the OpenAPI spec.
+Pydantic lives only in `service/`; `to_core` methods convert to the core's dataclasses.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from models import (
+    ExperienceConfig,
+    ModelConfig,
+    Objective,
+    PlannerConfig,
+    PlanResult,
+    StateTerm,
+)
+from service.agent import AgentConfig
+
+MAX_DIM = 64
+MAX_HIDDEN_UNITS = 256
+MAX_HIDDEN_LAYERS = 4
+MAX_HORIZON = 128
+MAX_ITERATIONS = 1000
+MAX_BATCH = 5000
+MAX_TERMS = 16
+MAX_REPLAY = 200_000
+
+
+class Body(BaseModel):
+    """Strict JSON: unknown fields and non-finite numbers (NaN, Infinity) are rejected."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+Vector = Annotated[list[float], Field(min_length=1, max_length=MAX_DIM)]
+Bound = float | Annotated[list[float], Field(min_length=1, max_length=MAX_DIM)]
+Hidden = Annotated[
+    list[Annotated[int, Field(ge=1, le=MAX_HIDDEN_UNITS)]],
+    Field(min_length=1, max_length=MAX_HIDDEN_LAYERS),
+]
+
+
+def _tuple(value: float | list[float]) -> float | tuple[float, ...]:
+    return tuple(value) if isinstance(value, list) else value
+
+
+class ModelSettings(Body):
+    """The world model (section 2.1)."""
+
+    kind: Literal["mlp", "elman"] = "mlp"
+    hidden_sizes: Hidden = [32]
+    activation: Literal["tanh", "logistic", "softplus", "linear"] = "tanh"
+    predict_delta: bool = True
+    binary_reinforcement: bool = False
+    optimizer: Literal["adam", "momentum"] = "adam"
+    learning_rate: float = Field(1e-3, gt=0, le=10)
+    batch_size: int = Field(32, ge=1, le=512)
+    updates_per_transition: int = Field(1, ge=1, le=20)
+    window: int | None = Field(None, ge=1, le=32, description="Default 1 (mlp), 8 (elman)")
+    replay_capacity: int = Field(20_000, ge=1, le=MAX_REPLAY)
+    smoothing_weight_decay: float = Field(0.0, ge=0, le=1e3, description="0: no twin")
+    error_rate: float = Field(0.05, gt=0, le=1)
+
+    @model_validator(mode="after")
+    def _default_window(self) -> ModelSettings:
+        if self.window is None:
+            self.window = 8 if self.kind == "elman" else 1
+        return self
+
+
+class PlannerSettings(Body):
+    """Plan optimisation (section 2.2)."""
+
+    horizon: int = Field(4, ge=1, le=MAX_HORIZON)
+    iterations: int = Field(10, ge=0, le=MAX_ITERATIONS)
+    step_size: float = Field(0.05, ge=0, le=1e3)
+    step_decay: float = Field(1.0, ge=0, le=10)
+    gradient: Literal["reverse", "forward"] = "reverse"
+    solver: Literal["gradient", "ipopt"] = "gradient"
+    variable_horizon: bool = False
+    exploration_noise: float = Field(0.0, ge=0, le=1e3)
+    tolerance: float = Field(0.0, ge=0, le=1)
+    min_improvement: float = Field(0.0, ge=0)
+    max_objective_terms: int = Field(8, ge=0, le=MAX_TERMS)
+    smoothed_gradients: bool = True
+    ipopt_max_wall_time: float = Field(1.0, gt=0, le=10)
+
+
+class StateTermSchema(Body):
+    """weight * base^tau * (coefficients . s(tau) - target)^2."""
+
+    coefficients: Vector
+    target: float = 0.0
+    weight: float = Field(1.0, ge=0)
+    stage_weight_base: float = Field(1.0, ge=0, le=100)
+
+
+class ObjectiveSchema(Body):
+    """Eq. (3) plus quadratic state terms."""
+
+    reinforcement_target: Bound = 1.0
+    reinforcement_weight: Bound = 1.0
+    stage_weight_base: float = Field(1.0, ge=0, le=100)
+    terms: Annotated[list[StateTermSchema], Field(max_length=MAX_TERMS)] = []
+
+    def to_core(self) -> Objective:
+        """The core's `Objective`."""
+        return Objective(
+            reinforcement_target=_tuple(self.reinforcement_target),
+            reinforcement_weight=_tuple(self.reinforcement_weight),
+            stage_weight_base=self.stage_weight_base,
+            terms=tuple(
+                StateTerm(tuple(t.coefficients), t.target, t.weight, t.stage_weight_base)
+                for t in self.terms
+            ),
+        )
+
+
+class ExperienceSettings(Body):
+    """The experience network (section 2.3)."""
+
+    enabled: bool = False
+    hidden_sizes: Hidden = [32]
+    learning_rate: float = Field(3e-3, gt=0, le=10)
+    batch_size: int = Field(32, ge=1, le=512)
+    min_samples: int = Field(32, ge=0, le=MAX_REPLAY)
+    replay_capacity: int = Field(5000, ge=1, le=MAX_REPLAY)
+
+
+class AgentCreate(Body):
+    """POST /v1/agents."""
+
+    state_dim: int = Field(ge=1, le=MAX_DIM)
+    action_dim: int = Field(ge=1, le=MAX_DIM)
+    reinforcement_dim: int = Field(1, ge=1, le=MAX_DIM)
+    action_low: Bound = -1.0
+    action_high: Bound = 1.0
+    seed: int = Field(0, ge=0, le=2**32 - 1)
+    learning: bool = Field(True, description="Learn online from every step")
+    model: ModelSettings = ModelSettings()
+    planner: PlannerSettings = PlannerSettings()
+    objective: ObjectiveSchema = ObjectiveSchema()
+    experience: ExperienceSettings = ExperienceSettings()
+
+    def to_core(self, jit: bool) -> AgentConfig:
+        """The core configuration; raises `InvalidArgument` on inconsistent values."""
+        m, p = self.model, self.planner
+        model = ModelConfig(
+            state_dim=self.state_dim,
+            action_dim=self.action_dim,
+            reinforcement_dim=self.reinforcement_dim,
+            kind=m.kind,
+            hidden_sizes=tuple(m.hidden_sizes),
+            activation=m.activation,
+            predict_delta=m.predict_delta,
+            binary_reinforcement=m.binary_reinforcement,
+            optimizer=m.optimizer,
+            learning_rate=m.learning_rate,
+            batch_size=m.batch_size,
+            updates_per_transition=m.updates_per_transition,
+            window=m.window,
+            replay_capacity=m.replay_capacity,
+            smoothing_weight_decay=m.smoothing_weight_decay,
+            error_rate=m.error_rate,
+            seed=self.seed,
+            jit=jit,
+        )
+        planner = PlannerConfig(
+            horizon=p.horizon,
+            iterations=p.iterations,
+            step_size=p.step_size,
+            step_decay=p.step_decay,
+            gradient=p.gradient,
+            solver=p.solver,
+            action_low=_tuple(self.action_low),
+            action_high=_tuple(self.action_high),
+            tolerance=p.tolerance,
+            min_improvement=p.min_improvement,
+            variable_horizon=p.variable_horizon,
+            max_objective_terms=p.max_objective_terms,
+            smoothed_gradients=p.smoothed_gradients,
+            ipopt_max_wall_time=p.ipopt_max_wall_time,
+            jit=jit,
+        )
+        e = self.experience
+        experience = (
+            ExperienceConfig(
+                hidden_sizes=tuple(e.hidden_sizes),
+                learning_rate=e.learning_rate,
+                batch_size=e.batch_size,
+                min_samples=e.min_samples,
+                replay_capacity=e.replay_capacity,
+                seed=self.seed,
+            )
+            if e.enabled
+            else None
+        )
+        return AgentConfig(
+            model=model,
+            planner=planner,
+            objective=self.objective.to_core(),
+            experience=experience,
+            exploration_noise=p.exploration_noise,
+            learning=self.learning,
+            seed=self.seed,
+        )
+
+
+class AgentStatistics(BaseModel):
+    """What an agent has done so far."""
+
+    steps: int
+    episodes: int
+    transitions: int
+    plans: int
+    model_error: float | None
+    last_plan_ms: float | None
+
+
+class AgentInfo(BaseModel):
+    """An agent: its id, its full configuration and its statistics."""
+
+    agent_id: str
+    config: AgentCreate
+    statistics: AgentStatistics
+
+
+class AgentList(BaseModel):
+    """GET /v1/agents."""
+
+    agents: list[AgentInfo]
+
+
+class StepRequest(Body):
+    """One simulator step: the state arrived in and the reinforcement received there."""
+
+    state: Vector
+    reinforcement: float | Vector | None = Field(
+        None, description="Received on arriving in `state`; null at the start of an episode"
+    )
+    terminal: bool = False
+
+
+class PlanRequest(Body):
+    """Plan from `state` without recording or learning anything."""
+
+    state: Vector
+    initial_plan: Annotated[list[Vector], Field(max_length=MAX_HORIZON)] | None = None
+
+
+class PlanResponse(BaseModel):
+    """The action to execute and the plan behind it."""
+
+    action: list[float] | None = Field(description="null when the step was terminal")
+    plan: list[list[float]] = Field(description="N x action_dim")
+    predicted_states: list[list[float]]
+    predicted_reinforcement: list[list[float]] = Field(description="N x reinforcement_dim")
+    energy: list[float | None] = Field(description="Energy trace, one entry per iteration + 1")
+    iterations: int
+    horizon: int
+    status: str
+    model_error: float | None
+    solve_ms: float
+
+    @classmethod
+    def from_result(
+        cls, result: PlanResult | None, model_error: float | None, with_action: bool = True
+    ) -> PlanResponse:
+        """Translate a core `PlanResult` (None: a terminal step)."""
+        if result is None:
+            return cls(
+                action=None,
+                plan=[],
+                predicted_states=[],
+                predicted_reinforcement=[],
+                energy=[],
+                iterations=0,
+                horizon=0,
+                status="terminal",
+                model_error=model_error,
+                solve_ms=0.0,
+            )
+        return cls(
+            action=result.actions[0].tolist() if with_action else None,
+            plan=result.actions.tolist(),
+            predicted_states=result.states.tolist(),
+            predicted_reinforcement=result.reinforcements.tolist(),
+            energy=[e if math.isfinite(e) else None for e in result.energies],
+            iterations=result.iterations,
+            horizon=result.horizon,
+            status=result.status,
+            model_error=model_error,
+            solve_ms=result.solve_time * 1e3,
+        )
+
+
+class Transition(Body):
+    """One recorded transition."""
+
+    state: Vector
+    action: Vector
+    next_state: Vector
+    reinforcement: float | Vector
+    terminal: bool = False
+
+
+class TransitionBatch(Body):
+    """POST /v1/agents/{agent_id}/transitions."""
+
+    transitions: Annotated[list[Transition], Field(min_length=1, max_length=MAX_BATCH)]
+
+
+class TransitionsAccepted(BaseModel):
+    """How a batch went."""
+
+    accepted: int
+    transitions: int
+    model_error: float | None
+
+
+Weights = Annotated[list[float], Field(max_length=5_000_000)]
+
+
+class NormalizerState(Body):
+    """Running statistics of one normaliser."""
+
+    count: int = Field(ge=0)
+    mean: Annotated[list[float], Field(max_length=1024)]
+    m2: Annotated[list[float], Field(max_length=1024)]
+
+
+class ModelWeights(Body):
+    """GET/PUT /v1/agents/{agent_id}/model: the learned numbers as JSON."""
+
+    theta: Weights
+    twin_theta: Weights | None = None
+    normalizers: dict[Literal["s", "a", "y", "r"], NormalizerState]
+    experience_phi: Weights | None = None
+    experience_normalizer: NormalizerState | None = None

@@ -1,0 +1,60 @@
+"""Export and import of an agent's learned numbers as JSON (GET/PUT .../model)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from models import validation as check
+from models.errors import InvalidArgument
+from service.agent import Agent
+from service.schemas import ModelWeights, NormalizerState
+
+
+def _state(normalizer) -> NormalizerState:
+    return NormalizerState(
+        count=normalizer.count, mean=normalizer.mean.tolist(), m2=normalizer.m2.tolist()
+    )
+
+
+def export_weights(agent: Agent) -> ModelWeights:
+    """Weights, twin weights, normaliser statistics and the experience network."""
+    model, experience = agent.model, agent.experience
+    return ModelWeights(
+        theta=model.theta.tolist(),
+        twin_theta=None if model.twin_theta is None else model.twin_theta.tolist(),
+        normalizers={k: _state(v) for k, v in model.normalizers.items()},
+        experience_phi=None if experience is None else experience.phi.tolist(),
+        experience_normalizer=None if experience is None else _state(experience.normalizer),
+    )
+
+
+def import_weights(agent: Agent, body: ModelWeights) -> None:
+    """Check every array against the agent's shapes, then replace them all."""
+    model, experience = agent.model, agent.experience
+    theta = check.array("theta", body.theta, model.theta.shape)
+    twin = None
+    if model.twin_theta is not None:
+        if body.twin_theta is None:
+            raise InvalidArgument("twin_theta", None, "this agent has a smoothed twin")
+        twin = check.array("twin_theta", body.twin_theta, model.twin_theta.shape)
+    if set(body.normalizers) != set(model.normalizers):
+        raise InvalidArgument("normalizers", sorted(body.normalizers), "needs s, a, y and r")
+    stats = {}
+    for key, normalizer in model.normalizers.items():
+        given = body.normalizers[key]
+        stats[key] = {
+            "count": np.array(given.count),
+            "mean": check.array(f"normalizers.{key}.mean", given.mean, (normalizer.size,)),
+            "m2": check.array(f"normalizers.{key}.m2", given.m2, (normalizer.size,)),
+        }
+    phi = None
+    if experience is not None and body.experience_phi is not None:
+        phi = check.array("experience_phi", body.experience_phi, experience.phi.shape)
+    model.theta[:] = theta
+    if twin is not None:
+        model.twin_theta[:] = twin
+    for key, state in stats.items():
+        model.normalizers[key].load_state_dict(state)
+    model.invalidate_norm()
+    if phi is not None:
+        experience.phi[:] = phi

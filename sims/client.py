@@ -1,0 +1,190 @@
+"""A small typed client of the worldplan service (httpx keep-alive, or one WebSocket).
+
+The only way simulators reach the planner. It imports nothing of the service or the core:
+what a user's simulator would write, written once.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import httpx
+from websockets.sync.client import ClientConnection, connect
+
+Vector = Sequence[float]
+
+
+class PlannerError(RuntimeError):
+    """The service answered with a problem: `status` and the problem body."""
+
+    def __init__(self, status: int, problem: dict[str, Any]) -> None:
+        self.status, self.problem = status, problem
+        super().__init__(f"{status}: {problem.get('detail', problem)}")
+
+
+@dataclass(frozen=True, slots=True)
+class StepReply:
+    """The service's answer to a step or plan request."""
+
+    action: list[float] | None
+    plan: list[list[float]]
+    predicted_states: list[list[float]]
+    predicted_reinforcement: list[list[float]]
+    energy: list[float | None]
+    iterations: int
+    horizon: int
+    status: str
+    model_error: float | None
+    solve_ms: float
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> StepReply:
+        """Build from a decoded response body."""
+        return cls(**{name: data[name] for name in cls.__slots__})
+
+
+class PlannerClient:
+    """Talks to one worldplan service over a keep-alive HTTP connection."""
+
+    def __init__(self, base_url: str, timeout: float = 30.0) -> None:
+        self.base_url = base_url.rstrip("/")
+        self._http = httpx.Client(base_url=self.base_url, timeout=timeout)
+
+    def close(self) -> None:
+        """Close the connection pool."""
+        self._http.close()
+
+    def __enter__(self) -> PlannerClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _call(self, method: str, path: str, body: Any = None) -> Any:
+        response = self._http.request(method, path, json=body)
+        if response.status_code >= 400:
+            try:
+                problem = response.json()
+            except ValueError:
+                problem = {"detail": response.text}
+            raise PlannerError(response.status_code, problem)
+        if response.status_code == 204:
+            return None
+        if response.headers.get("content-type", "").startswith("text/plain"):
+            return response.text
+        return response.json()
+
+    def healthz(self) -> dict[str, str]:
+        """GET /healthz."""
+        return self._call("GET", "/healthz")
+
+    def metrics(self) -> str:
+        """GET /metrics (Prometheus text)."""
+        return self._call("GET", "/metrics")
+
+    def create_agent(self, **body: Any) -> dict[str, Any]:
+        """POST /v1/agents; returns the agent with its full configuration."""
+        return self._call("POST", "/v1/agents", body)
+
+    def list_agents(self) -> list[dict[str, Any]]:
+        """GET /v1/agents."""
+        return self._call("GET", "/v1/agents")["agents"]
+
+    def get_agent(self, agent_id: str) -> dict[str, Any]:
+        """GET /v1/agents/{agent_id}."""
+        return self._call("GET", f"/v1/agents/{agent_id}")
+
+    def delete_agent(self, agent_id: str) -> None:
+        """DELETE /v1/agents/{agent_id}."""
+        self._call("DELETE", f"/v1/agents/{agent_id}")
+
+    def step(
+        self,
+        agent_id: str,
+        state: Vector,
+        reinforcement: float | Vector | None = None,
+        terminal: bool = False,
+    ) -> StepReply:
+        """POST /v1/agents/{agent_id}/step: learn from the transition, plan the next action."""
+        body = {
+            "state": list(map(float, state)),
+            "reinforcement": _floats(reinforcement),
+            "terminal": terminal,
+        }
+        return StepReply.from_json(self._call("POST", f"/v1/agents/{agent_id}/step", body))
+
+    def plan(
+        self, agent_id: str, state: Vector, initial_plan: Sequence[Vector] | None = None
+    ) -> StepReply:
+        """POST /v1/agents/{agent_id}/plan: plan without recording anything."""
+        body: dict[str, Any] = {"state": list(map(float, state))}
+        if initial_plan is not None:
+            body["initial_plan"] = [list(map(float, row)) for row in initial_plan]
+        return StepReply.from_json(self._call("POST", f"/v1/agents/{agent_id}/plan", body))
+
+    def add_transitions(self, agent_id: str, transitions: list[dict[str, Any]]) -> dict[str, Any]:
+        """POST /v1/agents/{agent_id}/transitions."""
+        return self._call(
+            "POST", f"/v1/agents/{agent_id}/transitions", {"transitions": transitions}
+        )
+
+    def set_objective(self, agent_id: str, **objective: Any) -> dict[str, Any]:
+        """PUT /v1/agents/{agent_id}/objective."""
+        return self._call("PUT", f"/v1/agents/{agent_id}/objective", objective)
+
+    def get_model(self, agent_id: str) -> dict[str, Any]:
+        """GET /v1/agents/{agent_id}/model."""
+        return self._call("GET", f"/v1/agents/{agent_id}/model")
+
+    def put_model(self, agent_id: str, weights: dict[str, Any]) -> dict[str, Any]:
+        """PUT /v1/agents/{agent_id}/model."""
+        return self._call("PUT", f"/v1/agents/{agent_id}/model", weights)
+
+    def stream(self, agent_id: str) -> StepStream:
+        """Open the agent's WebSocket step stream."""
+        url = "ws" + self.base_url[len("http") :] + f"/v1/agents/{agent_id}/stream"
+        return StepStream(connect(url, max_size=2**22))
+
+
+class StepStream:
+    """Step messages over one WebSocket: the fast path for simulators that run fast."""
+
+    def __init__(self, connection: ClientConnection) -> None:
+        self._connection = connection
+
+    def step(
+        self, state: Vector, reinforcement: float | Vector | None = None, terminal: bool = False
+    ) -> StepReply:
+        """Send one step, wait for its answer."""
+        self._connection.send(
+            json.dumps(
+                {
+                    "state": list(map(float, state)),
+                    "reinforcement": _floats(reinforcement),
+                    "terminal": terminal,
+                }
+            )
+        )
+        data = json.loads(self._connection.recv())
+        if "detail" in data and "status" in data and isinstance(data["status"], int):
+            raise PlannerError(data["status"], data)
+        return StepReply.from_json(data)
+
+    def close(self) -> None:
+        """Close the connection."""
+        self._connection.close()
+
+    def __enter__(self) -> StepStream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _floats(value: float | Vector | None) -> float | list[float] | None:
+    if value is None or isinstance(value, int | float):
+        return None if value is None else float(value)
+    return [float(v) for v in value]
