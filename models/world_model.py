@@ -242,8 +242,9 @@ class WorldModel:
         """Learn from consecutive transitions (one row each) and return the current error.
 
         Each transition is first predicted (its error feeds `error`), then stored and folded
-        into the normalisation statistics, then trained on in `updates_per_transition` gradient steps on a batch made of the window
-        ending at it plus a replay sample. `terminals` marks transitions that end an episode.
+        into the normalisation statistics, then trained on in `updates_per_transition`
+        gradient steps on a batch made of the window ending at it plus a replay sample.
+        `terminals` marks transitions that end an episode.
         """
         arch = self.graph.arch
         s = check.rows("states", states, arch.state_dim)

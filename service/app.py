@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
 
 from service import problems
 from service.limits import BodyLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
 from service.registry import AgentRegistry, MemoryRegistry
 from service.routes import agents, health, stream
+from service.schemas import Problem
 from service.settings import Settings
 
 DESCRIPTION = """Trajectory optimisation with a world model learned while it controls
@@ -32,4 +34,28 @@ def create_app(settings: Settings | None = None, registry: AgentRegistry | None 
     app.include_router(stream.router)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=app.state.metrics)
+    app.openapi = lambda: _openapi_with_problems(app)
     return app
+
+
+def _openapi_with_problems(app: FastAPI) -> dict:
+    """The generated spec, with every error response declared as application/problem+json."""
+    if app.openapi_schema is None:
+        schema = get_openapi(
+            title=app.title, version=app.version, description=app.description, routes=app.routes
+        )
+        components = schema.setdefault("components", {}).setdefault("schemas", {})
+        components["Problem"] = Problem.model_json_schema()
+        for methods in schema["paths"].values():
+            for operation in methods.values():
+                for code, response in operation.get("responses", {}).items():
+                    if int(code) >= 400:
+                        response["content"] = {
+                            "application/problem+json": {
+                                "schema": {"$ref": "#/components/schemas/Problem"}
+                            }
+                        }
+        for unused in ("HTTPValidationError", "ValidationError"):
+            components.pop(unused, None)
+        app.openapi_schema = schema
+    return app.openapi_schema

@@ -32,9 +32,10 @@ MAX_REPLAY = 200_000
 
 
 class Body(BaseModel):
-    """Strict JSON: unknown fields and non-finite numbers (NaN, Infinity) are rejected."""
+    """Strict JSON: unknown fields, non-finite numbers (NaN, Infinity) and values of the wrong
+    type (a boolean for a number, say) are rejected."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 
 Vector = Annotated[list[float], Field(min_length=1, max_length=MAX_DIM)]
@@ -64,7 +65,7 @@ class ModelSettings(Body):
     window: int | None = Field(None, ge=1, le=32, description="Default 1 (mlp), 8 (elman)")
     replay_capacity: int = Field(20_000, ge=1, le=MAX_REPLAY)
     smoothing_weight_decay: float = Field(0.0, ge=0, le=1e3, description="0: no twin")
-    error_rate: float = Field(0.05, gt=0, le=1)
+    error_rate: float = Field(0.05, ge=1e-6, le=1)
 
     @model_validator(mode="after")
     def _default_window(self) -> ModelSettings:
@@ -88,7 +89,7 @@ class PlannerSettings(Body):
     min_improvement: float = Field(0.0, ge=0)
     max_objective_terms: int = Field(8, ge=0, le=MAX_TERMS)
     smoothed_gradients: bool = True
-    ipopt_max_wall_time: float = Field(1.0, gt=0, le=10)
+    ipopt_max_wall_time: float = Field(1.0, ge=1e-3, le=10)
 
 
 class StateTermSchema(Body):
@@ -342,3 +343,14 @@ class ModelWeights(Body):
     normalizers: dict[Literal["s", "a", "y", "r"], NormalizerState]
     experience_phi: Weights | None = None
     experience_normalizer: NormalizerState | None = None
+
+
+class Problem(BaseModel):
+    """An RFC 9457 problem: every error response has this body."""
+
+    type: str = "about:blank"
+    title: str
+    status: int
+    detail: str = Field(description="Names the field and the value at fault")
+    instance: str | None = None
+    errors: list[dict[str, str]] | None = None

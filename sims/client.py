@@ -152,8 +152,9 @@ class PlannerClient:
 class StepStream:
     """Step messages over one WebSocket: the fast path for simulators that run fast."""
 
-    def __init__(self, connection: ClientConnection) -> None:
-        self._connection = connection
+    def __init__(self, url: str) -> None:
+        self._opened = connect(url, max_size=2**22)
+        self._connection: ClientConnection = self._opened.__enter__()
 
     def step(
         self, state: Vector, reinforcement: float | Vector | None = None, terminal: bool = False
@@ -175,7 +176,7 @@ class StepStream:
 
     def close(self) -> None:
         """Close the connection."""
-        self._connection.close()
+        self._opened.__exit__(None, None, None)
 
     def __enter__(self) -> StepStream:
         return self

@@ -23,11 +23,13 @@ from service.schemas import (
 )
 from service.weights import export_weights, import_weights
 
-router = APIRouter(prefix="/v1/agents", tags=["agents"])
 PROBLEMS = {
+    400: {"description": "Unreadable body (application/problem+json)"},
     404: {"description": "Unknown agent (application/problem+json)"},
+    413: {"description": "Body over the size cap (application/problem+json)"},
     422: {"description": "Invalid request (application/problem+json)"},
 }
+router = APIRouter(prefix="/v1/agents", tags=["agents"], responses=PROBLEMS)
 
 
 def info(agent: Agent) -> AgentInfo:
@@ -47,7 +49,7 @@ def info(agent: Agent) -> AgentInfo:
     )
 
 
-@router.post("", status_code=status.HTTP_201_CREATED, responses={422: PROBLEMS[422]})
+@router.post("", status_code=status.HTTP_201_CREATED)
 def create_agent(body: AgentCreate, registry: RegistryDep, settings: SettingsDep) -> AgentInfo:
     """Create an agent: a world model, an experience network and a planner."""
     config = body.to_core(jit=settings.jit)
@@ -60,23 +62,21 @@ def list_agents(registry: RegistryDep) -> AgentList:
     return AgentList(agents=[info(agent) for agent in registry.all()])
 
 
-@router.get("/{agent_id}", responses={404: PROBLEMS[404]})
+@router.get("/{agent_id}")
 def get_agent(agent: AgentDep) -> AgentInfo:
     """An agent's configuration and statistics."""
     with agent.lock:
         return info(agent)
 
 
-@router.delete(
-    "/{agent_id}", status_code=status.HTTP_204_NO_CONTENT, responses={404: PROBLEMS[404]}
-)
+@router.delete("/{agent_id}", status_code=status.HTTP_204_NO_CONTENT)
 def delete_agent(agent_id: str, registry: RegistryDep) -> Response:
     """Forget an agent."""
     registry.delete(agent_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
-@router.post("/{agent_id}/step", responses=PROBLEMS)
+@router.post("/{agent_id}/step")
 def step(body: StepRequest, agent: AgentDep, metrics: MetricsDep) -> PlanResponse:
     """One simulator step: record the transition, learn, plan, answer the next action."""
     reinforcement = body.reinforcement
@@ -92,7 +92,7 @@ def step(body: StepRequest, agent: AgentDep, metrics: MetricsDep) -> PlanRespons
     return PlanResponse.from_result(result, error)
 
 
-@router.post("/{agent_id}/plan", responses=PROBLEMS)
+@router.post("/{agent_id}/plan")
 def plan(body: PlanRequest, agent: AgentDep, metrics: MetricsDep) -> PlanResponse:
     """Plan from a given state without recording or learning anything."""
     with agent.lock:
@@ -102,7 +102,7 @@ def plan(body: PlanRequest, agent: AgentDep, metrics: MetricsDep) -> PlanRespons
     return PlanResponse.from_result(result, error)
 
 
-@router.post("/{agent_id}/transitions", responses=PROBLEMS)
+@router.post("/{agent_id}/transitions")
 def add_transitions(body: TransitionBatch, agent: AgentDep) -> TransitionsAccepted:
     """Learn from a batch of recorded (offline or replayed) transitions."""
     arch = agent.model.graph.arch
@@ -132,7 +132,7 @@ def add_transitions(body: TransitionBatch, agent: AgentDep) -> TransitionsAccept
         )
 
 
-@router.put("/{agent_id}/objective", responses=PROBLEMS)
+@router.put("/{agent_id}/objective")
 def set_objective(body: ObjectiveSchema, agent: AgentDep) -> AgentInfo:
     """Replace the objective at run time; no model or network is retrained (section 3)."""
     objective = body.to_core()
@@ -142,14 +142,14 @@ def set_objective(body: ObjectiveSchema, agent: AgentDep) -> AgentInfo:
         return info(agent)
 
 
-@router.get("/{agent_id}/model", responses={404: PROBLEMS[404]})
+@router.get("/{agent_id}/model")
 def get_model(agent: AgentDep) -> ModelWeights:
     """The learned weights and normalisation statistics as JSON."""
     with agent.lock:
         return export_weights(agent)
 
 
-@router.put("/{agent_id}/model", responses=PROBLEMS)
+@router.put("/{agent_id}/model")
 def put_model(body: ModelWeights, agent: AgentDep) -> AgentInfo:
     """Replace the learned weights (all checked before any is changed)."""
     with agent.lock:

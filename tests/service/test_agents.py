@@ -139,9 +139,7 @@ def test_health_and_metrics(client, agent_id):
     assert client.get("/healthz").json() == {"status": "ok"}
     _episode(client, agent_id, 3)
     text = client.get("/metrics").text
-    assert (
-        'worldplan_requests_total{method="POST",route="/v1/agents/{agent_id}/step",status="200"} 3.0'
-        in text
-    )
+    route = 'route="/v1/agents/{agent_id}/step"'
+    assert f'worldplan_requests_total{{method="POST",{route},status="200"}} 3.0' in text
     assert "worldplan_plan_seconds_count 3.0" in text
     assert f'worldplan_model_error{{agent_id="{agent_id}"}}' in text
