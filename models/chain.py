@@ -223,13 +223,14 @@ def _descent(chain: ModelChain, mode: str, iterations: int | None) -> ca.Functio
         energy, grad = chain.gradients[mode](chain.x0, chain.c0, chain.U, *others[2:])
         stepped = chain.U - ca.repmat(eta, na, 1) * grad
         projected = ca.fmin(ca.fmax(stepped, ca.repmat(low, 1, n)), ca.repmat(high, 1, n))
-        return ca.Function(
+        single = ca.Function(
             f"descent_{mode}",
             [chain.U, *others, eta, low, high],
             [projected, energy],
             names,
             ["U_next", "E"],
-        ).expand()
+        )
+        return chain._finish(single, mode)
     plans, energies = _descent(chain, mode, None).mapaccum("descent_steps", iterations)(
         chain.U, *others, eta, low, high
     )

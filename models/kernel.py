@@ -109,6 +109,14 @@ class Kernel:
         self.inputs, self.outputs = inputs, outputs
         self._flat = [array.reshape(-1, order="F") for array in inputs]  # views
 
+    @property
+    def ready(self) -> bool:
+        """Whether the compiled Function is in use or built and waiting to be swapped in."""
+        future = self._future
+        return self.compiled or (
+            future is not None and future.done() and future.result() is not None
+        )
+
     def refresh(self) -> None:
         """Swap in the compiled Function if it is ready (rebinds `inputs` and `outputs`)."""
         if self._future is not None and self._future.done():

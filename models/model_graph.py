@@ -14,6 +14,9 @@ import casadi as ca
 
 from models.networks import Network, logistic
 
+EXPAND_LIMIT = 200_000
+"""Training losses estimated above this many SX instructions stay mapped MX graphs."""
+
 
 @dataclass(frozen=True, slots=True)
 class Architecture:
@@ -164,13 +167,16 @@ class ModelGraph:
             )
         ]
         loss = ca.sum2(batch(thetas, norms, *args)) / ca.fmax(ca.sum2(args[-1]), 1)
-        return ca.Function(
+        function = ca.Function(
             "training_loss",
             [thetas, norms, *args],
             [loss, ca.gradient(loss, thetas)],
             ["theta", "norm", "S", "A", "S1", "R", "c0", "mask"],
             ["loss", "grad"],
         )
+        # Small batches run faster unrolled as SX; large ones keep the mapped MX graph.
+        size = window.n_instructions() * arch.batch_size * 3
+        return function.expand() if size <= EXPAND_LIMIT else function
 
 
 @cache

@@ -22,6 +22,12 @@ class RunningNormalizer:
         n = batch.shape[0]
         if n == 0:
             return
+        if n == 1:  # Welford's one-sample step, the online case
+            self.count += 1
+            delta = batch[0] - self.mean
+            self.mean = self.mean + delta / self.count
+            self.m2 = self.m2 + delta * (batch[0] - self.mean)
+            return
         batch_mean = batch.mean(axis=0)
         batch_m2 = ((batch - batch_mean) ** 2).sum(axis=0)
         total = self.count + n

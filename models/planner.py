@@ -236,6 +236,11 @@ class Planner:
         model = self.model
         return model.gradient_theta if self.config.smoothed_gradients else model.theta
 
+    @property
+    def compiled(self) -> bool:
+        """Whether the compiled planning Functions are built (and used from the next plan)."""
+        return self._rollout.ready and self._descent.ready
+
     def wait_compiled(self, timeout: float | None = None) -> bool:
         """Block until the compiled planning Functions are in use (benchmarks only)."""
         return all(kernel.wait_compiled(timeout) for kernel in (self._rollout, self._descent))

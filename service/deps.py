@@ -1,4 +1,8 @@
-"""Dependencies of the routes, as `Annotated` aliases."""
+"""Dependencies of the routes, as `Annotated` aliases.
+
+They are `async` because they only look things up: FastAPI would run a plain `def`
+dependency in the threadpool, one thread hop each per request.
+"""
 
 from __future__ import annotations
 
@@ -12,17 +16,17 @@ from service.registry import AgentRegistry
 from service.settings import Settings
 
 
-def get_registry(request: Request) -> AgentRegistry:
+async def get_registry(request: Request) -> AgentRegistry:
     """The app's agent registry."""
     return request.app.state.registry
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     """The app's settings."""
     return request.app.state.settings
 
 
-def get_metrics(request: Request) -> Metrics:
+async def get_metrics(request: Request) -> Metrics:
     """The app's metrics."""
     return request.app.state.metrics
 
@@ -32,7 +36,7 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]
 
 
-def get_agent(agent_id: str, registry: RegistryDep) -> Agent:
+async def get_agent(agent_id: str, registry: RegistryDep) -> Agent:
     """The agent named in the path, or 404."""
     return registry.get(agent_id)
 

@@ -221,6 +221,7 @@ class AgentStatistics(BaseModel):
     plans: int
     model_error: float | None
     last_plan_ms: float | None
+    compiled: bool = Field(description="The planner runs compiled C (JIT builds in background)")
 
 
 class AgentInfo(BaseModel):

@@ -146,14 +146,14 @@ class PlannerClient:
     def stream(self, agent_id: str) -> StepStream:
         """Open the agent's WebSocket step stream."""
         url = "ws" + self.base_url[len("http") :] + f"/v1/agents/{agent_id}/stream"
-        return StepStream(connect(url, max_size=2**22))
+        return StepStream(url)
 
 
 class StepStream:
     """Step messages over one WebSocket: the fast path for simulators that run fast."""
 
     def __init__(self, url: str) -> None:
-        self._opened = connect(url, max_size=2**22)
+        self._opened = connect(url, max_size=2**22, compression=None, proxy=None)
         self._connection: ClientConnection = self._opened.__enter__()
 
     def step(

@@ -45,6 +45,7 @@ def info(agent: Agent) -> AgentInfo:
             plans=stats.plans,
             model_error=agent.model.error,
             last_plan_ms=stats.last_plan_ms,
+            compiled=agent.planner.compiled,
         ),
     )
 
@@ -76,8 +77,14 @@ def delete_agent(agent_id: str, registry: RegistryDep) -> Response:
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
-@router.post("/{agent_id}/step")
-def step(body: StepRequest, agent: AgentDep, metrics: MetricsDep) -> PlanResponse:
+def _json(response: PlanResponse) -> Response:
+    """Serialise once, here: FastAPI would validate and encode the model again, in a second
+    threadpool hop, on the hottest route of the service."""
+    return Response(response.model_dump_json(), media_type="application/json")
+
+
+@router.post("/{agent_id}/step", response_model=PlanResponse)
+def step(body: StepRequest, agent: AgentDep, metrics: MetricsDep) -> Response:
     """One simulator step: record the transition, learn, plan, answer the next action."""
     reinforcement = body.reinforcement
     if isinstance(reinforcement, float | int):
@@ -89,17 +96,17 @@ def step(body: StepRequest, agent: AgentDep, metrics: MetricsDep) -> PlanRespons
         metrics.plan.observe(result.solve_time)
     if error is not None:
         metrics.model_error.labels(agent.id).set(error)
-    return PlanResponse.from_result(result, error)
+    return _json(PlanResponse.from_result(result, error))
 
 
-@router.post("/{agent_id}/plan")
-def plan(body: PlanRequest, agent: AgentDep, metrics: MetricsDep) -> PlanResponse:
+@router.post("/{agent_id}/plan", response_model=PlanResponse)
+def plan(body: PlanRequest, agent: AgentDep, metrics: MetricsDep) -> Response:
     """Plan from a given state without recording or learning anything."""
     with agent.lock:
         result = agent.plan(body.state, body.initial_plan)
         error = agent.model.error
     metrics.plan.observe(result.solve_time)
-    return PlanResponse.from_result(result, error)
+    return _json(PlanResponse.from_result(result, error))
 
 
 @router.post("/{agent_id}/transitions")

@@ -24,7 +24,7 @@ def test_checked_in_spec_matches_the_served_one():
 
 
 @schema.parametrize()
-@settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 def test_no_5xx_and_every_response_conforms(case):
     # Schema-valid bodies may still be refused with a 422 problem: a state term needs one
     # coefficient per state component, which no JSON schema can say. Every other check runs.

@@ -1,0 +1,81 @@
+"""`worldplan bench service`: HTTP and WebSocket latency of the planning service, on loopback.
+
+Starts `worldplan serve` in a child process, creates the small agent (state 5, action 1,
+hidden 32, N = 4, 10 iterations), waits for its compiled kernels, then times /healthz,
+/plan and /step over one keep-alive HTTP connection and step over one WebSocket, in
+interleaved rounds so that drift of the shared machine hits all four alike.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from bench.report import percentiles, print_table
+from sims.client import PlannerClient
+from sims.server import LocalServer
+
+AGENT = {
+    "state_dim": 5,
+    "action_dim": 1,
+    "seed": 0,
+    "model": {"hidden_sizes": [32]},
+    "planner": {"horizon": 4, "iterations": 10},
+}
+ROUNDS, PER_ROUND, WARMUP = 10, 300, 200
+
+
+def _wait_compiled(client: PlannerClient, agent_id: str, timeout: float = 600.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if client.get_agent(agent_id)["statistics"]["compiled"]:
+            return True
+        time.sleep(0.5)
+    return False
+
+
+def main(output: Path) -> dict:
+    """Run the benchmark, print the table, write JSON to `output`."""
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(64, 5)).tolist()
+    with LocalServer() as url, PlannerClient(url) as client:
+        agent = client.create_agent(**AGENT)["agent_id"]
+        streamed = client.create_agent(**AGENT)["agent_id"]
+        client.step(agent, states[0])
+        client.step(streamed, states[0])
+        compiled = _wait_compiled(client, agent) and _wait_compiled(client, streamed)
+        with client.stream(streamed) as stream:
+            calls = {
+                "/healthz": lambda k: client.healthz(),
+                "/plan": lambda k: client.plan(agent, states[k % 64]),
+                "/step": lambda k: client.step(agent, states[k % 64], 0.5),
+                "ws step": lambda k: stream.step(states[k % 64], 0.5),
+            }
+            for name, call in calls.items():
+                for k in range(WARMUP):
+                    call(k)
+            times: dict[str, list[float]] = {name: [] for name in calls}
+            for _ in tqdm(range(ROUNDS), desc="service rounds", leave=False):
+                for name, call in calls.items():
+                    for k in range(PER_ROUND):
+                        start = time.perf_counter()
+                        call(k)
+                        times[name].append(time.perf_counter() - start)
+    rows = [{"endpoint": name, **percentiles(values)} for name, values in times.items()]
+    health = rows[0]["p50_us"]
+    for row in rows:
+        row["ratio_to_healthz_p50"] = row["p50_us"] / health
+    print_table(
+        "Service latency on loopback (microseconds; one keep-alive client)",
+        rows,
+        ["endpoint", "p50_us", "p99_us", "ratio_to_healthz_p50", "samples"],
+    )
+    result = {"compiled": compiled, "agent": AGENT, "latency": rows}
+    output.parent.mkdir(parents=True, exist_ok=True)
+    output.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {output}")
+    return result
