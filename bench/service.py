@@ -55,7 +55,7 @@ def main(output: Path) -> dict:
                 "/step": lambda k: client.step(agent, states[k % 64], 0.5),
                 "ws step": lambda k: stream.step(states[k % 64], 0.5),
             }
-            for name, call in calls.items():
+            for call in calls.values():
                 for k in range(WARMUP):
                     call(k)
             times: dict[str, list[float]] = {name: [] for name in calls}
