@@ -8,6 +8,7 @@ of world models.
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass
 from functools import cache
 from typing import Any
@@ -23,6 +24,7 @@ from models.model_graph import ModelGraph
 from models.networks import ACTIVATIONS, Network
 from models.normalizer import RunningNormalizer
 from models.optimizers import Adam
+from models.persistence import prefixed, section
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,8 +156,9 @@ class ExperienceNetwork:
             "inputs": self.inputs[:stored],
             "targets": self.targets[:stored],
         }
-        state.update({f"opt.{k}": v for k, v in self.optimizer.state_dict().items()})
-        state.update({f"norm.{k}": v for k, v in self.normalizer.state_dict().items()})
+        state["rng"] = np.array(json.dumps(self.rng.bit_generator.state))
+        state.update(prefixed("opt.", self.optimizer.state_dict()))
+        state.update(prefixed("norm.", self.normalizer.state_dict()))
         return state
 
     def load_state_dict(self, state: dict[str, NDArray]) -> None:
@@ -164,10 +167,9 @@ class ExperienceNetwork:
         self.samples = int(state["samples"])
         stored = min(self.samples, self.config.replay_capacity)
         self.inputs[:stored], self.targets[:stored] = state["inputs"], state["targets"]
-        self.optimizer.load_state_dict({k[4:]: v for k, v in state.items() if k.startswith("opt.")})
-        self.normalizer.load_state_dict(
-            {k[5:]: v for k, v in state.items() if k.startswith("norm.")}
-        )
+        self.rng.bit_generator.state = json.loads(str(state["rng"]))
+        self.optimizer.load_state_dict(section(state, "opt."))
+        self.normalizer.load_state_dict(section(state, "norm."))
 
 
 class PolicyGraph:

@@ -24,6 +24,7 @@ from models.model_graph import Architecture, ModelGraph, model_graph
 from models.networks import ACTIVATIONS
 from models.normalizer import RunningNormalizer
 from models.optimizers import Optimizer, make_optimizer
+from models.persistence import prefixed, section
 from models.replay import ReplayBuffer
 
 MAX_DIM = 256
@@ -338,31 +339,38 @@ class WorldModel:
         if self.twin_theta is not None:
             state["twin_theta"] = self.twin_theta
         for name, normalizer in self.normalizers.items():
-            state.update({f"norm.{name}.{k}": v for k, v in normalizer.state_dict().items()})
+            state.update(prefixed(f"norm.{name}.", normalizer.state_dict()))
         for index, optimizer in enumerate(self.optimizers):
-            state.update({f"opt{index}.{k}": v for k, v in optimizer.state_dict().items()})
-        state.update({f"replay.{k}": v for k, v in self.replay.state_dict().items()})
+            state.update(prefixed(f"opt{index}.", optimizer.state_dict()))
+        state.update(prefixed("replay.", self.replay.state_dict()))
         return state
 
     @classmethod
     def from_state_dict(cls, state: dict[str, NDArray]) -> WorldModel:
         """Rebuild a model from `state_dict` output."""
         model = cls(ModelConfig.from_dict(json.loads(str(state["config"]))))
-        model.theta = np.array(state["theta"], dtype=np.float64)
-        if model.twin_theta is not None:
-            model.twin_theta = np.array(state["twin_theta"], dtype=np.float64)
-        model.context = np.array(state["context"], dtype=np.float64)
-        model.transitions = int(state["transitions"])
-        model.error = _optional(state["error"])
-        model.reinforcement_error = _optional(state["reinforcement_error"])
-        model.rng.bit_generator.state = json.loads(str(state["rng"]))
-        for name, normalizer in model.normalizers.items():
-            normalizer.load_state_dict(_section(state, f"norm.{name}."))
-        model._norm = None
-        for index, optimizer in enumerate(model.optimizers):
-            optimizer.load_state_dict(_section(state, f"opt{index}."))
-        model.replay.load_state_dict(_section(state, "replay."))
+        model.load_state_dict(state)
         return model
+
+    def load_state_dict(self, state: dict[str, NDArray]) -> None:
+        """Restore, in place, what `state_dict` returned for a model of the same config."""
+        config = ModelConfig.from_dict(json.loads(str(state["config"])))
+        if config != self.config:
+            raise InvalidArgument("config", config, f"differs from this model's {self.config}")
+        self.theta = np.array(state["theta"], dtype=np.float64)
+        if self.twin_theta is not None:
+            self.twin_theta = np.array(state["twin_theta"], dtype=np.float64)
+        self.context = np.array(state["context"], dtype=np.float64)
+        self.transitions = int(state["transitions"])
+        self.error = _optional(state["error"])
+        self.reinforcement_error = _optional(state["reinforcement_error"])
+        self.rng.bit_generator.state = json.loads(str(state["rng"]))
+        for name, normalizer in self.normalizers.items():
+            normalizer.load_state_dict(section(state, f"norm.{name}."))
+        self._norm = None
+        for index, optimizer in enumerate(self.optimizers):
+            optimizer.load_state_dict(section(state, f"opt{index}."))
+        self.replay.load_state_dict(section(state, "replay."))
 
     def save(self, path: str | Path) -> None:
         """Write the whole model to an .npz file."""
@@ -388,7 +396,3 @@ def _average(old: float | None, new: float, rate: float) -> float:
 def _optional(value: NDArray) -> float | None:
     number = float(value)
     return None if np.isnan(number) else number
-
-
-def _section(state: dict[str, NDArray], prefix: str) -> dict[str, NDArray]:
-    return {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}

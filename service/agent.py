@@ -7,9 +7,10 @@ GIL while a Function runs).
 
 from __future__ import annotations
 
+import json
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +27,7 @@ from models import (
     WorldModel,
 )
 from models import validation as check
+from models.persistence import prefixed, section
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,6 +135,36 @@ class Agent:
     def set_objective(self, objective: Objective) -> None:
         """Swap the objective (section 3): no model or network changes."""
         self.planner.objective = objective
+
+    # ---- persistence --------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, NDArray]:
+        """Every number of the agent, flat: model (weights, optimiser, replay, context),
+        experience network, the plan to warm-start from, the previous step, counters."""
+        state = prefixed("model.", self.model.state_dict())
+        if self.experience is not None:
+            state.update(prefixed("experience.", self.experience.state_dict()))
+        if self.controller.next_plan is not None:
+            state["next_plan"] = self.controller.next_plan
+        if self.previous is not None:
+            state["previous_state"], state["previous_action"] = self.previous
+        state["controller_rng"] = np.array(json.dumps(self.controller.rng.bit_generator.state))
+        state["stats"] = np.array(json.dumps(asdict(self.stats)))
+        return state
+
+    def load_state_dict(self, state: dict[str, NDArray]) -> None:
+        """Restore what `state_dict` returned into an agent built from the same config."""
+        self.model.load_state_dict(section(state, "model."))
+        if self.experience is not None:
+            self.experience.load_state_dict(section(state, "experience."))
+        self.controller.next_plan = state.get("next_plan")
+        self.previous = (
+            (state["previous_state"], state["previous_action"])
+            if "previous_state" in state
+            else None
+        )
+        self.controller.rng.bit_generator.state = json.loads(str(state["controller_rng"]))
+        self.stats = Statistics(**json.loads(str(state["stats"])))
 
     # ---- internals ----------------------------------------------------------------------
 

@@ -7,14 +7,25 @@ from pathlib import Path
 
 import schemathesis
 from hypothesis import HealthCheck, settings
-from schemathesis.specs.openapi.checks import positive_data_acceptance
+from schemathesis.config import SchemathesisConfig
 
 from service.app import create_app
 from service.settings import Settings
 
 SPEC = Path(__file__).parents[2] / "openapi" / "openapi.json"
 app = create_app(Settings(jit=False))
-schema = schemathesis.openapi.from_path(SPEC)
+# Statuses that are a correct answer beyond what a JSON schema can express: a valid-looking
+# body may still name an unknown agent (404), exceed the byte cap (413) or be inconsistent
+# across fields (422: a state term needs one coefficient per state component).
+CONFIG = SchemathesisConfig.from_dict(
+    {
+        "checks": {
+            "positive_data_acceptance": {"expected-statuses": ["2xx", 404, 409, 413, 422]},
+            "negative_data_rejection": {"expected-statuses": [400, 404, 405, 413, 422]},
+        }
+    }
+)
+schema = schemathesis.openapi.from_path(SPEC, config=CONFIG)
 schema.app = app
 
 
@@ -26,6 +37,4 @@ def test_checked_in_spec_matches_the_served_one():
 @schema.parametrize()
 @settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 def test_no_5xx_and_every_response_conforms(case):
-    # Schema-valid bodies may still be refused with a 422 problem: a state term needs one
-    # coefficient per state component, which no JSON schema can say. Every other check runs.
-    case.call_and_validate(excluded_checks=[positive_data_acceptance])
+    case.call_and_validate()

@@ -1,0 +1,40 @@
+"""An agent's whole state is serialisable: a restored agent continues exactly alike."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from service.agent import Agent
+from service.schemas import AgentCreate
+
+
+def _agent() -> Agent:
+    body = AgentCreate(
+        state_dim=2,
+        action_dim=1,
+        seed=4,
+        model={"kind": "elman", "window": 3, "smoothing_weight_decay": 0.5},
+        planner={"exploration_noise": 0.1},
+        experience={"enabled": True, "min_samples": 2},
+    )
+    return Agent("a", body.to_core(jit=False), body.model_dump())
+
+
+def _drive(agent: Agent, steps: int, seed: int) -> list[list[float]]:
+    rng, actions = np.random.default_rng(seed), []
+    for k in range(steps):
+        result = agent.step(rng.uniform(-1, 1, 2).tolist(), None if k == 0 else [0.5], False)
+        actions.append(result.actions[0].tolist())
+    return actions
+
+
+def test_a_restored_agent_continues_exactly_like_the_original():
+    original = _agent()
+    _drive(original, 12, seed=0)
+    state = original.state_dict()
+    restored = _agent()
+    restored.load_state_dict(state)
+    assert restored.stats.steps == 12 and restored.previous is not None
+    np.testing.assert_array_equal(restored.controller.next_plan, original.controller.next_plan)
+    assert _drive(restored, 6, seed=1) == _drive(original, 6, seed=1)
+    np.testing.assert_array_equal(restored.model.theta, original.model.theta)
