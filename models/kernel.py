@@ -15,6 +15,7 @@ import os
 import resource
 import shutil
 import subprocess
+import sys
 import tempfile
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -43,6 +44,16 @@ def jit_available() -> bool:
     return os.environ.get("WORLDPLAN_JIT", "1") != "0" and shutil.which("gcc") is not None
 
 
+_GENERATE = """
+import os, sys
+import casadi
+name, folder = sys.argv[1], sys.argv[2]
+generator = casadi.CodeGenerator(name + ".c", {"with_header": False})
+generator.add(casadi.Function.load(os.path.join(folder, name + ".casadi")))
+generator.generate(folder + os.sep)
+"""
+
+
 def _unlimited_stack() -> None:
     """gcc recurses deeply on large generated functions; give it all the stack it wants."""
     resource.setrlimit(resource.RLIMIT_STACK, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
@@ -52,9 +63,18 @@ def _compile(function: ca.Function) -> ca.Function | None:
     """Generate C for `function`, build it (or reuse the cached build) and load it."""
     name = function.name()
     with tempfile.TemporaryDirectory() as scratch:
-        generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        generator.add(function)
-        generator.generate(scratch + os.sep)
+        # C generation holds the GIL for up to seconds: it runs in a child process, so a
+        # plan in this one never waits behind it.
+        function.save(str(Path(scratch, f"{name}.casadi")))
+        done = subprocess.run(
+            [sys.executable, "-c", _GENERATE, name, scratch],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if done.returncode != 0:
+            log.warning("C generation of %s failed: %s", name, done.stderr[-2000:])
+            return None
         source = Path(scratch, f"{name}.c").read_bytes()
         digest = hashlib.sha256(source + " ".join(COMPILER_FLAGS).encode()).hexdigest()[:20]
         library = cache_dir() / f"{name}-{digest}.so"
