@@ -150,43 +150,23 @@ class AgentCreate(Body):
 
     def to_core(self, jit: bool) -> AgentConfig:
         """The core configuration; raises `InvalidArgument` on inconsistent values."""
-        m, p = self.model, self.planner
+        model_settings = self.model.model_dump()
+        model_settings["hidden_sizes"] = tuple(model_settings["hidden_sizes"])
         model = ModelConfig(
             state_dim=self.state_dim,
             action_dim=self.action_dim,
             reinforcement_dim=self.reinforcement_dim,
-            kind=m.kind,
-            hidden_sizes=tuple(m.hidden_sizes),
-            activation=m.activation,
-            predict_delta=m.predict_delta,
-            binary_reinforcement=m.binary_reinforcement,
-            optimizer=m.optimizer,
-            learning_rate=m.learning_rate,
-            batch_size=m.batch_size,
-            updates_per_transition=m.updates_per_transition,
-            window=m.window,
-            replay_capacity=m.replay_capacity,
-            smoothing_weight_decay=m.smoothing_weight_decay,
-            error_rate=m.error_rate,
             seed=self.seed,
             jit=jit,
+            **model_settings,
         )
+        planner_settings = self.planner.model_dump()
+        exploration_noise = planner_settings.pop("exploration_noise")  # the controller's
         planner = PlannerConfig(
-            horizon=p.horizon,
-            iterations=p.iterations,
-            step_size=p.step_size,
-            step_decay=p.step_decay,
-            gradient=p.gradient,
-            solver=p.solver,
             action_low=_tuple(self.action_low),
             action_high=_tuple(self.action_high),
-            tolerance=p.tolerance,
-            min_improvement=p.min_improvement,
-            variable_horizon=p.variable_horizon,
-            max_objective_terms=p.max_objective_terms,
-            smoothed_gradients=p.smoothed_gradients,
-            ipopt_max_wall_time=p.ipopt_max_wall_time,
             jit=jit,
+            **planner_settings,
         )
         e = self.experience
         experience = (
@@ -206,7 +186,7 @@ class AgentCreate(Body):
             planner=planner,
             objective=self.objective.to_core(),
             experience=experience,
-            exploration_noise=p.exploration_noise,
+            exploration_noise=exploration_noise,
             learning=self.learning,
             seed=self.seed,
         )
