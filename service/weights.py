@@ -16,6 +16,15 @@ def _state(normalizer) -> NormalizerState:
     )
 
 
+def _checked(field: str, given: NormalizerState, size: int) -> dict[str, np.ndarray]:
+    """A normaliser state from JSON, its vectors checked against `size`."""
+    return {
+        "count": np.array(given.count),
+        "mean": check.array(f"{field}.mean", given.mean, (size,)),
+        "m2": check.array(f"{field}.m2", given.m2, (size,)),
+    }
+
+
 def export_weights(agent: Agent) -> ModelWeights:
     """Weights, twin weights, normaliser statistics and the experience network."""
     model, experience = agent.model, agent.experience
@@ -39,17 +48,17 @@ def import_weights(agent: Agent, body: ModelWeights) -> None:
         twin = check.array("twin_theta", body.twin_theta, model.twin_theta.shape)
     if set(body.normalizers) != set(model.normalizers):
         raise InvalidArgument("normalizers", sorted(body.normalizers), "needs s, a, y and r")
-    stats = {}
-    for key, normalizer in model.normalizers.items():
-        given = body.normalizers[key]
-        stats[key] = {
-            "count": np.array(given.count),
-            "mean": check.array(f"normalizers.{key}.mean", given.mean, (normalizer.size,)),
-            "m2": check.array(f"normalizers.{key}.m2", given.m2, (normalizer.size,)),
-        }
-    phi = None
+    stats = {
+        key: _checked(f"normalizers.{key}", body.normalizers[key], normalizer.size)
+        for key, normalizer in model.normalizers.items()
+    }
+    phi, experience_stats = None, None
     if experience is not None and body.experience_phi is not None:
         phi = check.array("experience_phi", body.experience_phi, experience.phi.shape)
+    if experience is not None and body.experience_normalizer is not None:
+        experience_stats = _checked(
+            "experience_normalizer", body.experience_normalizer, experience.normalizer.size
+        )
     model.theta[:] = theta
     if twin is not None:
         model.twin_theta[:] = twin
@@ -58,3 +67,5 @@ def import_weights(agent: Agent, body: ModelWeights) -> None:
     model.invalidate_norm()
     if phi is not None:
         experience.phi[:] = phi
+    if experience_stats is not None:
+        experience.normalizer.load_state_dict(experience_stats)
