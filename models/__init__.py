@@ -1,6 +1,6 @@
 """worldplan's core: CasADi world models learned online and plans optimised through them."""
 
-from models.errors import InvalidArgument, SolverError, WorldplanError
+from models.errors import InvalidArgument, NotFound, WorldplanError
 from models.experience import ExperienceConfig, ExperienceNetwork
 from models.objective import Objective, StateTerm
 from models.planner import Planner, PlannerConfig, PlanResult
@@ -12,13 +12,13 @@ __all__ = [
     "ExperienceNetwork",
     "InvalidArgument",
     "ModelConfig",
+    "NotFound",
     "Objective",
     "PlanResult",
     "Planner",
     "PlannerConfig",
     "Prediction",
     "RecedingHorizon",
-    "SolverError",
     "StateTerm",
     "WorldModel",
     "WorldplanError",

@@ -26,10 +26,6 @@ class NotFound(WorldplanError, KeyError):
         return str(self.args[0])
 
 
-class SolverError(WorldplanError, RuntimeError):
-    """A numerical solver failed in a way no plan can be recovered from."""
-
-
 def _short(value: object, limit: int = 80) -> str:
     """Return `repr(value)` on one line, arrays as lists, cut to `limit` characters."""
     if hasattr(value, "tolist"):
