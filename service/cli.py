@@ -1,4 +1,4 @@
-"""The `worldplan` command line: serve the planner, write its OpenAPI contract, benchmark."""
+"""The `worldplan` command line: serve the planner, run simulators, write the contract, bench."""
 
 from __future__ import annotations
 
@@ -20,6 +20,21 @@ def _parser() -> argparse.ArgumentParser:
 
     spec = commands.add_parser("openapi", help="write the OpenAPI contract generated from the app")
     spec.add_argument("--output", type=Path, default=Path("openapi/openapi.json"))
+
+    run = commands.add_parser("run", help="run a dm-control suite task through the service")
+    run.add_argument("domain", help="suite domain, e.g. cartpole")
+    run.add_argument("task", help="task of the domain, e.g. balance")
+    run.add_argument("--episodes", type=int, default=3)
+    run.add_argument("--steps", type=int, default=None, help="stop after this many steps")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--url", default=None, help="a running service; default: start one")
+    run.add_argument("--name", default=None, help="run folder under runs/")
+    run.add_argument(
+        "--agent",
+        type=json.loads,
+        default={},
+        help='extra agent fields as JSON, e.g. \'{"planner": {"horizon": 8}}\'',
+    )
 
     bench = commands.add_parser("bench", help="run a benchmark, print a table, write JSON")
     bench.add_argument("target", choices=["engine", "service"], help="what to measure")
@@ -73,6 +88,23 @@ def main(argv: list[str] | None = None) -> None:
     args = _parser().parse_args(argv)
     if args.command == "serve":
         serve(args)
+    elif args.command == "run":
+        from sims.runner import Args, run
+
+        results = run(
+            Args(
+                domain=args.domain,
+                task=args.task,
+                episodes=args.episodes,
+                steps=args.steps,
+                seed=args.seed,
+                url=args.url,
+                name=args.name,
+                agent=args.agent,
+            )
+        )
+        returns = [round(e["return"], 1) for e in results["episodes"]]
+        print(f"returns per episode: {returns}; results and plots in {results['folder']}")
     elif args.command == "openapi":
         write_openapi(args.output)
     elif args.command == "bench":

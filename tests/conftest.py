@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
 from models import ModelConfig, WorldModel
+from sims.client import PlannerClient
+from sims.server import LocalServer
 
 # Unit tests run the interpreted graphs; tests of the compiled kernels switch this back on.
 os.environ.setdefault("WORLDPLAN_JIT", "0")
@@ -73,3 +76,15 @@ def random_model(kind: str, seed: int = 0, **overrides) -> WorldModel:
     model.normalizers["r"].observe(rng.normal(size=(20, 2)))
     model._norm = None
     return model
+
+
+@pytest.fixture(scope="session")
+def live_url() -> Iterator[str]:
+    with LocalServer(env={"WORLDPLAN_JIT": "0"}) as url:
+        yield url
+
+
+@pytest.fixture
+def planner_client(live_url: str) -> Iterator[PlannerClient]:
+    with PlannerClient(live_url) as http:
+        yield http

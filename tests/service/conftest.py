@@ -9,8 +9,6 @@ from fastapi.testclient import TestClient
 
 from service.app import create_app
 from service.settings import Settings
-from sims.client import PlannerClient
-from sims.server import LocalServer
 
 SMALL = {"state_dim": 2, "action_dim": 1, "action_low": -1.0, "action_high": 1.0, "seed": 3}
 
@@ -26,15 +24,3 @@ def agent_id(client: TestClient) -> str:
     response = client.post("/v1/agents", json=SMALL)
     assert response.status_code == 201, response.text
     return response.json()["agent_id"]
-
-
-@pytest.fixture(scope="session")
-def live_url() -> Iterator[str]:
-    with LocalServer(env={"WORLDPLAN_JIT": "0"}) as url:
-        yield url
-
-
-@pytest.fixture
-def planner_client(live_url: str) -> Iterator[PlannerClient]:
-    with PlannerClient(live_url) as http:
-        yield http

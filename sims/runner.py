@@ -1,0 +1,157 @@
+"""`worldplan run DOMAIN TASK`: any dm-control suite task, driven through the service.
+
+One readable script with a typed `Args` (the cleanrl habit). The task's observation dict is
+flattened into the state, its reward (in [0, 1]) is the reinforcement, the agent is sized
+from the task's specs and action bounds and learns online from scratch. Without `--url` the
+service is started on a free loopback port and stopped afterwards; either way the runner
+talks to it over HTTP, as any user's simulator would.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from contextlib import nullcontext
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "disable")  # no rendering: no OpenGL context wanted
+
+from dm_control import suite  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from sims.client import PlannerClient  # noqa: E402
+from sims.server import LocalServer  # noqa: E402
+
+
+@dataclass
+class Args:
+    """What to run."""
+
+    domain: str
+    """dm-control suite domain, e.g. cartpole."""
+    task: str
+    """Task of that domain, e.g. balance."""
+    episodes: int = 3
+    """Episodes to run (unless `steps` ends the run first)."""
+    steps: int | None = None
+    """Stop after this many environment steps in all."""
+    seed: int = 0
+    """Seeds the task's randomness and the agent."""
+    url: str | None = None
+    """A running worldplan service; None starts one on loopback."""
+    name: str | None = None
+    """Run folder under `runs_dir`; default DOMAIN-TASK."""
+    runs_dir: Path = Path("runs")
+    """Where results.json and the plots go."""
+    agent: dict[str, Any] = field(default_factory=dict)
+    """Extra fields of the agent-creation body (model, planner, objective, experience)."""
+
+
+def flatten(observation: dict[str, Any]) -> list[float]:
+    """The observation dict of a dm-control task as one state vector, in key order."""
+    return np.concatenate(
+        [np.ravel(np.asarray(v, dtype=float)) for v in observation.values()]
+    ).tolist()
+
+
+def agent_body(env: Any, seed: int, extra: dict[str, Any]) -> dict[str, Any]:
+    """The POST /v1/agents body sized from the task's specs."""
+    spec = env.action_spec()
+    state_dim = sum(int(np.prod(s.shape)) for s in env.observation_spec().values())
+    return {
+        "state_dim": state_dim,
+        "action_dim": int(np.prod(spec.shape)),
+        "action_low": np.ravel(spec.minimum).tolist(),
+        "action_high": np.ravel(spec.maximum).tolist(),
+        "seed": seed,
+        **extra,
+    }
+
+
+def run(args: Args) -> dict[str, Any]:
+    """Run the episodes; write results.json and plots; return the results."""
+    env = suite.load(args.domain, args.task, task_kwargs={"random": args.seed})
+    name = args.name or f"{args.domain}-{args.task}"
+    folder = args.runs_dir / name
+    folder.mkdir(parents=True, exist_ok=True)
+    episodes: list[dict[str, Any]] = []
+    trace: dict[str, list[float]] = {"model_error": [], "plan_ms": []}
+    total = 0
+    server = LocalServer() if args.url is None else nullcontext(args.url)
+    with server as url, PlannerClient(url) as planner:
+        agent = planner.create_agent(**agent_body(env, args.seed, args.agent))["agent_id"]
+        limit = args.steps if args.steps is not None else args.episodes * 1000
+        with tqdm(total=limit, unit="step", desc=name) as progress:
+            for episode in range(args.episodes):
+                if args.steps is not None and total >= args.steps:
+                    break
+                started, result = (
+                    time.perf_counter(),
+                    _episode(env, planner, agent, args, total, trace, progress, episode),
+                )
+                total += result["steps"]
+                result["wall_s"] = time.perf_counter() - started
+                episodes.append(result)
+        statistics = planner.get_agent(agent)["statistics"]
+    results = {
+        "args": {**asdict(args), "runs_dir": str(args.runs_dir)},
+        "episodes": episodes,
+        "environment_steps": total,
+        "statistics": statistics,
+        "trace": trace,
+    }
+    (folder / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    _plot(folder, episodes, trace)
+    return results
+
+
+def _episode(env, planner, agent, args, total, trace, progress, episode) -> dict[str, Any]:
+    """One episode: step the task with the service's actions until it ends."""
+    time_step = env.reset()
+    reply = planner.step(agent, flatten(time_step.observation), None)
+    episode_return, steps = 0.0, 0
+    while not time_step.last() and (args.steps is None or total + steps < args.steps):
+        time_step = env.step(np.asarray(reply.action))
+        steps += 1
+        episode_return += float(time_step.reward)
+        reply = planner.step(
+            agent,
+            flatten(time_step.observation),
+            float(time_step.reward),
+            terminal=time_step.last(),
+        )
+        trace["model_error"].append(reply.model_error if reply.model_error is not None else np.nan)
+        trace["plan_ms"].append(reply.solve_ms)
+        progress.update()
+        if steps % 50 == 0:
+            progress.set_postfix(
+                episode=episode,
+                ret=f"{episode_return:.1f}",
+                err=f"{trace['model_error'][-1]:.3f}",
+                plan_ms=f"{reply.solve_ms:.2f}",
+            )
+    return {"episode": episode, "return": episode_return, "steps": steps, "end_step": total + steps}
+
+
+def _plot(folder: Path, episodes: list[dict[str, Any]], trace: dict[str, list[float]]) -> None:
+    """Return per episode against environment steps, model error and plan latency, as PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    axes[0].plot([e["end_step"] for e in episodes], [e["return"] for e in episodes], "o-")
+    axes[0].set(xlabel="environment steps", ylabel="episode return", title="Learning curve")
+    axes[1].plot(trace["model_error"])
+    axes[1].set(xlabel="step", ylabel="model error", yscale="log", title="World model error")
+    axes[2].plot(trace["plan_ms"])
+    axes[2].set(xlabel="step", ylabel="ms", title="Plan time")
+    figure.tight_layout()
+    figure.savefig(folder / "learning.png", dpi=110)
+    plt.close(figure)

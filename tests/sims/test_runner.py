@@ -1,0 +1,40 @@
+"""The dm-control runner drives a suite task through the real service on loopback."""
+
+from __future__ import annotations
+
+import json
+
+from sims.runner import Args, flatten, run
+
+
+def test_runner_steps_a_suite_task_through_the_service(tmp_path, live_url):
+    args = Args(
+        domain="cartpole",
+        task="balance",
+        episodes=2,
+        steps=150,
+        seed=1,
+        url=live_url,
+        runs_dir=tmp_path,
+    )
+    results = run(args)
+    folder = tmp_path / "cartpole-balance"
+    saved = json.loads((folder / "results.json").read_text())
+    assert saved["environment_steps"] == 150 == results["environment_steps"]
+    assert (folder / "learning.png").stat().st_size > 10_000
+    episode = saved["episodes"][0]
+    assert episode["steps"] == 150 and 0 < episode["return"] <= 150  # rewards lie in [0, 1]
+    stats = saved["statistics"]
+    assert stats["transitions"] == 150 and stats["steps"] == 151
+    assert stats["model_error"] is not None
+    assert len(saved["trace"]["plan_ms"]) == 150
+
+
+def test_runner_is_reproducible_from_the_seed(tmp_path, live_url):
+    first = run(Args("cartpole", "swingup", steps=40, seed=3, url=live_url, runs_dir=tmp_path))
+    again = run(Args("cartpole", "swingup", steps=40, seed=3, url=live_url, runs_dir=tmp_path))
+    assert first["episodes"][0]["return"] == again["episodes"][0]["return"]
+
+
+def test_flatten_keeps_the_key_order():
+    assert flatten({"position": [1.0, 2.0], "velocity": 3.0}) == [1.0, 2.0, 3.0]
