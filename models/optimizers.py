@@ -60,11 +60,14 @@ class Adam(Optimizer):
 
     def step(self, theta: NDArray[np.float64], grad: NDArray[np.float64]) -> None:
         self.t += 1
-        self.m = self.beta1 * self.m + (1 - self.beta1) * grad
-        self.v = self.beta2 * self.v + (1 - self.beta2) * grad**2
-        m_hat = self.m / (1 - self.beta1**self.t)
-        v_hat = self.v / (1 - self.beta2**self.t)
-        theta -= self.learning_rate * m_hat / (np.sqrt(v_hat) + self.eps)
+        self.m *= self.beta1
+        self.m += (1 - self.beta1) * grad
+        self.v *= self.beta2
+        self.v += (1 - self.beta2) * grad * grad
+        step = self.learning_rate / (1 - self.beta1**self.t)
+        denominator = np.sqrt(self.v / (1 - self.beta2**self.t))
+        denominator += self.eps
+        theta -= step * self.m / denominator
 
     def state_dict(self) -> dict[str, NDArray[np.float64]]:
         return {"m": self.m.copy(), "v": self.v.copy(), "t": np.array(self.t)}

@@ -72,6 +72,17 @@ class ReplayBuffer:
 
     def windows(self, starts: NDArray[np.int64], length: int) -> Windows:
         """Gather windows of `length` transitions from logical indices `starts`."""
+        if length == 1:  # feed-forward models: single transitions, every one valid
+            slots = starts % self.capacity
+            rows = {name: self.data[name][slots][:, None, :] for name in FIELDS}
+            return Windows(
+                rows["states"],
+                rows["actions"],
+                rows["next_states"],
+                rows["reinforcements"],
+                self.data["contexts"][slots],
+                np.ones((len(starts), 1)),
+            )
         index = starts[:, None] + np.arange(length)[None, :]
         valid = index < self.total
         slots = np.where(valid, index, starts[:, None]) % self.capacity

@@ -76,6 +76,14 @@ def array(field: str, value: Any, shape: tuple[int, ...]) -> NDArray[np.float64]
 
 def rows(field: str, value: Any, width: int) -> NDArray[np.float64]:
     """Convert `value` to a finite (n, width) float64 array; a single row of length width fits."""
+    if (
+        type(value) is np.ndarray
+        and value.dtype == np.float64
+        and value.shape[-1:] == (width,)
+        and value.ndim <= 2
+        and np.isfinite(value).all()
+    ):
+        return value.reshape(-1, width)  # the hot path: already a clean array
     try:
         result = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:

@@ -171,6 +171,7 @@ class WorldModel:
         )
         self.context = np.zeros(arch.context_dim)
         self._norm: NDArray[np.float64] | None = None
+        self._norm_splits = np.cumsum([ns, ns, na, na, ns, ns, nr])
         self.error: float | None = None
         self.reinforcement_error: float | None = None
         self.transitions = 0
@@ -282,7 +283,7 @@ class WorldModel:
         pred_s, pred_r, c1 = (
             x.ravel().copy() for x in self._step(s, a, self.context, self.theta, norm)
         )
-        y_std, r_std = self.normalizers["y"].std, norm[-len(r) :]
+        _, _, _, _, _, y_std, _, r_std = np.split(norm, self._norm_splits)
         errors = np.concatenate([np.abs(pred_s - s1) / y_std, np.abs(pred_r - r) / r_std])
         rate = self.config.error_rate
         self.error = _average(self.error, float(errors.mean()), rate)
@@ -312,12 +313,17 @@ class WorldModel:
             _columns(x)
             for x in (batch.states, batch.actions, batch.next_states, batch.reinforcements)
         ]
-        norm = self.norm_vector()
-        mask = batch.mask.reshape(1, -1)
+        loss = self._loss
+        loss.refresh()
+        for index, value in enumerate(
+            [self.norm_vector(), *columns, batch.contexts.T, batch.mask.reshape(1, -1)], start=1
+        ):
+            loss.set(index, value)  # the batch, shared by the model and its twin
         thetas = [self.theta] if self.twin_theta is None else [self.theta, self.twin_theta]
         for theta, optimizer in zip(thetas, self.optimizers, strict=True):
-            _, grad = self._loss(theta, norm, *columns, batch.contexts.T, mask)
-            optimizer.step(theta, grad.ravel().copy())
+            loss.set(0, theta)
+            loss.trigger()
+            optimizer.step(theta, loss.outputs[1].ravel())
         if self.twin_theta is not None:  # decoupled weight decay smooths the twin (section 4)
             self.twin_theta *= 1.0 - self.config.learning_rate * self.config.smoothing_weight_decay
 

@@ -1,0 +1,144 @@
+"""`worldplan experiment pole-balancing`: section 4 of the paper on dm-control's cartpole.
+
+Binary reinforcement as in the paper's source task: 1 while the pole stays within 12 degrees
+of upright and the cart short of the end of its rail, 0 at a failure, which ends the trial;
+the cart-pole then restarts near upright. No time limit, control step 0.01 s, look-ahead
+N = 4, the world model learned online from scratch with a weight-decayed smoothed twin
+supplying the plan gradients. After learning, 10 evaluation runs with learning frozen; and
+a baseline that moves the cart at random.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "disable")
+
+from dm_control import suite  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from sims.client import PlannerClient  # noqa: E402
+from sims.runner import flatten  # noqa: E402
+
+FAILURE_ANGLE = math.radians(12.0)
+"""The pole has fallen beyond this angle from upright."""
+RAIL_END = 1.75
+"""|cart position| at which the cart has reached the end of its rail (joint limit 1.8)."""
+
+
+def failed(physics: Any) -> bool:
+    """The paper's failure signal: pole beyond 12 degrees, or cart at the end of the rail."""
+    cosine = float(np.clip(physics.pole_angle_cosine()[0], -1.0, 1.0))
+    return math.acos(cosine) > FAILURE_ANGLE or abs(float(physics.cart_position())) >= RAIL_END
+
+
+def environment(seed: int) -> Any:
+    """Cartpole balance with no step limit (the long-time-limit variant)."""
+    return suite.load(
+        "cartpole", "balance", task_kwargs={"random": seed, "time_limit": float("inf")}
+    )
+
+
+@dataclass
+class Args:
+    """The experiment's settings (defaults as in the paper where it gives them)."""
+
+    seed: int = 0
+    balance_steps: int = 20_000
+    """A trial this long counts as balanced."""
+    max_failures: int = 50
+    """Learning stops after this many failures if no trial was balanced."""
+    evaluation_runs: int = 10
+    baseline_runs: int = 100
+    runs_dir: Path = Path("runs")
+    agent: dict[str, Any] = field(
+        default_factory=lambda: {
+            "model": {
+                "hidden_sizes": [32],
+                "binary_reinforcement": True,
+                "smoothing_weight_decay": 3.0,
+                "learning_rate": 3e-3,
+            },
+            "planner": {"horizon": 4, "iterations": 10, "step_size": 0.5},
+        }
+    )
+
+
+def trial(env: Any, act, limit: int) -> int:
+    """Run one trial from a fresh random start; return the steps before failure (or limit).
+
+    `act(state, reinforcement, terminal)` answers the next action (None when terminal).
+    """
+    time_step = env.reset()
+    action = act(flatten(time_step.observation), None, False)
+    for step in range(1, limit + 1):
+        time_step = env.step(np.asarray(action))
+        if failed(env.physics):
+            act(flatten(time_step.observation), 0.0, True)
+            return step - 1
+        action = act(flatten(time_step.observation), 1.0, False)
+    act(flatten(time_step.observation), 1.0, True)
+    return limit
+
+
+def run(args: Args, url: str) -> dict[str, Any]:
+    """Learn, evaluate and compare with the random baseline; write results.json."""
+    env = environment(args.seed)
+    body = {"state_dim": 5, "action_dim": 1, "seed": args.seed, **args.agent}
+    with PlannerClient(url) as planner:
+        learner = planner.create_agent(**body)["agent_id"]
+        failures, learn_steps, lengths = 0, 0, []
+        with planner.stream(learner) as stream, tqdm(desc="learning", unit="trial") as bar:
+
+            def act(state, reinforcement, terminal):
+                return stream.step(state, reinforcement, terminal).action
+
+            while failures < args.max_failures:
+                steps = trial(env, act, args.balance_steps)
+                learn_steps += steps
+                lengths.append(steps)
+                bar.update()
+                bar.set_postfix(failures=failures, last=steps)
+                if steps >= args.balance_steps:
+                    break
+                failures += 1
+        frozen = planner.create_agent(**{**body, "learning": False})["agent_id"]
+        planner.put_model(frozen, planner.get_model(learner))
+        evaluation = []
+        with planner.stream(frozen) as stream:
+
+            def act(state, reinforcement, terminal):
+                return stream.step(state, reinforcement, terminal).action
+
+            for k in tqdm(range(args.evaluation_runs), desc="evaluation", unit="run"):
+                evaluation.append(trial(environment(args.seed + 1000 + k), act, args.balance_steps))
+    rng = np.random.default_rng(args.seed)
+    baseline = [
+        trial(
+            environment(args.seed + 5000 + k),
+            lambda *_: rng.uniform(-1.0, 1.0, 1).tolist(),
+            args.balance_steps,
+        )
+        for k in range(args.baseline_runs)
+    ]
+    results = {
+        "failures_to_learn": failures,
+        "learn_steps": learn_steps,
+        "balanced_while_learning": bool(lengths and lengths[-1] >= args.balance_steps),
+        "trial_lengths": lengths,
+        "eval_steps": evaluation,
+        "eval_balanced": sum(s >= args.balance_steps for s in evaluation),
+        "random_baseline_mean_steps": float(np.mean(baseline)),
+        "args": {**asdict(args), "runs_dir": str(args.runs_dir)},
+    }
+    folder = args.runs_dir / "pole-balancing"
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    return results
