@@ -1,9 +1,10 @@
 """`worldplan bench service`: HTTP and WebSocket latency of the planning service, on loopback.
 
 Starts `worldplan serve` in a child process, creates the small agent (state 5, action 1,
-hidden 32, N = 4, 10 iterations), waits for its compiled kernels, then times /healthz,
-/plan and /step over one keep-alive HTTP connection and step over one WebSocket, in
-interleaved rounds so that drift of the shared machine hits all four alike.
+hidden 32, N = 4, 10 iterations), waits for its compiled kernels, then times /healthz
+(async), GET /v1/agents/{id} (a sync route that does no planning: the threadpool's share),
+/plan and /step over one keep-alive HTTP connection, and step over one WebSocket, in
+interleaved rounds so that drift of the shared machine hits them all alike.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ def main(output: Path) -> dict:
         with client.stream(streamed) as stream:
             calls = {
                 "/healthz": lambda k: client.healthz(),
+                "GET agent (sync, no planning)": lambda k: client.get_agent(agent),
                 "/plan": lambda k: client.plan(agent, states[k % 64]),
                 "/step": lambda k: client.step(agent, states[k % 64], 0.5),
                 "ws step": lambda k: stream.step(states[k % 64], 0.5),
