@@ -36,6 +36,12 @@ def _parser() -> argparse.ArgumentParser:
         help='extra agent fields as JSON, e.g. \'{"planner": {"horizon": 8}}\'',
     )
 
+    experiment = commands.add_parser("experiment", help="reproduce an experiment of the paper")
+    experiment.add_argument("name", choices=["pole-balancing"])
+    experiment.add_argument("--seed", type=int, default=0)
+    experiment.add_argument("--max-failures", type=int, default=50)
+    experiment.add_argument("--url", default=None, help="a running service; default: start one")
+
     bench = commands.add_parser("bench", help="run a benchmark, print a table, write JSON")
     bench.add_argument("target", choices=["engine", "service"], help="what to measure")
     bench.add_argument("--output", type=Path, default=None, help="JSON file to write")
@@ -74,6 +80,25 @@ def serve(args: argparse.Namespace) -> None:
     )
 
 
+def experiment(args: argparse.Namespace) -> None:
+    """Run `worldplan experiment pole-balancing` and print its summary."""
+    from contextlib import nullcontext
+
+    from sims.pole_balancing import Args, run
+    from sims.server import LocalServer
+
+    with LocalServer() if args.url is None else nullcontext(args.url) as url:
+        results = run(Args(seed=args.seed, max_failures=args.max_failures), url)
+    balanced = results["eval_balanced"]
+    print(
+        f"failures to learn: {results['failures_to_learn']} "
+        f"({results['learn_steps']} steps); evaluation: {balanced} of "
+        f"{len(results['eval_steps'])} runs balanced, steps {results['eval_steps']}; "
+        f"random baseline: {results['random_baseline_mean_steps']:.1f} steps on average; "
+        f"results in runs/pole-balancing/results.json"
+    )
+
+
 def write_openapi(output: Path) -> None:
     """Write the app's OpenAPI document, formatted stably."""
     from service.app import create_app
@@ -105,6 +130,8 @@ def main(argv: list[str] | None = None) -> None:
         )
         returns = [round(e["return"], 1) for e in results["episodes"]]
         print(f"returns per episode: {returns}; results and plots in {results['folder']}")
+    elif args.command == "experiment":
+        experiment(args)
     elif args.command == "openapi":
         write_openapi(args.output)
     elif args.command == "bench":

@@ -1,0 +1,53 @@
+"""The pole-balancing experiment's failure signal and result file."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from sims.pole_balancing import Args, environment, failed, run
+
+
+@pytest.mark.parametrize(
+    ("slider", "degrees", "expected"),
+    [
+        (0.0, 11.9, False),
+        (0.0, 12.1, True),
+        (0.0, -12.1, True),
+        (1.74, 0.0, False),
+        (1.76, 0.0, True),
+        (-1.76, 5.0, True),
+    ],
+    ids=[
+        "inside-angle",
+        "past-angle",
+        "past-angle-left",
+        "inside-rail",
+        "rail-end",
+        "rail-end-left",
+    ],
+)
+def test_failure_at_the_paper_thresholds(slider, degrees, expected):
+    env = environment(0)
+    env.reset()
+    physics = env.physics
+    physics.named.data.qpos["slider"] = slider
+    physics.named.data.qpos["hinge_1"] = math.radians(degrees)
+    physics.forward()
+    assert failed(physics) is expected
+
+
+def test_short_experiment_writes_every_field(tmp_path, live_url):
+    results = run(
+        Args(
+            max_failures=3, balance_steps=300, evaluation_runs=2, baseline_runs=5, runs_dir=tmp_path
+        ),
+        live_url,
+    )
+    for key in ("failures_to_learn", "learn_steps", "eval_steps", "random_baseline_mean_steps"):
+        assert key in results
+    assert (tmp_path / "pole-balancing" / "results.json").exists()
+    assert len(results["eval_steps"]) == 2 and results["failures_to_learn"] <= 3
+    assert results["learn_steps"] == sum(results["trial_lengths"])
+    assert 5 < results["random_baseline_mean_steps"] < 300
