@@ -42,9 +42,9 @@ class IpoptSolver:
         inputs: list[NDArray[np.float64]],
         low: NDArray[np.float64],
         high: NDArray[np.float64],
-    ) -> tuple[NDArray[np.float64], list[float], int, str, list[NDArray[np.float64]]]:
+    ) -> tuple[NDArray[np.float64], list[float], int, str, list[NDArray[np.float64]], float]:
         """Warm-start from `initial` (action_dim x N): (plan, energies, iterations, status,
-        plans), the fields of the planner's `Outcome`."""
+        plans, energy of the plan), the fields of the planner's `Outcome`."""
         p = np.concatenate([np.ravel(x, order="F") for x in inputs])
         n = self.shape[1]
         try:
@@ -52,14 +52,25 @@ class IpoptSolver:
                 x0=initial.ravel(order="F"), lbx=np.tile(low, n), ubx=np.tile(high, n), p=p
             )
         except RuntimeError as exc:  # IPOPT raised: keep the initial plan, report why
-            start = float(self.energy(inputs[0], inputs[1], initial, *inputs[2:]))
-            return initial, [start], 0, f"error: {str(exc).splitlines()[0]}", [initial]
+            start = self._energy_of(initial, inputs)
+            return initial, [start], 0, f"error: {str(exc).splitlines()[0]}", [initial], start
         stats = self.solver.stats()
         plan = np.asfortranarray(np.array(solution["x"]).reshape(self.shape, order="F"))
         trace = [float(v) for v in stats.get("iterations", {}).get("obj", [])]
         final = float(solution["f"])
         if not trace or trace[-1] != final:
             trace.append(final)
+        iterations = int(stats["iter_count"])
         if not np.all(np.isfinite(plan)):
-            return initial, trace, int(stats["iter_count"]), "diverged", [initial]
-        return plan, trace, int(stats["iter_count"]), str(stats["return_status"]), [initial, plan]
+            return (
+                initial,
+                trace,
+                iterations,
+                "diverged",
+                [initial],
+                self._energy_of(initial, inputs),
+            )
+        return plan, trace, iterations, str(stats["return_status"]), [initial, plan], final
+
+    def _energy_of(self, plan: NDArray[np.float64], inputs: list[NDArray[np.float64]]) -> float:
+        return float(self.energy(inputs[0], inputs[1], plan, *inputs[2:]))

@@ -36,6 +36,8 @@ class Outcome(NamedTuple):
     iterations: int
     status: str
     plans: list[NDArray[np.float64]]
+    energy: float = math.nan
+    """Energy of `plan`."""
     predictions: Predictions | None = None
     """(S, R, contexts) of `plan` under the model's own weights, when already computed."""
 
@@ -152,13 +154,10 @@ class PlanResult:
     """Wall time of `plan` in seconds."""
     initial_plan: NDArray[np.float64]
     """(N, action_dim): where the optimisation started."""
+    energy: float
+    """Energy of the returned plan (by the gradient model, the twin if there is one)."""
     plans: list[NDArray[np.float64]] | None = field(default=None)
     """Every intermediate plan, if recorded."""
-
-    @property
-    def energy(self) -> float:
-        """Energy of the returned plan."""
-        return min(self.energies) if self.energies else float("nan")
 
 
 class Planner:
@@ -179,8 +178,8 @@ class Planner:
         self.chain = model_chain(model.graph, config.horizon, config.max_objective_terms)
         jit = config.jit
         self._rollout = Kernel(self.chain.rollout, jit)
-        self._gradients = {mode: Kernel(self.chain.gradients[mode]) for mode in MODES}
-        self._effect = Kernel(self.chain.first_action_effect)
+        self._gradients: dict[str, Kernel] = {}  # built on first use: only tests and tools ask
+        self._effect: Kernel | None = None  # built on first use: only variable horizons ask
         single = self.chain.descent(config.gradient)
         stops_early = config.tolerance > 0 or config.min_improvement > 0
         self._fused = (  # small fixed-iteration problems run as one straight-line Function
@@ -289,6 +288,8 @@ class Planner:
         x0, c0 = self._state_and_context(state, context)
         columns = self._plan_rows("plan", plan).T
         norm = self.model.norm_vector()
+        if mode not in self._gradients:
+            self._gradients[mode] = Kernel(self.chain.gradients[mode])
         energy, grad = self._gradients[mode](
             x0, c0, columns, self.gradient_theta, norm, *self._arrays_for(self.config.horizon)
         )
@@ -300,6 +301,8 @@ class Planner:
         error = self.model.reinforcement_error
         if not self.config.variable_horizon or error is None:
             return self.config.horizon
+        if self._effect is None:
+            self._effect = Kernel(self.chain.first_action_effect)
         (effect,) = self._effect(x0, c0, columns, self.model.theta, norm)
         above = np.flatnonzero(effect.ravel() > error)
         return int(above[-1]) + 1 if above.size else 1
@@ -335,6 +338,7 @@ class Planner:
             reinforcements=R,
             contexts=C,
             energies=outcome.energies,
+            energy=outcome.energy,
             iterations=outcome.iterations,
             horizon=horizon,
             status=outcome.status,
@@ -375,6 +379,7 @@ class Planner:
                 config.iterations,
                 status,
                 recorded,
+                trace[index],
                 tuple(predictions) if final else None,
             )
         plan, (stepped, energy) = kernel.inputs[0], kernel.outputs
@@ -398,7 +403,7 @@ class Planner:
             plan[...] = stepped
             if config.record_plans:
                 every.append(stepped.copy())
-        return Outcome(best, trace, len(trace) - 1, _best(trace, status)[1], every)
+        return Outcome(best, trace, len(trace) - 1, _best(trace, status)[1], every, best_energy)
 
     def _solve_ipopt(self, initial: NDArray, inputs: list[NDArray]) -> Outcome:
         """IPOPT over the same chain and energy, bounds as box constraints."""

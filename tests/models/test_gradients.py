@@ -76,8 +76,9 @@ def test_gradient_vanishes_for_actions_outside_the_active_stages():
     planner = _planner("mlp", {})
     state, plan = np.ones(3), np.zeros((5, 2))
     inputs = planner._arrays_for(2)
-    energy, grad = planner._gradients["forward"](
+    energy, grad = planner.chain.gradients["forward"](
         state, np.zeros(0), plan.T, planner.gradient_theta, planner.model.norm_vector(), *inputs
     )
+    grad = np.array(grad)
     assert np.all(grad[:, 2:] == 0.0)
     assert np.any(grad[:, :2] != 0.0)
