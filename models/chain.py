@@ -27,13 +27,8 @@ class ModelChain:
     def __init__(self, graph: ModelGraph, horizon: int, max_terms: int) -> None:
         self.graph, self.horizon, self.max_terms = graph, horizon, max_terms
         arch = graph.arch
-        ns, na, nr, nc, n = (
-            arch.state_dim,
-            arch.action_dim,
-            arch.reinforcement_dim,
-            arch.context_dim,
-            horizon,
-        )
+        ns, na, nr, nc = arch.dims
+        n = horizon
         self.x0, self.c0 = ca.MX.sym("x0", ns), ca.MX.sym("c0", nc)
         self.U = ca.MX.sym("U", na, n)
         self.theta, self.norm = (

@@ -44,6 +44,11 @@ class Architecture:
     """Windows per gradient step."""
 
     @property
+    def dims(self) -> tuple[int, int, int, int]:
+        """(state, action, reinforcement, context) sizes."""
+        return self.state_dim, self.action_dim, self.reinforcement_dim, self.context_dim
+
+    @property
     def context_dim(self) -> int:
         """Number of context units (0 for a feed-forward model)."""
         return self.hidden_sizes[0] if self.recurrent else 0
@@ -59,7 +64,7 @@ class ModelGraph:
 
     def __init__(self, arch: Architecture) -> None:
         self.arch = arch
-        ns, na, nr, nc = arch.state_dim, arch.action_dim, arch.reinforcement_dim, arch.context_dim
+        ns, na, nr, nc = arch.dims
         layers = (ns + na + nc, *arch.hidden_sizes, ns + nr)
         activations = (arch.activation,) * len(arch.hidden_sizes) + ("linear",)
         self.network = Network(layers, activations)
@@ -127,13 +132,8 @@ class ModelGraph:
     def _training_loss(self) -> ca.Function:
         """Mean loss over a batch of windows and its gradient in the weights."""
         arch = self.arch
-        ns, na, nr, nc, length = (
-            arch.state_dim,
-            arch.action_dim,
-            arch.reinforcement_dim,
-            arch.context_dim,
-            arch.window,
-        )
+        ns, na, nr, nc = arch.dims
+        length = arch.window
         theta, norm = ca.SX.sym("theta", self.n_weights), ca.SX.sym("norm", arch.norm_dim)
         S, A = ca.SX.sym("S", ns, length), ca.SX.sym("A", na, length)
         S1, R = ca.SX.sym("S1", ns, length), ca.SX.sym("R", nr, length)
