@@ -30,15 +30,6 @@ AGENT = {
 ROUNDS, PER_ROUND, WARMUP = 10, 300, 200
 
 
-def _wait_compiled(client: PlannerClient, agent_id: str, timeout: float = 600.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if client.get_agent(agent_id)["statistics"]["compiled"]:
-            return True
-        time.sleep(0.5)
-    return False
-
-
 def main(output: Path) -> dict:
     """Run the benchmark, print the table, write JSON to `output`."""
     rng = np.random.default_rng(0)
@@ -48,7 +39,7 @@ def main(output: Path) -> dict:
         streamed = client.create_agent(**AGENT)["agent_id"]
         client.step(agent, states[0])
         client.step(streamed, states[0])
-        compiled = _wait_compiled(client, agent) and _wait_compiled(client, streamed)
+        compiled = all(client.wait_settled(a)["compiled"] for a in (agent, streamed))
         with client.stream(streamed) as stream:
             calls = {
                 "/healthz": lambda k: client.healthz(),

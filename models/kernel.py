@@ -137,6 +137,12 @@ class Kernel:
             future is not None and future.done() and future.result() is not None
         )
 
+    @property
+    def pending(self) -> bool:
+        """Whether a compilation is still running (results may change in the last bits
+        when it lands: wait for it where runs must be reproducible)."""
+        return self._future is not None and not self._future.done()
+
     def refresh(self) -> None:
         """Swap in the compiled Function if it is ready (rebinds `inputs` and `outputs`)."""
         if self._future is not None and self._future.done():

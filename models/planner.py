@@ -240,6 +240,11 @@ class Planner:
         """Whether the compiled planning Functions are built (and used from the next plan)."""
         return self._rollout.ready and self._descent.ready
 
+    @property
+    def jit_pending(self) -> bool:
+        """Whether a planning kernel is still being compiled."""
+        return self._rollout.pending or self._descent.pending
+
     def wait_compiled(self, timeout: float | None = None) -> bool:
         """Block until the compiled planning Functions are in use (benchmarks only)."""
         return all(kernel.wait_compiled(timeout) for kernel in (self._rollout, self._descent))

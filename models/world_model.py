@@ -179,6 +179,11 @@ class WorldModel:
         self._loss = Kernel(self.graph.training_loss, config.jit)
 
     @property
+    def jit_pending(self) -> bool:
+        """Whether a training or prediction kernel is still being compiled."""
+        return self._step.pending or self._loss.pending
+
+    @property
     def has_twin(self) -> bool:
         """Whether a weight-decayed twin supplies plan gradients (section 4)."""
         return self.config.smoothing_weight_decay > 0

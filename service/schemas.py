@@ -202,6 +202,9 @@ class AgentStatistics(BaseModel):
     model_error: float | None
     last_plan_ms: float | None
     compiled: bool = Field(description="The planner runs compiled C (JIT builds in background)")
+    jit_pending: bool = Field(
+        description="Kernels are still compiling; runs that must be reproducible wait for false"
+    )
 
 
 class AgentInfo(BaseModel):

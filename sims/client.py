@@ -7,6 +7,7 @@ what a user's simulator would write, written once.
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -96,6 +97,18 @@ class PlannerClient:
     def get_agent(self, agent_id: str) -> dict[str, Any]:
         """GET /v1/agents/{agent_id}."""
         return self._call("GET", f"/v1/agents/{agent_id}")
+
+    def wait_settled(self, agent_id: str, timeout: float = 900.0) -> dict[str, Any]:
+        """Wait until the agent's kernels have finished compiling; returns its statistics.
+
+        Results then no longer depend on when a background compilation lands.
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            statistics = self.get_agent(agent_id)["statistics"]
+            if not statistics["jit_pending"] or time.monotonic() > deadline:
+                return statistics
+            time.sleep(0.25)
 
     def delete_agent(self, agent_id: str) -> None:
         """DELETE /v1/agents/{agent_id}."""

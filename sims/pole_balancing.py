@@ -94,6 +94,7 @@ def run(args: Args, url: str) -> dict[str, Any]:
     body = {"state_dim": 5, "action_dim": 1, "seed": args.seed, **args.agent}
     with PlannerClient(url) as planner:
         learner = planner.create_agent(**body)["agent_id"]
+        planner.wait_settled(learner)  # reproducible: no kernel swaps in mid-run
         failures, learn_steps, lengths = 0, 0, []
         with planner.stream(learner) as stream, tqdm(desc="learning", unit="trial") as bar:
 
@@ -110,6 +111,7 @@ def run(args: Args, url: str) -> dict[str, Any]:
                     break
                 failures += 1
         frozen = planner.create_agent(**{**body, "learning": False})["agent_id"]
+        planner.wait_settled(frozen)
         planner.put_model(frozen, planner.get_model(learner))
         evaluation = []
         with planner.stream(frozen) as stream:

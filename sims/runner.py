@@ -85,6 +85,7 @@ def run(args: Args) -> dict[str, Any]:
     server = LocalServer() if args.url is None else nullcontext(args.url)
     with server as url, PlannerClient(url) as planner:
         agent = planner.create_agent(**agent_body(env, args.seed, args.agent))["agent_id"]
+        planner.wait_settled(agent)  # reproducible: no kernel swaps in mid-run
         limit = args.steps if args.steps is not None else args.episodes * 1000
         with tqdm(total=limit, unit="step", desc=name) as progress:
             for episode in range(args.episodes):

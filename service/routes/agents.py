@@ -46,6 +46,7 @@ def info(agent: Agent) -> AgentInfo:
             model_error=agent.model.error,
             last_plan_ms=stats.last_plan_ms,
             compiled=agent.planner.compiled,
+            jit_pending=agent.planner.jit_pending or agent.model.jit_pending,
         ),
     )
 
