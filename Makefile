@@ -1,10 +1,10 @@
-# The two README commands: `make test` and (with the simulator issue) `make demo`.
+# The two README commands: `make demo` and `make test`.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test bench openapi lint format
+.PHONY: install demo test bench openapi lint format
 
 install: $(STAMP)
 
@@ -13,6 +13,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/worldplan experiment pole-balancing
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
