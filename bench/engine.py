@@ -104,11 +104,22 @@ def bench_case(case: Case, progress: tqdm) -> list[dict]:
                 **percentiles(_time(planner.plan, states, repeats)),
             }
         )
+        if variant == "reverse" and planner._fused:
+            trigger = planner._descent.trigger  # the compiled fused descent alone
+            rows.append(
+                {
+                    "case": case.name,
+                    "variant": "reverse, kernel only",
+                    "compiled": compiled,
+                    **percentiles(_time(lambda _, run=trigger: run(), states, repeats)),
+                }
+            )
         if variant == "reverse":
             reference = NumpyPlanner(planner)
             ours = planner.plan(states[0])
             theirs, _ = reference.plan(states[0], np.zeros_like(ours.actions))
-            rows[-1]["max_abs_diff_vs_numpy"] = float(np.abs(ours.actions - theirs).max())
+            row = next(r for r in rows if r["variant"] == "reverse")
+            row["max_abs_diff_vs_numpy"] = float(np.abs(ours.actions - theirs).max())
         progress.update()
     progress.set_description(f"{case.name} numpy")
     zeros = np.zeros((case.horizon, case.action_dim))

@@ -30,6 +30,34 @@ AGENT = {
 ROUNDS, PER_ROUND, WARMUP = 10, 300, 200
 
 
+def _in_process(states: list[list[float]]) -> dict[str, list[float]]:
+    """A step's own work, without HTTP: back to back, and after 1 ms idle as a server sees it."""
+    from service.agent import Agent
+    from service.schemas import AgentCreate
+
+    agent = Agent("bench", AgentCreate(**AGENT).to_core(jit=True), AGENT)
+    agent.step(states[0], None, False)
+    for kernel in (
+        agent.planner._rollout,
+        agent.planner._descent,
+        agent.model._loss,
+        agent.model._step,
+    ):
+        kernel.wait_compiled()
+    hot, idle = [], []
+    for k in range(WARMUP + ROUNDS * PER_ROUND):
+        start = time.perf_counter()
+        agent.step(states[k % 64], [0.5], False)
+        if k >= WARMUP:
+            hot.append(time.perf_counter() - start)
+    for k in range(ROUNDS * PER_ROUND // 3):
+        time.sleep(0.001)
+        start = time.perf_counter()
+        agent.step(states[k % 64], [0.5], False)
+        idle.append(time.perf_counter() - start)
+    return {"in-process step, back to back": hot, "in-process step, after 1 ms idle": idle}
+
+
 def main(output: Path) -> dict:
     """Run the benchmark, print the table, write JSON to `output`."""
     rng = np.random.default_rng(0)
@@ -58,6 +86,7 @@ def main(output: Path) -> dict:
                         start = time.perf_counter()
                         call(k)
                         times[name].append(time.perf_counter() - start)
+    times.update(_in_process(states))
     rows = [{"endpoint": name, **percentiles(values)} for name, values in times.items()]
     health = rows[0]["p50_us"]
     for row in rows:
