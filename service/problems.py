@@ -56,6 +56,10 @@ def validation_detail(errors: list[dict]) -> tuple[str, list[dict]]:
             continue
         field = _location(tuple(error.get("loc", ())))
         value = error.get("input")
+        if field == "body" and error.get("type") == "value_error":  # a check across fields
+            lines.append(str(error.get("msg", "invalid")).removeprefix("Value error, "))
+            items.append({"field": field, "message": lines[-1], "value": ""})
+            continue
         lines.append(f"{field}={_short(value)}: {error.get('msg', 'invalid')}")
         items.append({"field": field, "message": error.get("msg", ""), "value": _short(value)})
     return "; ".join(lines), items

@@ -29,6 +29,10 @@ MAX_ITERATIONS = 1000
 MAX_BATCH = 5000
 MAX_TERMS = 16
 MAX_REPLAY = 200_000
+MAX_PLAN_WORK = 10**9
+"""Cap on horizon x iterations x network weights: about a second of planning per request."""
+MAX_AGENT_BYTES = 256 * 2**20
+"""Cap on the replay memory one agent may hold."""
 
 
 class Body(BaseModel):
@@ -147,6 +151,32 @@ class AgentCreate(Body):
     planner: PlannerSettings = PlannerSettings()
     objective: ObjectiveSchema = ObjectiveSchema()
     experience: ExperienceSettings = ExperienceSettings()
+
+    @model_validator(mode="after")
+    def _bounded_cost(self) -> AgentCreate:
+        """Each size is capped on its own; their products must stay bounded too."""
+        hidden = self.model.hidden_sizes
+        context = hidden[0] if self.model.kind == "elman" else 0
+        sizes = [
+            self.state_dim + self.action_dim + context,
+            *hidden,
+            self.state_dim + self.reinforcement_dim,
+        ]
+        weights = sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:], strict=False))
+        work = self.planner.horizon * max(self.planner.iterations, 1) * weights
+        if work > MAX_PLAN_WORK:
+            raise ValueError(
+                f"planner.horizon x planner.iterations x network weights = {work} exceeds "
+                f"{MAX_PLAN_WORK}: plan fewer stages or iterations, or use a smaller network"
+            )
+        row = 2 * self.state_dim + self.action_dim + self.reinforcement_dim + context
+        replay_bytes = self.model.replay_capacity * row * 8
+        if replay_bytes > MAX_AGENT_BYTES:
+            raise ValueError(
+                f"model.replay_capacity={self.model.replay_capacity} needs {replay_bytes} bytes "
+                f"of replay memory, over {MAX_AGENT_BYTES}"
+            )
+        return self
 
     def to_core(self, jit: bool) -> AgentConfig:
         """The core configuration; raises `InvalidArgument` on inconsistent values."""

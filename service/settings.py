@@ -15,6 +15,6 @@ class Settings(BaseSettings):
     port: int = Field(8000, ge=0, le=65535)
     workers: int = Field(1, ge=1, le=64)
     log_level: str = "warning"
-    max_agents: int = Field(256, ge=1, description="Agents alive at once")
+    max_agents: int = Field(64, ge=1, description="Agents alive at once")
     max_body_bytes: int = Field(1 << 20, ge=1024, description="Largest request body accepted")
     jit: bool = Field(True, description="Compile planning and training kernels in the background")

@@ -26,6 +26,7 @@ from service.weights import export_weights, import_weights
 PROBLEMS = {
     400: {"description": "Unreadable body (application/problem+json)"},
     404: {"description": "Unknown agent (application/problem+json)"},
+    409: {"description": "No room for another agent (application/problem+json)"},
     413: {"description": "Body over the size cap (application/problem+json)"},
     422: {"description": "Invalid request (application/problem+json)"},
 }

@@ -71,6 +71,32 @@ BAD_REQUESTS = [
     ("POST", "/v1/agents", json.dumps({**SMALL, "state_dim": 0}), 422, r"state_dim=0"),
     (
         "POST",
+        "/v1/agents",
+        json.dumps(
+            {
+                **SMALL,
+                "model": {"hidden_sizes": [256] * 4},
+                "planner": {"horizon": 128, "iterations": 1000},
+            }
+        ),
+        422,
+        r"planner.horizon x planner.iterations x network weights = \d+ exceeds",
+    ),
+    (
+        "POST",
+        "/v1/agents",
+        json.dumps(
+            {
+                **SMALL,
+                "state_dim": 64,
+                "model": {"kind": "elman", "hidden_sizes": [256], "replay_capacity": 200000},
+            }
+        ),
+        422,
+        r"model.replay_capacity=200000 needs \d+ bytes",
+    ),
+    (
+        "POST",
         "/v1/agents/{id}/transitions",
         json.dumps(
             {
@@ -129,6 +155,8 @@ IDS = [
     "hidden-cap",
     "unknown-kind",
     "zero-dim",
+    "plan-work-cap",
+    "replay-memory-cap",
     "body-cap",
     "wrong-action-length",
     "term-length",
