@@ -138,7 +138,9 @@ class ExperienceSettings(Body):
 
 
 class AgentCreate(Body):
-    """POST /v1/agents."""
+    """POST /v1/agents. Beyond each field's cap: planner.horizon x planner.iterations x
+    network weights <= 1e9, and replay_capacity x (2 state_dim + action_dim +
+    reinforcement_dim + context units) x 8 bytes <= 256 MiB."""
 
     state_dim: int = Field(ge=1, le=MAX_DIM)
     action_dim: int = Field(ge=1, le=MAX_DIM)
