@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 from sims.runner import Args, flatten, run
 
 
@@ -38,3 +40,18 @@ def test_runner_is_reproducible_from_the_seed(tmp_path, live_url):
 
 def test_flatten_keeps_the_key_order():
     assert flatten({"position": [1.0, 2.0], "velocity": 3.0}) == [1.0, 2.0, 3.0]
+
+
+def test_the_agent_learns_its_world_model_while_it_runs(tmp_path, live_url):
+    """A few hundred steps of the pendulum: the model's prediction error falls."""
+    args = Args(
+        "pendulum",
+        "swingup",
+        steps=400,
+        seed=0,
+        url=live_url,
+        runs_dir=tmp_path,
+        agent={"model": {"learning_rate": 3e-3}},
+    )
+    errors = np.array(run(args)["trace"]["model_error"], dtype=float)
+    assert np.nanmean(errors[-100:]) < 0.5 * np.nanmean(errors[:100])
