@@ -42,6 +42,8 @@ class Architecture:
     """Transitions per training window (truncated backpropagation through time)."""
     batch_size: int
     """Windows per gradient step."""
+    reinforcement_from_state: bool = False
+    """Predict the reinforcement from the predicted next state alone (a separate head)."""
 
     @property
     def dims(self) -> tuple[int, int, int, int]:
@@ -65,10 +67,14 @@ class ModelGraph:
     def __init__(self, arch: Architecture) -> None:
         self.arch = arch
         ns, na, nr, nc = arch.dims
-        layers = (ns + na + nc, *arch.hidden_sizes, ns + nr)
+        head = arch.reinforcement_from_state
+        layers = (ns + na + nc, *arch.hidden_sizes, ns if head else ns + nr)
         activations = (arch.activation,) * len(arch.hidden_sizes) + ("linear",)
         self.network = Network(layers, activations)
-        self.n_weights = self.network.n_weights
+        self.head = (
+            Network((ns, arch.hidden_sizes[0], nr), (arch.activation, "linear")) if head else None
+        )
+        self.n_weights = self.network.n_weights + (self.head.n_weights if head else 0)
         s, a, c = ca.SX.sym("s", ns), ca.SX.sym("a", na), ca.SX.sym("c", nc)
         theta, norm = ca.SX.sym("theta", self.n_weights), ca.SX.sym("norm", arch.norm_dim)
         s_next, r, c_next, _ = self.expressions(s, a, c, theta, norm)
@@ -91,7 +97,7 @@ class ModelGraph:
             offsets.append(offsets[-1] + size)
         return [norm[offsets[k] : offsets[k + 1]] for k in range(len(sizes))]
 
-    def expressions(self, s, a, c, theta, norm, tangents=None):
+    def expressions(self, s, a, c, theta, norm, tangents=None, observed_next=None):
         """Next state, reinforcement, next context and network output for one model copy.
 
         With `tangents` = (Xs, Xa, Xc), the gradients of the inputs with respect to the plan,
@@ -108,11 +114,26 @@ class ModelGraph:
             tangent_in = ca.vertcat(
                 xs / ca.repmat(s_std, 1, width), xa / ca.repmat(a_std, 1, width), xc
             )
-        acts, tans = self.network.forward(theta, x, tangent_in)
+        n_dyn = self.network.n_weights
+        acts, tans = self.network.forward(theta[:n_dyn], x, tangent_in)
         out = acts[-1]
         y = out[:ns] * y_std + y_mean
         s_next = s + y if arch.predict_delta else y
-        r_net = out[ns:]
+        head_tans = None
+        if self.head is not None:  # r from the next state: observed in training, else predicted
+            basis = s_next if observed_next is None else observed_next
+            head_in = (basis - s_mean) / s_std
+            head_tangent = None
+            if tans is not None:
+                width = tans[-1].shape[1]
+                xy0 = ca.repmat(y_std, 1, width) * tans[-1][:ns, :]
+                xs_pred = xs + xy0 if arch.predict_delta else xy0
+                head_tangent = xs_pred / ca.repmat(s_std, 1, width)
+            head_acts, head_tans = self.head.forward(theta[n_dyn:], head_in, head_tangent)
+            r_net = head_acts[-1]
+            out = ca.vertcat(out, r_net)
+        else:
+            r_net = out[ns:]
         r = logistic(r_net) if arch.binary_reinforcement else r_net * r_std + r_mean
         c_next = acts[1] if arch.recurrent else ca.SX(0, 1)
         if tans is None:
@@ -121,7 +142,8 @@ class ModelGraph:
         xy = ca.repmat(y_std, 1, width) * tans[-1][:ns, :]
         xs_next = xs + xy if arch.predict_delta else xy
         r_slope = r * (1 - r) if arch.binary_reinforcement else r_std
-        xr = ca.repmat(r_slope, 1, width) * tans[-1][ns:, :]
+        r_tangent = head_tans[-1] if head_tans is not None else tans[-1][ns:, :]
+        xr = ca.repmat(r_slope, 1, width) * r_tangent
         xc_next = tans[1] if arch.recurrent else ca.SX(0, width)
         return s_next, r, c_next, out, (xs_next, xr, xc_next)
 
@@ -141,7 +163,9 @@ class ModelGraph:
         _, _, _, _, y_mean, y_std, r_mean, r_std = self.split_norm(norm)
         total, context = 0, c0
         for k in range(length):  # truncated BPTT: the window is unrolled, c0 held fixed
-            _, _, context, out = self.expressions(S[:, k], A[:, k], context, theta, norm)
+            _, _, context, out = self.expressions(
+                S[:, k], A[:, k], context, theta, norm, observed_next=S1[:, k]
+            )
             target = S1[:, k] - S[:, k] if arch.predict_delta else S1[:, k]
             state_error = ca.sumsqr(out[:ns] - (target - y_mean) / y_std)
             r_net = out[ns:]

@@ -74,6 +74,8 @@ class ModelConfig:
     """Seed of weight initialisation and replay sampling."""
     jit: bool = True
     """Compile the training and prediction Functions to C in the background."""
+    reinforcement_from_state: bool = False
+    """Predict the reinforcement from the (predicted) next state only, by a separate head."""
 
     def __post_init__(self) -> None:
         check.positive_int("state_dim", self.state_dim, maximum=MAX_DIM)
@@ -114,6 +116,7 @@ class ModelConfig:
             self.binary_reinforcement,
             self.window,
             self.batch_size,
+            self.reinforcement_from_state,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -147,6 +150,8 @@ class WorldModel:
         arch = self.graph.arch
         self.rng = np.random.default_rng(config.seed)
         self.theta = self.graph.network.initial_weights(self.rng)
+        if self.graph.head is not None:
+            self.theta = np.concatenate([self.theta, self.graph.head.initial_weights(self.rng)])
         self.twin_theta = self.theta.copy() if self.has_twin else None
         self.optimizers: list[Optimizer] = [
             make_optimizer(config.optimizer, self.graph.n_weights, config.learning_rate)

@@ -62,6 +62,7 @@ class ModelSettings(Body):
     activation: Literal["tanh", "logistic", "softplus", "linear"] = "tanh"
     predict_delta: bool = True
     binary_reinforcement: bool = False
+    reinforcement_from_state: bool = False
     optimizer: Literal["adam", "momentum"] = "adam"
     learning_rate: float = Field(1e-3, gt=0, le=10)
     batch_size: int = Field(32, ge=1, le=512)

@@ -59,14 +59,22 @@ class Args:
     baseline_runs: int = 100
     runs_dir: Path = Path("runs")
     agent: dict[str, Any] = field(
+        # The best of the settings tried so far; it does not yet balance (see the notes).
         default_factory=lambda: {
             "model": {
                 "hidden_sizes": [32],
                 "binary_reinforcement": True,
-                "smoothing_weight_decay": 3.0,
+                "reinforcement_from_state": True,
+                "smoothing_weight_decay": 0.3,
                 "learning_rate": 3e-3,
+                "updates_per_transition": 2,
             },
-            "planner": {"horizon": 4, "iterations": 10, "step_size": 0.5},
+            "planner": {
+                "horizon": 4,
+                "iterations": 10,
+                "step_size": 1000.0,
+                "exploration_noise": 0.2,
+            },
         }
     )
 

@@ -15,8 +15,18 @@ CASES = [
     ("mlp", {"binary_reinforcement": True, "activation": "softplus"}),
     ("elman", {}),
     ("elman", {"binary_reinforcement": True, "window": 3}),
+    ("mlp", {"reinforcement_from_state": True, "binary_reinforcement": True}),
+    ("elman", {"reinforcement_from_state": True}),
 ]
-IDS = ["mlp-delta-tanh", "mlp-absolute-logistic", "mlp-binary-softplus", "elman", "elman-binary"]
+IDS = [
+    "mlp-delta-tanh",
+    "mlp-absolute-logistic",
+    "mlp-binary-softplus",
+    "elman",
+    "elman-binary",
+    "mlp-reinforcement-head",
+    "elman-reinforcement-head",
+]
 
 
 def _planner(kind: str, overrides: dict, horizon: int = 5) -> Planner:
