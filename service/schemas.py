@@ -50,6 +50,11 @@ Hidden = Annotated[
 ]
 
 
+def as_vector(value: float | list[float] | None) -> list[float] | None:
+    """A reinforcement given as one number or as a list, as a list (None stays None)."""
+    return [value] if isinstance(value, float | int) else value
+
+
 def _tuple(value: float | list[float]) -> float | tuple[float, ...]:
     return tuple(value) if isinstance(value, list) else value
 

@@ -20,6 +20,7 @@ from service.schemas import (
     StepRequest,
     TransitionBatch,
     TransitionsAccepted,
+    as_vector,
 )
 from service.weights import export_weights, import_weights
 
@@ -88,11 +89,8 @@ def _json(response: PlanResponse) -> Response:
 @router.post("/{agent_id}/step", response_model=PlanResponse)
 def step(body: StepRequest, agent: AgentDep, metrics: MetricsDep) -> Response:
     """One simulator step: record the transition, learn, plan, answer the next action."""
-    reinforcement = body.reinforcement
-    if isinstance(reinforcement, float | int):
-        reinforcement = [reinforcement]
     with agent.lock:
-        result = agent.step(body.state, reinforcement, body.terminal)
+        result = agent.step(body.state, as_vector(body.reinforcement), body.terminal)
         error = agent.model.error
     if result is not None:
         metrics.plan.observe(result.solve_time)
@@ -119,10 +117,7 @@ def add_transitions(body: TransitionBatch, agent: AgentDep) -> TransitionsAccept
         "states": [t.state for t in body.transitions],
         "actions": [t.action for t in body.transitions],
         "next_states": [t.next_state for t in body.transitions],
-        "reinforcements": [
-            [t.reinforcement] if isinstance(t.reinforcement, float | int) else t.reinforcement
-            for t in body.transitions
-        ],
+        "reinforcements": [as_vector(t.reinforcement) for t in body.transitions],
         "terminals": np.array([t.terminal for t in body.transitions]),
     }
     for name, width in (

@@ -10,7 +10,7 @@ from starlette.concurrency import run_in_threadpool
 
 from models.errors import InvalidArgument, NotFound
 from service.problems import validation_detail
-from service.schemas import PlanResponse, StepRequest
+from service.schemas import PlanResponse, StepRequest, as_vector
 
 router = APIRouter(tags=["agents"])
 
@@ -26,11 +26,8 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
     await websocket.accept()
 
     def step(body: StepRequest) -> str:
-        reinforcement = body.reinforcement
-        if isinstance(reinforcement, float | int):
-            reinforcement = [reinforcement]
         with agent.lock:
-            result = agent.step(body.state, reinforcement, body.terminal)
+            result = agent.step(body.state, as_vector(body.reinforcement), body.terminal)
             return PlanResponse.from_result(result, agent.model.error).model_dump_json()
 
     try:
