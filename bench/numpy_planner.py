@@ -29,10 +29,7 @@ class NumpyPlanner:
             w = model.theta[start : start + n_out * n_in].reshape(n_out, n_in, order="F")
             b = model.theta[start + n_out * n_in : network.offsets[k + 1]]
             self.layers.append((w, b))
-        norm = model.norm_vector()
-        sizes = [self.ns, self.ns, self.na, self.na, self.ns, self.ns]
-        sizes += [arch.reinforcement_dim] * 2
-        parts = np.split(norm, np.cumsum(sizes)[:-1])
+        parts = model.graph.split_norm(model.norm_vector())
         self.s_mean, self.s_std, self.a_mean, self.a_std = parts[:4]
         self.y_mean, self.y_std, self.r_mean, self.r_std = parts[4:]
         self.target, self.g, self.c, self.targets, self.w = planner._arrays_for(

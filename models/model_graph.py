@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from functools import cache
 
 import casadi as ca
+import numpy as np
 
 from models.networks import Network, logistic
 
@@ -87,7 +88,7 @@ class ModelGraph:
         )
         self.training_loss = self._training_loss()
 
-    def split_norm(self, norm: ca.SX) -> list[ca.SX]:
+    def split_norm(self, norm: ca.SX | np.ndarray) -> list[ca.SX | np.ndarray]:
         """Split the normalisation vector into s_mean, s_std, a_mean, a_std, y_mean, y_std,
         r_mean, r_std."""
         ns, na, nr = self.arch.state_dim, self.arch.action_dim, self.arch.reinforcement_dim

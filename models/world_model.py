@@ -176,7 +176,6 @@ class WorldModel:
         )
         self.context = np.zeros(arch.context_dim)
         self._norm: NDArray[np.float64] | None = None
-        self._norm_splits = np.cumsum([ns, ns, na, na, ns, ns, nr])
         self.error: float | None = None
         self.reinforcement_error: float | None = None
         self.transitions = 0
@@ -293,7 +292,7 @@ class WorldModel:
         pred_s, pred_r, c1 = (
             x.ravel().copy() for x in self._step(s, a, self.context, self.theta, norm)
         )
-        _, _, _, _, _, y_std, _, r_std = np.split(norm, self._norm_splits)
+        _, _, _, _, _, y_std, _, r_std = self.graph.split_norm(norm)
         errors = np.concatenate([np.abs(pred_s - s1) / y_std, np.abs(pred_r - r) / r_std])
         rate = self.config.error_rate
         self.error = _average(self.error, float(errors.mean()), rate)
