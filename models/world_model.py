@@ -65,7 +65,9 @@ class ModelConfig:
     replay_capacity: int = 20_000
     """Transitions kept for replay."""
     smoothing_weight_decay: float = 0.0
-    """Weight decay of the smoothed twin; 0 disables the twin (section 4)."""
+    """L2 weight decay of the smoothed twin, which minimises loss + decay/2 |theta|^2; 0
+    disables the twin (section 4). With `reinforcement_from_state` only the reinforcement
+    head is decayed, so plan gradients still pass through accurate dynamics."""
     error_rate: float = 0.05
     """Rate of the exponential average behind `error` (about 1/rate recent patterns)."""
     min_std: float = 1e-3
@@ -153,6 +155,9 @@ class WorldModel:
         if self.graph.head is not None:
             self.theta = np.concatenate([self.theta, self.graph.head.initial_weights(self.rng)])
         self.twin_theta = self.theta.copy() if self.has_twin else None
+        self.decay_mask = np.ones(self.graph.n_weights)
+        if self.graph.head is not None:  # a separate reinforcement head: smooth only it
+            self.decay_mask[: self.graph.network.n_weights] = 0.0
         self.optimizers: list[Optimizer] = [
             make_optimizer(config.optimizer, self.graph.n_weights, config.learning_rate)
             for _ in range(2 if self.has_twin else 1)
@@ -329,12 +334,17 @@ class WorldModel:
         ):
             loss.set(index, value)  # the batch, shared by the model and its twin
         thetas = [self.theta] if self.twin_theta is None else [self.theta, self.twin_theta]
-        for theta, optimizer in zip(thetas, self.optimizers, strict=True):
+        decays = (0.0, self.config.smoothing_weight_decay)
+        for theta, optimizer, decay in zip(thetas, self.optimizers, decays, strict=False):
             loss.set(0, theta)
             loss.trigger()
-            optimizer.step(theta, loss.outputs[1].ravel())
-        if self.twin_theta is not None:  # decoupled weight decay smooths the twin (section 4)
-            self.twin_theta *= 1.0 - self.config.learning_rate * self.config.smoothing_weight_decay
+            gradient = loss.outputs[1].ravel()
+            # The twin minimises loss + decay/2 |theta|^2 (section 4). The decay enters the
+            # gradient: decoupled from it, Adam would scale the tiny gradients of
+            # well-fitted binary patterns back up and the twin would stay as sharp.
+            if decay:
+                gradient = gradient + decay * self.decay_mask * theta
+            optimizer.step(theta, gradient)
 
     # ---- persistence -------------------------------------------------------------------
 

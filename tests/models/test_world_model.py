@@ -120,7 +120,7 @@ def test_the_smoothed_twin_gives_a_gradient_where_the_sharp_model_has_none():
         binary_reinforcement=True,
         hidden_sizes=(16,),
         learning_rate=1e-2,
-        smoothing_weight_decay=3.0,
+        smoothing_weight_decay=0.1,
         batch_size=64,
         seed=0,
     )
