@@ -95,7 +95,7 @@ def experiment(args: argparse.Namespace) -> None:
         f"({results['learn_steps']} steps); evaluation: {balanced} of "
         f"{len(results['eval_steps'])} runs balanced, steps {results['eval_steps']}; "
         f"random baseline: {results['random_baseline_mean_steps']:.1f} steps on average; "
-        f"results in runs/pole-balancing/results.json"
+        "results in runs/pole-balancing/results.json, plot in runs/pole-balancing/trials.png"
     )
 
 

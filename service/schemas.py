@@ -89,7 +89,7 @@ class PlannerSettings(Body):
 
     horizon: int = Field(4, ge=1, le=MAX_HORIZON)
     iterations: int = Field(10, ge=0, le=MAX_ITERATIONS)
-    step_size: float = Field(0.05, ge=0, le=1e3)
+    step_size: float = Field(0.05, ge=0, le=1e6)
     step_decay: float = Field(1.0, ge=0, le=10)
     gradient: Literal["reverse", "forward"] = "reverse"
     solver: Literal["gradient", "ipopt"] = "gradient"

@@ -31,6 +31,8 @@ FAILURE_ANGLE = math.radians(12.0)
 """The pole has fallen beyond this angle from upright."""
 RAIL_END = 1.75
 """|cart position| at which the cart has reached the end of its rail (joint limit 1.8)."""
+TRACE_STEPS = 2000
+"""Steps of the first evaluation run recorded in the results (lean, cart position)."""
 
 
 def failed(physics: Any) -> bool:
@@ -59,20 +61,21 @@ class Args:
     baseline_runs: int = 100
     runs_dir: Path = Path("runs")
     agent: dict[str, Any] = field(
-        # The best of the settings tried so far; it does not yet balance (see the notes).
+        # The best of the settings tried so far; it does not yet balance (see the README).
         default_factory=lambda: {
             "model": {
                 "hidden_sizes": [32],
+                "activation": "softplus",
                 "binary_reinforcement": True,
                 "reinforcement_from_state": True,
-                "smoothing_weight_decay": 0.3,
+                "smoothing_weight_decay": 0.01,
                 "learning_rate": 3e-3,
                 "updates_per_transition": 2,
             },
             "planner": {
                 "horizon": 4,
                 "iterations": 10,
-                "step_size": 1000.0,
+                "step_size": 1e4,
                 "exploration_noise": 0.2,
             },
         }
@@ -118,13 +121,20 @@ def run(args: Args, url: str) -> dict[str, Any]:
                 if steps >= args.balance_steps:
                     break
                 failures += 1
-        frozen = planner.create_agent(**{**body, "learning": False})["agent_id"]
+        # Exploration noise is for learning; the frozen agent plays its plans as they are.
+        greedy = {**body.get("planner", {}), "exploration_noise": 0.0}
+        frozen = planner.create_agent(**{**body, "planner": greedy, "learning": False})
+        frozen = frozen["agent_id"]
         planner.wait_settled(frozen)
         planner.put_model(frozen, planner.get_model(learner))
-        evaluation = []
+        evaluation, trace = [], {"cart_position": [], "cart_velocity": [], "lean": []}
         with planner.stream(frozen) as stream:
 
             def act(state, reinforcement, terminal):
+                if not evaluation and len(trace["lean"]) < TRACE_STEPS:  # the first run
+                    trace["cart_position"].append(state[0])
+                    trace["cart_velocity"].append(state[3])
+                    trace["lean"].append(math.atan2(state[2], state[1]))
                 return stream.step(state, reinforcement, terminal).action
 
             for k in tqdm(range(args.evaluation_runs), desc="evaluation", unit="run"):
@@ -145,10 +155,42 @@ def run(args: Args, url: str) -> dict[str, Any]:
         "trial_lengths": lengths,
         "eval_steps": evaluation,
         "eval_balanced": sum(s >= args.balance_steps for s in evaluation),
+        "eval_trace": trace,
         "random_baseline_mean_steps": float(np.mean(baseline)),
         "args": {**asdict(args), "runs_dir": str(args.runs_dir)},
     }
     folder = args.runs_dir / "pole-balancing"
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    _plot(folder / "trials.png", results, args.balance_steps)
     return results
+
+
+def _plot(path: Path, results: dict[str, Any], balance_steps: int) -> None:
+    """Steps balanced per learning trial and per evaluation run, against the random baseline."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 3, figsize=(15, 3.6))
+    lengths, evaluation = results["trial_lengths"], results["eval_steps"]
+    axes[0].plot(range(1, len(lengths) + 1), lengths, "o-", ms=3, label="learning trial")
+    axes[1].bar(range(1, len(evaluation) + 1), evaluation, label="frozen evaluation run")
+    for axis in axes[:2]:
+        axis.axhline(balance_steps, color="green", ls="--", label="balanced")
+        axis.axhline(results["random_baseline_mean_steps"], color="red", ls=":", label="random")
+        axis.set(yscale="log")
+        axis.legend(fontsize=8)
+    axes[0].set(xlabel="trial", ylabel="steps before failure", title="Learning")
+    axes[1].set(xlabel="evaluation run", title="Evaluation (learning frozen)")
+    trace = results["eval_trace"]
+    seconds = np.arange(len(trace["lean"])) * 0.01
+    axes[2].plot(seconds, np.degrees(trace["lean"]), label="lean (degrees)")
+    axes[2].plot(seconds, trace["cart_position"], label="cart position (m)")
+    axes[2].plot(seconds, trace["cart_velocity"], label="cart velocity (m/s)")
+    axes[2].set(xlabel="time (s)", title="Evaluation run 1")
+    axes[2].legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)

@@ -48,6 +48,22 @@ def test_short_experiment_writes_every_field(tmp_path, live_url):
     for key in ("failures_to_learn", "learn_steps", "eval_steps", "random_baseline_mean_steps"):
         assert key in results
     assert (tmp_path / "pole-balancing" / "results.json").exists()
+    assert (tmp_path / "pole-balancing" / "trials.png").stat().st_size > 0
     assert len(results["eval_steps"]) == 2 and results["failures_to_learn"] <= 3
     assert results["learn_steps"] == sum(results["trial_lengths"])
     assert 5 < results["random_baseline_mean_steps"] < 300
+
+
+def test_a_short_run_balances_longer_than_the_random_baseline(tmp_path, live_url):
+    """Learning from 25 failures already beats moving the cart at random by a wide margin."""
+    results = run(
+        Args(
+            max_failures=25,
+            balance_steps=2000,
+            evaluation_runs=3,
+            baseline_runs=20,
+            runs_dir=tmp_path,
+        ),
+        live_url,
+    )
+    assert min(results["eval_steps"]) > 2 * results["random_baseline_mean_steps"]
