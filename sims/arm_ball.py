@@ -1,0 +1,148 @@
+"""The arm-ball domain (paper section 3): a robot arm approaching a ball rolling on a table.
+
+A dm-control domain in the suite's own shape (an MJCF model, a `Physics` and a `Task`):
+- the arm has four revolute joints (base yaw; shoulder, elbow and wrist pitch) and is moved
+  kinematically by bounded changes of its joint angles, one per joint and control step;
+- the ball starts at a random place on the table with a random velocity and rolls, slowed
+  by friction (viscous damping plus dry friction on its two slide joints);
+- observations are what the paper's robot saw: the hand position (x, y, z), the hand angle
+  (its pitch in the world) and the ball position (x', y'); the ball's velocity is hidden;
+- the reinforcement falls smoothly with the hand-ball distance and is 1 at contact;
+- an episode ends when the hand is within `CONTACT_RADIUS` of the ball, or at the time limit.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "disable")
+
+from dm_control import mujoco  # noqa: E402
+from dm_control.rl import control  # noqa: E402
+from dm_control.suite import base, common  # noqa: E402
+from dm_control.utils import rewards  # noqa: E402
+from dm_env import specs  # noqa: E402
+
+ARM_JOINTS = ("yaw", "shoulder", "elbow", "wrist")
+BALL_JOINTS = ("ball_x", "ball_y")
+MAX_JOINT_CHANGE = 0.04
+"""Radians a joint may turn in one control step: the action bound."""
+CONTACT_RADIUS = 0.07
+"""Hand-ball distance (hand tip to ball centre, metres) at which the hand reaches the ball."""
+REWARD_MARGIN = 0.8
+"""Distance beyond contact at which the reinforcement has fallen to 0.1."""
+CONTROL_TIMESTEP = 0.05
+TIME_LIMIT = 10.0
+BALL_SPEED = (0.2, 0.5)
+"""Range of the ball's initial speed, m/s."""
+
+
+class Physics(mujoco.Physics):
+    """The arm-ball physics with the quantities the task observes."""
+
+    def hand_position(self) -> np.ndarray:
+        """(x, y, z) of the hand's tip."""
+        return self.named.data.site_xpos["hand"].copy()
+
+    def hand_angle(self) -> float:
+        """The hand's pitch in the world: shoulder + elbow + wrist."""
+        return float(self.named.data.qpos[list(ARM_JOINTS[1:])].sum())
+
+    def ball_position(self) -> np.ndarray:
+        """(x, y) of the ball's centre on the table."""
+        return self.named.data.geom_xpos["ball", :2].copy()
+
+    def ball_velocity(self) -> np.ndarray:
+        """(vx, vy) of the ball: not observed, for tests and plots."""
+        return self.named.data.qvel[list(BALL_JOINTS)].copy()
+
+    def hand_to_ball(self) -> float:
+        """3-D distance from the hand's tip to the ball's centre."""
+        return float(np.linalg.norm(self.named.data.geom_xpos["ball"] - self.hand_position()))
+
+
+class ArmBall(base.Task):
+    """Reach the rolling ball with the hand."""
+
+    def action_spec(self, physics: Physics) -> specs.BoundedArray:
+        """One joint-angle change per arm joint, in radians, at most `MAX_JOINT_CHANGE`."""
+        bound = np.full(len(ARM_JOINTS), MAX_JOINT_CHANGE)
+        return specs.BoundedArray(bound.shape, np.float64, -bound, bound, name="joint_change")
+
+    def initialize_episode(self, physics: Physics) -> None:
+        """The hand low over the table, the ball elsewhere on it, rolling."""
+        ranges = physics.named.model.jnt_range[list(ARM_JOINTS)]
+        while True:  # rejection sampling keeps every draw reproducible from the seed
+            arm = self.random.uniform(ranges[:, 0], ranges[:, 1])
+            arm[1] = self.random.uniform(-0.2, 0.4)
+            physics.named.data.qpos[list(ARM_JOINTS)] = arm
+            ball = self.random.uniform((0.35, -0.3), (0.65, 0.3))
+            physics.named.data.qpos[list(BALL_JOINTS)] = ball
+            physics.forward()
+            hand = physics.hand_position()
+            reach = np.linalg.norm(hand[:2])
+            if 0.1 <= hand[2] <= 0.2 and 0.3 <= reach <= 0.8:
+                if np.linalg.norm(hand[:2] - ball) >= 0.3:
+                    break
+        speed = self.random.uniform(*BALL_SPEED)
+        heading = self.random.uniform(0.0, 2 * np.pi)
+        physics.named.data.qvel[:] = 0.0
+        physics.named.data.qvel[list(BALL_JOINTS)] = speed * np.array(
+            [np.cos(heading), np.sin(heading)]
+        )
+        super().initialize_episode(physics)
+
+    def before_step(self, action: np.ndarray, physics: Physics) -> None:
+        """Turn the joints by the bounded changes; the arm holds still while physics runs."""
+        joints = list(ARM_JOINTS)
+        ranges = physics.named.model.jnt_range[joints]
+        change = np.clip(action, -MAX_JOINT_CHANGE, MAX_JOINT_CHANGE)
+        physics.named.data.qpos[joints] = np.clip(
+            physics.named.data.qpos[joints] + change, ranges[:, 0], ranges[:, 1]
+        )
+        physics.named.data.qvel[joints] = 0.0
+
+    def get_observation(self, physics: Physics) -> collections.OrderedDict:
+        """Hand position, hand angle and ball position, as the paper's robot saw them."""
+        observation = collections.OrderedDict()
+        observation["hand_position"] = physics.hand_position()
+        observation["hand_angle"] = np.array([physics.hand_angle()])
+        observation["ball_position"] = physics.ball_position()
+        return observation
+
+    def get_reward(self, physics: Physics) -> float:
+        """1 within contact, falling smoothly to 0.1 at `REWARD_MARGIN` beyond it."""
+        return float(
+            rewards.tolerance(
+                physics.hand_to_ball(),
+                bounds=(0.0, CONTACT_RADIUS),
+                margin=REWARD_MARGIN,
+                sigmoid="gaussian",
+            )
+        )
+
+    def get_termination(self, physics: Physics) -> float | None:
+        """The episode ends when the hand reaches the ball."""
+        return 0.0 if physics.hand_to_ball() <= CONTACT_RADIUS else None
+
+
+def load(
+    seed: int | np.random.RandomState | None = None,
+    time_limit: float = TIME_LIMIT,
+    **environment_kwargs: Any,
+) -> control.Environment:
+    """The arm-ball environment, deterministic from `seed`."""
+    xml = (Path(__file__).with_name("arm_ball.xml")).read_text()
+    physics = Physics.from_xml_string(xml, common.ASSETS)
+    return control.Environment(
+        physics,
+        ArmBall(random=seed),
+        time_limit=time_limit,
+        control_timestep=CONTROL_TIMESTEP,
+        **environment_kwargs,
+    )
