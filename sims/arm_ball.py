@@ -7,7 +7,7 @@ A dm-control domain in the suite's own shape (an MJCF model, a `Physics` and a `
   by friction (viscous damping plus dry friction on its two slide joints);
 - observations are what the paper's robot saw: the hand position (x, y, z), the hand angle
   (its pitch in the world) and the ball position (x', y'); the ball's velocity is hidden;
-- the reinforcement falls smoothly with the hand-ball distance and is 1 at contact;
+- the reinforcement falls linearly with the hand-ball distance and is 1 at contact;
 - an episode ends when the hand is within `CONTACT_RADIUS` of the ball, or at the time limit.
 """
 
@@ -30,12 +30,14 @@ from dm_env import specs  # noqa: E402
 
 ARM_JOINTS = ("yaw", "shoulder", "elbow", "wrist")
 BALL_JOINTS = ("ball_x", "ball_y")
-MAX_JOINT_CHANGE = 0.04
+MAX_JOINT_CHANGE = 0.03
 """Radians a joint may turn in one control step: the action bound."""
+HAND_FLOOR = 0.02
+"""Lowest height of the hand's tip: the table stops it there."""
 CONTACT_RADIUS = 0.07
 """Hand-ball distance (hand tip to ball centre, metres) at which the hand reaches the ball."""
-REWARD_MARGIN = 0.8
-"""Distance beyond contact at which the reinforcement has fallen to 0.1."""
+REWARD_MARGIN = 1.0
+"""Distance beyond contact at which the reinforcement has fallen linearly to 0."""
 CONTROL_TIMESTEP = 0.05
 TIME_LIMIT = 10.0
 BALL_SPEED = (0.2, 0.5)
@@ -86,7 +88,7 @@ class ArmBall(base.Task):
             physics.forward()
             hand = physics.hand_position()
             reach = np.linalg.norm(hand[:2])
-            if 0.1 <= hand[2] <= 0.2 and 0.3 <= reach <= 0.8:
+            if 0.2 <= hand[2] <= 0.3 and 0.3 <= reach <= 0.8:
                 if np.linalg.norm(hand[:2] - ball) >= 0.3:
                     break
         speed = self.random.uniform(*BALL_SPEED)
@@ -98,13 +100,30 @@ class ArmBall(base.Task):
         super().initialize_episode(physics)
 
     def before_step(self, action: np.ndarray, physics: Physics) -> None:
-        """Turn the joints by the bounded changes; the arm holds still while physics runs."""
+        """Turn the joints by the bounded changes; where that would put the hand into the
+        table, the table lifts it back onto its surface through the shoulder, so the hand
+        slides along the table. The arm then holds still while physics runs."""
         joints = list(ARM_JOINTS)
         ranges = physics.named.model.jnt_range[joints]
-        change = np.clip(action, -MAX_JOINT_CHANGE, MAX_JOINT_CHANGE)
-        physics.named.data.qpos[joints] = np.clip(
-            physics.named.data.qpos[joints] + change, ranges[:, 0], ranges[:, 1]
+        target = np.clip(
+            physics.named.data.qpos[joints] + np.clip(action, -MAX_JOINT_CHANGE, MAX_JOINT_CHANGE),
+            ranges[:, 0],
+            ranges[:, 1],
         )
+
+        def height(shoulder: float) -> float:
+            physics.named.data.qpos[joints] = [target[0], shoulder, *target[2:]]
+            physics.forward()
+            return physics.hand_position()[2]
+
+        shoulder = target[1]
+        if height(shoulder) < HAND_FLOOR:  # raising the shoulder raises the hand
+            low, high = ranges[1, 0], shoulder  # height(low) >= floor > height(high)
+            for _ in range(20):
+                middle = (low + high) / 2
+                low, high = (middle, high) if height(middle) >= HAND_FLOOR else (low, middle)
+            shoulder = low
+        height(shoulder)
         physics.named.data.qvel[joints] = 0.0
 
     def get_observation(self, physics: Physics) -> collections.OrderedDict:
@@ -116,13 +135,15 @@ class ArmBall(base.Task):
         return observation
 
     def get_reward(self, physics: Physics) -> float:
-        """1 within contact, falling smoothly to 0.1 at `REWARD_MARGIN` beyond it."""
+        """1 within contact, falling linearly to 0 at `REWARD_MARGIN` beyond it: the energy
+        (1 - r)^2 is then the squared distance, whose gradient does not fade far away."""
         return float(
             rewards.tolerance(
                 physics.hand_to_ball(),
                 bounds=(0.0, CONTACT_RADIUS),
                 margin=REWARD_MARGIN,
-                sigmoid="gaussian",
+                sigmoid="linear",
+                value_at_margin=0.0,
             )
         )
 

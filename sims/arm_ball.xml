@@ -41,8 +41,8 @@
     </body>
 
     <body name="ball" pos="0 0 0.04">
-      <joint name="ball_x" type="slide" axis="1 0 0" range="0.2 0.75" damping="0.1" frictionloss="0.01"/>
-      <joint name="ball_y" type="slide" axis="0 1 0" range="-0.4 0.4" damping="0.1" frictionloss="0.01"/>
+      <joint name="ball_x" type="slide" axis="1 0 0" range="0.2 0.75" damping="0.05" frictionloss="0.005"/>
+      <joint name="ball_y" type="slide" axis="0 1 0" range="-0.4 0.4" damping="0.05" frictionloss="0.005"/>
       <geom name="ball" type="sphere" size="0.04" mass="0.1" material="target"/>
     </body>
   </worldbody>

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from dm_env import test_utils
 
-from sims.arm_ball import ARM_JOINTS, CONTACT_RADIUS, MAX_JOINT_CHANGE, load
+from sims.arm_ball import ARM_JOINTS, CONTACT_RADIUS, HAND_FLOOR, MAX_JOINT_CHANGE, load
 
 
 class ArmBallIsADmEnvironment(test_utils.EnvironmentTestMixin, unittest.TestCase):
@@ -91,3 +91,17 @@ def test_the_episode_ends_when_the_hand_reaches_the_ball(gap):
     time_step = env.step(np.zeros(4))
     assert time_step.last() is (gap <= CONTACT_RADIUS)
     assert (time_step.reward == 1.0) is (gap <= CONTACT_RADIUS)
+
+
+def test_the_table_stops_the_hand_and_it_slides_along():
+    env = load(seed=6)
+    env.reset()
+    heights, places = [], []
+    turn = -np.sign(env.physics.named.data.qpos["yaw"][0]) * MAX_JOINT_CHANGE  # from its limit
+    for _ in range(30):  # shoulder down, and the base turning
+        env.step(np.array([turn, MAX_JOINT_CHANGE, 0.0, 0.0]))
+        heights.append(env.physics.hand_position()[2])
+        places.append(env.physics.hand_position()[:2])
+    assert min(heights) >= HAND_FLOOR - 1e-9
+    assert heights[-1] == pytest.approx(HAND_FLOOR, abs=1e-4)  # on the table...
+    assert np.linalg.norm(places[-1] - places[-10]) > 0.05  # ...and still moving over it
