@@ -37,9 +37,10 @@ def _parser() -> argparse.ArgumentParser:
     )
 
     experiment = commands.add_parser("experiment", help="reproduce an experiment of the paper")
-    experiment.add_argument("name", choices=["pole-balancing"])
+    experiment.add_argument("name", choices=["pole-balancing", "arm-ball"])
     experiment.add_argument("--seed", type=int, default=0)
-    experiment.add_argument("--max-failures", type=int, default=50)
+    experiment.add_argument("--max-failures", type=int, default=50, help="pole-balancing")
+    experiment.add_argument("--episodes", type=int, default=60, help="arm-ball: to learn")
     experiment.add_argument("--url", default=None, help="a running service; default: start one")
 
     bench = commands.add_parser("bench", help="run a benchmark, print a table, write JSON")
@@ -81,22 +82,42 @@ def serve(args: argparse.Namespace) -> None:
 
 
 def experiment(args: argparse.Namespace) -> None:
-    """Run `worldplan experiment pole-balancing` and print its summary."""
+    """Run `worldplan experiment NAME` on the service and print its summary."""
     from contextlib import nullcontext
 
-    from sims.pole_balancing import Args, run
     from sims.server import LocalServer
 
     with LocalServer() if args.url is None else nullcontext(args.url) as url:
-        results = run(Args(seed=args.seed, max_failures=args.max_failures), url)
-    balanced = results["eval_balanced"]
-    print(
-        f"failures to learn: {results['failures_to_learn']} "
-        f"({results['learn_steps']} steps); evaluation: {balanced} of "
-        f"{len(results['eval_steps'])} runs balanced, steps {results['eval_steps']}; "
-        f"random baseline: {results['random_baseline_mean_steps']:.1f} steps on average; "
-        "results in runs/pole-balancing/results.json, plot in runs/pole-balancing/trials.png"
-    )
+        if args.name == "pole-balancing":
+            from sims import pole_balancing
+
+            results = pole_balancing.run(
+                pole_balancing.Args(seed=args.seed, max_failures=args.max_failures), url
+            )
+        else:
+            from sims import arm_ball_experiment
+
+            results = arm_ball_experiment.run(
+                arm_ball_experiment.Args(seed=args.seed, learn_episodes=args.episodes), url
+            )
+    if args.name == "pole-balancing":
+        print(
+            f"failures to learn: {results['failures_to_learn']} "
+            f"({results['learn_steps']} steps); evaluation: {results['eval_balanced']} of "
+            f"{len(results['eval_steps'])} runs balanced, steps {results['eval_steps']}; "
+            f"random baseline: {results['random_baseline_mean_steps']:.1f} steps on average; "
+            "results in runs/pole-balancing/results.json, plot in runs/pole-balancing/trials.png"
+        )
+    else:
+        print(
+            f"steps to reach the ball: greedy {results['greedy_mean_steps']:.1f}, planning "
+            f"{results['planning_mean_steps']:.1f} on average (ratio "
+            f"{results['planning_to_greedy']:.2f}; planning faster in "
+            f"{results['planning_faster_fraction']:.0%} of the episodes); hand above the ball "
+            f"before contact: {results['from_above_fraction']:.0%} from above, "
+            f"{results['default_above_fraction']:.0%} with the default objective; "
+            "results and figures in runs/arm-ball/"
+        )
 
 
 def write_openapi(output: Path) -> None:

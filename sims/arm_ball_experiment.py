@@ -1,0 +1,319 @@
+"""`worldplan experiment arm-ball`: section 3 of the paper, a robot arm approaching a ball.
+
+Through the service, like any simulator: an agent learns its recurrent world model (which
+must infer the ball's unobserved velocity) and its experience network online; then frozen
+copies of what it learned are compared on the same seeded episodes:
+- greedy: look-ahead N = 1, which follows the ball (Fig. 4);
+- planning: look-ahead N = 4, which predicts the ball and cuts the corner (Fig. 5);
+- from above: the objective replaced at run time through PUT .../objective, no network
+  retrained, iterations doubled (Fig. 6).
+Writes `runs/arm-ball/results.json` and PNG figures.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from sims.arm_ball import CONTACT_RADIUS, load
+from sims.client import PlannerClient
+from sims.runner import agent_body, flatten
+
+BALL_HEIGHT = 0.04
+"""Height of the ball's centre above the table."""
+EVALUATION_SEED = 10_000
+"""Evaluation episodes use seeds from here on; learning uses seeds from `Args.seed`."""
+
+
+def default_agent() -> dict[str, Any]:
+    """The paper's settings: Elman model, experience network, N = 4, 9 iterations,
+    g(tau) = 1.3^tau, step size 0.05 * 0.9^tau."""
+    return {
+        "model": {
+            "kind": "elman",
+            "reinforcement_from_state": True,
+            "learning_rate": 3e-3,
+            "updates_per_transition": 2,
+        },
+        "planner": {
+            "horizon": 4,
+            "iterations": 9,
+            "step_size": 0.05,
+            "step_decay": 0.9,
+            "exploration_noise": 0.02,
+        },
+        "objective": {"stage_weight_base": 1.3},
+        "experience": {"enabled": True},
+    }
+
+
+def from_above_objective(weight: float) -> dict[str, Any]:
+    """Approach from above: the reinforcement energy plus `weight` times the squared
+    horizontal hand-ball offset, so that the hand is brought over the ball before the
+    reinforcement pulls it down. State: hand x, y, z, hand angle, ball x, y."""
+    return {
+        "stage_weight_base": 1.3,
+        "terms": [
+            {"coefficients": [1, 0, 0, 0, -1, 0], "weight": weight, "stage_weight_base": 1.3},
+            {"coefficients": [0, 1, 0, 0, 0, -1], "weight": weight, "stage_weight_base": 1.3},
+        ],
+    }
+
+
+@dataclass
+class Args:
+    """The experiment's settings."""
+
+    seed: int = 0
+    learn_episodes: int = 60
+    eval_episodes: int = 30
+    from_above_weight: float = 10.0
+    above_tolerance: float = 0.04
+    """Horizontal hand-ball offset (m) within which the hand counts as above the ball: the
+    ball's radius."""
+    above_steps: int = 3
+    """The hand must be above the ball over this many steps before contact."""
+    runs_dir: Path = Path("runs")
+    agent: dict[str, Any] = field(default_factory=default_agent)
+
+
+def episode(env: Any, stream: Any, trace: bool = False) -> dict[str, Any]:
+    """One episode through the stream: steps to reach the ball, and what happened."""
+    time_step = env.reset()
+    state = flatten(time_step.observation)
+    reply = stream.step(state, None, False)
+    hands, balls, ball_errors, ball_moves = [state[:3]], [state[4:6]], [], []
+    while not time_step.last():
+        predicted = reply.predicted_states[0]
+        time_step = env.step(np.asarray(reply.action))
+        state = flatten(time_step.observation)
+        ball_errors.append(float(np.linalg.norm(np.subtract(predicted[4:6], state[4:6]))))
+        ball_moves.append(float(np.linalg.norm(np.subtract(balls[-1], state[4:6]))))
+        hands.append(state[:3])
+        balls.append(state[4:6])
+        reply = stream.step(state, [float(time_step.reward)], time_step.last())
+    reached = env.physics.hand_to_ball() <= CONTACT_RADIUS
+    result = {
+        "steps": len(hands) - 1,
+        "reached": bool(reached),
+        "ball_error": float(np.mean(ball_errors)),
+        # Against the guess that the ball stays where it is: below 1 once the model infers
+        # the hidden velocity.
+        "ball_error_ratio": float(np.sum(ball_errors) / max(np.sum(ball_moves), 1e-12)),
+    }
+    if trace:
+        result["hand"], result["ball"] = hands, balls
+    return result
+
+
+def from_above(result: dict[str, Any], tolerance: float, steps: int) -> bool:
+    """Whether the hand was over the ball, higher than its top, in the last `steps` steps
+    before contact."""
+    if not result["reached"]:
+        return False
+    hand, ball = np.asarray(result["hand"]), np.asarray(result["ball"])
+    last = slice(-steps - 1, -1)
+    offsets = np.linalg.norm(hand[last, :2] - ball[last], axis=1)
+    heights = hand[last, 2] - BALL_HEIGHT
+    return bool(np.all(offsets <= tolerance) and np.all(heights > 0))
+
+
+def run(args: Args, url: str) -> dict[str, Any]:
+    """Learn, compare greedy and planning, switch the objective; write results and plots."""
+    body = agent_body(load(args.seed), args.seed, args.agent)
+    seeds = [EVALUATION_SEED + k for k in range(args.eval_episodes)]
+    with PlannerClient(url) as planner:
+        learner = planner.create_agent(**body)["agent_id"]
+        planner.wait_settled(learner)  # reproducible: no kernel swaps in mid-run
+        env = load(args.seed)
+        with planner.stream(learner) as stream:
+            learning = [
+                episode(env, stream)
+                for _ in tqdm(range(args.learn_episodes), desc="learning", unit="episode")
+            ]
+        weights = planner.get_model(learner)
+
+        def frozen(horizon: int, iterations: int) -> str:
+            settings = copy.deepcopy(body)
+            settings["planner"].update(horizon=horizon, iterations=iterations)
+            settings["planner"]["exploration_noise"] = 0.0
+            agent = planner.create_agent(**settings, learning=False)["agent_id"]
+            planner.wait_settled(agent)
+            planner.put_model(agent, weights)
+            return agent
+
+        def evaluate(agent: str, name: str) -> list[dict[str, Any]]:
+            with planner.stream(agent) as stream:
+                return [
+                    episode(load(seed), stream, trace=True)
+                    for seed in tqdm(seeds, desc=name, unit="episode")
+                ]
+
+        iterations = body["planner"]["iterations"]
+        greedy = evaluate(frozen(1, iterations), "greedy")
+        planning = evaluate(frozen(body["planner"]["horizon"], iterations), "planning")
+        switched = frozen(body["planner"]["horizon"], 2 * iterations)
+        default_doubled = evaluate(switched, "default objective, doubled iterations")
+        planner.set_objective(switched, **from_above_objective(args.from_above_weight))
+        above = evaluate(switched, "from above")
+        untouched = planner.get_model(switched) == weights
+        refinement = plan_refinement(body, weights, seeds[0])
+
+    def fraction(results: list[dict[str, Any]]) -> float:
+        hits = [from_above(r, args.above_tolerance, args.above_steps) for r in results]
+        return float(np.mean(hits))
+
+    greedy_steps = [r["steps"] for r in greedy]
+    planning_steps = [r["steps"] for r in planning]
+    results = {
+        "greedy_steps": greedy_steps,
+        "planning_steps": planning_steps,
+        "greedy_reached": [r["reached"] for r in greedy],
+        "planning_reached": [r["reached"] for r in planning],
+        "greedy_mean_steps": float(np.mean(greedy_steps)),
+        "planning_mean_steps": float(np.mean(planning_steps)),
+        "planning_to_greedy": float(np.mean(planning_steps) / np.mean(greedy_steps)),
+        "planning_faster_fraction": float(np.mean(np.less(planning_steps, greedy_steps))),
+        "from_above_fraction": fraction(above),
+        "default_above_fraction": fraction(default_doubled),
+        "from_above_steps": [r["steps"] for r in above],
+        "default_doubled_steps": [r["steps"] for r in default_doubled],
+        "models_untouched_by_the_switch": untouched,
+        "learning": learning,
+        "eval_seeds": seeds,
+        "args": {**asdict(args), "runs_dir": str(args.runs_dir)},
+    }
+    folder = args.runs_dir / "arm-ball"
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "results.json").write_text(
+        json.dumps(
+            {
+                **results,
+                "refinement": refinement,
+                "trajectories": _trajectories(greedy, planning, above),
+            }
+        )
+        + "\n"
+    )
+    _plot(folder, results, greedy, planning, above, refinement)
+    return results
+
+
+def plan_refinement(body: dict[str, Any], weights: dict[str, Any], seed: int) -> dict[str, Any]:
+    """Fig. 3b: the initial plan and every optimised plan of the first step of an episode,
+    as hand paths predicted by the learned model (the library in process, on the weights
+    the service exported)."""
+    from models import Planner
+    from service.agent import Agent
+    from service.schemas import AgentCreate, ModelWeights
+    from service.weights import import_weights
+
+    request = AgentCreate(**{**body, "learning": False})
+    agent = Agent("refinement", request.to_core(jit=False), request.model_dump())
+    import_weights(agent, ModelWeights(**weights))
+    state = np.asarray(flatten(load(seed).reset().observation))
+    recording = dataclasses.replace(agent.planner.config, record_plans=True)
+    result = Planner(agent.model, recording, agent.planner.objective, agent.experience).plan(state)
+    rollout = Planner(
+        agent.model,
+        dataclasses.replace(agent.planner.config, iterations=0),
+        agent.planner.objective,
+    )
+    paths = [
+        np.vstack([state[:3], rollout.plan(state, initial_plan=plan).states[:, :3]]).tolist()
+        for plan in result.plans
+    ]
+    return {"paths": paths, "ball": state[4:6].tolist(), "energies": result.energies}
+
+
+def _trajectories(*runs: list[dict[str, Any]]) -> dict[str, Any]:
+    names = ("greedy", "planning", "from_above")
+    return {
+        name: [{key: np.round(r[key], 4).tolist() for key in ("hand", "ball")} for r in results]
+        for name, results in zip(names, runs, strict=True)
+    }
+
+
+def _plot(folder: Path, results, greedy, planning, above, refinement) -> None:
+    """learning.png, refinement.png (Fig. 3b) and approaches.png (Figs. 4-6)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    learning = results["learning"]
+    figure, axes = plt.subplots(1, 2, figsize=(10, 3.4))
+    axes[0].plot([r["steps"] for r in learning], "o-", ms=3)
+    axes[0].set(xlabel="learning episode", ylabel="steps to reach the ball", title="Learning")
+    axes[1].plot([r["ball_error_ratio"] for r in learning], "o-", ms=3)
+    axes[1].axhline(1.0, color="grey", ls=":", label="'the ball stays put'")
+    axes[1].set(
+        xlabel="learning episode",
+        ylabel="error / ball's own step",
+        yscale="log",
+        title="Ball prediction error, relative",
+    )
+    axes[1].legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(folder / "learning.png", dpi=110)
+    plt.close(figure)
+
+    figure, axis = plt.subplots(figsize=(5, 4))
+    colours = plt.cm.viridis(np.linspace(0, 1, len(refinement["paths"])))
+    for k, (path, colour) in enumerate(zip(refinement["paths"], colours, strict=True)):
+        path = np.asarray(path)
+        label = "initial plan" if k == 0 else ("optimised" if k == len(colours) - 1 else None)
+        axis.plot(path[:, 0], path[:, 1], "o-", color=colour, ms=3, label=label)
+    axis.plot(*refinement["ball"], "ro", ms=10, label="ball")
+    points = np.vstack([np.asarray(p)[:, :2] for p in refinement["paths"]] + [refinement["ball"]])
+    low, high = points.min(axis=0), points.max(axis=0)
+    centre, half = (low + high) / 2, (high - low).max() / 2 + 0.05
+    axis.set(
+        xlim=(centre[0] - half, centre[0] + half),
+        ylim=(centre[1] - half, centre[1] + half),
+        xlabel="x (m)",
+        ylabel="y (m)",
+        title="Plan refinement (Fig. 3b): predicted hand paths",
+        aspect="equal",
+    )
+    axis.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(folder / "refinement.png", dpi=110)
+    plt.close(figure)
+
+    episode = int(np.argmax(np.subtract(results["greedy_steps"], results["planning_steps"])))
+    figure, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    for axis, name, runs in zip(
+        axes,
+        ("greedy, N = 1", "planning, N = 4", "from above"),
+        (greedy, planning, above),
+        strict=True,
+    ):
+        hand, ball = np.asarray(runs[episode]["hand"]), np.asarray(runs[episode]["ball"])
+        axis.plot(hand[:, 0], hand[:, 1], "o-", ms=2, label="hand (top view)")
+        axis.plot(ball[:, 0], ball[:, 1], "s-", ms=2, color="red", label="ball")
+        axis.set(
+            xlim=(-0.1, 0.9),
+            ylim=(-0.75, 0.75),
+            xlabel="x (m)",
+            ylabel="y (m)",
+            aspect="equal",
+            title=f"{name}: {runs[episode]['steps']} steps",
+        )
+        inset = axis.inset_axes([0.62, 0.04, 0.36, 0.3])
+        inset.plot(np.asarray(hand)[:, 2], color="C0")
+        inset.axhline(BALL_HEIGHT, color="red", lw=0.8)
+        inset.set_title("hand height", fontsize=7)
+        inset.tick_params(labelsize=6)
+        axis.legend(fontsize=7, loc="upper left")
+    figure.suptitle(f"Evaluation episode {episode + 1} (seed {results['eval_seeds'][episode]})")
+    figure.tight_layout()
+    figure.savefig(folder / "approaches.png", dpi=110)
+    plt.close(figure)

@@ -1,0 +1,62 @@
+"""The arm-ball experiment through the real service on loopback."""
+
+import numpy as np
+
+from sims.arm_ball import load
+from sims.arm_ball_experiment import Args, default_agent, episode, from_above_objective, run
+from sims.client import PlannerClient
+from sims.runner import agent_body, flatten
+
+
+def test_the_elman_model_learns_to_predict_the_ball(live_url):
+    """The ball's velocity is hidden; the recurrent model's one-step ball prediction error
+    falls as it learns online."""
+    with PlannerClient(live_url) as planner:
+        agent = planner.create_agent(**agent_body(load(0), 0, default_agent()))["agent_id"]
+        env = load(0)
+        with planner.stream(agent) as stream:
+            episodes = [episode(env, stream) for _ in range(6)]
+        planner.delete_agent(agent)
+    errors = [e["ball_error"] for e in episodes]
+    assert np.mean(errors[-3:]) < 0.5 * errors[0]
+    ratios = [e["ball_error_ratio"] for e in episodes]
+    assert ratios[-1] < 1.0  # better than "the ball stays put": it infers the velocity
+
+
+def test_switching_the_objective_changes_the_plan_and_nothing_learned(live_url):
+    with PlannerClient(live_url) as planner:
+        body = agent_body(load(1), 1, default_agent())
+        agent = planner.create_agent(**body)["agent_id"]
+        env = load(1)
+        with planner.stream(agent) as stream:
+            for _ in range(2):
+                episode(env, stream)
+        weights = planner.get_model(agent)
+        state = flatten(load(7).reset().observation)
+        before = planner.plan(agent, state)
+        planner.set_objective(agent, **from_above_objective(10.0))
+        after = planner.plan(agent, state)
+        assert planner.get_model(agent) == weights
+        assert planner.get_agent(agent)["config"]["objective"]["terms"]
+        planner.delete_agent(agent)
+    assert not np.allclose(before.plan, after.plan)
+    # The new objective pulls the hand over the ball: the planned final horizontal offset
+    # shrinks more than under the default objective.
+    ball = np.asarray(state[4:6])
+
+    def offset(reply):
+        return np.linalg.norm(np.asarray(reply.predicted_states[-1][:2]) - ball)
+
+    assert offset(after) < offset(before)
+
+
+def test_a_short_experiment_writes_every_field_and_figure(tmp_path, live_url):
+    results = run(Args(learn_episodes=2, eval_episodes=2, runs_dir=tmp_path), live_url)
+    for key in ("greedy_steps", "planning_steps", "from_above_fraction", "default_above_fraction"):
+        assert key in results
+    assert len(results["greedy_steps"]) == len(results["planning_steps"]) == 2
+    assert results["models_untouched_by_the_switch"] is True
+    folder = tmp_path / "arm-ball"
+    assert (folder / "results.json").exists()
+    for figure in ("learning.png", "refinement.png", "approaches.png"):
+        assert (folder / figure).stat().st_size > 0
