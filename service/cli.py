@@ -37,7 +37,7 @@ def _parser() -> argparse.ArgumentParser:
     )
 
     experiment = commands.add_parser("experiment", help="reproduce an experiment of the paper")
-    experiment.add_argument("name", choices=["pole-balancing", "arm-ball"])
+    experiment.add_argument("name", choices=["pole-balancing", "arm-ball", "cartpole"])
     experiment.add_argument("--seed", type=int, default=0)
     experiment.add_argument("--max-failures", type=int, default=50, help="pole-balancing")
     experiment.add_argument("--episodes", type=int, default=60, help="arm-ball: to learn")
@@ -94,13 +94,25 @@ def experiment(args: argparse.Namespace) -> None:
             results = pole_balancing.run(
                 pole_balancing.Args(seed=args.seed, max_failures=args.max_failures), url
             )
-        else:
+        elif args.name == "arm-ball":
             from sims import arm_ball_experiment
 
             results = arm_ball_experiment.run(
                 arm_ball_experiment.Args(seed=args.seed, learn_episodes=args.episodes), url
             )
-    if args.name == "pole-balancing":
+        else:
+            from sims import cartpole_curves
+
+            results = cartpole_curves.run(cartpole_curves.Args(seed=args.seed), url)
+    if args.name == "cartpole":
+        for row in results["runs"]:
+            print(
+                f"cartpole {row['task']}, {row['label']}: best return {row['best_return']:.0f} "
+                f"in {row['steps']:,} steps (target {row['target']:.0f} by "
+                f"{row['target_by_steps']:,}: {'met' if row['target_met'] else 'not met'})"
+            )
+        print("results in runs/cartpole/results.json, plot in runs/cartpole/curves.png")
+    elif args.name == "pole-balancing":
         print(
             f"failures to learn: {results['failures_to_learn']} "
             f"({results['learn_steps']} steps); evaluation: {results['eval_balanced']} of "

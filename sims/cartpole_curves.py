@@ -1,0 +1,107 @@
+"""`worldplan experiment cartpole`: learning curves on dm-control's own cartpole rewards.
+
+Each configuration runs `worldplan run cartpole TASK` (the runner, through the service) and
+learns online from scratch; the return of every 1000-step episode is plotted against the
+environment steps used so far, with the targets of the simulator issue: balance at least 990
+by 10,000 steps, swingup at least 800 by 100,000.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sims import runner
+
+LONG_HORIZON = {"planner": {"horizon": 50, "iterations": 20, "step_size": 1.0}}
+"""A longer look-ahead within the method: 0.5 s instead of the paper's 0.04 s."""
+TARGETS = {"balance": (990.0, 10_000), "swingup": (800.0, 100_000)}
+"""Return to reach, and by how many environment steps."""
+
+
+@dataclass
+class Args:
+    """Which configurations, and for how many steps each."""
+
+    seed: int = 0
+    runs_dir: Path = Path("runs")
+    configurations: list[tuple[str, str, dict[str, Any], int]] = field(
+        default_factory=lambda: [
+            ("balance", "paper: N = 4, 10 iterations", {}, 10_000),
+            ("balance", "N = 50, 20 iterations, step 1", LONG_HORIZON, 10_000),
+            ("swingup", "paper: N = 4, 10 iterations", {}, 100_000),
+            ("swingup", "N = 50, 20 iterations, step 1", LONG_HORIZON, 20_000),
+        ]
+    )
+    """(task, label, extra agent settings, environment steps)."""
+
+
+def run(args: Args, url: str) -> dict[str, Any]:
+    """Run every configuration; write runs/cartpole/results.json and curves.png."""
+    folder = args.runs_dir / "cartpole"
+    rows = []
+    for k, (task, label, agent, steps) in enumerate(args.configurations):
+        result = runner.run(
+            runner.Args(
+                domain="cartpole",
+                task=task,
+                episodes=-(-steps // 1000),  # the last one may be cut short
+                steps=steps,
+                seed=args.seed,
+                url=url,
+                name=f"cartpole/{task}-{k}",
+                runs_dir=args.runs_dir,
+                agent=agent,
+            )
+        )
+        episodes = result["episodes"]
+        returns = [e["return"] for e in episodes]
+        target, by = TARGETS[task]
+        rows.append(
+            {
+                "task": task,
+                "label": label,
+                "agent": agent,
+                "steps": steps,
+                "end_steps": [e["end_step"] for e in episodes],
+                "returns": returns,
+                "best_return": float(max(returns)),
+                "last_return": float(returns[-1]),
+                "target": target,
+                "target_by_steps": by,
+                "target_met": bool(
+                    any(e["return"] >= target and e["end_step"] <= by for e in episodes)
+                ),
+                "plan_ms_median": float(np.median(result["trace"]["plan_ms"])),
+            }
+        )
+    folder.mkdir(parents=True, exist_ok=True)
+    results = {"seed": args.seed, "runs": rows}
+    (folder / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    _plot(folder / "curves.png", rows)
+    return results
+
+
+def _plot(path: Path, rows: list[dict[str, Any]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = sorted({row["task"] for row in rows})
+    figure, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 3.8), squeeze=False)
+    for axis, task in zip(axes[0], tasks, strict=True):
+        for row in (r for r in rows if r["task"] == task):
+            axis.plot(row["end_steps"], row["returns"], "o-", ms=3, label=row["label"])
+        target, by = TARGETS[task]
+        axis.axhline(target, color="green", ls="--", lw=0.8, label=f"target by {by:,} steps")
+        axis.set(xlabel="environment steps", ylabel="episode return", title=f"cartpole {task}")
+        axis.set_ylim(0, 1000)
+        axis.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
