@@ -85,51 +85,22 @@ def experiment(args: argparse.Namespace) -> None:
     """Run `worldplan experiment NAME` on the service and print its summary."""
     from contextlib import nullcontext
 
+    from sims import arm_ball_experiment, cartpole_curves, pole_balancing
     from sims.server import LocalServer
 
+    module, settings = {
+        "pole-balancing": (
+            pole_balancing,
+            pole_balancing.Args(seed=args.seed, max_failures=args.max_failures),
+        ),
+        "arm-ball": (
+            arm_ball_experiment,
+            arm_ball_experiment.Args(seed=args.seed, learn_episodes=args.episodes),
+        ),
+        "cartpole": (cartpole_curves, cartpole_curves.Args(seed=args.seed)),
+    }[args.name]
     with LocalServer() if args.url is None else nullcontext(args.url) as url:
-        if args.name == "pole-balancing":
-            from sims import pole_balancing
-
-            results = pole_balancing.run(
-                pole_balancing.Args(seed=args.seed, max_failures=args.max_failures), url
-            )
-        elif args.name == "arm-ball":
-            from sims import arm_ball_experiment
-
-            results = arm_ball_experiment.run(
-                arm_ball_experiment.Args(seed=args.seed, learn_episodes=args.episodes), url
-            )
-        else:
-            from sims import cartpole_curves
-
-            results = cartpole_curves.run(cartpole_curves.Args(seed=args.seed), url)
-    if args.name == "cartpole":
-        for row in results["runs"]:
-            print(
-                f"cartpole {row['task']}, {row['label']}: best return {row['best_return']:.0f} "
-                f"in {row['steps']:,} steps (target {row['target']:.0f} by "
-                f"{row['target_by_steps']:,}: {'met' if row['target_met'] else 'not met'})"
-            )
-        print("results in runs/cartpole/results.json, plot in runs/cartpole/curves.png")
-    elif args.name == "pole-balancing":
-        print(
-            f"failures to learn: {results['failures_to_learn']} "
-            f"({results['learn_steps']} steps); evaluation: {results['eval_balanced']} of "
-            f"{len(results['eval_steps'])} runs balanced, steps {results['eval_steps']}; "
-            f"random baseline: {results['random_baseline_mean_steps']:.1f} steps on average; "
-            "results in runs/pole-balancing/results.json, plot in runs/pole-balancing/trials.png"
-        )
-    else:
-        print(
-            f"steps to reach the ball: greedy {results['greedy_mean_steps']:.1f}, planning "
-            f"{results['planning_mean_steps']:.1f} on average (ratio "
-            f"{results['planning_to_greedy']:.2f}; planning faster in "
-            f"{results['planning_faster_fraction']:.0%} of the episodes); hand above the ball "
-            f"before contact: {results['from_above_fraction']:.0%} from above, "
-            f"{results['default_above_fraction']:.0%} with the default objective; "
-            "results and figures in runs/arm-ball/"
-        )
+        print(module.summary(module.run(settings, url)))
 
 
 def write_openapi(output: Path) -> None:

@@ -206,6 +206,19 @@ def run(args: Args, url: str) -> dict[str, Any]:
     return results
 
 
+def summary(results: dict[str, Any]) -> str:
+    """One line: mean steps of both strategies, their ratio, the from-above fractions."""
+    return (
+        f"steps to reach the ball: greedy {results['greedy_mean_steps']:.1f}, planning "
+        f"{results['planning_mean_steps']:.1f} on average (ratio "
+        f"{results['planning_to_greedy']:.2f}; planning faster in "
+        f"{results['planning_faster_fraction']:.0%} of the episodes); hand above the ball "
+        f"before contact: {results['from_above_fraction']:.0%} from above, "
+        f"{results['default_above_fraction']:.0%} with the default objective; "
+        "results and figures in runs/arm-ball/"
+    )
+
+
 def plan_refinement(body: dict[str, Any], weights: dict[str, Any], seed: int) -> dict[str, Any]:
     """Fig. 3b: the initial plan and every optimised plan of the first step of an episode,
     as hand paths predicted by the learned model (the library in process, on the weights

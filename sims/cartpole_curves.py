@@ -86,6 +86,18 @@ def run(args: Args, url: str) -> dict[str, Any]:
     return results
 
 
+def summary(results: dict[str, Any]) -> str:
+    """One line per configuration: best return against its target; where the files are."""
+    lines = [
+        f"cartpole {row['task']}, {row['label']}: best return {row['best_return']:.0f} in "
+        f"{row['steps']:,} steps (target {row['target']:.0f} by {row['target_by_steps']:,}: "
+        f"{'met' if row['target_met'] else 'not met'})"
+        for row in results["runs"]
+    ]
+    files = "results in runs/cartpole/results.json, plot in runs/cartpole/curves.png"
+    return "\n".join([*lines, files])
+
+
 def _plot(path: Path, rows: list[dict[str, Any]]) -> None:
     import matplotlib
 

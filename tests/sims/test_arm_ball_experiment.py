@@ -3,7 +3,14 @@
 import numpy as np
 
 from sims.arm_ball import load
-from sims.arm_ball_experiment import Args, default_agent, episode, from_above_objective, run
+from sims.arm_ball_experiment import (
+    Args,
+    default_agent,
+    episode,
+    from_above_objective,
+    run,
+    summary,
+)
 from sims.client import PlannerClient
 from sims.runner import agent_body, flatten
 
@@ -56,6 +63,7 @@ def test_a_short_experiment_writes_every_field_and_figure(tmp_path, live_url):
         assert key in results
     assert len(results["greedy_steps"]) == len(results["planning_steps"]) == 2
     assert results["models_untouched_by_the_switch"] is True
+    assert f"greedy {results['greedy_mean_steps']:.1f}" in summary(results)
     folder = tmp_path / "arm-ball"
     assert (folder / "results.json").exists()
     for figure in ("learning.png", "refinement.png", "approaches.png"):

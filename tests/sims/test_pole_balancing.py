@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from sims.pole_balancing import Args, environment, failed, run
+from sims.pole_balancing import Args, environment, failed, run, summary
 
 
 @pytest.mark.parametrize(
@@ -52,6 +52,7 @@ def test_short_experiment_writes_every_field(tmp_path, live_url):
     assert len(results["eval_steps"]) == 2 and results["failures_to_learn"] <= 3
     assert results["learn_steps"] == sum(results["trial_lengths"])
     assert 5 < results["random_baseline_mean_steps"] < 300
+    assert summary(results).startswith(f"failures to learn: {results['failures_to_learn']} ")
 
 
 def test_a_short_run_balances_longer_than_the_random_baseline(tmp_path, live_url):
