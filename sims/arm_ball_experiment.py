@@ -140,9 +140,10 @@ def run(args: Args, url: str) -> dict[str, Any]:
             ]
         weights = planner.get_model(learner)
 
-        def frozen(horizon: int, iterations: int) -> str:
+        def frozen(horizon: int, iterations: int, step_scale: float = 1.0) -> str:
             settings = copy.deepcopy(body)
             settings["planner"].update(horizon=horizon, iterations=iterations)
+            settings["planner"]["step_size"] *= step_scale
             settings["planner"]["exploration_noise"] = 0.0
             agent = planner.create_agent(**settings, learning=False)["agent_id"]
             planner.wait_settled(agent)
@@ -159,6 +160,12 @@ def run(args: Args, url: str) -> dict[str, Any]:
         iterations = body["planner"]["iterations"]
         greedy = evaluate(frozen(1, iterations), "greedy")
         planning = evaluate(frozen(body["planner"]["horizon"], iterations), "planning")
+        # Greedy again, its step size scaled by the planning energy's total stage weight over
+        # its own, so that both move the hand about as far per iteration: what is left of
+        # the difference is prediction.
+        base = body["objective"]["stage_weight_base"]
+        scale = sum(base**tau for tau in range(1, body["planner"]["horizon"] + 1)) / base
+        greedy_matched = evaluate(frozen(1, iterations, scale), "greedy, matched step")
         switched = frozen(body["planner"]["horizon"], 2 * iterations)
         default_doubled = evaluate(switched, "default objective, doubled iterations")
         planner.set_objective(switched, **from_above_objective(args.from_above_weight))
@@ -181,6 +188,9 @@ def run(args: Args, url: str) -> dict[str, Any]:
         "planning_mean_steps": float(np.mean(planning_steps)),
         "planning_to_greedy": float(np.mean(planning_steps) / np.mean(greedy_steps)),
         "planning_faster_fraction": float(np.mean(np.less(planning_steps, greedy_steps))),
+        "greedy_matched_step_scale": scale,
+        "greedy_matched_steps": [r["steps"] for r in greedy_matched],
+        "greedy_matched_mean_steps": float(np.mean([r["steps"] for r in greedy_matched])),
         "from_above_fraction": fraction(above),
         "default_above_fraction": fraction(default_doubled),
         "from_above_steps": [r["steps"] for r in above],
@@ -212,7 +222,8 @@ def summary(results: dict[str, Any]) -> str:
         f"steps to reach the ball: greedy {results['greedy_mean_steps']:.1f}, planning "
         f"{results['planning_mean_steps']:.1f} on average (ratio "
         f"{results['planning_to_greedy']:.2f}; planning faster in "
-        f"{results['planning_faster_fraction']:.0%} of the episodes); hand above the ball "
+        f"{results['planning_faster_fraction']:.0%} of the episodes; greedy with a matched "
+        f"step size {results['greedy_matched_mean_steps']:.1f}); hand above the ball "
         f"before contact: {results['from_above_fraction']:.0%} from above, "
         f"{results['default_above_fraction']:.0%} with the default objective; "
         "results and figures in runs/arm-ball/"
