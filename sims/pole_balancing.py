@@ -41,6 +41,11 @@ def failed(physics: Any) -> bool:
     return math.acos(cosine) > FAILURE_ANGLE or abs(float(physics.cart_position())) >= RAIL_END
 
 
+def failure_cause(physics: Any) -> str:
+    """Which failure ended a trial: "rail" at the end of the rail, else "lean"."""
+    return "rail" if abs(float(physics.cart_position())) >= RAIL_END else "lean"
+
+
 def environment(seed: int) -> Any:
     """Cartpole balance with no step limit (the long-time-limit variant)."""
     return suite.load(
@@ -137,8 +142,13 @@ def run(args: Args, url: str) -> dict[str, Any]:
                     trace["lean"].append(math.atan2(state[2], state[1]))
                 return stream.step(state, reinforcement, terminal).action
 
+            causes = []
             for k in tqdm(range(args.evaluation_runs), desc="evaluation", unit="run"):
-                evaluation.append(trial(environment(args.seed + 1000 + k), act, args.balance_steps))
+                env = environment(args.seed + 1000 + k)
+                evaluation.append(trial(env, act, args.balance_steps))
+                causes.append(
+                    None if evaluation[-1] >= args.balance_steps else failure_cause(env.physics)
+                )
     rng = np.random.default_rng(args.seed)
     baseline = [
         trial(
@@ -155,6 +165,7 @@ def run(args: Args, url: str) -> dict[str, Any]:
         "trial_lengths": lengths,
         "eval_steps": evaluation,
         "eval_balanced": sum(s >= args.balance_steps for s in evaluation),
+        "eval_failures": causes,
         "eval_trace": trace,
         "random_baseline_mean_steps": float(np.mean(baseline)),
         "args": {**asdict(args), "runs_dir": str(args.runs_dir)},

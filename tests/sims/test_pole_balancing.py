@@ -50,6 +50,7 @@ def test_short_experiment_writes_every_field(tmp_path, live_url):
     assert (tmp_path / "pole-balancing" / "results.json").exists()
     assert (tmp_path / "pole-balancing" / "trials.png").stat().st_size > 0
     assert len(results["eval_steps"]) == 2 and results["failures_to_learn"] <= 3
+    assert all(c in ("lean", "rail", None) for c in results["eval_failures"])
     assert results["learn_steps"] == sum(results["trial_lengths"])
     assert 5 < results["random_baseline_mean_steps"] < 300
     assert summary(results).startswith(f"failures to learn: {results['failures_to_learn']} ")
