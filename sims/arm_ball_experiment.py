@@ -131,6 +131,7 @@ def run(args: Args, url: str) -> dict[str, Any]:
     seeds = [EVALUATION_SEED + k for k in range(args.eval_episodes)]
     with PlannerClient(url) as planner:
         learner = planner.create_agent(**body)["agent_id"]
+        created = [learner]
         planner.wait_settled(learner)  # reproducible: no kernel swaps in mid-run
         env = load(args.seed)
         with planner.stream(learner) as stream:
@@ -146,6 +147,7 @@ def run(args: Args, url: str) -> dict[str, Any]:
             settings["planner"]["step_size"] *= step_scale
             settings["planner"]["exploration_noise"] = 0.0
             agent = planner.create_agent(**settings, learning=False)["agent_id"]
+            created.append(agent)
             planner.wait_settled(agent)
             planner.put_model(agent, weights)
             return agent
@@ -172,6 +174,8 @@ def run(args: Args, url: str) -> dict[str, Any]:
         above = evaluate(switched, "from above")
         untouched = planner.get_model(switched) == weights
         refinement = plan_refinement(body, weights, seeds[0])
+        for agent in created:  # leave a shared service as it was found
+            planner.delete_agent(agent)
 
     def fraction(results: list[dict[str, Any]]) -> float:
         hits = [from_above(r, args.above_tolerance, args.above_steps) for r in results]

@@ -149,6 +149,8 @@ def run(args: Args, url: str) -> dict[str, Any]:
                 causes.append(
                     None if evaluation[-1] >= args.balance_steps else failure_cause(env.physics)
                 )
+        for agent in (learner, frozen):  # leave a shared service as it was found
+            planner.delete_agent(agent)
     rng = np.random.default_rng(args.seed)
     baseline = [
         trial(

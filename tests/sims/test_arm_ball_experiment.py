@@ -58,6 +58,8 @@ def test_switching_the_objective_changes_the_plan_and_nothing_learned(live_url):
 
 
 def test_a_short_experiment_writes_every_field_and_figure(tmp_path, live_url):
+    with PlannerClient(live_url) as planner:
+        before = {agent["agent_id"] for agent in planner.list_agents()}
     results = run(Args(learn_episodes=2, eval_episodes=2, runs_dir=tmp_path), live_url)
     for key in ("greedy_steps", "planning_steps", "from_above_fraction", "default_above_fraction"):
         assert key in results
@@ -68,3 +70,5 @@ def test_a_short_experiment_writes_every_field_and_figure(tmp_path, live_url):
     assert (folder / "results.json").exists()
     for figure in ("learning.png", "refinement.png", "approaches.png"):
         assert (folder / figure).stat().st_size > 0
+    with PlannerClient(live_url) as planner:  # its agents are gone again
+        assert {agent["agent_id"] for agent in planner.list_agents()} == before

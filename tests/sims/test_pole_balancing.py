@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from sims.client import PlannerClient
 from sims.pole_balancing import Args, environment, failed, run, summary
 
 
@@ -39,6 +40,8 @@ def test_failure_at_the_paper_thresholds(slider, degrees, expected):
 
 
 def test_short_experiment_writes_every_field(tmp_path, live_url):
+    with PlannerClient(live_url) as planner:
+        before = {agent["agent_id"] for agent in planner.list_agents()}
     results = run(
         Args(
             max_failures=3, balance_steps=300, evaluation_runs=2, baseline_runs=5, runs_dir=tmp_path
@@ -54,6 +57,8 @@ def test_short_experiment_writes_every_field(tmp_path, live_url):
     assert results["learn_steps"] == sum(results["trial_lengths"])
     assert 5 < results["random_baseline_mean_steps"] < 300
     assert summary(results).startswith(f"failures to learn: {results['failures_to_learn']} ")
+    with PlannerClient(live_url) as planner:  # its agents are gone again
+        assert {agent["agent_id"] for agent in planner.list_agents()} == before
 
 
 def test_a_short_run_balances_longer_than_the_random_baseline(tmp_path, live_url):
