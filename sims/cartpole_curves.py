@@ -34,7 +34,7 @@ class Args:
             ("balance", "paper: N = 4, 10 iterations", {}, 10_000),
             ("balance", "N = 50, 20 iterations, step 1", LONG_HORIZON, 10_000),
             ("swingup", "paper: N = 4, 10 iterations", {}, 100_000),
-            ("swingup", "N = 50, 20 iterations, step 1", LONG_HORIZON, 20_000),
+            ("swingup", "N = 50, 20 iterations, step 1", LONG_HORIZON, 100_000),
         ]
     )
     """(task, label, extra agent settings, environment steps)."""
