@@ -67,6 +67,10 @@ class Physics(mujoco.Physics):
         """3-D distance from the hand's tip to the ball's centre."""
         return float(np.linalg.norm(self.named.data.geom_xpos["ball"] - self.hand_position()))
 
+    def reached(self) -> bool:
+        """Whether the hand is within `CONTACT_RADIUS` of the ball: the episode's end."""
+        return self.hand_to_ball() <= CONTACT_RADIUS
+
 
 class ArmBall(base.Task):
     """Reach the rolling ball with the hand."""
@@ -149,7 +153,7 @@ class ArmBall(base.Task):
 
     def get_termination(self, physics: Physics) -> float | None:
         """The episode ends when the hand reaches the ball."""
-        return 0.0 if physics.hand_to_ball() <= CONTACT_RADIUS else None
+        return 0.0 if physics.reached() else None
 
 
 def load(

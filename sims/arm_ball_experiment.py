@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from sims.arm_ball import CONTACT_RADIUS, load
+from sims.arm_ball import load
 from sims.client import PlannerClient
 from sims.runner import agent_body, flatten
 
@@ -99,10 +99,9 @@ def episode(env: Any, stream: Any, trace: bool = False) -> dict[str, Any]:
         hands.append(state[:3])
         balls.append(state[4:6])
         reply = stream.step(state, [float(time_step.reward)], time_step.last())
-    reached = env.physics.hand_to_ball() <= CONTACT_RADIUS
     result = {
         "steps": len(hands) - 1,
-        "reached": bool(reached),
+        "reached": env.physics.reached(),
         "ball_error": float(np.mean(ball_errors)),
         # Against the guess that the ball stays where it is: below 1 once the model infers
         # the hidden velocity.

@@ -35,15 +35,18 @@ TRACE_STEPS = 2000
 """Steps of the first evaluation run recorded in the results (lean, cart position)."""
 
 
-def failed(physics: Any) -> bool:
-    """The paper's failure signal: pole beyond 12 degrees, or cart at the end of the rail."""
+def failure(physics: Any) -> str | None:
+    """The paper's failure signal: "rail" with the cart at the end of its rail, "lean" with
+    the pole beyond 12 degrees from upright, None while neither."""
+    if abs(float(physics.cart_position())) >= RAIL_END:
+        return "rail"
     cosine = float(np.clip(physics.pole_angle_cosine()[0], -1.0, 1.0))
-    return math.acos(cosine) > FAILURE_ANGLE or abs(float(physics.cart_position())) >= RAIL_END
+    return "lean" if math.acos(cosine) > FAILURE_ANGLE else None
 
 
-def failure_cause(physics: Any) -> str:
-    """Which failure ended a trial: "rail" at the end of the rail, else "lean"."""
-    return "rail" if abs(float(physics.cart_position())) >= RAIL_END else "lean"
+def failed(physics: Any) -> bool:
+    """Whether the trial has failed (either way)."""
+    return failure(physics) is not None
 
 
 def environment(seed: int) -> Any:
@@ -146,9 +149,7 @@ def run(args: Args, url: str) -> dict[str, Any]:
             for k in tqdm(range(args.evaluation_runs), desc="evaluation", unit="run"):
                 env = environment(args.seed + 1000 + k)
                 evaluation.append(trial(env, act, args.balance_steps))
-                causes.append(
-                    None if evaluation[-1] >= args.balance_steps else failure_cause(env.physics)
-                )
+                causes.append(failure(env.physics))
         for agent in (learner, frozen):  # leave a shared service as it was found
             planner.delete_agent(agent)
     rng = np.random.default_rng(args.seed)
