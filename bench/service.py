@@ -63,18 +63,24 @@ def main(output: Path) -> dict:
     rng = np.random.default_rng(0)
     states = rng.normal(size=(64, 5)).tolist()
     with LocalServer() as url, PlannerClient(url) as client:
-        agent = client.create_agent(**AGENT)["agent_id"]
-        streamed = client.create_agent(**AGENT)["agent_id"]
-        client.step(agent, states[0])
-        client.step(streamed, states[0])
-        compiled = all(client.wait_settled(a)["compiled"] for a in (agent, streamed))
-        with client.stream(streamed) as stream:
+        # One agent per step route and learning order: (HTTP, WebSocket) x (default, after).
+        agents = [
+            client.create_agent(**AGENT, learn_after_reply=after)["agent_id"]
+            for after in (False, True, False, True)
+        ]
+        for agent in agents:
+            client.step(agent, states[0])
+        compiled = all(client.wait_settled(a)["compiled"] for a in agents)
+        with client.stream(agents[2]) as stream, client.stream(agents[3]) as stream_after:
+            agent, after = agents[:2]
             calls = {
                 "/healthz": lambda k: client.healthz(),
                 "GET agent (sync, no planning)": lambda k: client.get_agent(agent),
                 "/plan": lambda k: client.plan(agent, states[k % 64]),
                 "/step": lambda k: client.step(agent, states[k % 64], 0.5),
+                "/step, learn_after_reply": lambda k: client.step(after, states[k % 64], 0.5),
                 "ws step": lambda k: stream.step(states[k % 64], 0.5),
+                "ws step, learn_after_reply": lambda k: stream_after.step(states[k % 64], 0.5),
             }
             for call in calls.values():
                 for k in range(WARMUP):

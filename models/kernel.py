@@ -27,7 +27,9 @@ from numpy.typing import ArrayLike, NDArray
 
 log = logging.getLogger(__name__)
 
-COMPILER_FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
+COMPILER_FLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-Wno-int-conversion")
+"""-Wno-int-conversion: CasADi 3.8 emits `casadi_copy(0, 0, 0 + i*0)` for an empty context,
+an error since gcc 14."""
 _executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="worldplan-jit")
 _compiled: dict[int, tuple[ca.Function, Future[ca.Function | None]]] = {}
 _compiled_lock = threading.Lock()

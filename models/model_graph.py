@@ -19,6 +19,16 @@ EXPAND_LIMIT = 200_000
 """Training losses estimated above this many SX instructions stay mapped MX graphs."""
 
 
+def expanded(function: ca.Function) -> ca.Function:
+    """`function` as an SX graph with common subexpressions merged.
+
+    Expanding a reverse-mode graph repeats the forward pass (and every activation in it)
+    wherever the derivative reads it; merging the repeats removes about a third of the
+    instructions of a plan's descent step, and two thirds of its tanh calls.
+    """
+    return function.expand(function.name(), {"cse": True})
+
+
 @dataclass(frozen=True, slots=True)
 class Architecture:
     """What fixes the shape of a world model's graph."""
@@ -201,7 +211,7 @@ class ModelGraph:
         )
         # Small batches run faster unrolled as SX; large ones keep the mapped MX graph.
         size = window.n_instructions() * arch.batch_size * 3
-        return function.expand() if size <= EXPAND_LIMIT else function
+        return expanded(function) if size <= EXPAND_LIMIT else function
 
 
 @cache

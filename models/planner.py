@@ -42,8 +42,9 @@ class Outcome(NamedTuple):
     """(S, R, contexts) of `plan` under the model's own weights, when already computed."""
 
 
-FUSED_INSTRUCTION_LIMIT = 150_000
-"""Fixed-iteration descents up to this many SX instructions are unrolled into one Function."""
+FUSED_PLAN_ENTRIES = 100_000
+"""Fixed-iteration descents run as one Function while every plan they return (iterations x
+horizon x action_dim numbers) fits in this many entries."""
 
 MAX_HORIZON = 256
 MAX_ITERATIONS = 10_000
@@ -182,10 +183,10 @@ class Planner:
         self._effect: Kernel | None = None  # built on first use: only variable horizons ask
         single = self.chain.descent(config.gradient)
         stops_early = config.tolerance > 0 or config.min_improvement > 0
-        self._fused = (  # small fixed-iteration problems run as one straight-line Function
+        self._fused = (  # fixed-iteration descents loop in compiled code, not in Python
             not stops_early
             and single.is_a("SXFunction")
-            and 0 < config.iterations * single.n_instructions() <= FUSED_INSTRUCTION_LIMIT
+            and 0 < config.iterations * config.horizon * arch.action_dim <= FUSED_PLAN_ENTRIES
         )
         if self._fused:
             single = self.chain.descent(config.gradient, config.iterations)

@@ -260,8 +260,21 @@ class WorldModel:
         Each transition is first predicted (its error feeds `error`), then stored and folded
         into the normalisation statistics, then trained on in `updates_per_transition`
         gradient steps on a batch made of the window ending at it plus a replay sample.
-        `terminals` marks transitions that end an episode.
+        `terminals` marks transitions that end an episode. The same as `train(record(...))`.
         """
+        self.train(self.record(states, actions, next_states, reinforcements, terminals))
+        return self.error
+
+    def record(
+        self,
+        states: ArrayLike,
+        actions: ArrayLike,
+        next_states: ArrayLike,
+        reinforcements: ArrayLike,
+        terminals: ArrayLike | None = None,
+    ) -> NDArray[np.int64]:
+        """The first half of `update`: predict, store and fold in the statistics (the context
+        moves on too), without a gradient step. Returns the replay positions to `train` on."""
         arch = self.graph.arch
         s = check.rows("states", states, arch.state_dim)
         n = s.shape[0]
@@ -281,9 +294,12 @@ class WorldModel:
         self.normalizers["r"].observe(r)
         self._norm = None
         newest = self.replay.newest_starts(n, arch.window)
-        for start in np.repeat(newest, self.config.updates_per_transition):
+        return np.repeat(newest, self.config.updates_per_transition)
+
+    def train(self, starts: NDArray[np.int64]) -> None:
+        """The second half of `update`: one gradient step per replay position in `starts`."""
+        for start in starts:
             self._train_step(int(start))
-        return self.error
 
     def _rows_of(self, name: str, value: ArrayLike, width: int, n: int) -> NDArray[np.float64]:
         result = check.rows(name, value, width)

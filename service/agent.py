@@ -40,6 +40,9 @@ class AgentConfig:
     experience: ExperienceConfig | None
     exploration_noise: float = 0.0
     learning: bool = True
+    learn_after_reply: bool = False
+    """Leave the world model's gradient steps on the newest transition until after `step`
+    has answered (see `Agent.train_pending`)."""
     seed: int = 0
 
 
@@ -83,13 +86,22 @@ class Agent:
         )
         self.stats = Statistics()
         self.previous: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self.untrained: NDArray[np.int64] | None = None
+        """Replay positions recorded by `step` whose gradient steps are still to come."""
 
     # ---- what the routes call ---------------------------------------------------------
 
     def step(
         self, state: list[float], reinforcement: list[float] | None, terminal: bool
     ) -> PlanResult | None:
-        """Record the transition into `state`, learn, and plan from it (None if terminal)."""
+        """Record the transition into `state`, learn, and plan from it (None if terminal).
+
+        With `learn_after_reply` the gradient steps on this transition wait in `untrained`
+        for `learn` (the service calls it once the answer is sent), or for the next call:
+        either way every plan comes from a model trained on all transitions but the newest,
+        so runs are the same whatever the timing.
+        """
+        self.train_pending()
         arch = self.model.graph.arch
         s = check.array("state", state, (arch.state_dim,))
         r = (
@@ -113,6 +125,7 @@ class Agent:
 
     def plan(self, state: list[float], initial_plan: list[list[float]] | None) -> PlanResult:
         """Plan from `state` with the current context; nothing is recorded or learned."""
+        self.train_pending()
         arch = self.model.graph.arch
         context = self.model.context if arch.recurrent else None
         result = self.planner.plan(state, context, initial_plan)
@@ -121,6 +134,7 @@ class Agent:
 
     def add_transitions(self, batch: dict[str, NDArray]) -> int:
         """Learn from a batch of recorded transitions; returns how many were accepted."""
+        self.train_pending()
         self.model.update(
             batch["states"],
             batch["actions"],
@@ -141,6 +155,7 @@ class Agent:
     def state_dict(self) -> dict[str, NDArray]:
         """Every number of the agent, flat: model (weights, optimiser, replay, context),
         experience network, the plan to warm-start from, the previous step, counters."""
+        self.train_pending()
         state = prefixed("model.", self.model.state_dict())
         if self.experience is not None:
             state.update(prefixed("experience.", self.experience.state_dict()))
@@ -166,12 +181,28 @@ class Agent:
         self.controller.rng.bit_generator.state = json.loads(str(state["controller_rng"]))
         self.stats = Statistics(**json.loads(str(state["stats"])))
 
+    def learn(self) -> None:
+        """Take the gradient steps `step` left for after its answer (thread-safe)."""
+        with self.lock:
+            self.train_pending()
+
+    def train_pending(self) -> None:
+        """Take the gradient steps `step` left for after its answer (the caller holds `lock`)."""
+        if self.untrained is not None:
+            starts, self.untrained = self.untrained, None
+            self.model.train(starts)
+
     # ---- internals ----------------------------------------------------------------------
 
     def _record(self, state: NDArray, reinforcement: NDArray, terminal: bool) -> None:
         previous_state, previous_action = self.previous
         if self.config.learning:
-            self.model.update(previous_state, previous_action, state, reinforcement, [terminal])
+            model = self.model
+            starts = model.record(previous_state, previous_action, state, reinforcement, [terminal])
+            if self.config.learn_after_reply:
+                self.untrained = starts
+            else:
+                model.train(starts)
         elif terminal:
             self.model.reset_context()
         else:

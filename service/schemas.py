@@ -155,6 +155,15 @@ class AgentCreate(Body):
     action_high: Bound = 1.0
     seed: int = Field(0, ge=0, le=2**32 - 1)
     learning: bool = Field(True, description="Learn online from every step")
+    learn_after_reply: bool = Field(
+        False,
+        description=(
+            "Answer each step before the world model's gradient steps on the newest "
+            "transition, and take them while the simulator moves on: plans then come from "
+            "a model trained on every transition but the newest (its normalisation and "
+            "context include it). Same results whatever the timing."
+        ),
+    )
     model: ModelSettings = ModelSettings()
     planner: PlannerSettings = PlannerSettings()
     objective: ObjectiveSchema = ObjectiveSchema()
@@ -226,6 +235,7 @@ class AgentCreate(Body):
             experience=experience,
             exploration_noise=exploration_noise,
             learning=self.learning,
+            learn_after_reply=self.learn_after_reply,
             seed=self.seed,
         )
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from fastapi import APIRouter, Response, status
+from fastapi import APIRouter, BackgroundTasks, Response, status
 
 from models import validation as check
 from service.agent import Agent
@@ -87,11 +87,16 @@ def _json(response: PlanResponse) -> Response:
 
 
 @router.post("/{agent_id}/step", response_model=PlanResponse)
-def step(body: StepRequest, agent: AgentDep, metrics: MetricsDep) -> Response:
+def step(
+    body: StepRequest, agent: AgentDep, metrics: MetricsDep, after: BackgroundTasks
+) -> Response:
     """One simulator step: record the transition, learn, plan, answer the next action."""
     with agent.lock:
         result = agent.step(body.state, as_vector(body.reinforcement), body.terminal)
         error = agent.model.error
+        untrained = agent.untrained is not None
+    if untrained:  # learn_after_reply: once the answer is out
+        after.add_task(agent.learn)
     if result is not None:
         metrics.plan.observe(result.solve_time)
     if error is not None:
@@ -150,6 +155,7 @@ def set_objective(body: ObjectiveSchema, agent: AgentDep) -> AgentInfo:
 def get_model(agent: AgentDep) -> ModelWeights:
     """The learned weights and normalisation statistics as JSON."""
     with agent.lock:
+        agent.train_pending()
         return export_weights(agent)
 
 
@@ -157,5 +163,6 @@ def get_model(agent: AgentDep) -> ModelWeights:
 def put_model(body: ModelWeights, agent: AgentDep) -> AgentInfo:
     """Replace the learned weights (all checked before any is changed)."""
     with agent.lock:
+        agent.train_pending()
         import_weights(agent, body)
         return info(agent)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
@@ -30,12 +31,15 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
             result = agent.step(body.state, as_vector(body.reinforcement), body.terminal)
             return PlanResponse.from_result(result, agent.model.error).model_dump_json()
 
+    learning = None  # learn_after_reply: gradient steps running while the simulator moves
     try:
         while True:
             message = await websocket.receive_text()
             try:
                 body = StepRequest.model_validate_json(message)
                 await websocket.send_text(await run_in_threadpool(step, body))
+                if agent.untrained is not None:
+                    learning = asyncio.ensure_future(run_in_threadpool(agent.learn))
             except ValidationError as exc:
                 detail, items = validation_detail(exc.errors())
                 await websocket.send_text(_problem(422, detail, errors=items))
@@ -43,6 +47,9 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
                 await websocket.send_text(_problem(422, str(exc)))
     except WebSocketDisconnect:
         return
+    finally:
+        if learning is not None:
+            await learning
 
 
 def _problem(status: int, detail: str, **extra) -> str:

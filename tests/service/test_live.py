@@ -7,6 +7,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
+from service.agent import Agent
+from service.schemas import AgentCreate, as_vector
 from sims.client import PlannerClient, PlannerError
 from tests.service.conftest import SMALL
 
@@ -67,3 +69,38 @@ def test_one_agent_from_many_threads_is_serialised(planner_client, live_url):
         assert sorted(pool.map(hit, range(4))) == [0, 1, 2, 3]
     stats = planner_client.get_agent(agent)["statistics"]
     assert stats["steps"] == 40
+
+
+def test_learning_after_the_reply_gives_the_same_run_whatever_the_timing(planner_client):
+    """With learn_after_reply the service answers first and trains once the answer is out;
+    over HTTP, over the WebSocket and in process (where the next step catches up) the
+    actions are the same, and every transition is trained on."""
+    body = {**SMALL, "learn_after_reply": True}
+    states = np.random.default_rng(2).uniform(-1, 1, (12, 2))
+    reinforcements = [None, *np.linspace(0.1, 0.9, 11)]
+
+    local = Agent("local", AgentCreate(**body).to_core(jit=False))
+    in_process = []
+    for state, reinforcement in zip(states, reinforcements, strict=True):
+        before = local.model.theta.copy()
+        result = local.step(state.tolist(), as_vector(reinforcement), False)
+        in_process.append(result.actions[0].tolist())
+        if reinforcement is not None:  # the newest transition is recorded, not yet trained
+            assert local.untrained is not None and local.model.transitions == len(in_process) - 1
+        if len(in_process) > 3:  # the previous one was trained before this plan
+            assert not np.array_equal(local.model.theta, before)
+    theta = local.model.theta.copy()
+    local.learn()
+    assert local.untrained is None and not np.array_equal(local.model.theta, theta)
+
+    agent = planner_client.create_agent(**body)["agent_id"]
+    http = [
+        planner_client.step(agent, s, r).action for s, r in zip(states, reinforcements, strict=True)
+    ]
+    streamed = planner_client.create_agent(**body)["agent_id"]
+    with planner_client.stream(streamed) as stream:
+        ws = [stream.step(s, r).action for s, r in zip(states, reinforcements, strict=True)]
+    np.testing.assert_allclose(http, in_process, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ws, in_process, rtol=0, atol=1e-12)
+    weights = planner_client.get_model(agent)["theta"]  # exported after the last step's training
+    np.testing.assert_allclose(weights, local.model.theta, rtol=0, atol=1e-12)
