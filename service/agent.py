@@ -187,7 +187,7 @@ class Agent:
             self.train_pending()
 
     def train_pending(self) -> None:
-        """Take the gradient steps `step` left for after its answer (the caller holds `lock`)."""
+        """Run the gradient steps waiting in `untrained`, if any (the caller holds `lock`)."""
         if self.untrained is not None:
             starts, self.untrained = self.untrained, None
             self.model.train(starts)
