@@ -4,21 +4,39 @@ Starts `worldplan serve` in a child process, creates the small agent (state 5, a
 hidden 32, N = 4, 10 iterations), waits for its compiled kernels, then times /healthz
 (async), GET /v1/agents/{id} (a sync route that does no planning: the threadpool's share),
 /plan and /step over one keep-alive HTTP connection, and step over one WebSocket, in
-interleaved rounds so that drift of the shared machine hits them all alike.
+interleaved rounds so that drift of the shared machine hits them all alike. In the same
+rounds it times the framework's floor (`bench/floor_app.py`, a second child process): step
+routes that parse the same body and answer a real step's bytes without doing anything.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
+import httpx
 import numpy as np
 from tqdm import tqdm
 
 from bench.report import percentiles, print_table
 from sims.client import PlannerClient
 from sims.server import LocalServer
+
+
+class FloorServer(LocalServer):
+    """`bench/floor_app.py` under the service's uvicorn settings, in a child process."""
+
+    def command(self) -> list[str]:
+        return [
+            *(sys.executable, "-m", "uvicorn", "bench.floor_app:app"),
+            *("--host", "127.0.0.1", "--port", str(self.port)),
+            *("--loop", "uvloop", "--http", "httptools", "--no-access-log"),
+            *("--log-level", "warning"),
+        ]
+
 
 AGENT = {
     "state_dim": 5,
@@ -71,8 +89,15 @@ def main(output: Path) -> dict:
         for agent in agents:
             client.step(agent, states[0])
         compiled = all(client.wait_settled(a)["compiled"] for a in agents)
-        with client.stream(agents[2]) as stream, client.stream(agents[3]) as stream_after:
+        with ExitStack() as stack:
+            stream = stack.enter_context(client.stream(agents[2]))
+            stream_after = stack.enter_context(client.stream(agents[3]))
             agent, after = agents[:2]
+            step_reply = httpx.post(  # a real answer's bytes, for the floor to send back
+                f"{url}/v1/agents/{agent}/step", json={"state": states[0], "reinforcement": 0.5}
+            ).text
+            floor = stack.enter_context(FloorServer(env={"WORLDPLAN_FLOOR_REPLY": step_reply}))
+            bare = stack.enter_context(PlannerClient(floor))
             calls = {
                 "/healthz": lambda k: client.healthz(),
                 "GET agent (sync, no planning)": lambda k: client.get_agent(agent),
@@ -81,6 +106,11 @@ def main(output: Path) -> dict:
                 "/step, learn_after_reply": lambda k: client.step(after, states[k % 64], 0.5),
                 "ws step": lambda k: stream.step(states[k % 64], 0.5),
                 "ws step, learn_after_reply": lambda k: stream_after.step(states[k % 64], 0.5),
+                "floor: /healthz": lambda k: bare.healthz(),
+                "floor: sync step route, no work": lambda k: bare.step("sync", states[k % 64], 0.5),
+                "floor: async step route, no work": lambda k: bare.step(
+                    "async", states[k % 64], 0.5
+                ),
             }
             for call in calls.values():
                 for k in range(WARMUP):

@@ -37,9 +37,9 @@ class LocalServer:
         self.startup_timeout = startup_timeout
         self._process: subprocess.Popen | None = None
 
-    def start(self) -> str:
-        """Launch and wait until /healthz answers."""
-        command = [
+    def command(self) -> list[str]:
+        """The child's command line."""
+        return [
             sys.executable,
             "-m",
             "service.cli",
@@ -49,18 +49,21 @@ class LocalServer:
             "--port",
             str(self.port),
         ]
-        self._process = subprocess.Popen(command, env={**os.environ, **self.env})
+
+    def start(self) -> str:
+        """Launch and wait until /healthz answers."""
+        self._process = subprocess.Popen(self.command(), env={**os.environ, **self.env})
         deadline = time.monotonic() + self.startup_timeout
         while time.monotonic() < deadline:
             if self._process.poll() is not None:
-                raise RuntimeError(f"worldplan serve exited with {self._process.returncode}")
+                raise RuntimeError(f"{self.command()[2:4]} exited with {self._process.returncode}")
             try:
                 if httpx.get(self.url + "/healthz", timeout=1.0).status_code == 200:
                     return self.url
             except httpx.HTTPError:
                 time.sleep(0.05)
         self.stop()
-        raise RuntimeError(f"worldplan serve did not answer on {self.url}")
+        raise RuntimeError(f"{self.command()[2:4]} did not answer on {self.url}")
 
     def stop(self) -> None:
         """Terminate the child and wait for it."""
