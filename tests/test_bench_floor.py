@@ -1,0 +1,20 @@
+"""The service benchmark's framework floor answers like a step route, without working."""
+
+from __future__ import annotations
+
+import importlib
+
+from fastapi.testclient import TestClient
+
+
+def test_floor_routes_parse_a_step_and_send_the_given_reply(monkeypatch):
+    monkeypatch.setenv("WORLDPLAN_FLOOR_REPLY", '{"action": [0.25]}')
+    import bench.floor_app
+
+    floor = importlib.reload(bench.floor_app)
+    with TestClient(floor.app) as client:
+        for route in ("sync", "async"):
+            reply = client.post(f"/v1/agents/{route}/step", json={"state": [0.1, 0.2]})
+            assert reply.status_code == 200 and reply.json() == {"action": [0.25]}
+            assert client.post(f"/v1/agents/{route}/step", json={"state": "x"}).status_code == 422
+        assert client.get("/healthz").json() == {"status": "ok"}
