@@ -6,7 +6,10 @@ copies of what it learned are compared on the same seeded episodes:
 - greedy: look-ahead N = 1, which follows the ball (Fig. 4);
 - planning: look-ahead N = 4, which predicts the ball and cuts the corner (Fig. 5);
 - from above: the objective replaced at run time through PUT .../objective, no network
-  retrained, iterations doubled (Fig. 6).
+  retrained, iterations doubled (Fig. 6). As the paper puts it, "before the arm was to
+  approach the ball, the energy was minimal if the arm reached a position exactly above the
+  ball": an objective whose minimum is the hand hovering over the ball, then, once the hand
+  is over it, one whose minimum is the ball itself with the hand kept over it.
 Writes `runs/arm-ball/results.json` and PNG figures.
 """
 
@@ -54,17 +57,66 @@ def default_agent() -> dict[str, Any]:
     }
 
 
-def from_above_objective(weight: float) -> dict[str, Any]:
-    """Approach from above: the reinforcement energy plus `weight` times the squared
-    horizontal hand-ball offset, so that the hand is brought over the ball before the
-    reinforcement pulls it down. State: hand x, y, z, hand angle, ball x, y."""
+def _hand_at(height: float, horizontal: float, vertical: float) -> dict[str, Any]:
+    """Energy terms minimal with the hand exactly over the ball at `height`, the squared
+    horizontal offset weighted `horizontal` and the squared height error `vertical`; no
+    reinforcement term. State: hand x, y, z, hand angle, ball x, y."""
+    g = {"stage_weight_base": 1.3}
     return {
-        "stage_weight_base": 1.3,
+        **g,
+        "reinforcement_weight": 0.0,
         "terms": [
-            {"coefficients": [1, 0, 0, 0, -1, 0], "weight": weight, "stage_weight_base": 1.3},
-            {"coefficients": [0, 1, 0, 0, 0, -1], "weight": weight, "stage_weight_base": 1.3},
+            {"coefficients": [1, 0, 0, 0, -1, 0], "weight": horizontal, **g},
+            {"coefficients": [0, 1, 0, 0, 0, -1], "weight": horizontal, **g},
+            {"coefficients": [0, 0, 1, 0, 0, 0], "target": height, "weight": vertical, **g},
         ],
     }
+
+
+def hover_objective(height: float) -> dict[str, Any]:
+    """First phase of the approach from above: the hand exactly over the ball, `height` up
+    (out of contact), the height weighted more than the offset so the hand stays up."""
+    return _hand_at(height, horizontal=1.0, vertical=5.0)
+
+
+def descent_objective() -> dict[str, Any]:
+    """Second phase: the hand at the ball's centre, the offset weighted more than the
+    height so that the hand stays over the ball on its way down."""
+    return _hand_at(BALL_HEIGHT, horizontal=3.0, vertical=1.0)
+
+
+class FromAbove:
+    """The approach from above, driven through PUT .../objective: hover over the ball,
+    descend once the observed hand is within `switch_offset` of being over it, and hover
+    again should the rolling ball leave it more than `tolerance` off on the way down."""
+
+    def __init__(
+        self,
+        planner: PlannerClient,
+        agent: str,
+        height: float,
+        switch_offset: float,
+        tolerance: float,
+    ) -> None:
+        self.planner, self.agent = planner, agent
+        self.height, self.switch_offset, self.tolerance = height, switch_offset, tolerance
+        self.descending = False
+
+    def start(self) -> None:
+        """Before an episode: hover first."""
+        self.planner.set_objective(self.agent, **hover_objective(self.height))
+        self.descending = False
+
+    def observe(self, state: list[float]) -> None:
+        """After each observation: descend once the hand is over the ball, hover again if
+        it is no longer."""
+        offset = float(np.linalg.norm(np.subtract(state[:2], state[4:6])))
+        if not self.descending and offset <= self.switch_offset:
+            self.planner.set_objective(self.agent, **descent_objective())
+            self.descending = True
+        elif self.descending and offset > self.tolerance:
+            self.planner.set_objective(self.agent, **hover_objective(self.height))
+            self.descending = False
 
 
 @dataclass
@@ -74,7 +126,11 @@ class Args:
     seed: int = 0
     learn_episodes: int = 60
     eval_episodes: int = 30
-    from_above_weight: float = 10.0
+    hover_height: float = 0.16
+    """Height of the hand over the ball while it aligns (0.12 m from the ball's centre,
+    out of contact)."""
+    switch_offset: float = 0.02
+    """Horizontal offset (m) at which the approach from above starts its descent."""
     above_tolerance: float = 0.04
     """Horizontal hand-ball offset (m) within which the hand counts as above the ball: the
     ball's radius."""
@@ -84,10 +140,16 @@ class Args:
     agent: dict[str, Any] = field(default_factory=default_agent)
 
 
-def episode(env: Any, stream: Any, trace: bool = False) -> dict[str, Any]:
-    """One episode through the stream: steps to reach the ball, and what happened."""
+def episode(
+    env: Any, stream: Any, trace: bool = False, objective: FromAbove | None = None
+) -> dict[str, Any]:
+    """One episode through the stream: steps to reach the ball, and what happened.
+    With `objective`, it sees every observation before the agent plans from it."""
     time_step = env.reset()
     state = flatten(time_step.observation)
+    if objective is not None:
+        objective.start()
+        objective.observe(state)
     reply = stream.step(state, None, False)
     hands, balls, ball_errors, ball_moves = [state[:3]], [state[4:6]], [], []
     while not time_step.last():
@@ -98,6 +160,8 @@ def episode(env: Any, stream: Any, trace: bool = False) -> dict[str, Any]:
         ball_moves.append(float(np.linalg.norm(np.subtract(balls[-1], state[4:6]))))
         hands.append(state[:3])
         balls.append(state[4:6])
+        if objective is not None and not time_step.last():
+            objective.observe(state)
         reply = stream.step(state, [float(time_step.reward)], time_step.last())
     result = {
         "steps": len(hands) - 1,
@@ -113,7 +177,7 @@ def episode(env: Any, stream: Any, trace: bool = False) -> dict[str, Any]:
 
 
 def from_above(result: dict[str, Any], tolerance: float, steps: int) -> bool:
-    """Whether the hand was over the ball, higher than its top, in the last `steps` steps
+    """Whether the hand was over the ball, higher than its centre, in the last `steps` steps
     before contact."""
     if not result["reached"]:
         return False
@@ -151,10 +215,10 @@ def run(args: Args, url: str) -> dict[str, Any]:
             planner.put_model(agent, weights)
             return agent
 
-        def evaluate(agent: str, name: str) -> list[dict[str, Any]]:
+        def evaluate(agent: str, name: str, objective: FromAbove | None = None) -> list:
             with planner.stream(agent) as stream:
                 return [
-                    episode(load(seed), stream, trace=True)
+                    episode(load(seed), stream, trace=True, objective=objective)
                     for seed in tqdm(seeds, desc=name, unit="episode")
                 ]
 
@@ -169,8 +233,10 @@ def run(args: Args, url: str) -> dict[str, Any]:
         greedy_matched = evaluate(frozen(1, iterations, scale), "greedy, matched step")
         switched = frozen(body["planner"]["horizon"], 2 * iterations)
         default_doubled = evaluate(switched, "default objective, doubled iterations")
-        planner.set_objective(switched, **from_above_objective(args.from_above_weight))
-        above = evaluate(switched, "from above")
+        approach = FromAbove(
+            planner, switched, args.hover_height, args.switch_offset, args.above_tolerance
+        )
+        above = evaluate(switched, "from above", approach)
         untouched = planner.get_model(switched) == weights
         refinement = plan_refinement(body, weights, seeds[0])
         for agent in created:  # leave a shared service as it was found

@@ -7,7 +7,7 @@ from sims.arm_ball_experiment import (
     Args,
     default_agent,
     episode,
-    from_above_objective,
+    hover_objective,
     run,
     summary,
 )
@@ -41,20 +41,21 @@ def test_switching_the_objective_changes_the_plan_and_nothing_learned(live_url):
         weights = planner.get_model(agent)
         state = flatten(load(7).reset().observation)
         before = planner.plan(agent, state)
-        planner.set_objective(agent, **from_above_objective(10.0))
+        planner.set_objective(agent, **hover_objective(0.16))
         after = planner.plan(agent, state)
         assert planner.get_model(agent) == weights
         assert planner.get_agent(agent)["config"]["objective"]["terms"]
         planner.delete_agent(agent)
     assert not np.allclose(before.plan, after.plan)
-    # The new objective pulls the hand over the ball: the planned final horizontal offset
-    # shrinks more than under the default objective.
+    # The hover objective pulls the hand over the ball at its height: the planned final
+    # horizontal offset shrinks more, and the height comes nearer 0.16, than by default.
     ball = np.asarray(state[4:6])
 
     def offset(reply):
         return np.linalg.norm(np.asarray(reply.predicted_states[-1][:2]) - ball)
 
     assert offset(after) < offset(before)
+    assert abs(after.predicted_states[-1][2] - 0.16) < abs(before.predicted_states[-1][2] - 0.16)
 
 
 def test_a_short_experiment_writes_every_field_and_figure(tmp_path, live_url):
