@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench openapi lint format
+.PHONY: install demo test bench video openapi lint format
 
 install: $(STAMP)
 
@@ -23,6 +23,13 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/worldplan bench engine
 	$(BIN)/worldplan bench service
+
+# The arm-ball episodes rendered headless by MuJoCo through EGL (Mesa's software renderer).
+EGL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0
+video: $(STAMP)
+	dpkg -s $(EGL_PACKAGES) >/dev/null 2>&1 || \
+		(apt-get update && apt-get install -y --no-install-recommends $(EGL_PACKAGES))
+	$(BIN)/worldplan experiment arm-ball --video
 
 openapi: $(STAMP)
 	$(BIN)/worldplan openapi --output openapi/openapi.json

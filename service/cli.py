@@ -41,6 +41,9 @@ def _parser() -> argparse.ArgumentParser:
     experiment.add_argument("--seed", type=int, default=0)
     experiment.add_argument("--max-failures", type=int, default=50, help="pole-balancing")
     experiment.add_argument("--episodes", type=int, default=60, help="arm-ball: to learn")
+    experiment.add_argument(
+        "--video", action="store_true", help="arm-ball: render approaches.gif (EGL, headless)"
+    )
     experiment.add_argument("--url", default=None, help="a running service; default: start one")
 
     bench = commands.add_parser("bench", help="run a benchmark, print a table, write JSON")
@@ -85,6 +88,8 @@ def experiment(args: argparse.Namespace) -> None:
     """Run `worldplan experiment NAME` on the service and print its summary."""
     from contextlib import nullcontext
 
+    if args.video:  # MuJoCo reads this when dm_control is first imported
+        os.environ.setdefault("MUJOCO_GL", "egl")
     from sims import arm_ball_experiment, cartpole_curves, pole_balancing
     from sims.server import LocalServer
 
@@ -95,7 +100,9 @@ def experiment(args: argparse.Namespace) -> None:
         ),
         "arm-ball": (
             arm_ball_experiment,
-            arm_ball_experiment.Args(seed=args.seed, learn_episodes=args.episodes),
+            arm_ball_experiment.Args(
+                seed=args.seed, learn_episodes=args.episodes, video=args.video
+            ),
         ),
         "cartpole": (cartpole_curves, cartpole_curves.Args(seed=args.seed)),
     }[args.name]

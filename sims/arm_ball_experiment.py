@@ -137,6 +137,9 @@ class Args:
     above_steps: int = 3
     """The hand must be above the ball over this many steps before contact."""
     runs_dir: Path = Path("runs")
+    video: bool = False
+    """Also render the episode of `approaches.png`, for each strategy, as `approaches.gif`
+    (MuJoCo offscreen rendering: needs $MUJOCO_GL=egl or osmesa before dm_control loads)."""
     agent: dict[str, Any] = field(default_factory=default_agent)
 
 
@@ -152,6 +155,7 @@ def episode(
         objective.observe(state)
     reply = stream.step(state, None, False)
     hands, balls, ball_errors, ball_moves = [state[:3]], [state[4:6]], [], []
+    poses = [env.physics.data.qpos.copy()]  # for replaying the episode in a video
     while not time_step.last():
         predicted = reply.predicted_states[0]
         time_step = env.step(np.asarray(reply.action))
@@ -160,6 +164,7 @@ def episode(
         ball_moves.append(float(np.linalg.norm(np.subtract(balls[-1], state[4:6]))))
         hands.append(state[:3])
         balls.append(state[4:6])
+        poses.append(env.physics.data.qpos.copy())
         if objective is not None and not time_step.last():
             objective.observe(state)
         reply = stream.step(state, [float(time_step.reward)], time_step.last())
@@ -172,7 +177,7 @@ def episode(
         "ball_error_ratio": float(np.sum(ball_errors) / max(np.sum(ball_moves), 1e-12)),
     }
     if trace:
-        result["hand"], result["ball"] = hands, balls
+        result["hand"], result["ball"], result["qpos"] = hands, balls, poses
     return result
 
 
@@ -282,6 +287,8 @@ def run(args: Args, url: str) -> dict[str, Any]:
         + "\n"
     )
     _plot(folder, results, greedy, planning, above, refinement)
+    if args.video:
+        _video(folder / "approaches.gif", _shown_episode(results), seeds, greedy, planning, above)
     return results
 
 
@@ -324,6 +331,37 @@ def plan_refinement(body: dict[str, Any], weights: dict[str, Any], seed: int) ->
         for plan in result.plans
     ]
     return {"paths": paths, "ball": state[4:6].tolist(), "energies": result.energies}
+
+
+def _shown_episode(results: dict[str, Any]) -> int:
+    """The evaluation episode the figures show: where planning gains most over greedy."""
+    return int(np.argmax(np.subtract(results["greedy_steps"], results["planning_steps"])))
+
+
+def _video(path: Path, episode: int, seeds: list[int], *runs: list[dict[str, Any]]) -> None:
+    """Replay one episode of each strategy from its recorded joint positions, rendered by
+    the side camera, side by side; a strategy that reached the ball holds its last frame."""
+    from PIL import Image, ImageDraw
+
+    panels = []
+    for name, results in zip(("greedy", "planning", "from above"), runs, strict=True):
+        physics = load(seeds[episode]).physics
+        frames = []
+        for qpos in results[episode]["qpos"]:
+            physics.data.qpos[:] = qpos
+            physics.forward()
+            frame = Image.fromarray(physics.render(200, 240, camera_id="side"))
+            ImageDraw.Draw(frame).text((6, 4), f"{name}: {len(frames)}", fill="white")
+            frames.append(frame)
+        panels.append(frames)
+    length = max(len(frames) for frames in panels)
+    movie = []
+    for k in range(length):
+        frame = Image.new("RGB", (3 * 240, 200))
+        for column, frames in enumerate(panels):
+            frame.paste(frames[min(k, len(frames) - 1)], (240 * column, 0))
+        movie.append(frame.quantize(colors=255))
+    movie[0].save(path, save_all=True, append_images=movie[1:], duration=50, loop=0)
 
 
 def _trajectories(*runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -381,7 +419,7 @@ def _plot(folder: Path, results, greedy, planning, above, refinement) -> None:
     figure.savefig(folder / "refinement.png", dpi=110)
     plt.close(figure)
 
-    episode = int(np.argmax(np.subtract(results["greedy_steps"], results["planning_steps"])))
+    episode = _shown_episode(results)
     figure, axes = plt.subplots(1, 3, figsize=(14, 4.2))
     for axis, name, runs in zip(
         axes,

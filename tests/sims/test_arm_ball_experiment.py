@@ -1,6 +1,12 @@
 """The arm-ball experiment through the real service on loopback."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
+import pytest
+from PIL import Image
 
 from sims.arm_ball import load
 from sims.arm_ball_experiment import (
@@ -73,3 +79,37 @@ def test_a_short_experiment_writes_every_field_and_figure(tmp_path, live_url):
         assert (folder / figure).stat().st_size > 0
     with PlannerClient(live_url) as planner:  # its agents are gone again
         assert {agent["agent_id"] for agent in planner.list_agents()} == before
+
+
+VIDEO = """
+import sys
+from pathlib import Path
+from PIL import Image
+from sims.arm_ball import load
+from sims.arm_ball_experiment import _video
+env = load(3)
+env.reset()
+start = env.physics.data.qpos.copy()
+moved = start.copy()
+moved[1] += 0.3
+runs = [[{"qpos": [start, moved][: n + 1]}] for n in range(3)]  # 1, 2 and 2 frames
+_video(Path(sys.argv[1]), 0, [3], *runs)
+print(Image.open(sys.argv[1]).n_frames)
+"""
+
+
+def test_the_video_replays_each_strategy_side_by_side(tmp_path):
+    """Rendered headless through EGL where the machine has it (`make video` installs it)."""
+    path = tmp_path / "approaches.gif"
+    done = subprocess.run(
+        [sys.executable, "-c", VIDEO, str(path)],
+        env={**os.environ, "MUJOCO_GL": "egl"},
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if done.returncode != 0 and ("EGL" in done.stderr or "OpenGL" in done.stderr):
+        pytest.skip(f"no EGL rendering here: {done.stderr.strip().splitlines()[-1]}")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["2"]  # the longest strategy's frames; the others hold
+    assert Image.open(path).size == (3 * 240, 200)
