@@ -105,6 +105,7 @@ def run(args: Args) -> dict[str, Any]:
         "environment_steps": total,
         "statistics": statistics,
         "trace": trace,
+        "folder": str(folder),
     }
     (folder / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     _plot(folder, episodes, trace)

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 
+from service.cli import main
 from sims.runner import Args, flatten, run
 
 
@@ -55,3 +57,12 @@ def test_the_agent_learns_its_world_model_while_it_runs(tmp_path, live_url):
     )
     errors = np.array(run(args)["trace"]["model_error"], dtype=float)
     assert np.nanmean(errors[-100:]) < 0.5 * np.nanmean(errors[:100])
+
+
+def test_the_run_command_ends_with_its_summary(tmp_path, live_url, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)  # runs/ lands here
+    main(["run", "cartpole", "balance", "--steps", "30", "--url", live_url, "--name", "cli"])
+    printed = capsys.readouterr().out
+    assert "returns per episode: [" in printed
+    assert printed.rstrip().endswith(f"results and plots in {Path('runs') / 'cli'}")
+    assert (tmp_path / "runs" / "cli" / "results.json").exists()
