@@ -19,6 +19,10 @@ from sims import runner
 
 LONG_HORIZON = {"planner": {"horizon": 50, "iterations": 20, "step_size": 1.0}}
 """A longer look-ahead within the method: 0.5 s instead of the paper's 0.04 s."""
+WHOLE_REPLAY = {**LONG_HORIZON, "model": {"replay_capacity": 100_000}}
+"""The same, its world model replaying every transition of a 100,000-step run: with the
+default 20,000 the swing-up data leaves the replay once the pole is up, and the swingup
+return fell from 600 to about 100 (runs of session 3)."""
 TARGETS = {"balance": (990.0, 10_000), "swingup": (800.0, 100_000)}
 """Return to reach, and by how many environment steps."""
 
@@ -34,7 +38,7 @@ class Args:
             ("balance", "paper: N = 4, 10 iterations", {}, 10_000),
             ("balance", "N = 50, 20 iterations, step 1", LONG_HORIZON, 10_000),
             ("swingup", "paper: N = 4, 10 iterations", {}, 100_000),
-            ("swingup", "N = 50, 20 iterations, step 1", LONG_HORIZON, 100_000),
+            ("swingup", "N = 50, 20 iterations, step 1, replay 100k", WHOLE_REPLAY, 100_000),
         ]
     )
     """(task, label, extra agent settings, environment steps)."""
