@@ -21,8 +21,8 @@ LONG_HORIZON = {"planner": {"horizon": 50, "iterations": 20, "step_size": 1.0}}
 """A longer look-ahead within the method: 0.5 s instead of the paper's 0.04 s."""
 WHOLE_REPLAY = {**LONG_HORIZON, "model": {"replay_capacity": 100_000}}
 """The same, its world model replaying every transition of a 100,000-step run: with the
-default 20,000 the swing-up data leaves the replay once the pole is up, and the swingup
-return fell from 600 to about 100 (runs of session 3)."""
+default 20,000 the swingup return peaked at 600 and then swung between 79 and 525 (a run of
+session 3): our reading is that the swing-up data leaves the replay once the pole is up."""
 TARGETS = {"balance": (990.0, 10_000), "swingup": (800.0, 100_000)}
 """Return to reach, and by how many environment steps."""
 
