@@ -26,7 +26,9 @@ def _checked(field: str, given: NormalizerState, size: int) -> dict[str, np.ndar
 
 
 def export_weights(agent: Agent) -> ModelWeights:
-    """Weights, twin weights, normaliser statistics and the experience network."""
+    """Weights, twin weights, normaliser statistics and the experience network, after the
+    gradient steps a step left for later (the caller holds the agent's lock)."""
+    agent.train_pending()
     model, experience = agent.model, agent.experience
     return ModelWeights(
         theta=model.theta.tolist(),
@@ -38,7 +40,10 @@ def export_weights(agent: Agent) -> ModelWeights:
 
 
 def import_weights(agent: Agent, body: ModelWeights) -> None:
-    """Check every array against the agent's shapes, then replace them all."""
+    """Check every array against the agent's shapes, then replace them all (after the
+    gradient steps a step left for later, so that none lands on the imported weights; the
+    caller holds the agent's lock)."""
+    agent.train_pending()
     model, experience = agent.model, agent.experience
     theta = check.array("theta", body.theta, model.theta.shape)
     twin = None

@@ -155,7 +155,6 @@ def set_objective(body: ObjectiveSchema, agent: AgentDep) -> AgentInfo:
 def get_model(agent: AgentDep) -> ModelWeights:
     """The learned weights and normalisation statistics as JSON."""
     with agent.lock:
-        agent.train_pending()
         return export_weights(agent)
 
 
@@ -163,6 +162,5 @@ def get_model(agent: AgentDep) -> ModelWeights:
 def put_model(body: ModelWeights, agent: AgentDep) -> AgentInfo:
     """Replace the learned weights (all checked before any is changed)."""
     with agent.lock:
-        agent.train_pending()
         import_weights(agent, body)
         return info(agent)

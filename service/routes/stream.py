@@ -26,10 +26,12 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
         return
     await websocket.accept()
 
-    def step(body: StepRequest) -> str:
+    def step(body: StepRequest) -> tuple[str, bool]:
+        """The answer, and whether gradient steps were left for after it."""
         with agent.lock:
             result = agent.step(body.state, as_vector(body.reinforcement), body.terminal)
-            return PlanResponse.from_result(result, agent.model.error).model_dump_json()
+            reply = PlanResponse.from_result(result, agent.model.error).model_dump_json()
+            return reply, agent.untrained is not None
 
     learning = None  # learn_after_reply: gradient steps running while the simulator moves
     try:
@@ -37,8 +39,9 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
             message = await websocket.receive_text()
             try:
                 body = StepRequest.model_validate_json(message)
-                await websocket.send_text(await run_in_threadpool(step, body))
-                if agent.untrained is not None:
+                reply, untrained = await run_in_threadpool(step, body)
+                await websocket.send_text(reply)
+                if untrained:
                     learning = asyncio.ensure_future(run_in_threadpool(agent.learn))
             except ValidationError as exc:
                 detail, items = validation_detail(exc.errors())
