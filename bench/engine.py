@@ -33,7 +33,8 @@ CASES = (
     Case("small", 5, 1, 32, 4, 10, 3000),
     Case("large", 6, 2, 64, 30, 50, 200),
 )
-SCALING_HORIZONS = (4, 8, 16, 32, 64)
+SCALING_HORIZONS = (4, 8, 16, 32, 48, 64)
+SCALING_ROUNDS, SCALING_PLANS_PER_ROUND = 25, 40
 
 
 def trained_looking_model(case: Case, seed: int = 0) -> WorldModel:
@@ -134,22 +135,29 @@ def bench_case(case: Case, progress: tqdm) -> list[dict]:
 
 
 def bench_scaling(progress: tqdm) -> list[dict]:
-    """Reverse-mode plan time against N, small network, 10 iterations."""
-    rows = []
+    """Reverse-mode plan time against N, small network, 10 iterations.
+
+    The horizons are timed in interleaved rounds (every N once per round, SCALING_ROUNDS
+    rounds), so a drift of the shared machine's speed during the run falls on all of them
+    alike instead of bending the curve.
+    """
+    planners = {}
     for horizon in SCALING_HORIZONS:
-        progress.set_description(f"scaling N={horizon}")
-        case = Case(f"N={horizon}", 5, 1, 32, horizon, 10, 1000)
-        planner = _planner(trained_looking_model(case), case)
-        compiled = planner.wait_compiled()
-        states = np.random.default_rng(1).normal(size=(16, 5))
-        rows.append(
-            {
-                "horizon": horizon,
-                "compiled": compiled,
-                **percentiles(_time(planner.plan, states, case.repeats)),
-            }
-        )
+        progress.set_description(f"scaling N={horizon}: compiling")
+        case = Case(f"N={horizon}", 5, 1, 32, horizon, 10, 0)
+        planners[horizon] = _planner(trained_looking_model(case), case)
+        planners[horizon].wait_compiled()
         progress.update()
+    states = np.random.default_rng(1).normal(size=(16, 5))
+    times: dict[int, list[float]] = {horizon: [] for horizon in SCALING_HORIZONS}
+    progress.set_description("scaling: timing")
+    for _ in range(SCALING_ROUNDS):
+        for horizon, planner in planners.items():
+            times[horizon] += _time(planner.plan, states, SCALING_PLANS_PER_ROUND, warmup=5)
+    rows = [
+        {"horizon": h, "compiled": planners[h].compiled, **percentiles(times[h])}
+        for h in SCALING_HORIZONS
+    ]
     horizons = np.array([r["horizon"] for r in rows], dtype=float)
     p50 = np.array([r["p50_us"] for r in rows])
     slope, intercept = np.polyfit(horizons, p50, 1)

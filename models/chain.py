@@ -204,8 +204,9 @@ class ModelChain:
         With `iterations` None: one step, (U, x0, c0, theta, norm, objective..., eta, low,
         high) -> (U_next, E), E being the energy of U. With a number: that many steps fused
         into one Function, returning every plan (na x N*iterations), the energy of the
-        initial plan and after each step (1 x iterations+1), and the rollout of the final
-        plan through the weights `theta_predict` (an extra last input). The fused Function
+        initial plan and after each step (1 x iterations+1), the plan of lowest energy (the
+        first of equals) and its rollout through the weights `theta_predict` (an extra last
+        input). The fused Function
         loops over the one-step Function rather than unrolling it: its compiled code stays
         small enough to remain in the processor's caches between plans (measured: a small
         plan took 72 us unrolled against 56 us looped).
@@ -231,24 +232,31 @@ def _descent(chain: ModelChain, mode: str, iterations: int | None) -> ca.Functio
             ["U_next", "E"],
         )
         return chain._finish(single, mode)
-    plans, energies = _descent(chain, mode, None).mapaccum("descent_steps", iterations)(
-        chain.U, *others, eta, low, high
+    # Each step also keeps the lowest-energy plan so far (the first of equals; a NaN
+    # energy never wins), so the best plan's rollout needs no second call.
+    best, lowest = ca.MX.sym("best", na, n), ca.MX.sym("lowest")
+    stepped, energy = _descent(chain, mode, None)(chain.U, *others, eta, low, high)
+    better = energy < lowest
+    step = ca.Function(
+        f"descent_{mode}_keeping_best",
+        [chain.U, best, lowest, *others, eta, low, high],
+        [stepped, ca.if_else(better, chain.U, best), ca.if_else(better, energy, lowest), energy],
+    )
+    plans, bests, lowests, energies = step.mapaccum("descent_steps", iterations, 3)(
+        chain.U, chain.U, ca.inf, *others, eta, low, high
     )
     final = plans[:, -n:]
+    final_energy = chain.energy(chain.x0, chain.c0, final, *others[2:])
+    better = final_energy < lowests[-1]
+    chosen = ca.if_else(better, final, bests[:, -n:])
     theta_predict = ca.MX.sym("theta_predict", chain.graph.n_weights)
-    S, R, contexts = chain.rollout(chain.x0, chain.c0, final, theta_predict, chain.norm)
+    S, R, contexts = chain.rollout(chain.x0, chain.c0, chosen, theta_predict, chain.norm)
     fused = ca.Function(
         f"descent_{mode}_x{iterations}",
         [chain.U, *others, eta, low, high, theta_predict],
-        [
-            plans,
-            ca.horzcat(energies, chain.energy(chain.x0, chain.c0, final, *others[2:])),
-            S,
-            R,
-            contexts,
-        ],
+        [plans, ca.horzcat(energies, final_energy), chosen, S, R, contexts],
         [*names, "theta_predict"],
-        ["plans", "energies", "S", "R", "contexts"],
+        ["plans", "energies", "best", "S", "R", "contexts"],
     )
     return fused
 

@@ -368,25 +368,23 @@ class Planner:
         if self._fused:
             kernel.set(13, self.model.theta)  # theta_predict: the final plan's rollout
             kernel.trigger()
-            plans, energies, *predictions = kernel.outputs
+            plans, energies, best, *predictions = kernel.outputs
             trace = energies.ravel().tolist()
-            index, status = _best(trace, "max_iterations")
+            index, status = _best(trace, "max_iterations")  # the kernel's choice, `best`
             n = config.horizon
-            best = initial if index == 0 else plans[:, (index - 1) * n : index * n].copy()
             recorded = []
             if config.record_plans:
                 recorded = [initial] + [
                     plans[:, k * n : (k + 1) * n].copy() for k in range(len(trace) - 1)
                 ]
-            final = index == len(trace) - 1
             return Outcome(
-                best,
+                best.copy(),
                 trace,
                 config.iterations,
                 status,
                 recorded,
                 trace[index],
-                tuple(predictions) if final else None,
+                tuple(predictions),
             )
         plan, (stepped, energy) = kernel.inputs[0], kernel.outputs
         best, best_energy = plan.copy(), np.inf

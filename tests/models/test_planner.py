@@ -126,6 +126,26 @@ def test_a_diverging_step_size_returns_the_best_plan_and_says_so(double_integrat
     assert np.all(np.isfinite(result.actions))
 
 
+def test_the_fused_descent_returns_the_lowest_energy_plan_and_its_rollout(double_integrator):
+    # Just past the stable step size, from near the optimum: the energy falls for a few
+    # steps, then the one unstable direction takes over.
+    planner = Planner(
+        double_integrator, _config(iterations=30, step_size=0.51, record_plans=True), OBJECTIVE
+    )
+    assert planner._fused
+    optimum, _ = _least_squares_plan(double_integrator, np.zeros(2))
+    result = planner.plan(np.zeros(2), initial_plan=optimum + [[0.0], [0.0], [0.0], [1.0]])
+    lowest = int(np.argmin(result.energies))
+    assert 0 < lowest < len(result.energies) - 1  # neither the first nor the last plan
+    np.testing.assert_array_equal(result.actions, result.plans[lowest])
+    assert result.energy == result.energies[lowest]
+    rollout = Planner(double_integrator, _config(iterations=0), OBJECTIVE).plan(
+        np.zeros(2), initial_plan=result.actions
+    )
+    np.testing.assert_allclose(result.states, rollout.states, rtol=1e-12)
+    np.testing.assert_allclose(result.reinforcements, rollout.reinforcements, rtol=1e-12)
+
+
 def test_the_objective_can_be_swapped_without_touching_the_model(double_integrator):
     planner = Planner(double_integrator, _config(iterations=200), OBJECTIVE)
     weights = double_integrator.theta.copy()
