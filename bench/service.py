@@ -30,12 +30,15 @@ class FloorServer(LocalServer):
     """`bench/floor_app.py` under the service's uvicorn settings, in a child process."""
 
     def command(self) -> list[str]:
-        return [
-            *(sys.executable, "-m", "uvicorn", "bench.floor_app:app"),
-            *("--host", "127.0.0.1", "--port", str(self.port)),
-            *("--loop", "uvloop", "--http", "httptools", "--no-access-log"),
-            *("--log-level", "warning"),
-        ]
+        return [sys.executable, "-c", _FLOOR, str(self.port)]
+
+
+_FLOOR = """
+import sys, uvicorn
+from service.cli import UVICORN_OPTIONS
+uvicorn.run("bench.floor_app:app", host="127.0.0.1", port=int(sys.argv[1]),
+            log_level="warning", **UVICORN_OPTIONS)
+"""
 
 
 AGENT = {

@@ -52,6 +52,10 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+UVICORN_OPTIONS = {"loop": "uvloop", "http": "httptools", "access_log": False, "env_file": None}
+"""How `worldplan serve` runs uvicorn (the service benchmark's floor app runs the same)."""
+
+
 def serve(args: argparse.Namespace) -> None:
     """Start uvicorn on `create_app(settings)`, settings from flags over WORLDPLAN_*."""
     import uvicorn
@@ -77,10 +81,7 @@ def serve(args: argparse.Namespace) -> None:
         port=settings.port,
         workers=settings.workers,
         log_level=settings.log_level,
-        loop="uvloop",
-        http="httptools",
-        access_log=False,
-        env_file=None,
+        **UVICORN_OPTIONS,
     )
 
 

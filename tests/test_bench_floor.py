@@ -18,3 +18,13 @@ def test_floor_routes_parse_a_step_and_send_the_given_reply(monkeypatch):
             assert reply.status_code == 200 and reply.json() == {"action": [0.25]}
             assert client.post(f"/v1/agents/{route}/step", json={"state": "x"}).status_code == 422
         assert client.get("/healthz").json() == {"status": "ok"}
+
+
+def test_the_floor_server_runs_under_the_services_uvicorn_options():
+    import httpx
+
+    from bench.service import FloorServer
+
+    with FloorServer(env={"WORLDPLAN_FLOOR_REPLY": '{"action": [0.5]}'}) as url:
+        reply = httpx.post(f"{url}/v1/agents/sync/step", json={"state": [0.1]})
+        assert reply.status_code == 200 and reply.json() == {"action": [0.5]}
