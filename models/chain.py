@@ -246,7 +246,10 @@ def _descent(chain: ModelChain, mode: str, iterations: int | None) -> ca.Functio
         chain.U, chain.U, ca.inf, *others, eta, low, high
     )
     final = plans[:, -n:]
-    final_energy = chain.energy(chain.x0, chain.c0, final, *others[2:])
+    # The final plan's energy from the same rollout Function as the prediction below: one
+    # compiled body called twice keeps the kernel's code small (it must stay in the caches).
+    S, R, _ = chain.rollout(chain.x0, chain.c0, final, chain.theta, chain.norm)
+    final_energy = chain.energy_expression(S, R)
     better = final_energy < lowests[-1]
     chosen = ca.if_else(better, final, bests[:, -n:])
     theta_predict = ca.MX.sym("theta_predict", chain.graph.n_weights)
