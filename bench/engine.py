@@ -134,7 +134,7 @@ def bench_case(case: Case, progress: tqdm) -> list[dict]:
     return rows
 
 
-def bench_scaling(progress: tqdm) -> list[dict]:
+def bench_scaling(progress: tqdm) -> tuple[list[dict], dict]:
     """Reverse-mode plan time against N, small network, 10 iterations.
 
     The horizons are timed in interleaved rounds (every N once per round, SCALING_ROUNDS

@@ -206,10 +206,9 @@ class ModelChain:
         into one Function, returning every plan (na x N*iterations), the energy of the
         initial plan and after each step (1 x iterations+1), the plan of lowest energy (the
         first of equals) and its rollout through the weights `theta_predict` (an extra last
-        input). The fused Function
-        loops over the one-step Function rather than unrolling it: its compiled code stays
-        small enough to remain in the processor's caches between plans (measured: a small
-        plan took 72 us unrolled against 56 us looped).
+        input). The fused Function loops over the one-step Function rather than unrolling
+        it: its compiled code stays small enough to remain in the processor's caches between
+        plans (measured: a small plan took 72 us unrolled against 56 us looped).
         """
         return _descent(self, mode, iterations)
 

@@ -366,7 +366,7 @@ class Planner:
                 kernel.set(5 + index, value)
             self._loaded = (self._objective_version, horizon)
         if self._fused:
-            kernel.set(13, self.model.theta)  # theta_predict: the final plan's rollout
+            kernel.set(13, self.model.theta)  # theta_predict: the chosen plan's rollout
             kernel.trigger()
             plans, energies, best, *predictions = kernel.outputs
             trace = energies.ravel().tolist()
@@ -419,9 +419,13 @@ class Planner:
 
 
 def _best(trace: list[float], status: str) -> tuple[int, str]:
-    """Index of the lowest-energy plan; a non-finite or rising final energy means divergence."""
-    finite = [k for k, energy in enumerate(trace) if math.isfinite(energy)]
-    index = min(finite, key=trace.__getitem__) if finite else 0
+    """Index of the lowest-energy plan (the first of equals; NaN and inf never win); a
+    non-finite or rising final energy means divergence."""
+    if math.isfinite(sum(trace)):  # every energy finite, the usual case: C-speed min
+        index = trace.index(min(trace))
+    else:
+        finite = [k for k, energy in enumerate(trace) if math.isfinite(energy)]
+        index = min(finite, key=trace.__getitem__) if finite else 0
     if not math.isfinite(trace[-1]) or trace[-1] > trace[0]:
         status = "diverged"
     return index, status

@@ -191,3 +191,19 @@ def test_variable_horizon_looks_ahead_only_while_the_first_action_matters():
         result = planner.plan(state)
         assert result.horizon == horizon, error
         np.testing.assert_array_equal(result.actions[horizon:], 0.0)  # no gradient there
+
+
+@pytest.mark.parametrize(
+    "trace, index",
+    [
+        ([3.0, 1.0, 2.0, 1.0], 1),  # the first of equals
+        ([3.0, float("nan"), 2.0], 2),  # NaN never wins
+        ([float("inf"), 5.0, 7.0], 1),  # nor does inf
+        ([1e308, 5.0, 1e308], 1),  # finite energies whose sum overflows
+        ([float("nan"), float("inf")], 0),  # nothing finite: the initial plan
+    ],
+)
+def test_the_lowest_energy_plan_is_the_first_finite_minimum(trace, index):
+    from models.planner import _best
+
+    assert _best(trace, "max_iterations")[0] == index
