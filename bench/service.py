@@ -29,6 +29,8 @@ from sims.server import LocalServer
 class FloorServer(LocalServer):
     """`bench/floor_app.py` under the service's uvicorn settings, in a child process."""
 
+    name = "the framework floor (bench.floor_app)"
+
     def command(self) -> list[str]:
         return [sys.executable, "-c", _FLOOR, str(self.port)]
 

@@ -247,8 +247,8 @@ def _descent(chain: ModelChain, mode: str, iterations: int | None) -> ca.Functio
     final = plans[:, -n:]
     # The final plan's energy from the same rollout Function as the prediction below: one
     # compiled body called twice keeps the kernel's code small (it must stay in the caches).
-    S, R, _ = chain.rollout(chain.x0, chain.c0, final, chain.theta, chain.norm)
-    final_energy = chain.energy_expression(S, R)
+    final_S, final_R, _ = chain.rollout(chain.x0, chain.c0, final, chain.theta, chain.norm)
+    final_energy = chain.energy_expression(final_S, final_R)
     better = final_energy < lowests[-1]
     chosen = ca.if_else(better, final, bests[:, -n:])
     theta_predict = ca.MX.sym("theta_predict", chain.graph.n_weights)

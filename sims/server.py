@@ -25,6 +25,9 @@ def free_port() -> int:
 class LocalServer:
     """`worldplan serve` in a child process; a context manager yielding its base URL."""
 
+    name = "worldplan serve"
+    """What the child is called in errors."""
+
     def __init__(
         self,
         port: int | None = None,
@@ -52,20 +55,18 @@ class LocalServer:
 
     def start(self) -> str:
         """Launch and wait until /healthz answers."""
-        command = self.command()
-        name = " ".join(command[2:4])  # e.g. "service.cli serve"
-        self._process = subprocess.Popen(command, env={**os.environ, **self.env})
+        self._process = subprocess.Popen(self.command(), env={**os.environ, **self.env})
         deadline = time.monotonic() + self.startup_timeout
         while time.monotonic() < deadline:
             if self._process.poll() is not None:
-                raise RuntimeError(f"{name} exited with {self._process.returncode}")
+                raise RuntimeError(f"{self.name} exited with {self._process.returncode}")
             try:
                 if httpx.get(self.url + "/healthz", timeout=1.0).status_code == 200:
                     return self.url
             except httpx.HTTPError:
                 time.sleep(0.05)
         self.stop()
-        raise RuntimeError(f"{name} did not answer on {self.url}")
+        raise RuntimeError(f"{self.name} did not answer on {self.url}")
 
     def stop(self) -> None:
         """Terminate the child and wait for it."""
