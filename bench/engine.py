@@ -34,7 +34,9 @@ CASES = (
     Case("large", 6, 2, 64, 30, 50, 200),
 )
 SCALING_HORIZONS = (4, 8, 16, 32, 48, 64)
-SCALING_ROUNDS, SCALING_PLANS_PER_ROUND = 25, 40
+ROUNDS = 25
+"""Interleaved timing rounds: each variant (or horizon) is timed once per round."""
+SCALING_PLANS_PER_ROUND = 40
 
 
 def trained_looking_model(case: Case, seed: int = 0) -> WorldModel:
@@ -80,64 +82,66 @@ def _planner(model: WorldModel, case: Case, **overrides) -> Planner:
 
 
 def bench_case(case: Case, progress: tqdm) -> list[dict]:
-    """Reverse, forward, IPOPT and numpy for one case."""
+    """Reverse, forward, IPOPT and numpy for one case, timed side by side.
+
+    Every planner is built and compiled first; then the variants are timed in interleaved
+    rounds (each once per round, ROUNDS rounds), so a drift of the shared machine's speed
+    falls on all of them alike and the speedups compare plans timed minutes apart at most.
+    """
     model = trained_looking_model(case)
     states = np.random.default_rng(1).normal(size=(16, case.state_dim))
-    rows = []
-    reference = None
-    for variant, overrides, repeats in (
-        ("reverse", {"gradient": "reverse"}, case.repeats),
-        ("forward", {"gradient": "forward"}, case.repeats),
-        ("ipopt", {"solver": "ipopt"}, max(case.repeats // 20, 10)),
+    zeros = np.zeros((case.horizon, case.action_dim))
+    planners, rows = {}, {}
+    for variant, overrides in (
+        ("reverse", {"gradient": "reverse"}),
+        ("forward", {"gradient": "forward"}),
+        ("ipopt", {"solver": "ipopt"}),
     ):
-        progress.set_description(f"{case.name} {variant}")
-        planner = _planner(model, case, **overrides)
+        progress.set_description(f"{case.name} {variant}: compiling")
+        planner = planners[variant] = _planner(model, case, **overrides)
         start = time.perf_counter()
         planner.plan(states[0])  # the first plan never waits for the compiler
         cold = time.perf_counter() - start
         compiled = planner.wait_compiled() if variant != "ipopt" else False
-        rows.append(
-            {
-                "case": case.name,
-                "variant": variant,
-                "compiled": compiled,
-                "first_plan_ms": cold * 1e3,
-                **percentiles(_time(planner.plan, states, repeats)),
-            }
-        )
-        if variant == "reverse" and planner._fused:
-            trigger = planner._descent.trigger  # the compiled fused descent alone
-            rows.append(
-                {
-                    "case": case.name,
-                    "variant": "reverse, kernel only",
-                    "compiled": compiled,
-                    **percentiles(_time(lambda _, run=trigger: run(), states, repeats)),
-                }
-            )
-        if variant == "reverse":
-            reference = NumpyPlanner(planner)
-            ours = planner.plan(states[0])
-            theirs, _ = reference.plan(states[0], np.zeros_like(ours.actions))
-            row = next(r for r in rows if r["variant"] == "reverse")
-            row["max_abs_diff_vs_numpy"] = float(np.abs(ours.actions - theirs).max())
+        rows[variant] = {"compiled": compiled, "first_plan_ms": cold * 1e3}
         progress.update()
-    progress.set_description(f"{case.name} numpy")
-    zeros = np.zeros((case.horizon, case.action_dim))
-    numpy_times = _time(lambda s: reference.plan(s, zeros), states, max(case.repeats // 10, 20), 3)
-    rows.append(
-        {"case": case.name, "variant": "numpy", "compiled": False, **percentiles(numpy_times)}
-    )
+    reverse = planners["reverse"]
+    reference = NumpyPlanner(reverse)
+    ours = reverse.plan(states[0])
+    theirs, _ = reference.plan(states[0], np.zeros_like(ours.actions))
+    rows["reverse"]["max_abs_diff_vs_numpy"] = float(np.abs(ours.actions - theirs).max())
+    timed = {
+        "reverse": (reverse.plan, case.repeats),
+        "forward": (planners["forward"].plan, case.repeats),
+        "ipopt": (planners["ipopt"].plan, max(case.repeats // 20, ROUNDS)),
+        "numpy": (lambda s: reference.plan(s, zeros), max(case.repeats // 10, 2 * ROUNDS)),
+    }
+    if reverse._fused:  # the compiled fused descent alone, on the inputs of the last plan
+        trigger = reverse._descent.trigger
+        timed["reverse, kernel only"] = (lambda _: trigger(), case.repeats)
+        rows["reverse, kernel only"] = {"compiled": rows["reverse"]["compiled"]}
+    rows["numpy"] = {"compiled": False}
+    times: dict[str, list[float]] = {variant: [] for variant in timed}
+    progress.set_description(f"{case.name}: timing")
+    for _ in range(ROUNDS):
+        for variant, (function, repeats) in timed.items():
+            times[variant] += _time(function, states, repeats // ROUNDS, warmup=2)
     progress.update()
-    for row in rows:
-        row["speedup_vs_numpy_p50"] = rows[-1]["p50_us"] / row["p50_us"]
-    return rows
+    numpy_p50 = percentiles(times["numpy"])["p50_us"]
+    table = []
+    for variant in ("reverse", "reverse, kernel only", "forward", "ipopt", "numpy"):
+        if variant in timed:
+            row = {"case": case.name, "variant": variant, **rows[variant]}
+            row.update(percentiles(times[variant]))
+            row["speedup_vs_numpy_p50"] = numpy_p50 / row["p50_us"]
+            table.append(row)
+    return table
 
 
 def bench_scaling(progress: tqdm) -> tuple[list[dict], dict]:
     """Reverse-mode plan time against N, small network, 10 iterations.
 
-    The horizons are timed in interleaved rounds (every N once per round, SCALING_ROUNDS
+    The horizons are timed in interleaved rounds (every N once per round, ROUNDS
     rounds), so a drift of the shared machine's speed during the run falls on all of them
     alike instead of bending the curve.
     """
@@ -151,7 +155,7 @@ def bench_scaling(progress: tqdm) -> tuple[list[dict], dict]:
     states = np.random.default_rng(1).normal(size=(16, 5))
     times: dict[int, list[float]] = {horizon: [] for horizon in SCALING_HORIZONS}
     progress.set_description("scaling: timing")
-    for _ in range(SCALING_ROUNDS):
+    for _ in range(ROUNDS):
         for horizon, planner in planners.items():
             times[horizon] += _time(planner.plan, states, SCALING_PLANS_PER_ROUND, warmup=5)
     rows = [

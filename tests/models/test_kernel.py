@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import shutil
 
+import casadi as ca
 import numpy as np
 import pytest
 
 from models import ModelConfig, Planner, PlannerConfig, WorldModel
+from models.kernel import Kernel
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
@@ -29,3 +31,17 @@ def test_compiled_planner_matches_the_interpreted_one(monkeypatch, tmp_path):
     np.testing.assert_allclose(again.actions, reference.actions, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(again.energies, reference.energies, rtol=1e-12)
     np.testing.assert_allclose(first.actions, reference.actions, rtol=1e-12, atol=1e-14)
+
+
+def test_compiled_tanh_matches_numpy_and_keeps_nan(monkeypatch, tmp_path):
+    monkeypatch.setenv("WORLDPLAN_JIT", "1")
+    monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
+    x = ca.SX.sym("x", 12)
+    kernel = Kernel(ca.Function("tanh_only", [x], [ca.tanh(x)]), jit=True)
+    assert kernel.wait_compiled(timeout=120)
+    values = np.array(
+        [-np.inf, -30, -20.5, -19.9, -0.7, -1e-9, 0, 3e-12, 0.97, 20.5, np.inf, np.nan]
+    )
+    (result,) = kernel(values)
+    np.testing.assert_allclose(result.ravel()[:-1], np.tanh(values[:-1]), rtol=0, atol=4e-16)
+    assert np.isnan(result.ravel()[-1])
