@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,15 +82,19 @@ def _planner(model: WorldModel, case: Case, **overrides) -> Planner:
     return Planner(model, config, _objective(case.state_dim))
 
 
-def bench_case(case: Case, progress: tqdm) -> list[dict]:
-    """Reverse, forward, IPOPT and numpy for one case, timed side by side.
+Timed = dict[tuple[str, str], tuple[Callable[[np.ndarray], object], np.ndarray, int]]
+"""(group, label) -> (function of a state, the states to cycle through, calls per round)."""
 
-    Every planner is built and compiled first; then the variants are timed in interleaved
-    rounds (each once per round, ROUNDS rounds), so a drift of the shared machine's speed
-    falls on all of them alike and the speedups compare plans timed minutes apart at most.
-    """
+
+def _states(dim: int) -> np.ndarray:
+    return np.random.default_rng(1).normal(size=(16, dim))
+
+
+def prepare_case(case: Case, progress: tqdm) -> tuple[dict[str, dict], Timed]:
+    """Build and compile the reverse, forward and IPOPT planners and the numpy reference
+    for one case; return their table rows so far and what to time."""
     model = trained_looking_model(case)
-    states = np.random.default_rng(1).normal(size=(16, case.state_dim))
+    states = _states(case.state_dim)
     zeros = np.zeros((case.horizon, case.action_dim))
     planners, rows = {}, {}
     for variant, overrides in (
@@ -116,35 +121,17 @@ def bench_case(case: Case, progress: tqdm) -> list[dict]:
         "ipopt": (planners["ipopt"].plan, max(case.repeats // 20, ROUNDS)),
         "numpy": (lambda s: reference.plan(s, zeros), max(case.repeats // 10, 2 * ROUNDS)),
     }
-    if reverse._fused:  # the compiled fused descent alone, on the inputs of the last plan
+    if reverse._fused:  # the compiled fused descent alone, on the inputs of its last plan
         trigger = reverse._descent.trigger
         timed["reverse, kernel only"] = (lambda _: trigger(), case.repeats)
         rows["reverse, kernel only"] = {"compiled": rows["reverse"]["compiled"]}
     rows["numpy"] = {"compiled": False}
-    times: dict[str, list[float]] = {variant: [] for variant in timed}
-    progress.set_description(f"{case.name}: timing")
-    for _ in range(ROUNDS):
-        for variant, (function, repeats) in timed.items():
-            times[variant] += _time(function, states, repeats // ROUNDS, warmup=2)
     progress.update()
-    numpy_p50 = percentiles(times["numpy"])["p50_us"]
-    table = []
-    for variant in ("reverse", "reverse, kernel only", "forward", "ipopt", "numpy"):
-        if variant in timed:
-            row = {"case": case.name, "variant": variant, **rows[variant]}
-            row.update(percentiles(times[variant]))
-            row["speedup_vs_numpy_p50"] = numpy_p50 / row["p50_us"]
-            table.append(row)
-    return table
+    return rows, {(case.name, v): (f, states, n // ROUNDS) for v, (f, n) in timed.items()}
 
 
-def bench_scaling(progress: tqdm) -> tuple[list[dict], dict]:
-    """Reverse-mode plan time against N, small network, 10 iterations.
-
-    The horizons are timed in interleaved rounds (every N once per round, ROUNDS
-    rounds), so a drift of the shared machine's speed during the run falls on all of them
-    alike instead of bending the curve.
-    """
+def prepare_scaling(progress: tqdm) -> tuple[dict[int, Planner], Timed]:
+    """Reverse-mode planners for every N of SCALING_HORIZONS: small network, 10 iterations."""
     planners = {}
     for horizon in SCALING_HORIZONS:
         progress.set_description(f"scaling N={horizon}: compiling")
@@ -152,15 +139,41 @@ def bench_scaling(progress: tqdm) -> tuple[list[dict], dict]:
         planners[horizon] = _planner(trained_looking_model(case), case)
         planners[horizon].wait_compiled()
         progress.update()
-    states = np.random.default_rng(1).normal(size=(16, 5))
-    times: dict[int, list[float]] = {horizon: [] for horizon in SCALING_HORIZONS}
-    progress.set_description("scaling: timing")
+    states, per_round = _states(5), SCALING_PLANS_PER_ROUND
+    timed = {("scaling", str(h)): (p.plan, states, per_round) for h, p in planners.items()}
+    return planners, timed
+
+
+def interleaved(timed: Timed, progress: tqdm) -> dict[tuple[str, str], list[float]]:
+    """Time everything in ROUNDS rounds, each entry once per round, so a drift of the shared
+    machine's speed during the run falls on every row alike and ratios compare like with
+    like."""
+    times: dict[tuple[str, str], list[float]] = {key: [] for key in timed}
     for _ in range(ROUNDS):
-        for horizon, planner in planners.items():
-            times[horizon] += _time(planner.plan, states, SCALING_PLANS_PER_ROUND, warmup=5)
+        for key, (function, states, repeats) in timed.items():
+            times[key] += _time(function, states, repeats, warmup=2)
+        progress.update()
+    return times
+
+
+def case_table(case: Case, rows: dict[str, dict], times: dict) -> list[dict]:
+    """The latency rows of one case, with speedups over its numpy reference."""
+    numpy_p50 = percentiles(times[(case.name, "numpy")])["p50_us"]
+    table = []
+    for variant in ("reverse", "reverse, kernel only", "forward", "ipopt", "numpy"):
+        if variant in rows:
+            row = {"case": case.name, "variant": variant, **rows[variant]}
+            row.update(percentiles(times[(case.name, variant)]))
+            row["speedup_vs_numpy_p50"] = numpy_p50 / row["p50_us"]
+            table.append(row)
+    return table
+
+
+def scaling_table(planners: dict[int, Planner], times: dict) -> tuple[list[dict], dict]:
+    """Plan time against N and its linear and log-log fits."""
     rows = [
-        {"horizon": h, "compiled": planners[h].compiled, **percentiles(times[h])}
-        for h in SCALING_HORIZONS
+        {"horizon": h, "compiled": p.compiled, **percentiles(times[("scaling", str(h))])}
+        for h, p in planners.items()
     ]
     horizons = np.array([r["horizon"] for r in rows], dtype=float)
     p50 = np.array([r["p50_us"] for r in rows])
@@ -179,11 +192,17 @@ def bench_scaling(progress: tqdm) -> tuple[list[dict], dict]:
 
 
 def main(output: Path) -> dict:
-    """Run everything, print tables, write JSON to `output`."""
-    total = len(CASES) * 4 + len(SCALING_HORIZONS)
-    with tqdm(total=total, unit="bench", leave=False) as progress:
-        rows = [row for case in CASES for row in bench_case(case, progress)]
-        scaling, fit = bench_scaling(progress)
+    """Build and compile everything, time it in interleaved rounds, print tables, write JSON
+    to `output`."""
+    total = len(CASES) * 4 + len(SCALING_HORIZONS) + ROUNDS
+    with tqdm(total=total, unit="step", leave=False) as progress:
+        prepared = [(case, *prepare_case(case, progress)) for case in CASES]
+        planners, scaling_timed = prepare_scaling(progress)
+        timed = {key: entry for _, _, t in prepared for key, entry in t.items()}
+        progress.set_description("timing")
+        times = interleaved({**timed, **scaling_timed}, progress)
+    rows = [row for case, case_rows, _ in prepared for row in case_table(case, case_rows, times)]
+    scaling, fit = scaling_table(planners, times)
     print_table(
         "Plan latency, warm, in process (microseconds)",
         rows,
