@@ -23,6 +23,14 @@ WHOLE_REPLAY = {**LONG_HORIZON, "model": {"replay_capacity": 100_000}}
 """The same, its world model replaying every transition of a 100,000-step run: with the
 default 20,000 the swingup return peaked at 600 and then swung between 79 and 525 (a run of
 session 3): our reading is that the swing-up data leaves the replay once the pole is up."""
+MORE_UPDATES = {
+    "planner": {"horizon": 50, "iterations": 50, "step_size": 1.0},
+    "model": {"updates_per_transition": 4, "learning_rate": 3e-3},
+}
+"""The same look-ahead with more descent steps per plan and four model updates per
+transition at a higher learning rate: the best balance settings of the scratch runs of
+session 5, chosen on seeds 1 and 2 among seven; seeds 0, 3 and 4 are fresh."""
+FIVE_SEEDS = (0, 1, 2, 3, 4)
 TARGETS = {"balance": (990.0, 10_000), "swingup": (800.0, 100_000)}
 """Return to reach, and by how many environment steps."""
 
@@ -33,31 +41,38 @@ class Args:
 
     seed: int = 0
     runs_dir: Path = Path("runs")
-    configurations: list[tuple[str, str, dict[str, Any], int]] = field(
+    configurations: list[tuple[str, str, dict[str, Any], int, tuple[int, ...]]] = field(
         default_factory=lambda: [
-            ("balance", "paper: N = 4, 10 iterations", {}, 10_000),
-            ("balance", "N = 50, 20 iterations, step 1", LONG_HORIZON, 10_000),
-            ("swingup", "paper: N = 4, 10 iterations", {}, 100_000),
-            ("swingup", "N = 50, 20 iterations, step 1, replay 100k", WHOLE_REPLAY, 100_000),
+            ("balance", "paper: N = 4, 10 iterations", {}, 10_000, (0,)),
+            ("balance", "N = 50, 20 iterations, step 1", LONG_HORIZON, 10_000, (0,)),
+            ("balance", "N = 50, 50 iterations, 4 updates", MORE_UPDATES, 10_000, FIVE_SEEDS),
+            ("swingup", "paper: N = 4, 10 iterations", {}, 100_000, (0,)),
+            ("swingup", "N = 50, 20 iterations, step 1, replay 100k", WHOLE_REPLAY, 100_000, (0,)),
         ]
     )
-    """(task, label, extra agent settings, environment steps)."""
+    """(task, label, extra agent settings, environment steps, seeds added to `seed`)."""
 
 
 def run(args: Args, url: str) -> dict[str, Any]:
     """Run every configuration; write runs/cartpole/results.json and curves.png."""
     folder = args.runs_dir / "cartpole"
     rows = []
-    for k, (task, label, agent, steps) in enumerate(args.configurations):
+    runs = [
+        (k, offset, configuration)
+        for k, configuration in enumerate(args.configurations)
+        for offset in configuration[4]
+    ]
+    for k, offset, (task, label, agent, steps, _) in runs:
+        seed = args.seed + offset
         result = runner.run(
             runner.Args(
                 domain="cartpole",
                 task=task,
                 episodes=-(-steps // 1000),  # the last one may be cut short
                 steps=steps,
-                seed=args.seed,
+                seed=seed,
                 url=url,
-                name=f"cartpole/{task}-{k}",
+                name=f"cartpole/{task}-{k}" + (f"-seed{seed}" if offset else ""),
                 runs_dir=args.runs_dir,
                 agent=agent,
             )
@@ -69,6 +84,7 @@ def run(args: Args, url: str) -> dict[str, Any]:
             {
                 "task": task,
                 "label": label,
+                "seed": seed,
                 "agent": agent,
                 "steps": steps,
                 "end_steps": [e["end_step"] for e in episodes],
@@ -93,7 +109,8 @@ def run(args: Args, url: str) -> dict[str, Any]:
 def summary(results: dict[str, Any]) -> str:
     """One line per configuration: best return against its target; where the files are."""
     lines = [
-        f"cartpole {row['task']}, {row['label']}: best return {row['best_return']:.0f} in "
+        f"cartpole {row['task']}, {row['label']}, seed {row['seed']}: best return "
+        f"{row['best_return']:.0f} in "
         f"{row['steps']:,} steps (target {row['target']:.0f} by {row['target_by_steps']:,}: "
         f"{'met' if row['target_met'] else 'not met'})"
         for row in results["runs"]
@@ -112,7 +129,8 @@ def _plot(path: Path, rows: list[dict[str, Any]]) -> None:
     figure, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 3.8), squeeze=False)
     for axis, task in zip(axes[0], tasks, strict=True):
         for row in (r for r in rows if r["task"] == task):
-            axis.plot(row["end_steps"], row["returns"], "o-", ms=3, label=row["label"])
+            label = f"{row['label']}, seed {row['seed']}"
+            axis.plot(row["end_steps"], row["returns"], "o-", ms=3, label=label)
         target, by = TARGETS[task]
         axis.axhline(target, color="green", ls="--", lw=0.8, label=f"target by {by:,} steps")
         axis.set(xlabel="environment steps", ylabel="episode return", title=f"cartpole {task}")
