@@ -33,6 +33,8 @@ BALL_HEIGHT = 0.04
 """Height of the ball's centre above the table."""
 EVALUATION_SEED = 10_000
 """Evaluation episodes use seeds from here on; learning uses seeds from `Args.seed`."""
+MOVING = 0.003
+"""A ball that moved more than this (m) in a step still rolls."""
 
 
 def default_agent() -> dict[str, Any]:
@@ -175,10 +177,22 @@ def episode(
         # Against the guess that the ball stays where it is: below 1 once the model infers
         # the hidden velocity.
         "ball_error_ratio": float(np.sum(ball_errors) / max(np.sum(ball_moves), 1e-12)),
+        # The same over the steps where the ball still rolls: once it has stopped, any model
+        # error counts against a zero move and the ratio above overstates the error.
+        "ball_error_ratio_moving": _ratio_where(
+            ball_errors, ball_moves, np.asarray(ball_moves) > MOVING
+        ),
     }
     if trace:
         result["hand"], result["ball"], result["qpos"] = hands, balls, poses
     return result
+
+
+def _ratio_where(errors: list[float], moves: list[float], where: np.ndarray) -> float | None:
+    """sum(errors) / sum(moves) over the steps `where` is true; None if there are none."""
+    if not where.any():
+        return None
+    return float(np.sum(np.asarray(errors)[where]) / np.sum(np.asarray(moves)[where]))
 
 
 def from_above(result: dict[str, Any], tolerance: float, steps: int) -> bool:

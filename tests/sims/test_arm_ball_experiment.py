@@ -11,6 +11,7 @@ from PIL import Image
 from sims.arm_ball import load
 from sims.arm_ball_experiment import (
     Args,
+    _ratio_where,
     default_agent,
     episode,
     hover_objective,
@@ -34,6 +35,13 @@ def test_the_elman_model_learns_to_predict_the_ball(live_url):
     assert np.mean(errors[-3:]) < 0.5 * errors[0]
     ratios = [e["ball_error_ratio"] for e in episodes]
     assert ratios[-1] < 1.0  # better than "the ball stays put": it infers the velocity
+    assert all("ball_error_ratio_moving" in e for e in episodes)
+
+
+def test_the_moving_ball_ratio_counts_only_the_steps_where_it_rolls():
+    errors, moves = [1.0, 2.0, 3.0], [0.5, 0.0, 1.0]
+    assert _ratio_where(errors, moves, np.array([True, False, True])) == 4.0 / 1.5
+    assert _ratio_where(errors, moves, np.zeros(3, dtype=bool)) is None
 
 
 def test_switching_the_objective_changes_the_plan_and_nothing_learned(live_url):
