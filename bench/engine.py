@@ -65,7 +65,7 @@ def _objective(state_dim: int) -> Objective:
     return Objective(stage_weight_base=1.3, terms=(StateTerm(coefficients, weight=0.1),))
 
 
-def _time(function, states: np.ndarray, repeats: int, warmup: int = 20) -> list[float]:
+def _time(function, states: np.ndarray, repeats: int, warmup: int) -> list[float]:
     """Wall times in seconds of `function(state)`, cycling through `states`."""
     for k in range(warmup):
         function(states[k % len(states)])
