@@ -45,6 +45,9 @@ def _parser() -> argparse.ArgumentParser:
         "--video", action="store_true", help="arm-ball: render approaches.gif (EGL, headless)"
     )
     experiment.add_argument("--url", default=None, help="a running service; default: start one")
+    experiment.add_argument(
+        "--runs-dir", type=Path, default=Path("runs"), help="where results go (default runs/)"
+    )
 
     bench = commands.add_parser("bench", help="run a benchmark, print a table, write JSON")
     bench.add_argument("target", choices=["engine", "service"], help="what to measure")
@@ -97,15 +100,23 @@ def experiment(args: argparse.Namespace) -> None:
     module, settings = {
         "pole-balancing": (
             pole_balancing,
-            pole_balancing.Args(seed=args.seed, max_failures=args.max_failures),
+            pole_balancing.Args(
+                seed=args.seed, max_failures=args.max_failures, runs_dir=args.runs_dir
+            ),
         ),
         "arm-ball": (
             arm_ball_experiment,
             arm_ball_experiment.Args(
-                seed=args.seed, learn_episodes=args.episodes, video=args.video
+                seed=args.seed,
+                learn_episodes=args.episodes,
+                video=args.video,
+                runs_dir=args.runs_dir,
             ),
         ),
-        "cartpole": (cartpole_curves, cartpole_curves.Args(seed=args.seed)),
+        "cartpole": (
+            cartpole_curves,
+            cartpole_curves.Args(seed=args.seed, runs_dir=args.runs_dir),
+        ),
     }[args.name]
     with LocalServer() if args.url is None else nullcontext(args.url) as url:
         print(module.summary(module.run(settings, url)))

@@ -316,7 +316,7 @@ def summary(results: dict[str, Any]) -> str:
         f"step size {results['greedy_matched_mean_steps']:.1f}); hand above the ball "
         f"before contact: {results['from_above_fraction']:.0%} from above, "
         f"{results['default_above_fraction']:.0%} with the default objective; "
-        "results and figures in runs/arm-ball/"
+        f"results and figures in {Path(results['args']['runs_dir']) / 'arm-ball'}"
     )
 
 

@@ -100,7 +100,7 @@ def run(args: Args, url: str) -> dict[str, Any]:
             }
         )
     folder.mkdir(parents=True, exist_ok=True)
-    results = {"seed": args.seed, "runs": rows}
+    results = {"seed": args.seed, "runs_dir": str(args.runs_dir), "runs": rows}
     (folder / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     _plot(folder / "curves.png", rows)
     return results
@@ -115,7 +115,8 @@ def summary(results: dict[str, Any]) -> str:
         f"{'met' if row['target_met'] else 'not met'})"
         for row in results["runs"]
     ]
-    files = "results in runs/cartpole/results.json, plot in runs/cartpole/curves.png"
+    folder = Path(results["runs_dir"]) / "cartpole"
+    files = f"results in {folder / 'results.json'}, plot in {folder / 'curves.png'}"
     return "\n".join([*lines, files])
 
 

@@ -182,12 +182,13 @@ def run(args: Args, url: str) -> dict[str, Any]:
 
 def summary(results: dict[str, Any]) -> str:
     """One line: failures to learn, steps balanced, the random baseline, where the files are."""
+    folder = Path(results["args"]["runs_dir"]) / "pole-balancing"
     return (
         f"failures to learn: {results['failures_to_learn']} "
         f"({results['learn_steps']} steps); evaluation: {results['eval_balanced']} of "
         f"{len(results['eval_steps'])} runs balanced, steps {results['eval_steps']}; "
         f"random baseline: {results['random_baseline_mean_steps']:.1f} steps on average; "
-        "results in runs/pole-balancing/results.json, plot in runs/pole-balancing/trials.png"
+        f"results in {folder / 'results.json'}, plot in {folder / 'trials.png'}"
     )
 
 

@@ -81,6 +81,7 @@ def test_a_short_experiment_writes_every_field_and_figure(tmp_path, live_url):
     assert len(results["greedy_steps"]) == len(results["planning_steps"]) == 2
     assert results["models_untouched_by_the_switch"] is True
     assert f"greedy {results['greedy_mean_steps']:.1f}" in summary(results)
+    assert str(tmp_path / "arm-ball") in summary(results)
     folder = tmp_path / "arm-ball"
     assert (folder / "results.json").exists()
     for figure in ("learning.png", "refinement.png", "approaches.png"):

@@ -13,6 +13,7 @@ def test_a_tiny_curve_run_writes_its_table_and_plot(tmp_path, live_url):
     assert (row["seed"], other["seed"]) == (3, 4)  # seeds are offsets from Args.seed
     assert other["end_steps"] == [400]
     assert "not met" in summary(results) and "seed 4" in summary(results)
+    assert str(tmp_path / "cartpole" / "results.json") in summary(results)
     assert (tmp_path / "cartpole" / "curves.png").stat().st_size > 0
     assert (tmp_path / "cartpole" / "results.json").exists()
     assert (tmp_path / "cartpole" / "balance-1-seed4" / "results.json").exists()

@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from service.cli import main
 from sims.client import PlannerClient
 from sims.pole_balancing import Args, environment, failed, run, summary
 
@@ -57,6 +58,7 @@ def test_short_experiment_writes_every_field(tmp_path, live_url):
     assert results["learn_steps"] == sum(results["trial_lengths"])
     assert 5 < results["random_baseline_mean_steps"] < 300
     assert summary(results).startswith(f"failures to learn: {results['failures_to_learn']} ")
+    assert str(tmp_path / "pole-balancing" / "results.json") in summary(results)
     with PlannerClient(live_url) as planner:  # its agents are gone again
         assert {agent["agent_id"] for agent in planner.list_agents()} == before
 
@@ -74,3 +76,11 @@ def test_a_short_run_balances_longer_than_the_random_baseline(tmp_path, live_url
         live_url,
     )
     assert min(results["eval_steps"]) > 2 * results["random_baseline_mean_steps"]
+
+
+def test_the_experiment_command_writes_where_it_is_told(tmp_path, live_url, capsys):
+    options = ["--max-failures", "1", "--url", live_url, "--runs-dir", str(tmp_path)]
+    main(["experiment", "pole-balancing", *options])
+    printed = capsys.readouterr().out
+    assert f"results in {tmp_path / 'pole-balancing' / 'results.json'}" in printed
+    assert (tmp_path / "pole-balancing" / "trials.png").exists()
