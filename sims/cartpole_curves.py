@@ -58,11 +58,11 @@ def run(args: Args, url: str) -> dict[str, Any]:
     folder = args.runs_dir / "cartpole"
     rows = []
     runs = [
-        (k, offset, configuration)
-        for k, configuration in enumerate(args.configurations)
-        for offset in configuration[4]
+        (k, offset, task, label, agent, steps)
+        for k, (task, label, agent, steps, offsets) in enumerate(args.configurations)
+        for offset in offsets
     ]
-    for k, offset, (task, label, agent, steps, _) in runs:
+    for k, offset, task, label, agent, steps in runs:
         seed = args.seed + offset
         result = runner.run(
             runner.Args(
