@@ -19,7 +19,7 @@ class NumpyPlanner:
     def __init__(self, planner: Planner) -> None:
         model = planner.model
         arch = model.graph.arch
-        if arch.recurrent or arch.binary_reinforcement or not arch.predict_delta:
+        if arch.context_dim or arch.binary_reinforcement or not arch.predict_delta:
             raise ValueError("the numpy reference covers feed-forward delta models only")
         self.ns, self.na = arch.state_dim, arch.action_dim
         network = model.graph.network

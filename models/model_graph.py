@@ -55,6 +55,9 @@ class Architecture:
     """Windows per gradient step."""
     reinforcement_from_state: bool = False
     """Predict the reinforcement from the predicted next state alone (a separate head)."""
+    observe_change: bool = False
+    """The context also holds the previous state, and the network sees the state's change
+    since then: a velocity where the state shows positions only."""
 
     @property
     def dims(self) -> tuple[int, int, int, int]:
@@ -63,8 +66,10 @@ class Architecture:
 
     @property
     def context_dim(self) -> int:
-        """Number of context units (0 for a feed-forward model)."""
-        return self.hidden_sizes[0] if self.recurrent else 0
+        """Number of context units: the Elman network's first hidden layer, then, with
+        `observe_change`, the previous state and a flag that is 1 once there is one."""
+        hidden = self.hidden_sizes[0] if self.recurrent else 0
+        return hidden + (self.state_dim + 1 if self.observe_change else 0)
 
     @property
     def norm_dim(self) -> int:
@@ -79,7 +84,8 @@ class ModelGraph:
         self.arch = arch
         ns, na, nr, nc = arch.dims
         head = arch.reinforcement_from_state
-        layers = (ns + na + nc, *arch.hidden_sizes, ns if head else ns + nr)
+        n_in = ns + na + nc + (ns if arch.observe_change else 0)
+        layers = (n_in, *arch.hidden_sizes, ns if head else ns + nr)
         activations = (arch.activation,) * len(arch.hidden_sizes) + ("linear",)
         self.network = Network(layers, activations)
         self.head = (
@@ -118,6 +124,10 @@ class ModelGraph:
         arch, ns = self.arch, self.arch.state_dim
         s_mean, s_std, a_mean, a_std, y_mean, y_std, r_mean, r_std = self.split_norm(norm)
         x = ca.vertcat((s - s_mean) / s_std, (a - a_mean) / a_std, c)
+        hidden = arch.hidden_sizes[0] if arch.recurrent else 0
+        if arch.observe_change:  # the change since the previous state, scaled like y
+            previous, seen = c[hidden : hidden + ns], c[hidden + ns]
+            x = ca.vertcat(x, seen * (s - previous) / y_std)
         tangent_in = None
         if tangents is not None:
             xs, xa, xc = tangents
@@ -125,6 +135,9 @@ class ModelGraph:
             tangent_in = ca.vertcat(
                 xs / ca.repmat(s_std, 1, width), xa / ca.repmat(a_std, 1, width), xc
             )
+            if arch.observe_change:
+                change = (xs - xc[hidden : hidden + ns, :]) / ca.repmat(y_std, 1, width)
+                tangent_in = ca.vertcat(tangent_in, seen * change)
         n_dyn = self.network.n_weights
         acts, tans = self.network.forward(theta[:n_dyn], x, tangent_in)
         out = acts[-1]
@@ -147,6 +160,8 @@ class ModelGraph:
             r_net = out[ns:]
         r = logistic(r_net) if arch.binary_reinforcement else r_net * r_std + r_mean
         c_next = acts[1] if arch.recurrent else ca.SX(0, 1)
+        if arch.observe_change:
+            c_next = ca.vertcat(c_next, s, 1)
         if tans is None:
             return s_next, r, c_next, out
         width = tans[-1].shape[1]
@@ -156,6 +171,8 @@ class ModelGraph:
         r_tangent = head_tans[-1] if head_tans is not None else tans[-1][ns:, :]
         xr = ca.repmat(r_slope, 1, width) * r_tangent
         xc_next = tans[1] if arch.recurrent else ca.SX(0, width)
+        if arch.observe_change:
+            xc_next = ca.vertcat(xc_next, xs, ca.SX(1, width))
         return s_next, r, c_next, out, (xs_next, xr, xc_next)
 
     def tangent_step(self, width: int) -> ca.Function:

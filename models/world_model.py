@@ -78,6 +78,10 @@ class ModelConfig:
     """Compile the training and prediction Functions to C in the background."""
     reinforcement_from_state: bool = False
     """Predict the reinforcement from the (predicted) next state only, by a separate head."""
+    observe_change: bool = False
+    """Also feed the network the state's change since the previous step, kept in the
+    context (zero at an episode's start). A gradient-trained Elman network infers a velocity
+    from positions poorly: it is a small difference of two nearly equal inputs."""
 
     def __post_init__(self) -> None:
         check.positive_int("state_dim", self.state_dim, maximum=MAX_DIM)
@@ -119,6 +123,7 @@ class ModelConfig:
             self.window,
             self.batch_size,
             self.reinforcement_from_state,
+            self.observe_change,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -239,7 +244,7 @@ class WorldModel:
 
     def advance_context(self, state: ArrayLike, action: ArrayLike) -> None:
         """Move the running context past a transition without learning from it."""
-        if self.graph.arch.recurrent:
+        if self.graph.arch.context_dim:
             self.context = self.predict(state, action, self.context).context
 
     def reset_context(self) -> None:

@@ -117,7 +117,7 @@ class Agent:
         if terminal:
             self._end_episode()
             return None
-        action, result = self.controller.act(s, self.model.context if arch.recurrent else None)
+        action, result = self.controller.act(s, self.model.context if arch.context_dim else None)
         self.previous = (s, action)
         self._count_plan(result)
         result.actions[0] = action  # the executed action, exploration noise included
@@ -127,7 +127,7 @@ class Agent:
         """Plan from `state` with the current context; nothing is recorded or learned."""
         self.train_pending()
         arch = self.model.graph.arch
-        context = self.model.context if arch.recurrent else None
+        context = self.model.context if arch.context_dim else None
         result = self.planner.plan(state, context, initial_plan)
         self._count_plan(result)
         return result

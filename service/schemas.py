@@ -68,6 +68,9 @@ class ModelSettings(Body):
     predict_delta: bool = True
     binary_reinforcement: bool = False
     reinforcement_from_state: bool = False
+    observe_change: bool = Field(
+        False, description="Also feed the network the state's change since the previous step"
+    )
     optimizer: Literal["adam", "momentum"] = "adam"
     learning_rate: float = Field(1e-3, gt=0, le=10)
     batch_size: int = Field(32, ge=1, le=512)
@@ -173,9 +176,10 @@ class AgentCreate(Body):
     def _bounded_cost(self) -> AgentCreate:
         """Each size is capped on its own; their products must stay bounded too."""
         hidden = self.model.hidden_sizes
-        context = hidden[0] if self.model.kind == "elman" else 0
+        change = self.state_dim if self.model.observe_change else 0
+        context = (hidden[0] if self.model.kind == "elman" else 0) + (change and change + 1)
         sizes = [
-            self.state_dim + self.action_dim + context,
+            self.state_dim + self.action_dim + context + change,
             *hidden,
             self.state_dim + self.reinforcement_dim,
         ]

@@ -17,6 +17,8 @@ CASES = [
     ("elman", {"binary_reinforcement": True, "window": 3}),
     ("mlp", {"reinforcement_from_state": True, "binary_reinforcement": True}),
     ("elman", {"reinforcement_from_state": True}),
+    ("elman", {"observe_change": True}),
+    ("mlp", {"observe_change": True, "reinforcement_from_state": True}),
 ]
 IDS = [
     "mlp-delta-tanh",
@@ -26,6 +28,8 @@ IDS = [
     "elman-binary",
     "mlp-reinforcement-head",
     "elman-reinforcement-head",
+    "elman-observed-change",
+    "mlp-observed-change",
 ]
 
 
@@ -58,7 +62,7 @@ def test_reverse_forward_and_finite_differences_agree(kind, overrides):
     planner = _planner(kind, overrides)
     rng = np.random.default_rng(7)
     state = rng.normal(size=3)
-    context = rng.normal(size=planner.model.graph.arch.context_dim) if kind == "elman" else None
+    context = rng.normal(size=planner.model.graph.arch.context_dim)
     plan = rng.normal(size=(5, 2))
 
     e_rev, g_rev = planner.energy_and_gradient(state, plan, mode="reverse", context=context)

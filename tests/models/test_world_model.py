@@ -46,7 +46,7 @@ def _held_out_error(model: WorldModel, rng: np.random.Generator) -> float:
         context = None
         for s, a, s1 in _hidden_velocity_episode(rng, 10):
             prediction = model.predict(s, a, context)
-            context = prediction.context if model.config.kind == "elman" else None
+            context = prediction.context if model.graph.arch.context_dim else None
             errors.append(abs(prediction.next_state[0] - s1[0]))
     return float(np.mean(errors))
 
@@ -65,6 +65,28 @@ def test_elman_context_carries_what_the_state_does_not_show():
     assert _held_out_error(elman, np.random.default_rng(1)) < 0.7 * _held_out_error(
         mlp, np.random.default_rng(1)
     )
+
+
+@pytest.mark.parametrize("kind", ["mlp", "elman"])
+def test_the_observed_change_shows_the_hidden_velocity(kind):
+    """With the change since the previous state in its context, a model knows the velocity
+    from the second step of an episode on; without, it cannot (mlp)."""
+    rng = np.random.default_rng(0)
+    config = {"state_dim": 1, "action_dim": 1, "learning_rate": 1e-2, "seed": 2}
+    blind = WorldModel(ModelConfig(**config))
+    seeing = WorldModel(ModelConfig(kind=kind, observe_change=True, **config))
+    for _ in range(60):
+        for s, a, s1 in _hidden_velocity_episode(rng, 10):
+            for model in (blind, seeing):
+                model.update(s, a, s1, s1)
+        for model in (blind, seeing):
+            model.reset_context()
+    hidden = seeing.graph.arch.hidden_sizes[0] if kind == "elman" else 0
+    assert seeing.graph.arch.context_dim == hidden + 2  # + previous state, + its flag
+    error = _held_out_error(seeing, np.random.default_rng(1))
+    # An episode's first step cannot show the velocity: |v| = 0.5 in 1 of 10 steps.
+    assert error < 0.065
+    assert error < 0.5 * _held_out_error(blind, np.random.default_rng(1))
 
 
 def test_update_with_terminal_resets_the_context():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from service.agent import Agent
 from service.schemas import AgentCreate
@@ -40,14 +41,19 @@ def test_a_restored_agent_continues_exactly_like_the_original():
     np.testing.assert_array_equal(restored.model.theta, original.model.theta)
 
 
-def test_a_frozen_recurrent_agent_tracks_its_context_without_learning():
-    body = AgentCreate(state_dim=2, action_dim=1, learning=False, model={"kind": "elman"})
+@pytest.mark.parametrize(
+    "model", [{"kind": "elman"}, {"observe_change": True}], ids=["elman", "observed-change"]
+)
+def test_a_frozen_agent_tracks_its_context_without_learning(model):
+    body = AgentCreate(state_dim=2, action_dim=1, learning=False, model=model)
     agent = Agent("frozen", body.to_core(jit=False), body.model_dump())
     weights = agent.model.theta.copy()
     for k in range(5):
         agent.step([0.1 * k, -0.2], None if k == 0 else [0.5], False)
     np.testing.assert_array_equal(agent.model.theta, weights)
     assert np.any(agent.model.context != 0)  # the context moved past the 4 transitions
+    if body.model.observe_change:  # it ends with the last transition's state and its flag
+        np.testing.assert_allclose(agent.model.context[-3:], [0.3, -0.2, 1.0])
     assert agent.model.transitions == 0 and agent.stats.transitions == 4
     agent.step([0.0, 0.0], [0.0], True)
     np.testing.assert_array_equal(agent.model.context, 0.0)
