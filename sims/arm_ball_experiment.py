@@ -39,10 +39,13 @@ MOVING = 0.003
 
 def default_agent() -> dict[str, Any]:
     """The paper's settings: Elman model, experience network, N = 4, 9 iterations,
-    g(tau) = 1.3^tau, step size 0.05 * 0.9^tau."""
+    g(tau) = 1.3^tau, step size 0.05 * 0.9^tau. The model also sees each step's observed
+    change (`observe_change`): trained by gradient descent, the Elman context alone
+    predicted the ball's next position barely better than "it stays where it is"."""
     return {
         "model": {
             "kind": "elman",
+            "observe_change": True,
             "reinforcement_from_state": True,
             "learning_rate": 3e-3,
             "updates_per_transition": 2,
