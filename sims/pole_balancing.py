@@ -24,6 +24,7 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 from dm_control import suite  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
+from sims import pole_horizon  # noqa: E402
 from sims.client import PlannerClient  # noqa: E402
 from sims.runner import flatten  # noqa: E402
 
@@ -171,6 +172,7 @@ def run(args: Args, url: str) -> dict[str, Any]:
         "eval_failures": causes,
         "eval_trace": trace,
         "random_baseline_mean_steps": float(np.mean(baseline)),
+        "linear_horizon": pole_horizon.analysis(environment(args.seed)),
         "args": {**asdict(args), "runs_dir": str(args.runs_dir)},
     }
     folder = args.runs_dir / "pole-balancing"
@@ -188,6 +190,7 @@ def summary(results: dict[str, Any]) -> str:
         f"({results['learn_steps']} steps); evaluation: {results['eval_balanced']} of "
         f"{len(results['eval_steps'])} runs balanced, steps {results['eval_steps']}; "
         f"random baseline: {results['random_baseline_mean_steps']:.1f} steps on average; "
+        f"{pole_horizon.summary(results['linear_horizon'])}; "
         f"results in {folder / 'results.json'}, plot in {folder / 'trials.png'}"
     )
 

@@ -49,7 +49,8 @@ def test_short_experiment_writes_every_field(tmp_path, live_url):
         ),
         live_url,
     )
-    for key in ("failures_to_learn", "learn_steps", "eval_steps", "random_baseline_mean_steps"):
+    keys = ("failures_to_learn", "learn_steps", "eval_steps", "random_baseline_mean_steps")
+    for key in (*keys, "linear_horizon"):
         assert key in results
     assert (tmp_path / "pole-balancing" / "results.json").exists()
     assert (tmp_path / "pole-balancing" / "trials.png").stat().st_size > 0
