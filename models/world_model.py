@@ -80,8 +80,9 @@ class ModelConfig:
     """Predict the reinforcement from the (predicted) next state only, by a separate head."""
     observe_change: bool = False
     """Also feed the network the state's change since the previous step, kept in the
-    context (zero at an episode's start). A gradient-trained Elman network infers a velocity
-    from positions poorly: it is a small difference of two nearly equal inputs."""
+    context, scaled by the std of the network's state output (the predicted change, with
+    `predict_delta`), zero at an episode's start. A gradient-trained Elman network infers a
+    velocity from positions poorly: it is a small difference of two nearly equal inputs."""
 
     def __post_init__(self) -> None:
         check.positive_int("state_dim", self.state_dim, maximum=MAX_DIM)
