@@ -5,7 +5,8 @@ of upright and the cart short of the end of its rail, 0 at a failure, which ends
 the cart-pole then restarts near upright. No time limit, control step 0.01 s, look-ahead
 N = 4, the world model learned online from scratch with a weight-decayed smoothed twin
 supplying the plan gradients. After learning, 10 evaluation runs with learning frozen; and
-a baseline that moves the cart at random.
+a baseline that moves the cart at random. The results also hold the linear case of the
+look-ahead (`sims/pole_horizon.py`): which N could hold the cart at all.
 """
 
 from __future__ import annotations

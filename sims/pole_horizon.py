@@ -1,11 +1,11 @@
 """How long a look-ahead pole balancing needs: the linear case of section 4's experiment.
 
-dm-control's cartpole, linearised at upright by central differences of one 0.01 s MuJoCo
-step, controlled by a receding-horizon plan of N steps through the exact linear model on a
-cost quadratic in cart position, lean and their velocities, without cross terms: what a
-smoothed failure signal amounts to near the centre. The closed loop's spectral radius per
-step tells whether any such cost can hold the cart on its rail at that N (below 1) or lets
-it run off (above 1: the divergence grows by that factor every step).
+dm-control's cartpole, linearised at upright by central differences of one control step
+(0.01 s) of MuJoCo, controlled by a receding-horizon plan of N steps through the exact
+linear model on a cost quadratic in cart position, lean and their velocities, without cross
+terms: what a smoothed failure signal amounts to near the centre. The closed loop's
+spectral radius per step tells whether any such cost can hold the cart on its rail at that
+N (below 1) or lets it run off (above 1: the divergence grows by that factor every step).
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 HORIZONS = (1, 4, 10, 25, 50, 100, 200)
+LEAN_ONLY = "lean only"
+"""The weighting without the cart: it cannot pull the cart back, at any horizon."""
 WEIGHTINGS = {
     "cart 1, lean 1": (1.0, 1.0, 0.0, 0.0),
     "cart 1, lean 10": (1.0, 10.0, 0.0, 0.0),
@@ -23,11 +25,9 @@ WEIGHTINGS = {
     "cart 0.1, lean 1": (0.1, 1.0, 0.0, 0.0),
     "cart 1, lean 10, velocities 1": (1.0, 10.0, 1.0, 1.0),
     "all 1": (1.0, 1.0, 1.0, 1.0),
-    "lean only": (0.0, 1.0, 0.0, 0.0),
+    LEAN_ONLY: (0.0, 1.0, 0.0, 0.0),
 }
 """Diagonal costs on (cart position, lean, cart velocity, lean rate)."""
-LEAN_ONLY = "lean only"
-"""The weighting without the cart: it cannot pull the cart back, at any horizon."""
 CONTROL_WEIGHT = 1e-6
 """A vanishing force cost, which only keeps the Riccati recursion well posed."""
 
