@@ -51,17 +51,22 @@ def _held_out_error(model: WorldModel, rng: np.random.Generator) -> float:
     return float(np.mean(errors))
 
 
-def test_elman_context_carries_what_the_state_does_not_show():
+def _learn_hidden_velocity(models: tuple[WorldModel, ...], episodes: int) -> None:
+    """Train every model on the same hidden-velocity episodes (seed 0), side by side."""
     rng = np.random.default_rng(0)
+    for _ in range(episodes):
+        for s, a, s1 in _hidden_velocity_episode(rng, 10):
+            for model in models:
+                model.update(s, a, s1, s1)
+        for model in models:
+            model.reset_context()
+
+
+def test_elman_context_carries_what_the_state_does_not_show():
     config = {"state_dim": 1, "action_dim": 1, "learning_rate": 1e-2, "seed": 2}
     mlp = WorldModel(ModelConfig(**config))
     elman = WorldModel(ModelConfig(kind="elman", window=4, **config))
-    for _ in range(120):
-        for s, a, s1 in _hidden_velocity_episode(rng, 10):
-            for model in (mlp, elman):
-                model.update(s, a, s1, s1)
-        for model in (mlp, elman):
-            model.reset_context()
+    _learn_hidden_velocity((mlp, elman), 120)
     assert _held_out_error(elman, np.random.default_rng(1)) < 0.7 * _held_out_error(
         mlp, np.random.default_rng(1)
     )
@@ -71,16 +76,10 @@ def test_elman_context_carries_what_the_state_does_not_show():
 def test_the_observed_change_shows_the_hidden_velocity(kind):
     """With the change since the previous state in its context, a model knows the velocity
     from the second step of an episode on; without, it cannot (mlp)."""
-    rng = np.random.default_rng(0)
     config = {"state_dim": 1, "action_dim": 1, "learning_rate": 1e-2, "seed": 2}
     blind = WorldModel(ModelConfig(**config))
     seeing = WorldModel(ModelConfig(kind=kind, observe_change=True, **config))
-    for _ in range(60):
-        for s, a, s1 in _hidden_velocity_episode(rng, 10):
-            for model in (blind, seeing):
-                model.update(s, a, s1, s1)
-        for model in (blind, seeing):
-            model.reset_context()
+    _learn_hidden_velocity((blind, seeing), 60)
     hidden = seeing.graph.arch.hidden_sizes[0] if kind == "elman" else 0
     assert seeing.graph.arch.context_dim == hidden + 2  # + previous state, + its flag
     error = _held_out_error(seeing, np.random.default_rng(1))
