@@ -65,11 +65,15 @@ class Architecture:
         return self.state_dim, self.action_dim, self.reinforcement_dim, self.context_dim
 
     @property
+    def hidden_context_dim(self) -> int:
+        """Context units fed back from the Elman network's first hidden layer (0 for mlp)."""
+        return self.hidden_sizes[0] if self.recurrent else 0
+
+    @property
     def context_dim(self) -> int:
-        """Number of context units: the Elman network's first hidden layer, then, with
-        `observe_change`, the previous state and a flag that is 1 once there is one."""
-        hidden = self.hidden_sizes[0] if self.recurrent else 0
-        return hidden + (self.state_dim + 1 if self.observe_change else 0)
+        """Number of context units: the fed-back hidden layer, then, with `observe_change`,
+        the previous state and a flag that is 1 once there is one."""
+        return self.hidden_context_dim + (self.state_dim + 1 if self.observe_change else 0)
 
     @property
     def norm_dim(self) -> int:
@@ -124,7 +128,7 @@ class ModelGraph:
         arch, ns = self.arch, self.arch.state_dim
         s_mean, s_std, a_mean, a_std, y_mean, y_std, r_mean, r_std = self.split_norm(norm)
         x = ca.vertcat((s - s_mean) / s_std, (a - a_mean) / a_std, c)
-        hidden = arch.hidden_sizes[0] if arch.recurrent else 0
+        hidden = arch.hidden_context_dim
         if arch.observe_change:  # the change since the previous state, scaled like y
             previous, seen = c[hidden : hidden + ns], c[hidden + ns]
             x = ca.vertcat(x, seen * (s - previous) / y_std)

@@ -176,8 +176,10 @@ class AgentCreate(Body):
     def _bounded_cost(self) -> AgentCreate:
         """Each size is capped on its own; their products must stay bounded too."""
         hidden = self.model.hidden_sizes
-        change = self.state_dim if self.model.observe_change else 0
-        context = (hidden[0] if self.model.kind == "elman" else 0) + (change and change + 1)
+        change = self.state_dim if self.model.observe_change else 0  # extra network inputs
+        context = (hidden[0] if self.model.kind == "elman" else 0) + (
+            self.state_dim + 1 if self.model.observe_change else 0
+        )
         sizes = [
             self.state_dim + self.action_dim + context + change,
             *hidden,
