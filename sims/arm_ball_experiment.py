@@ -10,7 +10,8 @@ copies of what it learned are compared on the same seeded episodes:
   approach the ball, the energy was minimal if the arm reached a position exactly above the
   ball": an objective whose minimum is the hand hovering over the ball, then, once the hand
   is over it, one whose minimum is the ball itself with the hand kept over it.
-Writes `runs/arm-ball/results.json` and PNG figures.
+Each episode is also measured against the fewest steps any controller could take in it
+(`sims/arm_ball_bound.py`). Writes `runs/arm-ball/results.json` and PNG figures.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from sims.arm_ball import load
+from sims.arm_ball_bound import min_steps
 from sims.client import PlannerClient
 from sims.runner import agent_body, flatten
 
@@ -270,6 +273,8 @@ def run(args: Args, url: str) -> dict[str, Any]:
 
     greedy_steps = [r["steps"] for r in greedy]
     planning_steps = [r["steps"] for r in planning]
+    bound = [min_steps(seed) for seed in seeds]
+    fewest = [math.inf if b is None else b for b in bound]
     results = {
         "greedy_steps": greedy_steps,
         "planning_steps": planning_steps,
@@ -279,6 +284,13 @@ def run(args: Args, url: str) -> dict[str, Any]:
         "planning_mean_steps": float(np.mean(planning_steps)),
         "planning_to_greedy": float(np.mean(planning_steps) / np.mean(greedy_steps)),
         "planning_faster_fraction": float(np.mean(np.less(planning_steps, greedy_steps))),
+        "min_steps": bound,
+        "min_mean_steps": float(np.mean([b for b in bound if b is not None])),
+        "greedy_at_min": int(np.sum(np.equal(greedy_steps, fewest))),
+        "planning_at_min": int(np.sum(np.equal(planning_steps, fewest))),
+        # no controller can take fewer steps than the bound: beating greedy is possible only
+        # where greedy took more
+        "faster_fraction_bound": float(np.mean(np.greater(greedy_steps, fewest))),
         "greedy_matched_step_scale": scale,
         "greedy_matched_steps": [r["steps"] for r in greedy_matched],
         "greedy_matched_mean_steps": float(np.mean([r["steps"] for r in greedy_matched])),
@@ -316,7 +328,11 @@ def summary(results: dict[str, Any]) -> str:
         f"{results['planning_mean_steps']:.1f} on average (ratio "
         f"{results['planning_to_greedy']:.2f}; planning faster in "
         f"{results['planning_faster_fraction']:.0%} of the episodes; greedy with a matched "
-        f"step size {results['greedy_matched_mean_steps']:.1f}); hand above the ball "
+        f"step size {results['greedy_matched_mean_steps']:.1f}; fewest steps any controller "
+        f"could take {results['min_mean_steps']:.1f}, planning at that bound in "
+        f"{results['planning_at_min']} of {len(results['min_steps'])} episodes, greedy in "
+        f"{results['greedy_at_min']}: no controller is faster than greedy in more than "
+        f"{results['faster_fraction_bound']:.0%}); hand above the ball "
         f"before contact: {results['from_above_fraction']:.0%} from above, "
         f"{results['default_above_fraction']:.0%} with the default objective; "
         f"results and figures in {Path(results['args']['runs_dir']) / 'arm-ball'}"
@@ -390,7 +406,8 @@ def _trajectories(*runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _plot(folder: Path, results, greedy, planning, above, refinement) -> None:
-    """learning.png, refinement.png (Fig. 3b) and approaches.png (Figs. 4-6)."""
+    """learning.png, refinement.png (Fig. 3b), steps.png (per episode, against the bound)
+    and approaches.png (Figs. 4-6)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -434,6 +451,31 @@ def _plot(folder: Path, results, greedy, planning, above, refinement) -> None:
     axis.legend(fontsize=8)
     figure.tight_layout()
     figure.savefig(folder / "refinement.png", dpi=110)
+    plt.close(figure)
+
+    figure, axis = plt.subplots(figsize=(10, 3.4))
+    order = np.argsort(results["min_steps"])
+    episodes = np.arange(1, len(order) + 1)
+    axis.plot(
+        episodes,
+        np.asarray(results["min_steps"])[order],
+        "k_",
+        ms=12,
+        mew=2,
+        label="fewest steps any controller could take",
+    )
+    axis.plot(
+        episodes, np.asarray(results["greedy_steps"])[order], "o", mfc="none", label="greedy, N = 1"
+    )
+    axis.plot(episodes, np.asarray(results["planning_steps"])[order], "x", label="planning, N = 4")
+    axis.set(
+        xlabel="evaluation episode (by its bound)",
+        ylabel="steps to reach the ball",
+        title="Steps per episode against the bound",
+    )
+    axis.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(folder / "steps.png", dpi=110)
     plt.close(figure)
 
     episode = _shown_episode(results)

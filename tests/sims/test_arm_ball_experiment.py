@@ -79,12 +79,18 @@ def test_a_short_experiment_writes_every_field_and_figure(tmp_path, live_url):
     for key in ("greedy_steps", "planning_steps", "from_above_fraction", "default_above_fraction"):
         assert key in results
     assert len(results["greedy_steps"]) == len(results["planning_steps"]) == 2
+    # no controller beats the bound: every strategy takes at least its steps
+    for strategy in ("greedy_steps", "planning_steps", "from_above_steps"):
+        assert all(s >= b for s, b in zip(results[strategy], results["min_steps"], strict=True))
+    assert results["faster_fraction_bound"] == np.mean(
+        np.greater(results["greedy_steps"], results["min_steps"])
+    )
     assert results["models_untouched_by_the_switch"] is True
     assert f"greedy {results['greedy_mean_steps']:.1f}" in summary(results)
     assert str(tmp_path / "arm-ball") in summary(results)
     folder = tmp_path / "arm-ball"
     assert (folder / "results.json").exists()
-    for figure in ("learning.png", "refinement.png", "approaches.png"):
+    for figure in ("learning.png", "refinement.png", "steps.png", "approaches.png"):
         assert (folder / figure).stat().st_size > 0
     with PlannerClient(live_url) as planner:  # its agents are gone again
         assert {agent["agent_id"] for agent in planner.list_agents()} == before

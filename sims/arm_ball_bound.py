@@ -1,0 +1,136 @@
+"""The fewest control steps in which any controller could reach the ball (arm-ball).
+
+A yardstick for greedy and planning: how many steps an episode needs at the least. The ball's
+path does not depend on the arm (the arm never touches its physics), so it is simulated ahead
+from the episode's start. After k steps each joint has turned by at most k * MAX_JOINT_CHANGE,
+within its range, so the joint angles reachable at step k lie in a box. Step k can end the
+episode only if some pose in that box, with the hand's tip above the table, puts the tip within
+CONTACT_RADIUS of the ball's centre at that step. The smallest such k bounds every controller's
+steps from below. Two relaxations keep it a bound: the path between poses is free, and the
+shoulder may turn up (which lifts the hand) by any amount, since the table lifts the hand
+through the shoulder by more than the action bound where a step would put it into the table.
+
+"Some pose in the box" is decided by branch and bound over cells of joint space. Turning joint j
+by at most w moves the tip by at most L_j * w, where L_j is the farthest the tip gets from that
+joint's axis, so no pose of a cell whose centre is farther than CONTACT_RADIUS + sum_j L_j w_j
+(w_j its half-widths) reaches the ball, and those cells are dropped; the others are split along
+the joint whose term is largest. A cell centre within reach proves the step possible; if the
+search runs out of cells or depth undecided, the step counts as possible, which can only lower
+the bound.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from sims.arm_ball import (
+    ARM_JOINTS,
+    CONTACT_RADIUS,
+    CONTROL_TIMESTEP,
+    HAND_FLOOR,
+    MAX_JOINT_CHANGE,
+    TIME_LIMIT,
+    load,
+)
+
+STEP_LIMIT = int(round(TIME_LIMIT / CONTROL_TIMESTEP))
+"""Steps in an episode that times out."""
+MAX_CELLS = 1_000_000
+"""Cells of joint space the search holds at once; beyond, the step counts as possible."""
+MAX_SPLITS = 200
+
+
+class Kinematics:
+    """The arm's forward kinematics, vectorised over poses, read from the MJCF model."""
+
+    def __init__(self, physics: Any) -> None:
+        named = physics.named.model
+        self.base = named.body_pos["base"].copy()
+        self.upper_arm = float(named.body_pos["forearm"][0])
+        self.forearm = float(named.body_pos["hand"][0])
+        self.hand = float(named.site_pos["hand"][0])
+        reach = self.upper_arm + self.forearm + self.hand
+        # farthest the tip gets from each joint's axis: yaw, shoulder, elbow, wrist
+        self.lever = np.array([reach, reach, self.forearm + self.hand, self.hand])
+
+    def tip(self, q: np.ndarray) -> np.ndarray:
+        """(..., 3) positions of the hand's tip for (..., 4) joint angles."""
+        yaw, pitch = q[..., 0], np.cumsum(q[..., 1:], axis=-1)  # pitch down is positive
+        lengths = np.array([self.upper_arm, self.forearm, self.hand])
+        radius = np.cos(pitch) @ lengths
+        height = self.base[2] - np.sin(pitch) @ lengths
+        return np.stack(
+            [self.base[0] + radius * np.cos(yaw), self.base[1] + radius * np.sin(yaw), height],
+            axis=-1,
+        )
+
+
+class Search(NamedTuple):
+    """What the search found: whether a pose may reach, and one that does if it found one."""
+
+    possible: bool
+    pose: np.ndarray | None
+
+
+def search(kin: Kinematics, low: np.ndarray, high: np.ndarray, ball: np.ndarray) -> Search:
+    """Whether some pose in the box [low, high] may put the tip within CONTACT_RADIUS of the
+    ball's centre `ball` (x, y, z) with the tip on or above the table: impossible only if
+    proven, with a pose that does if one was found."""
+    centres, halves = ((low + high) / 2)[None], ((high - low) / 2)[None]
+    for _ in range(MAX_SPLITS):
+        tips = kin.tip(centres)
+        distance = np.linalg.norm(tips - ball, axis=1)
+        found = (distance <= CONTACT_RADIUS) & (tips[:, 2] >= HAND_FLOOR)
+        if found.any():
+            return Search(True, centres[np.argmax(found)])
+        slack = halves @ kin.lever
+        keep = (distance - slack <= CONTACT_RADIUS) & (
+            tips[:, 2] + halves[:, 1:] @ kin.lever[1:] >= HAND_FLOOR
+        )
+        if not keep.any():
+            return Search(False, None)
+        if 2 * keep.sum() > MAX_CELLS:
+            break
+        centres, halves = centres[keep], halves[keep]
+        axis = np.argmax(halves * kin.lever, axis=1)
+        rows = np.arange(len(centres))
+        halves[rows, axis] /= 2
+        offset = np.zeros_like(halves)
+        offset[rows, axis] = halves[rows, axis]
+        centres = np.concatenate([centres - offset, centres + offset])
+        halves = np.tile(halves, (2, 1))
+    return Search(True, None)
+
+
+def fewest_steps(env: Any, limit: int = STEP_LIMIT) -> tuple[int, np.ndarray | None] | None:
+    """The fewest control steps in which any controller could reach the ball from the state
+    of `env` (just reset), with a pose of the arm that then touches it if the search found
+    one; None if not within `limit` steps. `env` itself is left as it was."""
+    physics = env.physics
+    kin = Kinematics(physics)
+    joints = list(ARM_JOINTS)
+    ranges = physics.named.model.jnt_range[joints]
+    start = physics.named.data.qpos[joints].copy()
+    ball = physics.copy(share_model=True)
+    substeps = int(round(env.control_timestep() / ball.model.opt.timestep))
+    for k in range(1, limit + 1):
+        for _ in range(substeps):
+            ball.step()
+        low = np.maximum(ranges[:, 0], start - k * MAX_JOINT_CHANGE)
+        high = np.minimum(ranges[:, 1], start + k * MAX_JOINT_CHANGE)
+        low[1] = ranges[1, 0]  # the table may lift the hand by more than the action bound
+        found = search(kin, low, high, ball.named.data.geom_xpos["ball"])
+        if found.possible:
+            return k, found.pose
+    return None
+
+
+def min_steps(seed: int, limit: int = STEP_LIMIT) -> int | None:
+    """The fewest control steps in which any controller could reach the ball in the episode
+    `load(seed)` starts (None if not within `limit` steps)."""
+    env = load(seed)
+    env.reset()
+    fewest = fewest_steps(env, limit)
+    return None if fewest is None else fewest[0]
