@@ -38,11 +38,11 @@ def test_the_bound_is_reached_by_driving_the_joints_to_the_pose_it_found(seed):
     env.reset()
     steps, pose = fewest_steps(env)
     assert steps == min_steps(seed)
-    for taken in range(1, steps + 1):
+    taken, time_step = 0, None
+    while time_step is None or not time_step.last():
         joints = env.physics.named.data.qpos[list(ARM_JOINTS)]
         time_step = env.step(np.clip(pose - joints, -MAX_JOINT_CHANGE, MAX_JOINT_CHANGE))
-        if time_step.last():
-            break
+        taken += 1
     assert env.physics.reached()
     assert taken == steps
 
