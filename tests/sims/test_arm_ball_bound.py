@@ -66,7 +66,5 @@ def test_no_sampled_pose_reaches_the_ball_a_step_before_the_bound(seed):
         env.step(np.zeros(len(ARM_JOINTS)))  # the ball rolls on whatever the arm does
     ball = physics.named.data.geom_xpos["ball"]
     tips = kin.tip(np.random.default_rng(seed).uniform(low, high, (200_000, 4)))
-    touching = (np.linalg.norm(tips - ball, axis=1) <= CONTACT_RADIUS) & (
-        tips[:, 2] >= HAND_FLOOR
-    )
+    touching = (np.linalg.norm(tips - ball, axis=1) <= CONTACT_RADIUS) & (tips[:, 2] >= HAND_FLOOR)
     assert not touching.any()
