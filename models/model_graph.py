@@ -76,6 +76,33 @@ class Architecture:
         return self.hidden_context_dim + (self.state_dim + 1 if self.observe_change else 0)
 
     @property
+    def network_sizes(self) -> tuple[int, ...]:
+        """Units per layer of the dynamics network, its inputs first: state, action, context
+        and, with `observe_change`, the state's change."""
+        ns, na, nr, nc = self.dims
+        inputs = ns + na + nc + (ns if self.observe_change else 0)
+        return (inputs, *self.hidden_sizes, ns if self.reinforcement_from_state else ns + nr)
+
+    @property
+    def head_sizes(self) -> tuple[int, ...] | None:
+        """Units per layer of the separate reinforcement head (None without one)."""
+        if not self.reinforcement_from_state:
+            return None
+        return self.state_dim, self.hidden_sizes[0], self.reinforcement_dim
+
+    def networks(self) -> tuple[Network, Network | None]:
+        """The dynamics network and the reinforcement head (None without one)."""
+        hidden = (self.activation,) * len(self.hidden_sizes)
+        network = Network(self.network_sizes, (*hidden, "linear"))
+        head = Network(self.head_sizes, (self.activation, "linear")) if self.head_sizes else None
+        return network, head
+
+    @property
+    def n_weights(self) -> int:
+        """Length of the flat weight vector: the network's, then the head's."""
+        return sum(n.n_weights for n in self.networks() if n is not None)
+
+    @property
     def norm_dim(self) -> int:
         """Length of the normalisation vector: mean and std of s, a, target and reinforcement."""
         return 2 * (2 * self.state_dim + self.action_dim + self.reinforcement_dim)
@@ -87,15 +114,8 @@ class ModelGraph:
     def __init__(self, arch: Architecture) -> None:
         self.arch = arch
         ns, na, nr, nc = arch.dims
-        head = arch.reinforcement_from_state
-        n_in = ns + na + nc + (ns if arch.observe_change else 0)
-        layers = (n_in, *arch.hidden_sizes, ns if head else ns + nr)
-        activations = (arch.activation,) * len(arch.hidden_sizes) + ("linear",)
-        self.network = Network(layers, activations)
-        self.head = (
-            Network((ns, arch.hidden_sizes[0], nr), (arch.activation, "linear")) if head else None
-        )
-        self.n_weights = self.network.n_weights + (self.head.n_weights if head else 0)
+        self.network, self.head = arch.networks()
+        self.n_weights = arch.n_weights
         s, a, c = ca.SX.sym("s", ns), ca.SX.sym("a", na), ca.SX.sym("c", nc)
         theta, norm = ca.SX.sym("theta", self.n_weights), ca.SX.sym("norm", arch.norm_dim)
         s_next, r, c_next, _ = self.expressions(s, a, c, theta, norm)

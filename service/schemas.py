@@ -19,6 +19,7 @@ from models import (
     PlanResult,
     StateTerm,
 )
+from models.errors import InvalidArgument
 from service.agent import AgentConfig
 
 MAX_DIM = 64
@@ -174,25 +175,19 @@ class AgentCreate(Body):
 
     @model_validator(mode="after")
     def _bounded_cost(self) -> AgentCreate:
-        """Each size is capped on its own; their products must stay bounded too."""
-        hidden = self.model.hidden_sizes
-        change = self.state_dim if self.model.observe_change else 0  # extra network inputs
-        context = (hidden[0] if self.model.kind == "elman" else 0) + (
-            self.state_dim + 1 if self.model.observe_change else 0
-        )
-        sizes = [
-            self.state_dim + self.action_dim + context + change,
-            *hidden,
-            self.state_dim + self.reinforcement_dim,
-        ]
-        weights = sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:], strict=False))
-        work = self.planner.horizon * max(self.planner.iterations, 1) * weights
+        """Each size is capped on its own; their products must stay bounded too (the sizes
+        as the core's `Architecture` counts them)."""
+        try:
+            arch = self._model_config(jit=False).architecture
+        except InvalidArgument:
+            return self  # inconsistent settings: `to_core` names them
+        work = self.planner.horizon * max(self.planner.iterations, 1) * arch.n_weights
         if work > MAX_PLAN_WORK:
             raise ValueError(
                 f"planner.horizon x planner.iterations x network weights = {work} exceeds "
                 f"{MAX_PLAN_WORK}: plan fewer stages or iterations, or use a smaller network"
             )
-        row = 2 * self.state_dim + self.action_dim + self.reinforcement_dim + context
+        row = 2 * self.state_dim + self.action_dim + self.reinforcement_dim + arch.context_dim
         replay_bytes = self.model.replay_capacity * row * 8
         if replay_bytes > MAX_AGENT_BYTES:
             raise ValueError(
@@ -201,11 +196,10 @@ class AgentCreate(Body):
             )
         return self
 
-    def to_core(self, jit: bool) -> AgentConfig:
-        """The core configuration; raises `InvalidArgument` on inconsistent values."""
+    def _model_config(self, jit: bool) -> ModelConfig:
         model_settings = self.model.model_dump()
         model_settings["hidden_sizes"] = tuple(model_settings["hidden_sizes"])
-        model = ModelConfig(
+        return ModelConfig(
             state_dim=self.state_dim,
             action_dim=self.action_dim,
             reinforcement_dim=self.reinforcement_dim,
@@ -213,6 +207,10 @@ class AgentCreate(Body):
             jit=jit,
             **model_settings,
         )
+
+    def to_core(self, jit: bool) -> AgentConfig:
+        """The core configuration; raises `InvalidArgument` on inconsistent values."""
+        model = self._model_config(jit)
         planner_settings = self.planner.model_dump()
         exploration_noise = planner_settings.pop("exploration_noise")  # the controller's
         planner = PlannerConfig(

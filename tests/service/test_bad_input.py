@@ -210,3 +210,21 @@ def test_an_ipopt_failure_status_is_reported_with_its_best_plan(client):
     assert reply.status_code == 200
     assert reply.json()["status"] == "Maximum_Iterations_Exceeded"
     assert len(reply.json()["plan"]) == 4
+
+
+def test_the_plan_work_cap_counts_the_weights_the_core_builds():
+    """The cap multiplies the weights of the graph the agent would get (head, context and
+    observed change included), not an estimate of its own."""
+    from pydantic import ValidationError
+
+    from models.model_graph import ModelGraph
+    from service.schemas import MAX_PLAN_WORK, AgentCreate
+
+    model = {"kind": "elman", "hidden_sizes": [256, 256], "observe_change": True}
+    model["reinforcement_from_state"] = True
+    body = {"state_dim": 6, "action_dim": 4, "model": model}
+    weights = ModelGraph(AgentCreate(**body).to_core(jit=False).model.architecture).n_weights
+    iterations = MAX_PLAN_WORK // (100 * weights) + 1  # just over the cap at horizon 100
+    with pytest.raises(ValidationError, match=f"= {100 * iterations * weights} exceeds"):
+        AgentCreate(**body, planner={"horizon": 100, "iterations": iterations})
+    AgentCreate(**body, planner={"horizon": 100, "iterations": iterations - 1})
