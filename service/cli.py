@@ -44,6 +44,13 @@ def _parser() -> argparse.ArgumentParser:
     experiment.add_argument(
         "--video", action="store_true", help="arm-ball: render approaches.gif (EGL, headless)"
     )
+    experiment.add_argument(
+        "--agent",
+        type=json.loads,
+        default={},
+        help="pole-balancing, arm-ball: agent settings laid over the experiment's, section by "
+        'section, e.g. \'{"planner": {"horizon": 100}}\'',
+    )
     experiment.add_argument("--url", default=None, help="a running service; default: start one")
     experiment.add_argument(
         "--runs-dir", type=Path, default=Path("runs"), help="where results go (default runs/)"
@@ -95,13 +102,20 @@ def experiment(args: argparse.Namespace) -> None:
     if args.video:  # MuJoCo reads this when dm_control is first imported
         os.environ.setdefault("MUJOCO_GL", "egl")
     from sims import arm_ball_experiment, cartpole_curves, pole_balancing
+    from sims.runner import merged
     from sims.server import LocalServer
+
+    if args.agent and args.name == "cartpole":
+        raise SystemExit("--agent: the cartpole experiment's configurations set their own agents")
 
     module, settings = {
         "pole-balancing": (
             pole_balancing,
             pole_balancing.Args(
-                seed=args.seed, max_failures=args.max_failures, runs_dir=args.runs_dir
+                seed=args.seed,
+                max_failures=args.max_failures,
+                runs_dir=args.runs_dir,
+                agent=merged(pole_balancing.Args().agent, args.agent),
             ),
         ),
         "arm-ball": (
@@ -111,6 +125,7 @@ def experiment(args: argparse.Namespace) -> None:
                 learn_episodes=args.episodes,
                 video=args.video,
                 runs_dir=args.runs_dir,
+                agent=merged(arm_ball_experiment.default_agent(), args.agent),
             ),
         ),
         "cartpole": (

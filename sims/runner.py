@@ -59,6 +59,18 @@ def flatten(observation: dict[str, Any]) -> list[float]:
     ).tolist()
 
 
+def merged(settings: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    """Agent settings with `extra` laid over them, section by section: `{"planner":
+    {"horizon": 8}}` changes the horizon and keeps the other planner settings."""
+    out = dict(settings)
+    for key, value in extra.items():
+        base = out.get(key)
+        out[key] = (
+            {**base, **value} if isinstance(base, dict) and isinstance(value, dict) else value
+        )
+    return out
+
+
 def agent_body(env: Any, seed: int, extra: dict[str, Any]) -> dict[str, Any]:
     """The POST /v1/agents body sized from the task's specs."""
     spec = env.action_spec()

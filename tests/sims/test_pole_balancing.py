@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -81,7 +82,17 @@ def test_a_short_run_balances_longer_than_the_random_baseline(tmp_path, live_url
 
 def test_the_experiment_command_writes_where_it_is_told(tmp_path, live_url, capsys):
     options = ["--max-failures", "1", "--url", live_url, "--runs-dir", str(tmp_path)]
-    main(["experiment", "pole-balancing", *options])
+    main(["experiment", "pole-balancing", *options, "--agent", '{"planner": {"horizon": 6}}'])
     printed = capsys.readouterr().out
     assert f"results in {tmp_path / 'pole-balancing' / 'results.json'}" in printed
     assert (tmp_path / "pole-balancing" / "trials.png").exists()
+    results = json.loads((tmp_path / "pole-balancing" / "results.json").read_text())
+    planner = results["args"]["agent"]["planner"]
+    assert planner["horizon"] == 6  # laid over the experiment's settings, which stay
+    assert planner["step_size"] == Args().agent["planner"]["step_size"]
+    assert results["args"]["agent"]["model"] == Args().agent["model"]
+
+
+def test_the_cartpole_experiment_refuses_agent_settings():
+    with pytest.raises(SystemExit, match="--agent"):
+        main(["experiment", "cartpole", "--agent", '{"planner": {"horizon": 6}}'])

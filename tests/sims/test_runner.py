@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from service.cli import main
-from sims.runner import Args, flatten, run
+from sims.runner import Args, flatten, merged, run
 
 
 def test_runner_steps_a_suite_task_through_the_service(tmp_path, live_url):
@@ -66,3 +66,15 @@ def test_the_run_command_ends_with_its_summary(tmp_path, live_url, monkeypatch, 
     assert "returns per episode: [" in printed
     assert printed.rstrip().endswith(f"results and plots in {Path('runs') / 'cli'}")
     assert (tmp_path / "runs" / "cli" / "results.json").exists()
+
+
+def test_extra_settings_are_laid_over_section_by_section():
+    base = {"planner": {"horizon": 4, "iterations": 10}, "objective": {"terms": []}, "seed": 1}
+    extra = {"planner": {"horizon": 100}, "seed": 2, "experience": {"enabled": True}}
+    assert merged(base, extra) == {
+        "planner": {"horizon": 100, "iterations": 10},
+        "objective": {"terms": []},
+        "seed": 2,
+        "experience": {"enabled": True},
+    }
+    assert base["planner"]["horizon"] == 4  # untouched
