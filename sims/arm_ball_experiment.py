@@ -273,8 +273,9 @@ def run(args: Args, url: str) -> dict[str, Any]:
 
     greedy_steps = [r["steps"] for r in greedy]
     planning_steps = [r["steps"] for r in planning]
-    bound = [min_steps(seed) for seed in seeds]
+    bound = [min_steps(seed) for seed in seeds]  # None: not within the time limit
     fewest = [math.inf if b is None else b for b in bound]
+    reachable = [b for b in bound if b is not None]
     results = {
         "greedy_steps": greedy_steps,
         "planning_steps": planning_steps,
@@ -285,7 +286,7 @@ def run(args: Args, url: str) -> dict[str, Any]:
         "planning_to_greedy": float(np.mean(planning_steps) / np.mean(greedy_steps)),
         "planning_faster_fraction": float(np.mean(np.less(planning_steps, greedy_steps))),
         "min_steps": bound,
-        "min_mean_steps": float(np.mean([b for b in bound if b is not None])),
+        "min_mean_steps": float(np.mean(reachable)) if reachable else None,
         "greedy_at_min": int(np.sum(np.equal(greedy_steps, fewest))),
         "planning_at_min": int(np.sum(np.equal(planning_steps, fewest))),
         # no controller can take fewer steps than the bound: beating greedy is possible only
@@ -323,13 +324,14 @@ def run(args: Args, url: str) -> dict[str, Any]:
 
 def summary(results: dict[str, Any]) -> str:
     """One line: mean steps of both strategies, their ratio, the from-above fractions."""
+    fewest = "-" if results["min_mean_steps"] is None else f"{results['min_mean_steps']:.1f}"
     return (
         f"steps to reach the ball: greedy {results['greedy_mean_steps']:.1f}, planning "
         f"{results['planning_mean_steps']:.1f} on average (ratio "
         f"{results['planning_to_greedy']:.2f}; planning faster in "
         f"{results['planning_faster_fraction']:.0%} of the episodes; greedy with a matched "
         f"step size {results['greedy_matched_mean_steps']:.1f}; fewest steps any controller "
-        f"could take {results['min_mean_steps']:.1f}, planning at that bound in "
+        f"could take {fewest} on average, planning at that bound in "
         f"{results['planning_at_min']} of {len(results['min_steps'])} episodes, greedy in "
         f"{results['greedy_at_min']}: no controller is faster than greedy in more than "
         f"{results['faster_fraction_bound']:.0%}); hand above the ball "
@@ -454,11 +456,12 @@ def _plot(folder: Path, results, greedy, planning, above, refinement) -> None:
     plt.close(figure)
 
     figure, axis = plt.subplots(figsize=(10, 3.4))
-    order = np.argsort(results["min_steps"])
+    bound = np.array([np.nan if b is None else b for b in results["min_steps"]])
+    order = np.argsort(bound)
     episodes = np.arange(1, len(order) + 1)
     axis.plot(
         episodes,
-        np.asarray(results["min_steps"])[order],
+        bound[order],
         "k_",
         ms=12,
         mew=2,
