@@ -12,11 +12,11 @@ through the shoulder by more than the action bound where a step would put it int
 
 "Some pose in the box" is decided by branch and bound over cells of joint space. Turning joint j
 by at most w moves the tip by at most L_j * w, where L_j is the farthest the tip gets from that
-joint's axis, so no pose of a cell whose centre is farther than CONTACT_RADIUS + sum_j L_j w_j
-(w_j its half-widths) reaches the ball, and those cells are dropped; the others are split along
-the joint whose term is largest. A cell centre within reach proves the step possible; if the
-search runs out of cells or depth undecided, the step counts as possible, which can only lower
-the bound.
+joint's axis within the cell (`Kinematics.levers`), so no pose of a cell whose centre is farther
+than CONTACT_RADIUS + sum_j L_j w_j (w_j its half-widths) reaches the ball, and those cells are
+dropped; the others are split along the joint whose term is largest. A cell centre within
+reach proves the step possible; if the search runs out of cells or depth undecided, the step
+counts as possible, which can only lower the bound.
 """
 
 from __future__ import annotations
@@ -55,6 +55,20 @@ class Kinematics:
         # farthest the tip gets from each joint's axis: yaw, shoulder, elbow, wrist
         self.lever = np.array([reach, reach, self.forearm + self.hand, self.hand])
 
+    def levers(self, tips: np.ndarray, halves: np.ndarray) -> np.ndarray:
+        """(n, 4): the farthest the tip gets from each joint's axis over cells of joint space
+        with tips `tips` at their centres and half-widths `halves`. Yaw: the tip's distance
+        from the vertical axis, which the pitch joints change by at most their levers times
+        their half-widths; shoulder: its distance from the shoulder, which the elbow and
+        wrist change so; elbow and wrist: their reach."""
+        pitch = halves[:, 1:] * self.lever[1:]
+        horizontal = np.linalg.norm(tips[:, :2] - self.base[:2], axis=1) + pitch.sum(axis=1)
+        shoulder = np.linalg.norm(tips - self.base, axis=1) + pitch[:, 1:].sum(axis=1)
+        levers = np.tile(self.lever, (len(tips), 1))
+        levers[:, 0] = np.minimum(levers[:, 0], horizontal)
+        levers[:, 1] = np.minimum(levers[:, 1], shoulder)
+        return levers
+
     def tip(self, q: np.ndarray) -> np.ndarray:
         """(..., 3) positions of the hand's tip for (..., 4) joint angles."""
         yaw, pitch = q[..., 0], np.cumsum(q[..., 1:], axis=-1)  # pitch down is positive
@@ -85,16 +99,16 @@ def search(kin: Kinematics, low: np.ndarray, high: np.ndarray, ball: np.ndarray)
         found = (distance <= CONTACT_RADIUS) & (tips[:, 2] >= HAND_FLOOR)
         if found.any():
             return Search(True, centres[np.argmax(found)])
-        slack = halves @ kin.lever
-        keep = (distance - slack <= CONTACT_RADIUS) & (
-            tips[:, 2] + halves[:, 1:] @ kin.lever[1:] >= HAND_FLOOR
+        moves = halves * kin.levers(tips, halves)  # how far each joint can move the tip
+        keep = (distance - moves.sum(axis=1) <= CONTACT_RADIUS) & (
+            tips[:, 2] + moves[:, 1:].sum(axis=1) >= HAND_FLOOR
         )
         if not keep.any():
             return Search(False, None)
         if 2 * keep.sum() > MAX_CELLS:
             break
         centres, halves = centres[keep], halves[keep]
-        axis = np.argmax(halves * kin.lever, axis=1)
+        axis = np.argmax(moves[keep], axis=1)
         rows = np.arange(len(centres))
         halves[rows, axis] /= 2
         offset = np.zeros_like(halves)

@@ -30,7 +30,7 @@ def test_the_search_finds_a_touching_pose_and_proves_a_far_ball_out_of_reach():
     assert far == (False, None)
 
 
-@pytest.mark.parametrize("seed", [10_000, 10_012, 10_028])
+@pytest.mark.parametrize("seed", [10_000, 10_012, 10_023, 10_028])
 def test_the_bound_is_reached_by_driving_the_joints_to_the_pose_it_found(seed):
     """Tight: a controller that knows the ball's path turns every joint straight towards
     the pose the search found, and reaches the ball in exactly that many steps."""
