@@ -8,6 +8,17 @@ import os
 from pathlib import Path
 
 
+def _json_object(text: str) -> dict:
+    """An --agent value: a JSON object."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not JSON ({exc}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"must be a JSON object of agent settings: {text!r}")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="worldplan", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -31,7 +42,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--name", default=None, help="run folder under runs/")
     run.add_argument(
         "--agent",
-        type=json.loads,
+        type=_json_object,
         default={},
         help='extra agent fields as JSON, e.g. \'{"planner": {"horizon": 8}}\'',
     )
@@ -46,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     experiment.add_argument(
         "--agent",
-        type=json.loads,
+        type=_json_object,
         default={},
         help="pole-balancing, arm-ball: agent settings laid over the experiment's, section by "
         'section, e.g. \'{"planner": {"horizon": 100}}\'',
@@ -148,7 +159,17 @@ def write_openapi(output: Path) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the `worldplan` console script."""
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    from sims.client import PlannerError
+
+    try:
+        _run(args)
+    except PlannerError as exc:  # the service refused a request: say what, not where
+        parser.exit(2, f"worldplan {args.command}: the service answered {exc}\n")
+
+
+def _run(args: argparse.Namespace) -> None:
     if args.command == "serve":
         serve(args)
     elif args.command == "run":

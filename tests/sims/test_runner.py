@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from service.cli import main
 from sims.runner import Args, flatten, merged, run
@@ -78,3 +79,22 @@ def test_extra_settings_are_laid_over_section_by_section():
         "experience": {"enabled": True},
     }
     assert base["planner"]["horizon"] == 4  # untouched
+
+
+def test_bad_agent_settings_end_the_command_with_the_services_message(
+    tmp_path, live_url, monkeypatch, capsys
+):
+    monkeypatch.chdir(tmp_path)
+    bad = ["--url", live_url, "--agent", '{"planner": {"horizon": 0}}']
+    with pytest.raises(SystemExit) as stopped:
+        main(["run", "cartpole", "balance", "--steps", "5", "--name", "bad", *bad])
+    assert stopped.value.code == 2
+    assert "422: planner.horizon=0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["5", "{bad"])
+def test_an_agent_value_that_is_no_json_object_is_refused(value, capsys):
+    with pytest.raises(SystemExit) as stopped:
+        main(["experiment", "arm-ball", "--agent", value])
+    assert stopped.value.code == 2
+    assert "argument --agent" in capsys.readouterr().err
