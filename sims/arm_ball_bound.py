@@ -40,6 +40,7 @@ STEP_LIMIT = int(round(TIME_LIMIT / CONTROL_TIMESTEP))
 MAX_CELLS = 1_000_000
 """Cells of joint space the search holds at once; beyond, the step counts as possible."""
 MAX_SPLITS = 200
+"""Rounds of splitting before an undecided step counts as possible."""
 
 
 class Kinematics:
