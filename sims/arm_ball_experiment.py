@@ -30,7 +30,7 @@ from tqdm import tqdm
 from sims.arm_ball import load
 from sims.arm_ball_bound import min_steps
 from sims.client import PlannerClient
-from sims.runner import agent_body, flatten
+from sims.runner import agent_body, flatten, pyplot, save_figure
 
 BALL_HEIGHT = 0.04
 """Height of the ball's centre above the table."""
@@ -410,10 +410,7 @@ def _trajectories(*runs: list[dict[str, Any]]) -> dict[str, Any]:
 def _plot(folder: Path, results, greedy, planning, above, refinement) -> None:
     """learning.png, refinement.png (Fig. 3b), steps.png (per episode, against the bound)
     and approaches.png (Figs. 4-6)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     learning = results["learning"]
     figure, axes = plt.subplots(1, 2, figsize=(10, 3.4))
@@ -428,9 +425,7 @@ def _plot(folder: Path, results, greedy, planning, above, refinement) -> None:
         title="Ball prediction error, relative",
     )
     axes[1].legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(folder / "learning.png", dpi=110)
-    plt.close(figure)
+    save_figure(figure, folder / "learning.png")
 
     figure, axis = plt.subplots(figsize=(5, 4))
     colours = plt.cm.viridis(np.linspace(0, 1, len(refinement["paths"])))
@@ -451,9 +446,7 @@ def _plot(folder: Path, results, greedy, planning, above, refinement) -> None:
         aspect="equal",
     )
     axis.legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(folder / "refinement.png", dpi=110)
-    plt.close(figure)
+    save_figure(figure, folder / "refinement.png")
 
     figure, axis = plt.subplots(figsize=(10, 3.4))
     bound = np.array([np.nan if b is None else b for b in results["min_steps"]])
@@ -477,9 +470,7 @@ def _plot(folder: Path, results, greedy, planning, above, refinement) -> None:
         title="Steps per episode against the bound",
     )
     axis.legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(folder / "steps.png", dpi=110)
-    plt.close(figure)
+    save_figure(figure, folder / "steps.png")
 
     episode = _shown_episode(results)
     figure, axes = plt.subplots(1, 3, figsize=(14, 4.2))
@@ -507,6 +498,4 @@ def _plot(folder: Path, results, greedy, planning, above, refinement) -> None:
         inset.tick_params(labelsize=6)
         axis.legend(fontsize=7, loc="upper left")
     figure.suptitle(f"Evaluation episode {episode + 1} (seed {results['eval_seeds'][episode]})")
-    figure.tight_layout()
-    figure.savefig(folder / "approaches.png", dpi=110)
-    plt.close(figure)
+    save_figure(figure, folder / "approaches.png")

@@ -121,10 +121,7 @@ def summary(results: dict[str, Any]) -> str:
 
 
 def _plot(path: Path, rows: list[dict[str, Any]]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = runner.pyplot()
 
     tasks = sorted({row["task"] for row in rows})
     figure, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 3.8), squeeze=False)
@@ -137,6 +134,4 @@ def _plot(path: Path, rows: list[dict[str, Any]]) -> None:
         axis.set(xlabel="environment steps", ylabel="episode return", title=f"cartpole {task}")
         axis.set_ylim(0, 1000)
         axis.legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    runner.save_figure(figure, path)

@@ -27,7 +27,7 @@ from tqdm import tqdm  # noqa: E402
 
 from sims import pole_horizon  # noqa: E402
 from sims.client import PlannerClient  # noqa: E402
-from sims.runner import flatten  # noqa: E402
+from sims.runner import flatten, pyplot, save_figure  # noqa: E402
 
 FAILURE_ANGLE = math.radians(12.0)
 """The pole has fallen beyond this angle from upright."""
@@ -198,10 +198,7 @@ def summary(results: dict[str, Any]) -> str:
 
 def _plot(path: Path, results: dict[str, Any], balance_steps: int) -> None:
     """Steps balanced per learning trial and per evaluation run, against the random baseline."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     figure, axes = plt.subplots(1, 3, figsize=(15, 3.6))
     lengths, evaluation = results["trial_lengths"], results["eval_steps"]
@@ -221,6 +218,4 @@ def _plot(path: Path, results: dict[str, Any], balance_steps: int) -> None:
     axes[2].plot(seconds, trace["cart_velocity"], label="cart velocity (m/s)")
     axes[2].set(xlabel="time (s)", title="Evaluation run 1")
     axes[2].legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    save_figure(figure, path)

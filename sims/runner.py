@@ -152,13 +152,26 @@ def _episode(env, planner, agent, args, total, trace, progress, episode) -> dict
     return {"episode": episode, "return": episode_return, "steps": steps, "end_step": total + steps}
 
 
-def _plot(folder: Path, episodes: list[dict[str, Any]], trace: dict[str, list[float]]) -> None:
-    """Return per episode against environment steps, model error and plan latency, as PNG."""
+def pyplot() -> Any:
+    """matplotlib's pyplot on its file-only Agg backend, imported when a run first plots."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def save_figure(figure: Any, path: Path) -> None:
+    """Lay the figure out, write it as the runs' PNG (110 dpi) and free it."""
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    pyplot().close(figure)
+
+
+def _plot(folder: Path, episodes: list[dict[str, Any]], trace: dict[str, list[float]]) -> None:
+    """Return per episode against environment steps, model error and plan latency, as PNG."""
+    plt = pyplot()
     figure, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     axes[0].plot([e["end_step"] for e in episodes], [e["return"] for e in episodes], "o-")
     axes[0].set(xlabel="environment steps", ylabel="episode return", title="Learning curve")
@@ -166,6 +179,4 @@ def _plot(folder: Path, episodes: list[dict[str, Any]], trace: dict[str, list[fl
     axes[1].set(xlabel="step", ylabel="model error", yscale="log", title="World model error")
     axes[2].plot(trace["plan_ms"])
     axes[2].set(xlabel="step", ylabel="ms", title="Plan time")
-    figure.tight_layout()
-    figure.savefig(folder / "learning.png", dpi=110)
-    plt.close(figure)
+    save_figure(figure, folder / "learning.png")
