@@ -78,7 +78,9 @@ def _time(function, states: np.ndarray, repeats: int, warmup: int) -> list[float
 
 
 def _planner(model: WorldModel, case: Case, **overrides) -> Planner:
-    config = PlannerConfig(horizon=case.horizon, iterations=case.iterations, **overrides)
+    """The paper's fixed step, which the numpy reference implements, unless overridden."""
+    settings = {"step_rule": "fixed", **overrides}
+    config = PlannerConfig(horizon=case.horizon, iterations=case.iterations, **settings)
     return Planner(model, config, _objective(case.state_dim))
 
 
@@ -121,8 +123,8 @@ def prepare_case(case: Case, progress: tqdm) -> tuple[dict[str, dict], Timed]:
         "ipopt": (planners["ipopt"].plan, max(case.repeats // 20, ROUNDS)),
         "numpy": (lambda s: reference.plan(s, zeros), max(case.repeats // 10, 2 * ROUNDS)),
     }
-    if reverse._fused:  # the compiled fused descent alone, on the inputs of its last plan
-        trigger = reverse._descent.trigger
+    if reverse.solver.fused:  # the compiled fused descent alone, on the inputs of its last plan
+        trigger = reverse.solver.kernel.trigger
         timed["reverse, kernel only"] = (lambda _: trigger(), case.repeats)
         rows["reverse, kernel only"] = {"compiled": rows["reverse"]["compiled"]}
     rows["numpy"] = {"compiled": False}

@@ -35,7 +35,7 @@ class NumpyPlanner:
         self.target, self.g, self.c, self.targets, self.w = planner._arrays_for(
             planner.config.horizon
         )
-        self.eta, self.low, self.high = planner.eta, planner.low, planner.high
+        self.eta, self.low, self.high = planner.solver.eta, planner.low, planner.high
         self.iterations = planner.config.iterations
 
     def energy_and_gradient(

@@ -62,7 +62,7 @@ def _in_process(states: list[list[float]]) -> dict[str, list[float]]:
     agent.step(states[0], None, False)
     for kernel in (
         agent.planner._rollout,
-        agent.planner._descent,
+        agent.planner.solver.kernel,
         agent.model._loss,
         agent.model._step,
     ):

@@ -3,8 +3,9 @@
 Every Function here takes the same leading inputs: the current state x0, the context c0,
 the plan U (action_dim x N, one column per stage), the weights theta and the normalisation
 vector norm; energies also take the objective arrays [reinf', G, C, targets, W] (see
-`Objective.arrays`). The gradient comes either by reverse mode (backpropagation through the
-chain) or by the forward recursion of eqs. (1), (2) and (4).
+`Objective.arrays`) and, for a chain closed by a cost-to-go, J's weights phi and the factor
+value_scale on J(s_N) (`models/value.py`). The gradient comes either by reverse mode
+(backpropagation through the chain) or by the forward recursion of eqs. (1), (2) and (4).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from functools import cache, cached_property
 import casadi as ca
 
 from models.model_graph import ModelGraph, expanded
+from models.value import ValueGraph
 
 MODES = ("reverse", "forward")
 EXPAND_LIMIT = 400_000
@@ -22,10 +24,13 @@ over the stages instead of unrolling them, so they compile in seconds at any siz
 
 
 class ModelChain:
-    """Rollout, energy and gradients for plans of `horizon` stages through one model graph."""
+    """Rollout, energy and gradients for plans of `horizon` stages through one model graph,
+    closed by a learned cost-to-go J(s_N) when `value` is given."""
 
-    def __init__(self, graph: ModelGraph, horizon: int, max_terms: int) -> None:
-        self.graph, self.horizon, self.max_terms = graph, horizon, max_terms
+    def __init__(
+        self, graph: ModelGraph, horizon: int, max_terms: int, value: ValueGraph | None = None
+    ) -> None:
+        self.graph, self.horizon, self.max_terms, self.value = graph, horizon, max_terms, value
         arch = graph.arch
         ns, na, nr, nc = arch.dims
         n = horizon
@@ -42,20 +47,17 @@ class ModelChain:
             ca.MX.sym("targets", max_terms),
             ca.MX.sym("W", max_terms, n),
         ]
+        self.value_inputs = (
+            [] if value is None else [ca.MX.sym("phi", value.n_weights), ca.MX.sym("value_scale")]
+        )
+        """J's weights and the factor value_weight * gamma^N / (1 - gamma) on net(s_N)."""
         self.model_inputs = [self.x0, self.c0, self.U, self.theta, self.norm]
-        self.inputs = self.model_inputs + self.objective
-        self.input_names = [
-            "x0",
-            "c0",
-            "U",
-            "theta",
-            "norm",
-            "reinf_target",
-            "G",
-            "C",
-            "targets",
-            "W",
-        ]
+        self.parameters = [self.x0, self.c0, self.theta, self.norm, *self.objective]
+        self.parameters += self.value_inputs
+        """Every input but the plan U, in the order of `inputs` without U."""
+        self.inputs = self.model_inputs + self.objective + self.value_inputs
+        self.input_names = ["x0", "c0", "U", "theta", "norm", "reinf_target", "G", "C"]
+        self.input_names += ["targets", "W"] + (["phi", "value_scale"] if value else [])
 
         self._S, self._R, self._contexts = self._rollout_expressions()
 
@@ -69,7 +71,9 @@ class ModelChain:
             return graph.tangent_step(n * graph.arch.action_dim).n_instructions() * n
         return graph.step.n_instructions() * n * (3 if what == "reverse" else 1)
 
-    def _finish(self, function: ca.Function, what: str) -> ca.Function:
+    def finish(self, function: ca.Function, what: str) -> ca.Function:
+        """`function` expanded to SX, unless `what` ("rollout", "reverse", "forward") makes
+        it too large to unroll."""
         return expanded(function) if self.estimated_instructions(what) <= EXPAND_LIMIT else function
 
     @cached_property
@@ -89,7 +93,7 @@ class ModelChain:
         """(x0, c0, U, theta, norm, objective...) -> E, eq. (3) plus state terms."""
         energy = self.energy_expression(self._S, self._R)
         energy = ca.Function("energy", self.inputs, [energy], self.input_names, ["E"])
-        return self._finish(energy, "rollout")
+        return self.finish(energy, "rollout")
 
     @cached_property
     def gradients(self) -> dict[str, ca.Function]:
@@ -97,7 +101,7 @@ class ModelChain:
         energy = self.energy_expression(self._S, self._R)
         reverse = [energy, ca.gradient(energy, self.U)]
         return {
-            mode: self._finish(
+            mode: self.finish(
                 ca.Function(
                     f"energy_{mode}", self.inputs, outputs, self.input_names, ["E", "dE_dU"]
                 ),
@@ -139,12 +143,18 @@ class ModelChain:
         return S, R, contexts
 
     def energy_expression(self, S: ca.MX, R: ca.MX) -> ca.MX:
-        """Eq. (3) plus the state terms: 1/2 sum G (reinf' - R)^2 + sum W (C' S - targets)^2."""
+        """Eq. (3) plus the state terms: 1/2 sum G (reinf' - R)^2 + sum W (C' S - targets)^2,
+        plus the cost-to-go value_scale * net(s_N) when the chain has a value network."""
         target, G, C, targets, W = self.objective
         n = self.horizon
         reinforcement = 0.5 * ca.sum1(ca.sum2(G * (ca.repmat(target, 1, n) - R) ** 2))
         state = ca.sum1(ca.sum2(W * (ca.mtimes(C.T, S) - ca.repmat(targets, 1, n)) ** 2))
-        return reinforcement + state
+        if self.value is None:
+            return reinforcement + state
+        phi, scale = self.value_inputs
+        s_mean, s_std = self.graph.split_norm(self.norm)[:2]
+        terminal = self.value.expression(S[:, -1], phi, s_mean, s_std)
+        return reinforcement + state + scale * terminal
 
     def _tangent_chain(self, width: int, selection: ca.DM) -> list[ca.MX]:
         """Propagate xi (eq. 1) forward through the chain by the cases of eq. (2).
@@ -188,6 +198,13 @@ class ModelChain:
             block = slice(tau * width, (tau + 1) * width)
             zeta += ca.mtimes(reinforcement_residual[:, tau].T, XR[:, block])
             zeta += ca.mtimes(ca.mtimes(state_residual[:, tau].T, C.T), XS[:, block])
+        if self.value is not None:  # the cost-to-go: eq. (2) on through J's own layers
+            phi, scale = self.value_inputs
+            s_mean, s_std = self.graph.split_norm(self.norm)[:2]
+            last = XS[:, (n - 1) * width : n * width]
+            inputs = (S[:, -1] - s_mean) / s_std
+            _, tangents = self.value.network.forward(phi, inputs, last / ca.repmat(s_std, 1, width))
+            zeta += scale * tangents[-1]
         return [self.energy_expression(S, R), ca.reshape(zeta, na, n)]
 
     def _first_action_effect(self) -> ca.MX:
@@ -198,72 +215,10 @@ class ModelChain:
         *_, XR = self._tangent_chain(na, selection)
         return ca.horzcat(*[ca.mmax(ca.fabs(XR[:, t * na : (t + 1) * na])) for t in range(n)])
 
-    def descent(self, mode: str, iterations: int | None = None) -> ca.Function:
-        """Projected gradient steps U <- clip(U - eta(tau) dE/dU, low, high) (section 2.2).
-
-        With `iterations` None: one step, (U, x0, c0, theta, norm, objective..., eta, low,
-        high) -> (U_next, E), E being the energy of U. With a number: that many steps fused
-        into one Function, returning every plan (na x N*iterations), the energy of the
-        initial plan and after each step (1 x iterations+1), the plan of lowest energy (the
-        first of equals) and its rollout through the weights `theta_predict` (an extra last
-        input). The fused Function loops over the one-step Function rather than unrolling
-        it: its compiled code stays small enough to remain in the processor's caches between
-        plans (measured: a small plan took 72 us unrolled against 56 us looped).
-        """
-        return _descent(self, mode, iterations)
-
 
 @cache
-def _descent(chain: ModelChain, mode: str, iterations: int | None) -> ca.Function:
-    na, n = chain.graph.arch.action_dim, chain.horizon
-    eta, low, high = ca.MX.sym("eta", 1, n), ca.MX.sym("low", na), ca.MX.sym("high", na)
-    others = [chain.x0, chain.c0, chain.theta, chain.norm, *chain.objective]
-    names = ["U", *[name for name in chain.input_names if name != "U"], "eta", "low", "high"]
-    if iterations is None:
-        energy, grad = chain.gradients[mode](chain.x0, chain.c0, chain.U, *others[2:])
-        stepped = chain.U - ca.repmat(eta, na, 1) * grad
-        projected = ca.fmin(ca.fmax(stepped, ca.repmat(low, 1, n)), ca.repmat(high, 1, n))
-        single = ca.Function(
-            f"descent_{mode}",
-            [chain.U, *others, eta, low, high],
-            [projected, energy],
-            names,
-            ["U_next", "E"],
-        )
-        return chain._finish(single, mode)
-    # Each step also keeps the lowest-energy plan so far (the first of equals; a NaN
-    # energy never wins), so the best plan's rollout needs no second call.
-    best, lowest = ca.MX.sym("best", na, n), ca.MX.sym("lowest")
-    stepped, energy = _descent(chain, mode, None)(chain.U, *others, eta, low, high)
-    better = energy < lowest
-    step = ca.Function(
-        f"descent_{mode}_keeping_best",
-        [chain.U, best, lowest, *others, eta, low, high],
-        [stepped, ca.if_else(better, chain.U, best), ca.if_else(better, energy, lowest), energy],
-    )
-    plans, bests, lowests, energies = step.mapaccum("descent_steps", iterations, 3)(
-        chain.U, chain.U, ca.inf, *others, eta, low, high
-    )
-    final = plans[:, -n:]
-    # The final plan's energy from the same rollout Function as the prediction below: one
-    # compiled body called twice keeps the kernel's code small (it must stay in the caches).
-    final_S, final_R, _ = chain.rollout(chain.x0, chain.c0, final, chain.theta, chain.norm)
-    final_energy = chain.energy_expression(final_S, final_R)
-    better = final_energy < lowests[-1]
-    chosen = ca.if_else(better, final, bests[:, -n:])
-    theta_predict = ca.MX.sym("theta_predict", chain.graph.n_weights)
-    S, R, contexts = chain.rollout(chain.x0, chain.c0, chosen, theta_predict, chain.norm)
-    fused = ca.Function(
-        f"descent_{mode}_x{iterations}",
-        [chain.U, *others, eta, low, high, theta_predict],
-        [plans, ca.horzcat(energies, final_energy), chosen, S, R, contexts],
-        [*names, "theta_predict"],
-        ["plans", "energies", "best", "S", "R", "contexts"],
-    )
-    return fused
-
-
-@cache
-def model_chain(graph: ModelGraph, horizon: int, max_terms: int) -> ModelChain:
-    """The shared chain for a graph, horizon and number of state terms."""
-    return ModelChain(graph, horizon, max_terms)
+def model_chain(
+    graph: ModelGraph, horizon: int, max_terms: int, value: ValueGraph | None = None
+) -> ModelChain:
+    """The shared chain for a graph, horizon, number of state terms and value network."""
+    return ModelChain(graph, horizon, max_terms, value)

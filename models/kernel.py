@@ -129,6 +129,8 @@ class Kernel:
         self.outputs: list[NDArray[np.float64]] = []
         self._future = compile_async(function) if jit and jit_available() else None
         self.compiled = False
+        self.index = {function.name_in(i): i for i in range(function.n_in())}
+        """Input positions by name (`Function.index_in`), read once from the graph."""
         self._bind(function)
 
     def _bind(self, function: ca.Function) -> None:
@@ -161,14 +163,17 @@ class Kernel:
         when it lands: wait for it where runs must be reproducible)."""
         return self._future is not None and not self._future.done()
 
-    def refresh(self) -> None:
-        """Swap in the compiled Function if it is ready (rebinds `inputs` and `outputs`)."""
+    def refresh(self) -> bool:
+        """Swap in the compiled Function if it is ready (rebinds `inputs` and `outputs`, and
+        says so: True; the bound values are copied across)."""
         if self._future is not None and self._future.done():
             compiled = self._future.result()
             self._future = None
             if compiled is not None:
                 self._bind(compiled)
                 self.compiled = True
+                return True
+        return False
 
     def wait_compiled(self, timeout: float | None = None) -> bool:
         """Block until the compiled version is in use (for benchmarks); False if none comes."""
@@ -181,6 +186,14 @@ class Kernel:
         """Copy `value` into input `index` (any array with the input's number of elements)."""
         flat = value.ravel(order="F") if isinstance(value, np.ndarray) else np.ravel(value, "F")
         self._flat[index][:] = flat
+
+    def set_named(self, values: dict[str, ArrayLike]) -> None:
+        """Copy each value into the input of that name; names the Function lacks are skipped."""
+        index = self.index
+        for name, value in values.items():
+            position = index.get(name)
+            if position is not None:
+                self.set(position, value)
 
     def __call__(self, *values: ArrayLike | None) -> list[NDArray[np.float64]]:
         """Set the inputs given (None keeps the bound value), evaluate, return the outputs.

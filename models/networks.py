@@ -39,7 +39,10 @@ ACTIVATIONS: dict[str, Activation] = {
     "logistic": Activation(logistic, lambda z: logistic(z) * (1 - logistic(z))),
     "softplus": Activation(lambda z: ca.log1p(ca.exp(z)), logistic),
     "linear": Activation(lambda z: z, lambda z: ca.DM.ones(z.shape)),
+    "square": Activation(lambda z: z**2, lambda z: 2 * z),
 }
+"""Hidden-unit nonlinearities. "square" lets a value network hold a quadratic form exactly
+(the cost-to-go of a linear system with quadratic costs)."""
 
 
 class Network:

@@ -123,6 +123,19 @@ class Objective:
             w[m] = term.weight * term.stage_weight_base**stages * mask
         return [target, g, coefficients, targets, w]
 
+    def stage_arrays(
+        self, state_dim: int, reinforcement_dim: int, max_terms: int
+    ) -> list[NDArray[np.float64]]:
+        """[reinf', g, C, targets, w] of one stage, without the stage weighting base^tau:
+        the stage energy a cost-to-go sums (`models/value.py: stage_energy`)."""
+        target, _, coefficients, targets, _ = self.arrays(
+            state_dim, reinforcement_dim, 1, max_terms, 1
+        )
+        g = _per_unit("reinforcement_weight", self.reinforcement_weight, reinforcement_dim)
+        w = np.zeros(max_terms)
+        w[: len(self.terms)] = [term.weight for term in self.terms]
+        return [target, g, coefficients, targets, w]
+
 
 def _listed(value: tuple[float, ...] | float) -> list[float] | float:
     return list(value) if isinstance(value, tuple) else value

@@ -8,10 +8,8 @@ action nearest zero. Gradients come from the model's smoothed twin when it has o
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
-from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -20,32 +18,26 @@ from models import validation as check
 from models.chain import MODES, model_chain
 from models.errors import InvalidArgument
 from models.experience import ExperienceNetwork
-from models.ipopt import IpoptSolver
 from models.kernel import Kernel
 from models.objective import Objective
+from models.solvers import SOLVERS, Problem, make_solver
+from models.solvers.descent import STEP_RULES
+from models.value import ValueFunction
 from models.world_model import WorldModel
 
-Predictions = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
-
-
-class Outcome(NamedTuple):
-    """What one solver returns, in the chain's column layout."""
-
-    plan: NDArray[np.float64]
-    energies: list[float]
-    iterations: int
-    status: str
-    plans: list[NDArray[np.float64]]
-    energy: float = math.nan
-    """Energy of `plan`."""
-    predictions: Predictions | None = None
-    """(S, R, contexts) of `plan` under the model's own weights, when already computed."""
-
-
-FUSED_PLAN_ENTRIES = 100_000
-"""Fixed-iteration descents run as one Function while every plan they return (iterations x
-horizon x action_dim numbers) fits in this many entries."""
-
+OBJECTIVE_NAMES = ("reinf_target", "G", "C", "targets", "W")
+"""The chain's names of `Objective.arrays`, in order."""
+SAMPLING_DEFAULTS = {
+    "cem": {"samples": 500, "sampling_iterations": 5, "elites": 50},
+    "mppi": {"samples": 500, "sampling_iterations": 5, "elites": 50},
+    "cem+gradient": {"samples": 64, "sampling_iterations": 2, "elites": 8},
+}
+"""Per-solver defaults of the sampling settings left None (mbrl-lib's CEM: population 500,
+5 iterations, 10 % elites; CEM before a descent needs far fewer)."""
+MAX_SAMPLES = 10_000
+MAX_SAMPLING_ITERATIONS = 100
+DEFAULT_STEP_SIZES = {"adam": 0.2, "fixed": 0.05}
+"""eta0 when none is given: Adam's in units of half the action range, the paper's raw."""
 MAX_HORIZON = 256
 MAX_ITERATIONS = 10_000
 MAX_OBJECTIVE_TERMS = 64
@@ -59,14 +51,19 @@ class PlannerConfig:
     """N: actions per plan, i.e. model copies in the chain (the longest look-ahead)."""
     iterations: int = 10
     """Gradient steps per plan (IPOPT: its iteration limit); 0 keeps the initial plan."""
-    step_size: float = 0.05
-    """eta0 of the per-stage step size eta(tau) = eta0 * step_decay^tau."""
+    step_rule: str = "adam"
+    """"adam" (normalised steps in units of half the action range: no task needs its own
+    step size) or "fixed" (the paper's U <- U - eta(tau) dE/dU)."""
+    step_size: float | None = None
+    """eta0 of the per-stage step size eta(tau) = eta0 * step_decay^tau; None: 0.2 for
+    "adam" (a fifth of the action range per step), 0.05 for "fixed"."""
     step_decay: float = 1.0
     """Per-stage decay of the step size (the paper's arm used 0.9)."""
     gradient: str = "reverse"
     """"reverse" (backpropagation through the chain) or "forward" (eqs. (1), (2), (4))."""
     solver: str = "gradient"
-    """"gradient" (projected gradient descent) or "ipopt" (for comparison)."""
+    """One of `models.solvers.SOLVERS`: "gradient" (projected gradient descent), "ipopt"
+    (for comparison), "cem", "mppi" or "cem+gradient"."""
     action_low: tuple[float, ...] | float = -1.0
     """Lower action bounds: one value for all components or one per component."""
     action_high: tuple[float, ...] | float = 1.0
@@ -84,6 +81,21 @@ class PlannerConfig:
     """Take plan gradients through the model's weight-decayed twin when it has one (section 4)."""
     record_plans: bool = False
     """Return every intermediate plan (Fig. 3b)."""
+    samples: int | None = None
+    """Plans sampled per iteration by "cem", "mppi" and "cem+gradient" (None: 500, 500, 64)."""
+    sampling_iterations: int | None = None
+    """Sampling iterations per plan (None: 5, 5, 2)."""
+    elites: int | None = None
+    """Best samples CEM refits its Gaussian to (None: 50 for "cem", 8 for "cem+gradient")."""
+    initial_std: float = 0.5
+    """Std of the first samples around the warm start, in half action ranges (mbrl-lib's
+    initial variance (high - low)^2 / 16)."""
+    momentum: float = 0.1
+    """CEM's smoothing of mean and std between iterations (mbrl-lib's alpha)."""
+    temperature: float = 1.0
+    """MPPI's lambda in units of the std of the population's energies."""
+    seed: int = 0
+    """Seed of the sampling solvers' generator."""
     ipopt_max_wall_time: float = 1.0
     """IPOPT's wall-time limit in seconds."""
     jit: bool = True
@@ -96,10 +108,13 @@ class PlannerConfig:
             raise InvalidArgument(
                 "iterations", self.iterations, f"must be at most {MAX_ITERATIONS}"
             )
+        check.choice("step_rule", self.step_rule, STEP_RULES)
+        if self.step_size is None:
+            object.__setattr__(self, "step_size", DEFAULT_STEP_SIZES[self.step_rule])
         check.finite_float("step_size", self.step_size, low=0.0)
         check.finite_float("step_decay", self.step_decay, low=0.0, high=10.0)
         check.choice("gradient", self.gradient, MODES)
-        check.choice("solver", self.solver, ("gradient", "ipopt"))
+        check.choice("solver", self.solver, tuple(SOLVERS))
         low, high = _bounds("action_low", self.action_low), _bounds("action_high", self.action_high)
         if len(low) == len(high) and np.any(low > high):
             raise InvalidArgument(
@@ -113,6 +128,31 @@ class PlannerConfig:
                 "max_objective_terms", self.max_objective_terms, f"at most {MAX_OBJECTIVE_TERMS}"
             )
         check.finite_float("ipopt_max_wall_time", self.ipopt_max_wall_time, low=1e-3, high=600)
+        for name, cap in (
+            ("samples", MAX_SAMPLES),
+            ("sampling_iterations", MAX_SAMPLING_ITERATIONS),
+        ):
+            if getattr(self, name) is not None:
+                check.positive_int(name, getattr(self, name), maximum=cap)
+        if self.elites is not None:
+            check.positive_int("elites", self.elites, maximum=MAX_SAMPLES)
+            if self.solver in SAMPLING_DEFAULTS and self.elites > self.resolved("samples"):
+                raise InvalidArgument(
+                    "elites", self.elites, f"must not exceed samples={self.resolved('samples')}"
+                )
+        check.finite_float("initial_std", self.initial_std, low=0.0, high=100.0)
+        check.finite_float("momentum", self.momentum, low=0.0, high=1.0)
+        if self.momentum == 1.0:
+            raise InvalidArgument("momentum", self.momentum, "must be below 1 (1 never moves)")
+        check.finite_float("temperature", self.temperature, low=1e-6, high=1e6)
+        check.non_negative_int("seed", self.seed)
+
+    def resolved(self, name: str) -> int:
+        """A sampling setting, or its default for this solver when None."""
+        value = getattr(self, name)
+        if value is not None:
+            return value
+        return SAMPLING_DEFAULTS.get(self.solver, SAMPLING_DEFAULTS["cem"])[name]
 
     def bounds(self, action_dim: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Lower and upper bounds, one per action component."""
@@ -170,33 +210,27 @@ class Planner:
         config: PlannerConfig | None = None,
         objective: Objective | None = None,
         experience: ExperienceNetwork | None = None,
+        value: ValueFunction | None = None,
     ) -> None:
         self.model = model
+        self.value = value
+        """The learned cost-to-go that closes the chain (None: the paper's energy)."""
         self.config = config = config or PlannerConfig()
         arch = model.graph.arch
         self.low, self.high = config.bounds(arch.action_dim)
         self.experience = experience
-        self.chain = model_chain(model.graph, config.horizon, config.max_objective_terms)
-        jit = config.jit
-        self._rollout = Kernel(self.chain.rollout, jit)
+        self.chain = model_chain(
+            model.graph,
+            config.horizon,
+            config.max_objective_terms,
+            None if value is None else value.graph,
+        )
+        self._rollout = Kernel(self.chain.rollout, config.jit)
         self._gradients: dict[str, Kernel] = {}  # built on first use: only tests and tools ask
         self._effect: Kernel | None = None  # built on first use: only variable horizons ask
-        single = self.chain.descent(config.gradient)
-        stops_early = config.tolerance > 0 or config.min_improvement > 0
-        self._fused = (  # fixed-iteration descents loop in compiled code, not in Python
-            not stops_early
-            and single.is_a("SXFunction")
-            and 0 < config.iterations * config.horizon * arch.action_dim <= FUSED_PLAN_ENTRIES
-        )
-        if self._fused:
-            single = self.chain.descent(config.gradient, config.iterations)
-        self._descent = Kernel(single, jit)
-        self._loaded: tuple[int, int] | None = None
+        self.solver = make_solver(self.chain, config)
         resting = np.clip(0.0, self.low, self.high)  # the admissible action nearest zero
         self._resting_plan = np.tile(resting, (config.horizon, 1))
-        stages = np.arange(1, config.horizon + 1)
-        self.eta = config.step_size * config.step_decay**stages  # eta(tau), section 3
-        self._ipopt: IpoptSolver | None = None
         self._objective_cache: dict[int, list[NDArray[np.float64]]] = {}
         self._objective_version = 0
         self.objective = objective or Objective()
@@ -239,16 +273,20 @@ class Planner:
     @property
     def compiled(self) -> bool:
         """Whether the compiled planning Functions are built (and used from the next plan)."""
-        return self._rollout.ready and self._descent.ready
+        return all(kernel.ready for kernel in self._kernels)
 
     @property
     def jit_pending(self) -> bool:
         """Whether a planning kernel is still being compiled."""
-        return self._rollout.pending or self._descent.pending
+        return any(kernel.pending for kernel in self._kernels)
 
     def wait_compiled(self, timeout: float | None = None) -> bool:
         """Block until the compiled planning Functions are in use (benchmarks only)."""
-        return all(kernel.wait_compiled(timeout) for kernel in (self._rollout, self._descent))
+        return all(kernel.wait_compiled(timeout) for kernel in self._kernels)
+
+    @property
+    def _kernels(self) -> tuple[Kernel, ...]:
+        return (self._rollout, *self.solver.kernels)
 
     # ---- inputs --------------------------------------------------------------------------
 
@@ -296,9 +334,11 @@ class Planner:
         norm = self.model.norm_vector()
         if mode not in self._gradients:
             self._gradients[mode] = Kernel(self.chain.gradients[mode])
-        energy, grad = self._gradients[mode](
-            x0, c0, columns, self.gradient_theta, norm, *self._arrays_for(self.config.horizon)
-        )
+        kernel = self._gradients[mode]
+        kernel.set_named(self._values(x0, c0, norm))
+        arrays = self._arrays_for(self.config.horizon)
+        kernel.set_named(dict(zip(OBJECTIVE_NAMES, arrays, strict=True)))
+        energy, grad = kernel(None, None, columns)
         return float(energy[0, 0]), grad.T.copy()
 
     def horizon_for(self, x0: NDArray, c0: NDArray, columns: NDArray, norm: NDArray) -> int:
@@ -312,6 +352,19 @@ class Planner:
         (effect,) = self._effect(x0, c0, columns, self.model.theta, norm)
         above = np.flatnonzero(effect.ravel() > error)
         return int(above[-1]) + 1 if above.size else 1
+
+    def _values(self, x0: NDArray, c0: NDArray, norm: NDArray) -> dict[str, NDArray]:
+        """The chain inputs that change from plan to plan."""
+        values = {"x0": x0, "c0": c0, "theta": self.gradient_theta, "norm": norm}
+        if self.value is not None:
+            values["phi"] = self.value.phi
+            values["value_scale"] = np.array(self.value.scale(self.config.horizon))
+        return values
+
+    @property
+    def value_ready(self) -> bool:
+        """Whether the cost-to-go is in the energy (False without one, or until it is ready)."""
+        return self.value is not None and self.value.scale(self.config.horizon) > 0
 
     def plan(
         self,
@@ -329,11 +382,15 @@ class Planner:
         initial = rows.T  # the chain's (action_dim, N) columns, Fortran-ordered
         norm = self.model.norm_vector()
         horizon = self.horizon_for(x0, c0, initial, norm)
-        inputs = [x0, c0, self.gradient_theta, norm]
-        if self.config.solver == "ipopt":
-            outcome = self._solve_ipopt(initial, inputs + self._arrays_for(horizon))
-        else:
-            outcome = self._descend(initial, inputs, horizon)
+        problem = Problem(
+            values=self._values(x0, c0, norm),
+            fixed=dict(zip(OBJECTIVE_NAMES, self._arrays_for(horizon), strict=True)),
+            low=self.low,
+            high=self.high,
+            theta_predict=self.model.theta,
+            version=(self._objective_version, horizon),
+        )
+        outcome = self.solver.solve(initial, problem)
         predictions = outcome.predictions or self._rollout(
             x0, c0, outcome.plan, self.model.theta, norm
         )
@@ -352,83 +409,6 @@ class Planner:
             initial_plan=initial.T.copy(),
             plans=[p.T.copy() for p in outcome.plans] if self.config.record_plans else None,
         )
-
-    def _descend(self, initial: NDArray, inputs: list[NDArray], horizon: int) -> Outcome:
-        """Projected gradient descent: fixed iterations, or until the energy stops changing."""
-        kernel, config = self._descent, self.config
-        kernel.refresh()
-        for index, value in enumerate([initial, *inputs]):
-            kernel.set(index, value)
-        if self._loaded != (self._objective_version, horizon):  # objective, eta and bounds
-            for index, value in enumerate(
-                [*self._arrays_for(horizon), self.eta, self.low, self.high]
-            ):
-                kernel.set(5 + index, value)
-            self._loaded = (self._objective_version, horizon)
-        if self._fused:
-            kernel.set(13, self.model.theta)  # theta_predict: the chosen plan's rollout
-            kernel.trigger()
-            plans, energies, best, *predictions = kernel.outputs
-            trace = energies.ravel().tolist()
-            index, status = _best(trace, "max_iterations")  # the kernel's choice, `best`
-            n = config.horizon
-            recorded = []
-            if config.record_plans:
-                recorded = [initial] + [
-                    plans[:, k * n : (k + 1) * n].copy() for k in range(len(trace) - 1)
-                ]
-            return Outcome(
-                best.copy(),
-                trace,
-                config.iterations,
-                status,
-                recorded,
-                trace[index],
-                tuple(predictions),
-            )
-        plan, (stepped, energy) = kernel.inputs[0], kernel.outputs
-        best, best_energy = plan.copy(), np.inf
-        every, trace, status = [initial], [], "max_iterations"
-        for k in range(config.iterations + 1):
-            kernel.trigger()  # energy of `plan`, and the stepped plan
-            trace.append(float(energy[0, 0]))
-            if trace[-1] < best_energy:
-                best[...], best_energy = plan, trace[-1]
-            if k > 0:
-                gain = trace[-2] - trace[-1]
-                if config.tolerance > 0 and abs(gain) <= config.tolerance * abs(trace[-2]):
-                    status = "converged"
-                    break
-                if config.min_improvement > 0 and gain < config.min_improvement:
-                    status = "stalled"
-                    break
-            if k == config.iterations:
-                break
-            plan[...] = stepped
-            if config.record_plans:
-                every.append(stepped.copy())
-        return Outcome(best, trace, len(trace) - 1, _best(trace, status)[1], every, best_energy)
-
-    def _solve_ipopt(self, initial: NDArray, inputs: list[NDArray]) -> Outcome:
-        """IPOPT over the same chain and energy, bounds as box constraints."""
-        if self._ipopt is None:
-            self._ipopt = IpoptSolver(
-                self.chain, self.config.iterations, self.config.ipopt_max_wall_time
-            )
-        return Outcome(*self._ipopt.solve(initial, inputs, self.low, self.high))
-
-
-def _best(trace: list[float], status: str) -> tuple[int, str]:
-    """Index of the lowest-energy plan (the first of equals; NaN and inf never win); a
-    non-finite or rising final energy means divergence."""
-    if math.isfinite(sum(trace)):  # every energy finite, the usual case: C-speed min
-        index = trace.index(min(trace))
-    else:
-        finite = [k for k, energy in enumerate(trace) if math.isfinite(energy)]
-        index = min(finite, key=trace.__getitem__) if finite else 0
-    if not math.isfinite(trace[-1]) or trace[-1] > trace[0]:
-        status = "diverged"
-    return index, status
 
 
 def _bounds(name: str, value: tuple[float, ...] | float) -> NDArray[np.float64]:

@@ -7,7 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-FIELDS = ("states", "actions", "next_states", "reinforcements", "contexts")
+FIELDS = ("states", "actions", "next_states", "reinforcements", "contexts", "terminals")
+"""What each stored transition holds; `terminals` is 1 where the transition ended its episode."""
 
 
 @dataclass(slots=True)
@@ -33,6 +34,7 @@ class ReplayBuffer:
 
     def __init__(self, capacity: int, dims: dict[str, int]) -> None:
         self.capacity = capacity
+        dims = {**dims, "terminals": 1}
         self.data = {name: np.zeros((capacity, dims[name])) for name in FIELDS}
         self.episode_start = np.zeros(capacity, dtype=np.int64)
         self.total = 0
@@ -49,6 +51,7 @@ class ReplayBuffer:
     def append(self, transition: dict[str, NDArray[np.float64]], terminal: bool) -> None:
         """Store one transition; `terminal` ends its episode."""
         slot = self.total % self.capacity
+        transition = {**transition, "terminals": float(terminal)}
         for name in FIELDS:
             self.data[name][slot] = transition[name]
         self.episode_start[slot] = self._current_start
@@ -65,6 +68,11 @@ class ReplayBuffer:
         ends = np.arange(max(self.oldest, self.total - count), self.total)
         first = np.maximum(self.episode_start[ends % self.capacity], self.oldest)
         return np.maximum(ends - length + 1, first)
+
+    def transitions(self, indices: NDArray[np.int64]) -> dict[str, NDArray[np.float64]]:
+        """The stored rows at logical `indices`, field by field (each (len(indices), dim))."""
+        slots = indices % self.capacity
+        return {name: self.data[name][slots] for name in FIELDS}
 
     def random_starts(self, rng: np.random.Generator, count: int) -> NDArray[np.int64]:
         """Uniformly drawn window starts."""

@@ -20,6 +20,7 @@ from models import (
     StateTerm,
 )
 from models.errors import InvalidArgument
+from models.planner import SAMPLING_DEFAULTS
 from service.agent import AgentConfig
 
 MAX_DIM = 64
@@ -30,6 +31,7 @@ MAX_ITERATIONS = 1000
 MAX_BATCH = 5000
 MAX_TERMS = 16
 MAX_REPLAY = 200_000
+MAX_SAMPLES = 4096
 MAX_PLAN_WORK = 10**9
 """Cap on horizon x iterations x network weights: about a second of planning per request."""
 MAX_AGENT_BYTES = 256 * 2**20
@@ -93,10 +95,36 @@ class PlannerSettings(Body):
 
     horizon: int = Field(4, ge=1, le=MAX_HORIZON)
     iterations: int = Field(10, ge=0, le=MAX_ITERATIONS)
-    step_size: float = Field(0.05, ge=0, le=1e6)
+    step_rule: Literal["adam", "fixed"] = Field(
+        "adam",
+        description=(
+            "adam: normalised steps in units of half the action range (no task needs its own "
+            "step size); fixed: the paper's U <- U - eta(tau) dE/dU"
+        ),
+    )
+    step_size: float | None = Field(
+        None, ge=0, le=1e6, description="eta0; default 0.2 (adam, half ranges), 0.05 (fixed)"
+    )
     step_decay: float = Field(1.0, ge=0, le=10)
     gradient: Literal["reverse", "forward"] = "reverse"
-    solver: Literal["gradient", "ipopt"] = "gradient"
+    solver: Literal["gradient", "ipopt", "cem", "mppi", "cem+gradient"] = "gradient"
+    samples: int | None = Field(
+        None,
+        ge=1,
+        le=MAX_SAMPLES,
+        description="Plans sampled per iteration (cem, mppi: 500; cem+gradient: 64)",
+    )
+    sampling_iterations: int | None = Field(
+        None, ge=1, le=100, description="Sampling iterations per plan (5; cem+gradient: 2)"
+    )
+    elites: int | None = Field(
+        None, ge=1, le=MAX_SAMPLES, description="CEM's elites (50; cem+gradient: 8)"
+    )
+    initial_std: float = Field(0.5, ge=0, le=100, description="In half action ranges")
+    momentum: float = Field(0.1, ge=0, lt=1, description="CEM's smoothing of mean and std")
+    temperature: float = Field(
+        1.0, ge=1e-6, le=1e6, description="MPPI's lambda, in stds of the population's energies"
+    )
     variable_horizon: bool = False
     exploration_noise: float = Field(0.0, ge=0, le=1e3)
     tolerance: float = Field(0.0, ge=0, le=1)
@@ -179,14 +207,24 @@ class AgentCreate(Body):
         as the core's `Architecture` counts them)."""
         try:
             arch = self._model_config(jit=False).architecture
+            core = self._planner_config(jit=False)
         except InvalidArgument:
             return self  # inconsistent settings: `to_core` names them
-        work = self.planner.horizon * max(self.planner.iterations, 1) * arch.n_weights
+        planner = self.planner
+        work = planner.horizon * max(planner.iterations, 1) * arch.n_weights
         if work > MAX_PLAN_WORK:
             raise ValueError(
                 f"planner.horizon x planner.iterations x network weights = {work} exceeds "
                 f"{MAX_PLAN_WORK}: plan fewer stages or iterations, or use a smaller network"
             )
+        if planner.solver in SAMPLING_DEFAULTS:
+            rollouts = core.resolved("samples") * core.resolved("sampling_iterations")
+            work = planner.horizon * rollouts * arch.n_weights
+            if work > MAX_PLAN_WORK:
+                raise ValueError(
+                    f"planner.horizon x planner.samples x planner.sampling_iterations x network "
+                    f"weights = {work} exceeds {MAX_PLAN_WORK}: sample fewer plans"
+                )
         row = 2 * self.state_dim + self.action_dim + self.reinforcement_dim + arch.context_dim
         replay_bytes = self.model.replay_capacity * row * 8
         if replay_bytes > MAX_AGENT_BYTES:
@@ -208,17 +246,21 @@ class AgentCreate(Body):
             **model_settings,
         )
 
+    def _planner_config(self, jit: bool) -> PlannerConfig:
+        settings = self.planner.model_dump()
+        settings.pop("exploration_noise")  # the controller's
+        return PlannerConfig(
+            action_low=_tuple(self.action_low),
+            action_high=_tuple(self.action_high),
+            seed=self.seed,
+            jit=jit,
+            **settings,
+        )
+
     def to_core(self, jit: bool) -> AgentConfig:
         """The core configuration; raises `InvalidArgument` on inconsistent values."""
         model = self._model_config(jit)
-        planner_settings = self.planner.model_dump()
-        exploration_noise = planner_settings.pop("exploration_noise")  # the controller's
-        planner = PlannerConfig(
-            action_low=_tuple(self.action_low),
-            action_high=_tuple(self.action_high),
-            jit=jit,
-            **planner_settings,
-        )
+        planner = self._planner_config(jit)
         e = self.experience
         experience = (
             ExperienceConfig(
@@ -237,7 +279,7 @@ class AgentCreate(Body):
             planner=planner,
             objective=self.objective.to_core(),
             experience=experience,
-            exploration_noise=exploration_noise,
+            exploration_noise=self.planner.exploration_noise,
             learning=self.learning,
             learn_after_reply=self.learn_after_reply,
             seed=self.seed,

@@ -56,6 +56,7 @@ def default_agent() -> dict[str, Any]:
         "planner": {
             "horizon": 4,
             "iterations": 9,
+            "step_rule": "fixed",
             "step_size": 0.05,
             "step_decay": 0.9,
             "exploration_noise": 0.02,

@@ -17,14 +17,18 @@ import numpy as np
 
 from sims import runner
 
-LONG_HORIZON = {"planner": {"horizon": 50, "iterations": 20, "step_size": 1.0}}
+PAPER = {"planner": {"step_rule": "fixed"}}
+"""The paper's descent: N = 4, 10 iterations of the fixed step eta = 0.05."""
+LONG_HORIZON = {
+    "planner": {"horizon": 50, "iterations": 20, "step_rule": "fixed", "step_size": 1.0}
+}
 """A longer look-ahead within the method: 0.5 s instead of the paper's 0.04 s."""
 WHOLE_REPLAY = {**LONG_HORIZON, "model": {"replay_capacity": 100_000}}
 """The same, its world model replaying every transition of a 100,000-step run: with the
 default 20,000 the swingup return peaked at 600 and then swung between 79 and 525 (a run of
 session 3): our reading is that the swing-up data leaves the replay once the pole is up."""
 MORE_UPDATES = {
-    "planner": {"horizon": 50, "iterations": 50, "step_size": 1.0},
+    "planner": {"horizon": 50, "iterations": 50, "step_rule": "fixed", "step_size": 1.0},
     "model": {"updates_per_transition": 4, "learning_rate": 3e-3},
 }
 """The same look-ahead with more descent steps per plan and four model updates per
@@ -43,10 +47,10 @@ class Args:
     runs_dir: Path = Path("runs")
     configurations: list[tuple[str, str, dict[str, Any], int, tuple[int, ...]]] = field(
         default_factory=lambda: [
-            ("balance", "paper: N = 4, 10 iterations", {}, 10_000, (0,)),
+            ("balance", "paper: N = 4, 10 iterations", PAPER, 10_000, (0,)),
             ("balance", "N = 50, 20 iterations, step 1", LONG_HORIZON, 10_000, (0,)),
             ("balance", "N = 50, 50 iterations, 4 updates", MORE_UPDATES, 10_000, FIVE_SEEDS),
-            ("swingup", "paper: N = 4, 10 iterations", {}, 100_000, (0,)),
+            ("swingup", "paper: N = 4, 10 iterations", PAPER, 100_000, (0,)),
             ("swingup", "N = 50, 20 iterations, step 1, replay 100k", WHOLE_REPLAY, 100_000, (0,)),
         ]
     )

@@ -85,6 +85,7 @@ class Args:
             "planner": {
                 "horizon": 4,
                 "iterations": 10,
+                "step_rule": "fixed",
                 "step_size": 1e4,
                 "exploration_noise": 0.2,
             },

@@ -17,7 +17,9 @@ def test_numpy_reference_matches_the_casadi_planner():
     model.normalizers["y"].observe(0.1 * states)
     model._norm = None
     objective = Objective(stage_weight_base=1.3, terms=(StateTerm((1.0, 0.0, -1.0), weight=0.3),))
-    planner = Planner(model, PlannerConfig(horizon=5, iterations=7, jit=False), objective)
+    planner = Planner(
+        model, PlannerConfig(horizon=5, iterations=7, step_rule="fixed", jit=False), objective
+    )
     reference = NumpyPlanner(planner)
     x0 = rng.normal(size=3)
     ours = planner.plan(x0)

@@ -29,6 +29,7 @@ def _setup():
     config = PlannerConfig(
         horizon=4,
         iterations=300,
+        step_rule="fixed",
         step_size=0.5,
         min_improvement=1e-4,
         action_low=-3.0,

@@ -26,7 +26,7 @@ def test_compiled_planner_matches_the_interpreted_one(monkeypatch, tmp_path):
     state = np.array([0.3, -0.2, 0.1])
     first = compiled.plan(state)  # answers at once, before the compiler is done
     assert compiled.wait_compiled(timeout=120)
-    assert any(tmp_path.glob("descent_reverse-*.so")), "the build is cached on disk"
+    assert any(tmp_path.glob("descent_adam_reverse-*.so")), "the build is cached on disk"
     again, reference = compiled.plan(state), interpreted.plan(state)
     np.testing.assert_allclose(again.actions, reference.actions, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(again.energies, reference.energies, rtol=1e-12)

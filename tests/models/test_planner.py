@@ -20,6 +20,7 @@ def _config(**overrides) -> PlannerConfig:
     settings = {
         "horizon": HORIZON,
         "iterations": 400,
+        "step_rule": "fixed",  # the paper's eta; the Adam rule has its own tests
         "step_size": 0.5,
         "action_low": -10.0,
         "action_high": 10.0,
@@ -91,7 +92,7 @@ def test_plans_respect_the_action_bounds(double_integrator, solver):
 def test_fused_and_stepwise_descent_give_the_same_plan(double_integrator):
     fused = Planner(double_integrator, _config(iterations=10), OBJECTIVE)
     stepwise = Planner(double_integrator, _config(iterations=10, tolerance=1e-300), OBJECTIVE)
-    assert fused._fused and not stepwise._fused
+    assert fused.solver.fused and not stepwise.solver.fused
     a, b = fused.plan(np.zeros(2)), stepwise.plan(np.zeros(2))
     np.testing.assert_allclose(a.energies, b.energies, rtol=1e-12)
     np.testing.assert_allclose(a.actions, b.actions, rtol=1e-12)
@@ -132,7 +133,7 @@ def test_the_fused_descent_returns_the_lowest_energy_plan_and_its_rollout(double
     planner = Planner(
         double_integrator, _config(iterations=30, step_size=0.51, record_plans=True), OBJECTIVE
     )
-    assert planner._fused
+    assert planner.solver.fused
     optimum, _ = _least_squares_plan(double_integrator, np.zeros(2))
     result = planner.plan(np.zeros(2), initial_plan=optimum + [[0.0], [0.0], [0.0], [1.0]])
     lowest = int(np.argmin(result.energies))
@@ -204,6 +205,6 @@ def test_variable_horizon_looks_ahead_only_while_the_first_action_matters():
     ],
 )
 def test_the_lowest_energy_plan_is_the_first_finite_minimum(trace, index):
-    from models.planner import _best
+    from models.solvers.base import best_index
 
-    assert _best(trace, "max_iterations")[0] == index
+    assert best_index(trace, "max_iterations")[0] == index

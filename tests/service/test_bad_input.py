@@ -137,6 +137,47 @@ BAD_REQUESTS = [
         r"theta=\[0.0\]: must have shape",
     ),
     ("GET", "/v1/agents/{id}/nothing", None, 404, r"Not Found"),
+    (
+        "POST",
+        "/v1/agents",
+        json.dumps({**SMALL, "planner": {"step_rule": "newton"}}),
+        422,
+        r"planner.step_rule='newton'",
+    ),
+    (
+        "POST",
+        "/v1/agents",
+        json.dumps({**SMALL, "planner": {"solver": "cem", "samples": 10, "elites": 11}}),
+        422,
+        r"elites=11: must not exceed samples=10",
+    ),
+    (
+        "POST",
+        "/v1/agents",
+        json.dumps({**SMALL, "planner": {"samples": 10**5}}),
+        422,
+        r"planner.samples=100000: Input should be less than or equal to 4096",
+    ),
+    (
+        "POST",
+        "/v1/agents",
+        json.dumps(
+            {
+                **SMALL,
+                "model": {"hidden_sizes": [256] * 4},
+                "planner": {"solver": "mppi", "horizon": 128, "samples": 4096},
+            }
+        ),
+        422,
+        r"planner.samples x planner.sampling_iterations x network weights = \d+ exceeds",
+    ),
+    (
+        "POST",
+        "/v1/agents",
+        json.dumps({**SMALL, "planner": {"momentum": 1.0}}),
+        422,
+        r"planner.momentum=1.0: Input should be less than 1",
+    ),
 ]
 IDS = [
     "nan",
@@ -162,6 +203,11 @@ IDS = [
     "term-length",
     "weights-length",
     "unknown-route",
+    "step-rule",
+    "elites-above-samples",
+    "samples-cap",
+    "sampling-work-cap",
+    "momentum-1",
 ]
 
 

@@ -7,15 +7,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from models.chain import ModelChain
+from models.solvers.base import Outcome, Problem, Solver
 
 
-class IpoptSolver:
-    """Minimises the chain's energy over the plan, with the action bounds as box constraints."""
+class IpoptSolver(Solver):
+    """Minimises the chain's energy over the plan, with the action bounds as box constraints;
+    `iterations` is IPOPT's iteration limit and `ipopt_max_wall_time` its time limit."""
 
-    def __init__(self, chain: ModelChain, max_iterations: int, max_wall_time: float) -> None:
+    def __init__(self, chain: ModelChain, config) -> None:
+        super().__init__(chain, config)
+        max_iterations, max_wall_time = config.iterations, config.ipopt_max_wall_time
         arch = chain.graph.arch
         self.shape = (arch.action_dim, chain.horizon)
-        fixed = [chain.x0, chain.c0, chain.theta, chain.norm, *chain.objective]
+        fixed = chain.parameters
         self.sizes = [v.numel() for v in fixed]
         plan = ca.MX.sym("plan", self.shape[0] * self.shape[1])
         p = ca.MX.sym("p", sum(self.sizes))
@@ -23,8 +27,8 @@ class IpoptSolver:
         for symbol, size in zip(fixed, self.sizes, strict=True):
             parts.append(ca.reshape(p[offset : offset + size], *symbol.shape))
             offset += size
-        x0, c0, theta, norm, *objective = parts
-        energy = chain.energy(x0, c0, ca.reshape(plan, *self.shape), theta, norm, *objective)
+        x0, c0, *rest = parts
+        energy = chain.energy(x0, c0, ca.reshape(plan, *self.shape), *rest)
         options = {
             "print_time": False,
             "ipopt.print_level": 0,
@@ -36,15 +40,9 @@ class IpoptSolver:
         self.solver = ca.nlpsol("plan_ipopt", "ipopt", {"x": plan, "p": p, "f": energy}, options)
         self.energy = chain.energy
 
-    def solve(
-        self,
-        initial: NDArray[np.float64],
-        inputs: list[NDArray[np.float64]],
-        low: NDArray[np.float64],
-        high: NDArray[np.float64],
-    ) -> tuple[NDArray[np.float64], list[float], int, str, list[NDArray[np.float64]], float]:
-        """Warm-start from `initial` (action_dim x N): (plan, energies, iterations, status,
-        plans, energy of the plan), the fields of the planner's `Outcome`."""
+    def solve(self, initial: NDArray[np.float64], problem: Problem) -> Outcome:
+        """Warm-start from `initial` (action_dim x N)."""
+        inputs, low, high = problem.inputs(self.chain), problem.low, problem.high
         p = np.concatenate([np.ravel(x, order="F") for x in inputs])
         n = self.shape[1]
         try:
@@ -53,7 +51,9 @@ class IpoptSolver:
             )
         except RuntimeError as exc:  # IPOPT raised: keep the initial plan, report why
             start = self._energy_of(initial, inputs)
-            return initial, [start], 0, f"error: {str(exc).splitlines()[0]}", [initial], start
+            return Outcome(
+                initial, [start], 0, f"error: {str(exc).splitlines()[0]}", [initial], start
+            )
         stats = self.solver.stats()
         plan = np.asfortranarray(np.array(solution["x"]).reshape(self.shape, order="F"))
         trace = [float(v) for v in stats.get("iterations", {}).get("obj", [])]
@@ -62,15 +62,13 @@ class IpoptSolver:
             trace.append(final)
         iterations = int(stats["iter_count"])
         if not np.all(np.isfinite(plan)):
-            return (
-                initial,
-                trace,
-                iterations,
-                "diverged",
-                [initial],
-                self._energy_of(initial, inputs),
-            )
-        return plan, trace, iterations, str(stats["return_status"]), [initial, plan], final
+            start = self._energy_of(initial, inputs)
+            return Outcome(initial, trace, iterations, "diverged", [initial], start)
+        clipped = np.clip(plan, low[:, None], high[:, None])  # IPOPT relaxes bounds by 1e-8
+        if not np.array_equal(clipped, plan):
+            plan, final = np.asfortranarray(clipped), self._energy_of(clipped, inputs)
+        status = str(stats["return_status"])
+        return Outcome(plan, trace, iterations, status, [initial, plan], final)
 
     def _energy_of(self, plan: NDArray[np.float64], inputs: list[NDArray[np.float64]]) -> float:
         return float(self.energy(inputs[0], inputs[1], plan, *inputs[2:]))

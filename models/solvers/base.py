@@ -1,0 +1,89 @@
+"""The solver seam: a solver turns (initial plan, planning problem) into an `Outcome`.
+
+Every solver minimises the same energy over the same chain of models (section 2.2) under the
+same box bounds, starting from the same warm start. They differ only in how they search.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from models.chain import ModelChain
+    from models.planner import PlannerConfig
+
+Predictions = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+
+
+class Outcome(NamedTuple):
+    """What one solver returns, in the chain's column layout (action_dim x N)."""
+
+    plan: NDArray[np.float64]
+    energies: list[float]
+    """Energy of the initial plan and after each iteration."""
+    iterations: int
+    status: str
+    plans: list[NDArray[np.float64]]
+    energy: float = math.nan
+    """Energy of `plan`."""
+    predictions: Predictions | None = None
+    """(S, R, contexts) of `plan` under the model's own weights, when already computed."""
+
+
+@dataclass(slots=True)
+class Problem:
+    """One plan's numbers: every chain input but the plan U, bound by name."""
+
+    values: dict[str, NDArray[np.float64]]
+    """What changes from plan to plan: x0, c0, theta (the gradient weights), norm and, with a
+    cost-to-go, phi and value_scale."""
+    fixed: dict[str, NDArray[np.float64]]
+    """What changes only with `version`: the objective arrays (reinf_target, G, C, ...)."""
+    low: NDArray[np.float64]
+    """Lower bound of each action component."""
+    high: NDArray[np.float64]
+    """Upper bound of each action component."""
+    theta_predict: NDArray[np.float64]
+    """The model's own weights: predictions of the chosen plan come from these."""
+    version: tuple[int, int]
+    """Changes whenever the objective arrays or the active horizon do (kernels rebind then)."""
+
+    def inputs(self, chain: ModelChain) -> list[NDArray[np.float64]]:
+        """Every chain input but U, in the chain's order (for solvers that call its
+        Functions positionally)."""
+        named = {**self.values, **self.fixed}
+        return [named[name] for name in chain.input_names if name != "U"]
+
+
+class Solver:
+    """Minimises the chain's energy over the plan; one instance per planner."""
+
+    def __init__(self, chain: ModelChain, config: PlannerConfig) -> None:
+        self.chain, self.config = chain, config
+
+    @property
+    def kernels(self) -> tuple:
+        """The solver's `Kernel`s (the planner reports and waits on their compilation)."""
+        return ()
+
+    def solve(self, initial: NDArray[np.float64], problem: Problem) -> Outcome:
+        """Optimise from `initial` (action_dim x N, Fortran-ordered)."""
+        raise NotImplementedError
+
+
+def best_index(trace: list[float], status: str) -> tuple[int, str]:
+    """Index of the lowest-energy plan (the first of equals; NaN and inf never win); a
+    non-finite or rising final energy means divergence."""
+    if math.isfinite(sum(trace)):  # every energy finite, the usual case: C-speed min
+        index = trace.index(min(trace))
+    else:
+        finite = [k for k, energy in enumerate(trace) if math.isfinite(energy)]
+        index = min(finite, key=trace.__getitem__) if finite else 0
+    if not math.isfinite(trace[-1]) or trace[-1] > trace[0]:
+        status = "diverged"
+    return index, status

@@ -1,0 +1,55 @@
+"""The cross-entropy method over the chain (as mbrl-lib's `CEMOptimizer` and TD-MPC2 plan):
+sample plans around a Gaussian, refit it to the elites, repeat; the best plan seen wins."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from models.chain import ModelChain
+from models.solvers.base import Outcome, Problem
+from models.solvers.population import SamplingSolver
+
+
+class CrossEntropy(SamplingSolver):
+    """CEM: `samples` plans per iteration for `sampling_iterations` iterations; the mean
+    starts at the warm start, the std at `initial_std` half ranges; the `elites` best plans
+    refit both, smoothed by `momentum` (mbrl-lib's alpha). Sample 0 of each iteration is
+    the current mean, so the result is never worse than the warm start."""
+
+    def __init__(self, chain: ModelChain, config) -> None:
+        super().__init__(chain, config, config.resolved("samples"))
+        self.iterations = config.resolved("sampling_iterations")
+        self.elites = config.resolved("elites")
+
+    def search(
+        self, initial: NDArray, problem: Problem
+    ) -> tuple[NDArray, float, list[float], list[NDArray]]:
+        """(best plan, its energy, the best energy after each iteration, the means)."""
+        config = self.config
+        low, high = problem.low[:, None], problem.high[:, None]
+        mean = initial.copy()
+        std = np.broadcast_to(config.initial_std * (high - low) / 2, mean.shape).copy()
+        best, best_energy = initial.copy(), np.inf
+        trace, means = [], [initial]
+        for _ in range(self.iterations):
+            noise = self.rng.standard_normal((self.samples, *mean.shape))
+            plans = np.clip(mean + std * noise, low, high)
+            plans[0] = mean
+            energies = self.energies(plans, problem)
+            if not trace:
+                trace.append(float(energies[0]))  # the warm start's energy
+            order = np.argsort(energies, kind="stable")
+            if energies[order[0]] < best_energy:
+                best, best_energy = plans[order[0]].copy(), float(energies[order[0]])
+            elite = plans[order[: self.elites]]
+            alpha = config.momentum
+            mean = alpha * mean + (1 - alpha) * elite.mean(axis=0)
+            std = alpha * std + (1 - alpha) * elite.std(axis=0)
+            trace.append(best_energy)
+            means.append(mean.copy())
+        return np.asfortranarray(best), best_energy, trace, means
+
+    def solve(self, initial: NDArray, problem: Problem) -> Outcome:
+        best, energy, trace, means = self.search(initial, problem)
+        return Outcome(best, trace, self.iterations, "max_iterations", means, energy)

@@ -1,0 +1,53 @@
+"""CEM refined by the paper's descent (GradCEM / CEM-GD in the literature): a small
+population finds the basin, the gradient through the chain finds its floor."""
+
+from __future__ import annotations
+
+from numpy.typing import NDArray
+
+from models.chain import ModelChain
+from models.kernel import Kernel
+from models.solvers.base import Outcome, Problem, Solver
+from models.solvers.cem import CrossEntropy
+from models.solvers.descent import GradientDescent
+
+
+class CrossEntropyGradient(Solver):
+    """`CrossEntropy` with its own smaller defaults, then `GradientDescent` (the configured
+    step rule and `iterations`) from CEM's best plan; the lower of the two wins."""
+
+    def __init__(self, chain: ModelChain, config) -> None:
+        super().__init__(chain, config)
+        self.sampling = CrossEntropy(chain, config)
+        self.descent = GradientDescent(chain, config)
+
+    @property
+    def kernels(self) -> tuple[Kernel, ...]:
+        return (*self.sampling.kernels, *self.descent.kernels)
+
+    def solve(self, initial: NDArray, problem: Problem) -> Outcome:
+        start, start_energy, trace, means = self.sampling.search(initial, problem)
+        refined = self.descent.solve(start, problem)
+        energies = trace + refined.energies[1:]
+        if refined.energy <= start_energy:
+            plan, energy, predictions = refined.plan, refined.energy, refined.predictions
+        else:
+            plan, energy, predictions = start, start_energy, None
+        iterations = self.sampling.iterations + refined.iterations
+        return Outcome(
+            plan,
+            energies,
+            iterations,
+            refined.status,
+            means + refined.plans[1:],
+            energy,
+            predictions,
+        )
+
+    def state_dict(self) -> dict:
+        """The sampler's generator state."""
+        return self.sampling.state_dict()
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what `state_dict` returned."""
+        self.sampling.load_state_dict(state)

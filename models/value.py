@@ -1,0 +1,271 @@
+"""The learned cost-to-go J(s) that closes the chain of models.
+
+J estimates the discounted sum of future stage energies of the current objective: the
+eq. (3) term on the observed reinforcement plus the objective's state terms on the observed
+next state. The planner adds `weight * discount^N * J(s_N)` to the chain's energy, so a
+short plan sees past its horizon; with the weight 0 (or before J is ready) the energy is the
+paper's. J is an MLP CasADi graph on the state normalised by the world model's statistics;
+its weights are a Function input, learned online by one-step TD from the world model's
+replay against a slowly updated target copy (Polyak averaging, as in DDPG and TD-MPC2).
+
+The network works in units of the average stage cost: J(s) = net(s) / (1 - discount), so
+the TD target of a transition is (1 - discount) c + discount net_target(s'), and c itself
+where the transition ended its episode (an absorbing state that keeps costing c: a failure
+stays a failure). An episode that ends by a time limit is not terminal.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from functools import cache
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from models import validation as check
+from models.errors import InvalidArgument
+from models.kernel import Kernel
+from models.networks import ACTIVATIONS, Network
+from models.optimizers import Adam
+from models.persistence import prefixed, section
+from models.replay import ReplayBuffer
+
+MAX_VALUE_UNITS = 1024
+
+
+@dataclass(frozen=True, slots=True)
+class ValueConfig:
+    """Shape and learning settings of the cost-to-go network."""
+
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    """Units per hidden layer."""
+    activation: str = "tanh"
+    """Hidden-unit nonlinearity ("square" holds a quadratic form exactly)."""
+    discount: float = 0.99
+    """gamma: weight of the stage energy k steps ahead is gamma^k."""
+    weight: float = 1.0
+    """value_weight: the chain's energy gains value_weight * gamma^N * J(s_N); 0 switches
+    the cost-to-go off (the paper's planner)."""
+    learning_rate: float = 1e-3
+    """Adam step size."""
+    batch_size: int = 64
+    """Replay transitions per TD step."""
+    updates_per_transition: int = 1
+    """TD steps per new transition."""
+    target_rate: float = 0.01
+    """tau of the target copy: phi_target <- (1 - tau) phi_target + tau phi after each step."""
+    min_transitions: int = 256
+    """TD steps taken before the planner uses J."""
+    seed: int = 0
+    """Seed of initialisation and sampling."""
+    jit: bool = True
+    """Compile the value and TD Functions to C in the background."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.hidden_sizes, tuple) or not 1 <= len(self.hidden_sizes) <= 4:
+            raise InvalidArgument("hidden_sizes", self.hidden_sizes, "must be 1 to 4 sizes")
+        for size in self.hidden_sizes:
+            check.positive_int("hidden_sizes", size, maximum=MAX_VALUE_UNITS)
+        check.choice("activation", self.activation, tuple(ACTIVATIONS))
+        check.finite_float("discount", self.discount, low=0.0, high=0.9999)
+        check.finite_float("weight", self.weight, low=0.0, high=1e6)
+        check.finite_float("learning_rate", self.learning_rate, low=0.0, high=10.0)
+        check.positive_int("batch_size", self.batch_size, maximum=4096)
+        check.positive_int("updates_per_transition", self.updates_per_transition, maximum=100)
+        check.finite_float("target_rate", self.target_rate, low=1e-6, high=1.0)
+        check.non_negative_int("min_transitions", self.min_transitions)
+        check.non_negative_int("seed", self.seed)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready data."""
+        return asdict(self)
+
+
+class ValueGraph:
+    """The symbolic J: `value` (s, phi, s_mean, s_std) -> net(s), and the TD loss."""
+
+    def __init__(self, state_dim: int, hidden_sizes: tuple[int, ...], activation: str) -> None:
+        self.state_dim = state_dim
+        hidden = (activation,) * len(hidden_sizes)
+        self.network = Network((state_dim, *hidden_sizes, 1), (*hidden, "linear"))
+        self.n_weights = self.network.n_weights
+        s, phi = ca.SX.sym("s", state_dim), ca.SX.sym("phi", self.n_weights)
+        mean, std = ca.SX.sym("s_mean", state_dim), ca.SX.sym("s_std", state_dim)
+        self.value = ca.Function(
+            "value",
+            [s, phi, mean, std],
+            [self.expression(s, phi, mean, std)],
+            ["s", "phi", "s_mean", "s_std"],
+            ["J"],
+        )
+
+    def expression(self, s, phi, mean, std):
+        """net(s): J(s) in units of the average stage cost, i.e. (1 - gamma) J(s)."""
+        acts, _ = self.network.forward(phi, (s - mean) / std)
+        return acts[-1]
+
+    @cache  # noqa: B019 - graphs live as long as the process, by design
+    def td_loss(self, batch_size: int, reinforcement_dim: int, max_terms: int) -> ca.Function:
+        """Mean squared TD error of a batch and its gradient in phi.
+
+        Inputs: phi, phi_target, s_mean, s_std, S, S1 (state_dim x B), R (nr x B), done
+        (1 x B), the stage arrays reinf_target, g (nr), C (ns x M), targets, w (M), gamma.
+        """
+        ns, nr, m, b = self.state_dim, reinforcement_dim, max_terms, batch_size
+        phi, phi_target = ca.SX.sym("phi", self.n_weights), ca.SX.sym("phi_target", self.n_weights)
+        mean, std = ca.SX.sym("s_mean", ns), ca.SX.sym("s_std", ns)
+        s, s1, r, done = ca.SX.sym("s", ns), ca.SX.sym("s1", ns), ca.SX.sym("r", nr), ca.SX.sym("d")
+        target, g = ca.SX.sym("reinf_target", nr), ca.SX.sym("g", nr)
+        C, targets, w = ca.SX.sym("C", ns, m), ca.SX.sym("targets", m), ca.SX.sym("w", m)
+        gamma = ca.SX.sym("gamma")
+        cost = stage_energy(s1, r, target, g, C, targets, w)
+        bootstrap = (1 - gamma) * cost + gamma * self.expression(s1, phi_target, mean, std)
+        td_target = done * cost + (1 - done) * bootstrap
+        error = self.expression(s, phi, mean, std) - td_target
+        one = ca.Function(
+            "td_error",
+            [phi, phi_target, mean, std, s, s1, r, done, target, g, C, targets, w, gamma],
+            [error],
+        )
+        names = ["S", "S1", "R", "done"]
+        batch = [ca.MX.sym(n, rows, b) for n, rows in zip(names, (ns, ns, nr, 1), strict=True)]
+        shared_names = ["phi", "phi_target", "s_mean", "s_std"]
+        stage_names = ["reinf_target", "g", "C", "targets", "w", "gamma"]
+        shared = [
+            ca.MX.sym(name, *x.shape)
+            for name, x in zip(shared_names, (phi, phi_target, mean, std), strict=True)
+        ]
+        stage = [
+            ca.MX.sym(name, *x.shape)
+            for name, x in zip(stage_names, (target, g, C, targets, w, gamma), strict=True)
+        ]
+        errors = one.map(b, "serial")(*shared, *batch, *stage)
+        loss = 0.5 * ca.sumsqr(errors) / b
+        function = ca.Function(
+            f"td_loss_x{b}",
+            [*shared, *batch, *stage],
+            [loss, ca.gradient(loss, shared[0]), errors],
+            [*shared_names, *names, *stage_names],
+            ["loss", "grad", "errors"],
+        )
+        return function.expand(function.name(), {"cse": True})
+
+
+def stage_energy(s1, r, target, g, C, targets, w):
+    """One stage's energy on an observed (or predicted) next state and reinforcement:
+    1/2 sum_k g_k (reinf'_k - r_k)^2 (eq. 3) + sum_m w_m (C_m . s' - target_m)^2."""
+    reinforcement = 0.5 * ca.sum1(g * (target - r) ** 2)
+    state = ca.sum1(w * (ca.mtimes(C.T, s1) - targets) ** 2)
+    return reinforcement + state
+
+
+@cache
+def value_graph(state_dim: int, hidden_sizes: tuple[int, ...], activation: str) -> ValueGraph:
+    """The shared value graph for a state size and network shape."""
+    return ValueGraph(state_dim, hidden_sizes, activation)
+
+
+class ValueFunction:
+    """J for one agent: weights, their target copy, Adam's moments and the TD error."""
+
+    def __init__(self, config: ValueConfig, state_dim: int) -> None:
+        self.config = config
+        self.graph = value_graph(state_dim, config.hidden_sizes, config.activation)
+        self.rng = np.random.default_rng(config.seed)
+        self.phi = self.graph.network.initial_weights(self.rng)
+        self.phi_target = self.phi.copy()
+        self.optimizer = Adam(self.graph.n_weights, config.learning_rate)
+        self.updates = 0
+        self.td_error: float | None = None
+        """Exponential average of the batches' root mean squared TD error (J's units)."""
+        self._kernels: dict[tuple[int, int], Kernel] = {}
+        self._value = Kernel(self.graph.value, config.jit)
+
+    @property
+    def ready(self) -> bool:
+        """Whether J has taken enough TD steps for the planner to use it."""
+        return self.updates >= self.config.min_transitions
+
+    def scale(self, horizon: int) -> float:
+        """The chain's factor on net(s_N): value_weight * gamma^N / (1 - gamma); 0 until
+        ready."""
+        if not self.ready:
+            return 0.0
+        gamma = self.config.discount
+        return self.config.weight * gamma**horizon / (1 - gamma)
+
+    def __call__(self, state: NDArray[np.float64], norm_s: tuple[NDArray, NDArray]) -> float:
+        """J(state) in energy units, with the world model's state statistics."""
+        (net,) = self._value(state, self.phi, *norm_s)
+        return float(net[0, 0]) / (1 - self.config.discount)
+
+    def train(
+        self,
+        replay: ReplayBuffer,
+        norm_s: tuple[NDArray, NDArray],
+        stage: list[NDArray[np.float64]],
+        steps: int,
+    ) -> None:
+        """`steps` TD steps on replay batches, with the stage arrays [reinf', g, C, targets,
+        w] of the objective (`Objective.stage_arrays`): transitions are relabelled by them."""
+        if len(replay) == 0:
+            return
+        config = self.config
+        kernel = self._kernel(replay.data["reinforcements"].shape[1], stage[2].shape[1])
+        kernel.refresh()
+        kernel.set_named({"s_mean": norm_s[0], "s_std": norm_s[1], "gamma": config.discount})
+        kernel.set_named(dict(zip(("reinf_target", "g", "C", "targets", "w"), stage, strict=True)))
+        for _ in range(steps):
+            drawn = self.rng.integers(replay.oldest, replay.total, config.batch_size)
+            rows = replay.transitions(drawn)
+            kernel.set_named(
+                {
+                    "phi": self.phi,
+                    "phi_target": self.phi_target,
+                    "S": rows["states"].T,
+                    "S1": rows["next_states"].T,
+                    "R": rows["reinforcements"].T,
+                    "done": rows["terminals"].T,
+                }
+            )
+            kernel.trigger()
+            loss, gradient, _ = kernel.outputs
+            self.optimizer.step(self.phi, gradient.ravel())
+            self.phi_target += config.target_rate * (self.phi - self.phi_target)
+            rms = float(np.sqrt(2 * loss[0, 0])) / (1 - config.discount)
+            self.td_error = rms if self.td_error is None else 0.95 * self.td_error + 0.05 * rms
+            self.updates += 1
+
+    def _kernel(self, reinforcement_dim: int, max_terms: int) -> Kernel:
+        key = (reinforcement_dim, max_terms)
+        if key not in self._kernels:
+            function = self.graph.td_loss(self.config.batch_size, reinforcement_dim, max_terms)
+            self._kernels[key] = Kernel(function, self.config.jit)
+        return self._kernels[key]
+
+    # ---- persistence -------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, NDArray]:
+        """Every number of J: weights, target copy, Adam's moments, counters, generator."""
+        state: dict[str, NDArray] = {
+            "phi": self.phi.copy(),
+            "phi_target": self.phi_target.copy(),
+            "updates": np.array(self.updates),
+            "td_error": np.array(np.nan if self.td_error is None else self.td_error),
+            "rng": np.array(json.dumps(self.rng.bit_generator.state)),
+        }
+        state.update(prefixed("opt.", self.optimizer.state_dict()))
+        return state
+
+    def load_state_dict(self, state: dict[str, NDArray]) -> None:
+        """Restore what `state_dict` returned."""
+        self.phi = np.array(state["phi"], dtype=np.float64)
+        self.phi_target = np.array(state["phi_target"], dtype=np.float64)
+        self.updates = int(state["updates"])
+        td = float(state["td_error"])
+        self.td_error = None if np.isnan(td) else td
+        self.rng.bit_generator.state = json.loads(str(state["rng"]))
+        self.optimizer.load_state_dict(section(state, "opt."))
