@@ -199,6 +199,8 @@ class PlanResult:
     """Energy of the returned plan (by the gradient model, the twin if there is one)."""
     plans: list[NDArray[np.float64]] | None = field(default=None)
     """Every intermediate plan, if recorded."""
+    cost_to_go: bool = False
+    """Whether the learned cost-to-go was in the energy."""
 
 
 class Planner:
@@ -231,7 +233,7 @@ class Planner:
         self.solver = make_solver(self.chain, config)
         resting = np.clip(0.0, self.low, self.high)  # the admissible action nearest zero
         self._resting_plan = np.tile(resting, (config.horizon, 1))
-        self._objective_cache: dict[int, list[NDArray[np.float64]]] = {}
+        self._objective_cache: dict[tuple[int, bool], list[NDArray[np.float64]]] = {}
         self._objective_version = 0
         self.objective = objective or Objective()
 
@@ -260,9 +262,18 @@ class Planner:
         )
 
     def _arrays_for(self, active: int) -> list[NDArray[np.float64]]:
-        if active not in self._objective_cache:
-            self._objective_cache[active] = self._objective_arrays(self._objective, active)
-        return self._objective_cache[active]
+        """The objective arrays for `active` stages; once the cost-to-go is in the energy,
+        stage tau's weights are discounted by gamma^(tau - 1), so that the energy is the
+        discounted sum that J continues (a short plan closed by the exact J is optimal)."""
+        key = (active, self.value_ready)
+        if key not in self._objective_cache:
+            arrays = self._objective_arrays(self._objective, active)
+            if self.value_ready:
+                stages = np.arange(self.config.horizon)
+                discount = self.value.config.discount**stages
+                arrays[1], arrays[4] = arrays[1] * discount, arrays[4] * discount
+            self._objective_cache[key] = arrays
+        return self._objective_cache[key]
 
     @property
     def gradient_theta(self) -> NDArray[np.float64]:
@@ -382,13 +393,14 @@ class Planner:
         initial = rows.T  # the chain's (action_dim, N) columns, Fortran-ordered
         norm = self.model.norm_vector()
         horizon = self.horizon_for(x0, c0, initial, norm)
+        closed = self.value_ready
         problem = Problem(
             values=self._values(x0, c0, norm),
             fixed=dict(zip(OBJECTIVE_NAMES, self._arrays_for(horizon), strict=True)),
             low=self.low,
             high=self.high,
             theta_predict=self.model.theta,
-            version=(self._objective_version, horizon),
+            version=(self._objective_version, horizon, closed),
         )
         outcome = self.solver.solve(initial, problem)
         predictions = outcome.predictions or self._rollout(
@@ -408,6 +420,7 @@ class Planner:
             solve_time=time.perf_counter() - start,
             initial_plan=initial.T.copy(),
             plans=[p.T.copy() for p in outcome.plans] if self.config.record_plans else None,
+            cost_to_go=closed,
         )
 
 

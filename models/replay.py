@@ -105,6 +105,18 @@ class ReplayBuffer:
             mask=mask,
         )
 
+    def copy(self) -> ReplayBuffer:
+        """An independent buffer with the same contents."""
+        twin = ReplayBuffer.__new__(ReplayBuffer)
+        twin.capacity, twin.total, twin._current_start = (
+            self.capacity,
+            self.total,
+            self._current_start,
+        )
+        twin.data = {name: array.copy() for name, array in self.data.items()}
+        twin.episode_start = self.episode_start.copy()
+        return twin
+
     def state_dict(self) -> dict[str, NDArray]:
         """Stored transitions in chronological order plus the episode bookkeeping."""
         order = np.arange(self.oldest, self.total) % self.capacity

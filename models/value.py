@@ -3,8 +3,9 @@
 J estimates the discounted sum of future stage energies of the current objective: the
 eq. (3) term on the observed reinforcement plus the objective's state terms on the observed
 next state. The planner adds `weight * discount^N * J(s_N)` to the chain's energy, so a
-short plan sees past its horizon; with the weight 0 (or before J is ready) the energy is the
-paper's. J is an MLP CasADi graph on the state normalised by the world model's statistics;
+short plan sees past its horizon, and weights stage tau by gamma^(tau - 1), so that the energy
+is the discounted sum that J continues; with the weight 0 (or before J is ready) the energy
+is the paper's. J is an MLP CasADi graph on the state normalised by the world model's statistics;
 its weights are a Function input, learned online by one-step TD from the world model's
 replay against a slowly updated target copy (Polyak averaging, as in DDPG and TD-MPC2).
 
@@ -59,6 +60,8 @@ class ValueConfig:
     """tau of the target copy: phi_target <- (1 - tau) phi_target + tau phi after each step."""
     min_transitions: int = 256
     """TD steps taken before the planner uses J."""
+    refit_steps: int = 5000
+    """TD steps of the re-fit from the replay when the objective is swapped."""
     seed: int = 0
     """Seed of initialisation and sampling."""
     jit: bool = True
@@ -77,6 +80,7 @@ class ValueConfig:
         check.positive_int("updates_per_transition", self.updates_per_transition, maximum=100)
         check.finite_float("target_rate", self.target_rate, low=1e-6, high=1.0)
         check.non_negative_int("min_transitions", self.min_transitions)
+        check.positive_int("refit_steps", self.refit_steps, maximum=1_000_000)
         check.non_negative_int("seed", self.seed)
 
     def to_dict(self) -> dict[str, Any]:
@@ -181,13 +185,29 @@ class ValueFunction:
         self.updates = 0
         self.td_error: float | None = None
         """Exponential average of the batches' root mean squared TD error (J's units)."""
+        self.refitting = False
+        """True while a re-fit for a new objective runs: the planner leaves J out."""
         self._kernels: dict[tuple[int, int], Kernel] = {}
         self._value = Kernel(self.graph.value, config.jit)
 
     @property
     def ready(self) -> bool:
-        """Whether J has taken enough TD steps for the planner to use it."""
-        return self.updates >= self.config.min_transitions
+        """Whether J has taken enough TD steps for the planner to use it (and no re-fit for
+        a new objective is running)."""
+        return self.updates >= self.config.min_transitions and not self.refitting
+
+    @property
+    def status(self) -> str:
+        """ "learning" (too few TD steps yet), "refitting" (a new objective) or "ready"."""
+        if self.refitting:
+            return "refitting"
+        return "ready" if self.ready else "learning"
+
+    def copy(self) -> ValueFunction:
+        """An independent J with the same numbers (a re-fit trains it off to one side)."""
+        twin = ValueFunction(self.config, self.graph.state_dim)
+        twin.load_state_dict(self.state_dict())
+        return twin
 
     def scale(self, horizon: int) -> float:
         """The chain's factor on net(s_N): value_weight * gamma^N / (1 - gamma); 0 until
@@ -238,6 +258,16 @@ class ValueFunction:
             rms = float(np.sqrt(2 * loss[0, 0])) / (1 - config.discount)
             self.td_error = rms if self.td_error is None else 0.95 * self.td_error + 0.05 * rms
             self.updates += 1
+
+    def refit(
+        self,
+        replay: ReplayBuffer,
+        norm_s: tuple[NDArray, NDArray],
+        stage: list[NDArray[np.float64]],
+    ) -> None:
+        """Re-fit J to another objective from the stored transitions alone (relabelled by its
+        stage arrays): `refit_steps` TD steps, the target copy following; no new interaction."""
+        self.train(replay, norm_s, stage, self.config.refit_steps)
 
     def _kernel(self, reinforcement_dim: int, max_terms: int) -> Kernel:
         key = (reinforcement_dim, max_terms)

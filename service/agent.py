@@ -28,6 +28,7 @@ from models import (
 )
 from models import validation as check
 from models.persistence import prefixed, section
+from models.value import ValueConfig, ValueFunction
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,6 +39,8 @@ class AgentConfig:
     planner: PlannerConfig
     objective: Objective
     experience: ExperienceConfig | None
+    value: ValueConfig | None = None
+    """The learned cost-to-go that closes the chain (None: the paper's energy)."""
     exploration_noise: float = 0.0
     learning: bool = True
     learn_after_reply: bool = False
@@ -80,7 +83,11 @@ class Agent:
             if config.experience is not None
             else None
         )
-        self.planner = Planner(self.model, config.planner, config.objective, self.experience)
+        self.value = ValueFunction(config.value, config.model.state_dim) if config.value else None
+        self.planner = Planner(
+            self.model, config.planner, config.objective, self.experience, self.value
+        )
+        self._refit: threading.Thread | None = None
         self.controller = RecedingHorizon(
             self.planner, config.exploration_noise, config.seed, train_experience=config.learning
         )
@@ -135,20 +142,72 @@ class Agent:
     def add_transitions(self, batch: dict[str, NDArray]) -> int:
         """Learn from a batch of recorded transitions; returns how many were accepted."""
         self.train_pending()
-        self.model.update(
+        starts = self.model.record(
             batch["states"],
             batch["actions"],
             batch["next_states"],
             batch["reinforcements"],
             batch["terminals"],
         )
+        self._learn(starts)
         accepted = len(batch["states"])
         self.stats.transitions += accepted
         return accepted
 
     def set_objective(self, objective: Objective) -> None:
-        """Swap the objective (section 3): no model or network changes."""
+        """Swap the objective (section 3): no model or network changes. The cost-to-go, if
+        any, belongs to the objective: it is re-fitted from the replay in the background,
+        and until it is ready the planner uses the chain alone (the caller holds `lock`)."""
         self.planner.objective = objective
+        if self.value is not None:
+            self._start_refit()
+
+    def wait_refit(self, timeout: float | None = None) -> bool:
+        """Block until a running re-fit of the cost-to-go is installed; False on timeout."""
+        thread = self._refit
+        if thread is not None:
+            thread.join(timeout)
+        return thread is None or not thread.is_alive()
+
+    def _start_refit(self) -> None:
+        """Train a copy of J on a snapshot of the replay, off the lock; install it when done
+        (a newer swap supersedes an older re-fit)."""
+        value, model = self.value, self.model
+        inputs = (model.replay.copy(), self._norm_s(), self._stage_arrays())
+        fitted = value.copy()
+        value.refitting = True
+
+        def run() -> None:
+            fitted.refit(*inputs)
+            with self.lock:
+                if self._refit is thread:
+                    value.load_state_dict(fitted.state_dict())
+                    value.refitting = False
+
+        thread = threading.Thread(target=run, name=f"refit-{self.id}", daemon=True)
+        self._refit = thread
+        thread.start()
+
+    def _norm_s(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        parts = self.model.graph.split_norm(self.model.norm_vector())
+        return parts[0].copy(), parts[1].copy()
+
+    def _stage_arrays(self) -> list[NDArray[np.float64]]:
+        arch = self.model.graph.arch
+        objective = self.planner.objective
+        terms = self.config.planner.max_objective_terms
+        return objective.stage_arrays(arch.state_dim, arch.reinforcement_dim, terms)
+
+    def _learn(self, starts: NDArray[np.int64]) -> None:
+        """The world model's gradient steps on `starts`, then as many TD steps for J per
+        transition as it asks (none while a re-fit runs)."""
+        self.model.train(starts)
+        value = self.value
+        if value is None or value.refitting or not len(starts):
+            return
+        transitions = len(starts) // self.config.model.updates_per_transition
+        steps = transitions * value.config.updates_per_transition
+        value.train(self.model.replay, self._norm_s(), self._stage_arrays(), steps)
 
     # ---- persistence --------------------------------------------------------------------
 
@@ -157,6 +216,8 @@ class Agent:
         experience network, the plan to warm-start from, the previous step, counters."""
         self.train_pending()
         state = prefixed("model.", self.model.state_dict())
+        if self.value is not None:
+            state.update(prefixed("value.", self.value.state_dict()))
         if self.experience is not None:
             state.update(prefixed("experience.", self.experience.state_dict()))
         if self.controller.next_plan is not None:
@@ -170,6 +231,8 @@ class Agent:
     def load_state_dict(self, state: dict[str, NDArray]) -> None:
         """Restore what `state_dict` returned into an agent built from the same config."""
         self.model.load_state_dict(section(state, "model."))
+        if self.value is not None:
+            self.value.load_state_dict(section(state, "value."))
         if self.experience is not None:
             self.experience.load_state_dict(section(state, "experience."))
         self.controller.next_plan = state.get("next_plan")
@@ -190,7 +253,7 @@ class Agent:
         """Run the gradient steps waiting in `untrained`, if any (the caller holds `lock`)."""
         if self.untrained is not None:
             starts, self.untrained = self.untrained, None
-            self.model.train(starts)
+            self._learn(starts)
 
     # ---- internals ----------------------------------------------------------------------
 
@@ -202,7 +265,7 @@ class Agent:
             if self.config.learn_after_reply:
                 self.untrained = starts
             else:
-                model.train(starts)
+                self._learn(starts)
         elif terminal:
             self.model.reset_context()
         else:

@@ -40,6 +40,20 @@ class Metrics:
             ["agent_id"],
             registry=self.registry,
         )
+        self.value_td_error = Gauge(
+            "worldplan_value_td_error",
+            "Recent RMS TD error of the learned cost-to-go per agent",
+            ["agent_id"],
+            registry=self.registry,
+        )
+
+    def forget(self, agent_id: str) -> None:
+        """Drop a deleted agent's series."""
+        for gauge in (self.model_error, self.value_td_error):
+            try:
+                gauge.remove(agent_id)
+            except KeyError:
+                pass
 
     def render(self) -> bytes:
         """The Prometheus text exposition."""

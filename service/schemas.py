@@ -21,6 +21,7 @@ from models import (
 )
 from models.errors import InvalidArgument
 from models.planner import SAMPLING_DEFAULTS
+from models.value import ValueConfig
 from service.agent import AgentConfig
 
 MAX_DIM = 64
@@ -175,6 +176,49 @@ class ExperienceSettings(Body):
     replay_capacity: int = Field(5000, ge=1, le=MAX_REPLAY)
 
 
+class ValueSettings(Body):
+    """The learned cost-to-go J(s_N) that closes the chain of models."""
+
+    enabled: bool = Field(False, description="Close the chain with a learned cost-to-go")
+    hidden_sizes: Hidden = [64, 64]
+    activation: Literal["tanh", "logistic", "softplus", "square"] = Field(
+        "tanh", description="square: holds a quadratic cost-to-go exactly"
+    )
+    discount: float = Field(0.99, ge=0, le=0.9999, description="gamma of the cost-to-go")
+    weight: float = Field(
+        1.0, ge=0, le=1e6, description="value_weight: energy + value_weight gamma^N J(s_N)"
+    )
+    learning_rate: float = Field(1e-3, gt=0, le=10)
+    batch_size: int = Field(64, ge=1, le=1024)
+    updates_per_transition: int = Field(1, ge=1, le=20)
+    target_rate: float = Field(
+        0.01, ge=1e-6, le=1, description="Polyak rate of the target copy behind the TD targets"
+    )
+    min_transitions: int = Field(
+        256, ge=0, le=MAX_REPLAY, description="TD steps before the planner uses J"
+    )
+    refit_steps: int = Field(
+        5000, ge=1, le=100_000, description="TD steps re-fitting J when the objective changes"
+    )
+
+    def to_core(self, seed: int, jit: bool) -> ValueConfig | None:
+        """The core's `ValueConfig`, or None when disabled."""
+        if not self.enabled:
+            return None
+        settings = self.model_dump()
+        settings.pop("enabled")
+        settings["hidden_sizes"] = tuple(settings["hidden_sizes"])
+        return ValueConfig(seed=seed, jit=jit, **settings)
+
+
+PAPER_PRESET = {
+    "planner": {"horizon": 4, "iterations": 10, "step_rule": "fixed", "solver": "gradient"},
+    "value": {"enabled": False},
+}
+"""`"preset": "paper"`: the paper's planner (N = 4, 10 fixed steps of eta = 0.05, no
+cost-to-go) under whatever the request sets itself."""
+
+
 class AgentCreate(Body):
     """POST /v1/agents. Beyond each field's cap: planner.horizon x planner.iterations x
     network weights <= 1e9, and replay_capacity x (2 state_dim + action_dim +
@@ -196,10 +240,30 @@ class AgentCreate(Body):
             "context include it). Same results whatever the timing."
         ),
     )
+    preset: Literal["default", "paper"] = Field(
+        "default",
+        description=(
+            "paper: N = 4, 10 iterations of the fixed step 0.05, no cost-to-go, under the "
+            "settings the request gives itself"
+        ),
+    )
     model: ModelSettings = ModelSettings()
     planner: PlannerSettings = PlannerSettings()
     objective: ObjectiveSchema = ObjectiveSchema()
     experience: ExperienceSettings = ExperienceSettings()
+    value: ValueSettings = ValueSettings()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _preset(cls, data):
+        """Lay the preset's settings under the request's own, section by section."""
+        if isinstance(data, dict) and data.get("preset") == "paper":
+            data = dict(data)
+            for section, settings in PAPER_PRESET.items():
+                given = data.get(section)
+                if given is None or isinstance(given, dict):
+                    data[section] = {**settings, **(given or {})}
+        return data
 
     @model_validator(mode="after")
     def _bounded_cost(self) -> AgentCreate:
@@ -279,6 +343,7 @@ class AgentCreate(Body):
             planner=planner,
             objective=self.objective.to_core(),
             experience=experience,
+            value=self.value.to_core(self.seed, jit),
             exploration_noise=self.planner.exploration_noise,
             learning=self.learning,
             learn_after_reply=self.learn_after_reply,
@@ -298,6 +363,16 @@ class AgentStatistics(BaseModel):
     compiled: bool = Field(description="The planner runs compiled C (JIT builds in background)")
     jit_pending: bool = Field(
         description="Kernels are still compiling; runs that must be reproducible wait for false"
+    )
+    cost_to_go: Literal["off", "learning", "refitting", "ready"] = Field(
+        "off",
+        description=(
+            "The learned cost-to-go: off, learning (too few TD steps yet), refitting (to a "
+            "swapped objective) or ready (in the energy)"
+        ),
+    )
+    value_td_error: float | None = Field(
+        None, description="Recent root mean squared TD error of the cost-to-go, energy units"
     )
 
 
@@ -345,6 +420,7 @@ class PlanResponse(BaseModel):
     status: str
     model_error: float | None
     solve_ms: float
+    cost_to_go: bool = Field(False, description="The learned cost-to-go was in this energy")
 
     @classmethod
     def from_result(
@@ -375,6 +451,7 @@ class PlanResponse(BaseModel):
             status=result.status,
             model_error=model_error,
             solve_ms=result.solve_time * 1e3,
+            cost_to_go=result.cost_to_go,
         )
 
 
@@ -421,6 +498,8 @@ class ModelWeights(Body):
     normalizers: dict[Literal["s", "a", "y", "r"], NormalizerState]
     experience_phi: Weights | None = None
     experience_normalizer: NormalizerState | None = None
+    value_phi: Weights | None = Field(None, description="The cost-to-go's weights")
+    value_phi_target: Weights | None = Field(None, description="Its target copy")
 
 
 class Problem(BaseModel):

@@ -36,6 +36,8 @@ def export_weights(agent: Agent) -> ModelWeights:
         normalizers={k: _state(v) for k, v in model.normalizers.items()},
         experience_phi=None if experience is None else experience.phi.tolist(),
         experience_normalizer=None if experience is None else _state(experience.normalizer),
+        value_phi=None if agent.value is None else agent.value.phi.tolist(),
+        value_phi_target=None if agent.value is None else agent.value.phi_target.tolist(),
     )
 
 
@@ -64,7 +66,10 @@ def import_weights(agent: Agent, body: ModelWeights) -> None:
         experience_stats = _checked(
             "experience_normalizer", body.experience_normalizer, experience.normalizer.size
         )
+    value_arrays = _value_arrays(agent, body)
     model.theta[:] = theta
+    if value_arrays is not None:
+        agent.value.phi[:], agent.value.phi_target[:] = value_arrays
     if twin is not None:
         model.twin_theta[:] = twin
     for key, state in stats.items():
@@ -74,3 +79,21 @@ def import_weights(agent: Agent, body: ModelWeights) -> None:
         experience.phi[:] = phi
     if experience_stats is not None:
         experience.normalizer.load_state_dict(experience_stats)
+
+
+def _value_arrays(agent: Agent, body: ModelWeights) -> tuple[np.ndarray, np.ndarray] | None:
+    """The cost-to-go's weights and target copy from `body`, checked (None if not given)."""
+    value = agent.value
+    given = body.value_phi is not None or body.value_phi_target is not None
+    if value is None:
+        if given:
+            raise InvalidArgument("value_phi", "given", "this agent has no cost-to-go")
+        return None
+    if not given:
+        return None
+    if body.value_phi is None or body.value_phi_target is None:
+        raise InvalidArgument("value_phi", "one of two", "give value_phi and value_phi_target")
+    return (
+        check.array("value_phi", body.value_phi, value.phi.shape),
+        check.array("value_phi_target", body.value_phi_target, value.phi_target.shape),
+    )

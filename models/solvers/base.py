@@ -50,8 +50,9 @@ class Problem:
     """Upper bound of each action component."""
     theta_predict: NDArray[np.float64]
     """The model's own weights: predictions of the chosen plan come from these."""
-    version: tuple[int, int]
-    """Changes whenever the objective arrays or the active horizon do (kernels rebind then)."""
+    version: tuple[int, int, bool]
+    """Changes whenever the objective arrays do: objective, active horizon, value readiness
+    (kernels rebind the `fixed` arrays then)."""
 
     def inputs(self, chain: ModelChain) -> list[NDArray[np.float64]]:
         """Every chain input but U, in the chain's order (for solvers that call its

@@ -49,6 +49,8 @@ def info(agent: Agent) -> AgentInfo:
             last_plan_ms=stats.last_plan_ms,
             compiled=agent.planner.compiled,
             jit_pending=agent.planner.jit_pending or agent.model.jit_pending,
+            cost_to_go="off" if agent.value is None else agent.value.status,
+            value_td_error=None if agent.value is None else agent.value.td_error,
         ),
     )
 
@@ -74,9 +76,10 @@ def get_agent(agent: AgentDep) -> AgentInfo:
 
 
 @router.delete("/{agent_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_agent(agent_id: str, registry: RegistryDep) -> Response:
+def delete_agent(agent_id: str, registry: RegistryDep, metrics: MetricsDep) -> Response:
     """Forget an agent."""
     registry.delete(agent_id)
+    metrics.forget(agent_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
@@ -94,6 +97,7 @@ def step(
     with agent.lock:
         result = agent.step(body.state, as_vector(body.reinforcement), body.terminal)
         error = agent.model.error
+        td_error = None if agent.value is None else agent.value.td_error
         untrained = agent.untrained is not None
     if untrained:  # learn_after_reply: once the answer is out
         after.add_task(agent.learn)
@@ -101,6 +105,8 @@ def step(
         metrics.plan.observe(result.solve_time)
     if error is not None:
         metrics.model_error.labels(agent.id).set(error)
+    if td_error is not None:
+        metrics.value_td_error.labels(agent.id).set(td_error)
     return _json(PlanResponse.from_result(result, error))
 
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from models import Objective, Planner, PlannerConfig, StateTerm
+from models.value import ValueConfig, ValueFunction
 from tests.conftest import random_model
 
 CASES = [
@@ -59,8 +60,13 @@ def _central_differences(planner: Planner, state, plan, context, h: float = 1e-6
 
 @pytest.mark.parametrize(("kind", "overrides"), CASES, ids=IDS)
 def test_reverse_forward_and_finite_differences_agree(kind, overrides):
-    planner = _planner(kind, overrides)
-    rng = np.random.default_rng(7)
+    _assert_modes_agree(_planner(kind, overrides), seed=7)
+
+
+def _assert_modes_agree(planner: Planner, seed: int) -> tuple[np.ndarray, ...]:
+    """Reverse = forward = central differences at a random state, context and plan;
+    returns (state, context, plan, reverse gradient)."""
+    rng = np.random.default_rng(seed)
     state = rng.normal(size=3)
     context = rng.normal(size=planner.model.graph.arch.context_dim)
     plan = rng.normal(size=(5, 2))
@@ -74,6 +80,7 @@ def test_reverse_forward_and_finite_differences_agree(kind, overrides):
     assert e_rev == pytest.approx(e_fwd, rel=1e-12)
     assert np.abs(g_rev - g_fwd).max() <= 1e-8 * scale
     assert np.abs(g_rev - fd).max() <= 1e-5 * scale
+    return state, context, plan, g_rev
 
 
 def test_context_changes_the_gradient_of_an_elman_model():
@@ -96,3 +103,21 @@ def test_gradient_vanishes_for_actions_outside_the_active_stages():
     grad = np.array(grad)
     assert np.all(grad[:, 2:] == 0.0)
     assert np.any(grad[:, :2] != 0.0)
+
+
+@pytest.mark.parametrize(
+    ("kind", "overrides"),
+    [("mlp", {}), ("elman", {"observe_change": True})],
+    ids=["mlp", "elman-observed-change"],
+)
+def test_the_cost_to_go_term_agrees_in_every_mode(kind, overrides):
+    value = ValueFunction(
+        ValueConfig(hidden_sizes=(6, 4), discount=0.95, weight=2.0, min_transitions=0, jit=False),
+        state_dim=3,
+    )
+    value.phi[:] = np.random.default_rng(5).normal(0.0, 0.7, value.phi.size)
+    paper = _planner(kind, overrides)
+    planner = Planner(paper.model, paper.config, paper.objective, value=value)
+    state, context, plan, g_rev = _assert_modes_agree(planner, seed=8)
+    _, g_paper = paper.energy_and_gradient(state, plan, context=context)
+    assert not np.allclose(g_rev, g_paper), "the terminal term must reach the plan"

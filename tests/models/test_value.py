@@ -1,0 +1,135 @@
+"""The learned cost-to-go: TD recovers the discounted Riccati value of a linear system, and
+with that value a short plan on the exact model takes the infinite-horizon LQR action."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from models import Objective, Planner, PlannerConfig, StateTerm
+from models.replay import ReplayBuffer
+from models.value import ValueConfig, ValueFunction
+from tests.conftest import linear_model
+
+GAMMA = 0.9
+A = np.array([[1.0, 0.2], [-0.3, 0.9]])
+B = np.array([[0.0], [0.5]])
+Q_TERMS = (((1.0, 0.0), 1.0), ((0.3, 1.0), 0.5))
+"""State terms (coefficients, weight): Q = sum w c c^T on the next state."""
+R_COST = 0.4
+"""Action cost R a^2, as the eq. (3) term of a reinforcement unit r = a with target 0."""
+
+
+def _q() -> np.ndarray:
+    return sum(w * np.outer(c, c) for c, w in Q_TERMS)
+
+
+def _riccati() -> tuple[np.ndarray, np.ndarray]:
+    """P of J(s) = s' P s and the LQR gain K (a = -K s) for the cost R a^2 + s'^T Q s' of
+    each step, discounted by GAMMA: J(s) = min_a R a^2 + s'^T (Q + gamma P) s'."""
+    P = np.zeros((2, 2))
+    for _ in range(2000):
+        M = _q() + GAMMA * P
+        K = np.linalg.solve(R_COST + B.T @ M @ B, B.T @ M @ A)
+        P = A.T @ M @ A - A.T @ M @ B @ K
+    return P, K
+
+
+def _objective() -> Objective:
+    terms = tuple(StateTerm(c, target=0.0, weight=w) for c, w in Q_TERMS)
+    return Objective(reinforcement_target=0.0, reinforcement_weight=2 * R_COST, terms=terms)
+
+
+def _exact_model():
+    """s' = A s + B a and r = a, exactly."""
+    return linear_model(A, B, np.zeros((1, 2)), np.ones((1, 1)))
+
+
+def _value(**overrides) -> ValueFunction:
+    settings = {"hidden_sizes": (4,), "activation": "square", "discount": GAMMA, "jit": False}
+    return ValueFunction(ValueConfig(**{**settings, **overrides}), state_dim=2)
+
+
+def _set_quadratic(value: ValueFunction, P: np.ndarray) -> None:
+    """net(s) = (1 - gamma) s^T P s through the square units: P = sum lambda v v^T."""
+    network = value.graph.network
+    (w1, b1), (w2, b2) = network.layers(np.arange(network.n_weights))
+    phi = np.zeros(network.n_weights)
+    eigenvalues, vectors = np.linalg.eigh(P)
+    first = np.zeros((4, 2))
+    first[:2] = np.sqrt(eigenvalues)[:, None] * vectors.T
+    phi[np.array(w1).astype(int).ravel(order="F")] = first.ravel(order="F")
+    phi[np.array(w2).astype(int).ravel(order="F")] = [1 - GAMMA] * 2 + [0.0, 0.0]
+    value.phi[:] = phi
+
+
+def _closed_loop_replay(K: np.ndarray, count: int, seed: int) -> ReplayBuffer:
+    """Transitions of the LQR policy from states drawn across the plane."""
+    replay = ReplayBuffer(
+        count, {"states": 2, "actions": 1, "next_states": 2, "reinforcements": 1, "contexts": 0}
+    )
+    rng = np.random.default_rng(seed)
+    for s in rng.normal(size=(count, 2)):
+        a = -K @ s
+        transition = {
+            "states": s,
+            "actions": a,
+            "next_states": A @ s + B @ a,
+            "reinforcements": a,
+            "contexts": np.zeros(0),
+        }
+        replay.append(transition, terminal=False)
+    return replay
+
+
+NORM = (np.zeros(2), np.ones(2))
+
+
+def test_td_recovers_the_discounted_riccati_value():
+    P, K = _riccati()
+    value = _value(learning_rate=3e-3, target_rate=0.05)
+    replay = _closed_loop_replay(K, 2000, seed=0)
+    stage = _objective().stage_arrays(2, 1, 2)
+    value.train(replay, NORM, stage, steps=6000)
+    held_out = np.random.default_rng(1).normal(size=(200, 2))
+    exact = np.einsum("ki,ij,kj->k", held_out, P, held_out)
+    learned = np.array([value(s, NORM) for s in held_out])
+    assert np.median(np.abs(learned - exact) / exact) < 0.05
+    assert value.td_error is not None and value.td_error < 0.05 * np.mean(exact)
+
+
+@pytest.mark.parametrize("horizon", [1, 3])
+def test_with_the_exact_value_a_short_plan_takes_the_lqr_action(horizon):
+    P, K = _riccati()
+    value = _value(min_transitions=0)
+    _set_quadratic(value, P)
+    state = np.array([0.7, -0.4])
+    assert value(state, NORM) == pytest.approx(state @ P @ state, rel=1e-12)
+    config = PlannerConfig(
+        horizon=horizon,
+        solver="ipopt",
+        iterations=200,
+        action_low=-10.0,
+        action_high=10.0,
+        jit=False,
+    )
+    planner = Planner(_exact_model(), config, _objective(), value=value)
+    for state in (np.array([0.7, -0.4]), np.array([-1.5, 2.0])):
+        result = planner.plan(state)
+        np.testing.assert_allclose(result.actions[0], -K @ state, atol=1e-3)
+        assert result.energy == pytest.approx(state @ P @ state, rel=1e-6)
+
+
+def test_without_a_ready_value_the_energy_is_the_papers():
+    P, _ = _riccati()
+    value = _value(min_transitions=10)
+    _set_quadratic(value, P)
+    config = PlannerConfig(horizon=2, jit=False)
+    closed = Planner(_exact_model(), config, _objective(), value=value)
+    paper = Planner(_exact_model(), config, _objective())
+    state, plan = np.array([0.3, 0.2]), np.array([[0.1], [-0.2]])
+    assert not closed.value_ready
+    assert closed.energy_and_gradient(state, plan)[0] == paper.energy_and_gradient(state, plan)[0]
+    value.updates = 10
+    assert closed.value_ready
+    assert closed.energy_and_gradient(state, plan)[0] > paper.energy_and_gradient(state, plan)[0]

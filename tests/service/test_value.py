@@ -1,0 +1,152 @@
+"""The cost-to-go through the agent and over HTTP: it learns, it says whether it is in the
+energy, it is re-fitted to a swapped objective from the replay alone, and it travels with
+the model's weights."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from models import Objective, StateTerm
+from models.value import ValueFunction
+from service.agent import Agent
+from service.schemas import AgentCreate
+from tests.models.test_value import GAMMA, A, B, _riccati
+from tests.service.conftest import SMALL
+
+VALUE = {
+    "enabled": True,
+    "hidden_sizes": [4],
+    "activation": "square",
+    "discount": GAMMA,
+    "learning_rate": 3e-3,
+    "target_rate": 0.05,
+    "min_transitions": 0,
+    "refit_steps": 6000,
+}
+
+
+def _lqr_batch(count: int, seed: int) -> dict[str, np.ndarray]:
+    _, K = _riccati()
+    rng = np.random.default_rng(seed)
+    states = rng.normal(size=(count, 2))
+    actions = -states @ K.T
+    return {
+        "states": states,
+        "actions": actions,
+        "next_states": states @ A.T + actions @ B.T,
+        "reinforcements": actions,
+        "terminals": np.zeros(count, dtype=bool),
+    }
+
+
+def _objective(weight_second: float) -> Objective:
+    terms = (StateTerm((1.0, 0.0), weight=1.0), StateTerm((0.0, 1.0), weight=weight_second))
+    return Objective(reinforcement_target=0.0, reinforcement_weight=0.8, terms=terms)
+
+
+def test_a_swapped_objective_refits_the_value_from_the_replay_alone():
+    body = {**SMALL, "action_low": -10.0, "action_high": 10.0, "value": VALUE}
+    agent = Agent("a", AgentCreate(**body).to_core(jit=False))
+    agent.set_objective(_objective(0.1))
+    assert agent.wait_refit(60)
+    agent.add_transitions(_lqr_batch(2000, seed=0))
+    theta, replay_total = agent.model.theta.copy(), agent.model.replay.total
+
+    with agent.lock:
+        agent.set_objective(_objective(2.0))
+        assert agent.value.status == "refitting"
+        assert not agent.plan([0.5, 0.5], None).cost_to_go, "the chain alone until ready"
+    assert agent.wait_refit(120)
+    assert agent.value.status == "ready"
+    assert agent.plan([0.5, 0.5], None).cost_to_go
+    np.testing.assert_array_equal(agent.model.theta, theta)  # the world model untouched
+    assert agent.model.replay.total == replay_total  # and no new interaction
+
+    scratch = ValueFunction(agent.config.value, state_dim=2)
+    scratch.train(agent.model.replay, agent._norm_s(), agent._stage_arrays(), 8000)
+    held_out = np.random.default_rng(1).normal(size=(200, 2))
+    refit = np.array([agent.value(s, agent._norm_s()) for s in held_out])
+    fresh = np.array([scratch(s, agent._norm_s()) for s in held_out])
+    assert np.median(np.abs(refit - fresh) / np.abs(fresh)) < 0.10
+
+
+def test_the_value_learns_online_and_reports_itself(client):
+    body = {**SMALL, "value": {"enabled": True, "hidden_sizes": [8], "min_transitions": 5}}
+    agent_id = client.post("/v1/agents", json=body).json()["agent_id"]
+    assert client.get(f"/v1/agents/{agent_id}").json()["statistics"]["cost_to_go"] == "learning"
+    rng = np.random.default_rng(0)
+    replies = [client.post(f"/v1/agents/{agent_id}/step", json={"state": [0.0, 0.0]}).json()]
+    for _ in range(10):
+        state = rng.uniform(-1, 1, 2).tolist()
+        reply = client.post(
+            f"/v1/agents/{agent_id}/step", json={"state": state, "reinforcement": 0.5}
+        )
+        replies.append(reply.json())
+    assert not replies[0]["cost_to_go"] and replies[-1]["cost_to_go"]
+    statistics = client.get(f"/v1/agents/{agent_id}").json()["statistics"]
+    assert statistics["cost_to_go"] == "ready"
+    assert statistics["value_td_error"] > 0
+    assert f'worldplan_value_td_error{{agent_id="{agent_id}"}}' in client.get("/metrics").text
+
+    weights = client.get(f"/v1/agents/{agent_id}/model").json()
+    assert len(weights["value_phi"]) == len(weights["value_phi_target"]) > 0
+    changed = {**weights, "value_phi": [0.0] * len(weights["value_phi"])}
+    assert client.put(f"/v1/agents/{agent_id}/model", json=changed).status_code == 200
+    assert client.get(f"/v1/agents/{agent_id}/model").json()["value_phi"] == changed["value_phi"]
+
+    client.delete(f"/v1/agents/{agent_id}")
+    assert agent_id not in client.get("/metrics").text
+
+
+def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
+    body = {**SMALL, "value": {"enabled": True, "hidden_sizes": [8], "min_transitions": 1}}
+    agent_id = client.post("/v1/agents", json=body).json()["agent_id"]
+    client.post(f"/v1/agents/{agent_id}/step", json={"state": [0.0, 0.0]})
+    client.post(f"/v1/agents/{agent_id}/step", json={"state": [0.1, 0.0], "reinforcement": 1.0})
+    reply = client.put(f"/v1/agents/{agent_id}/objective", json={"reinforcement_target": 0.5})
+    assert reply.json()["statistics"]["cost_to_go"] in ("refitting", "ready")
+    deadline = time.monotonic() + 60
+    while client.get(f"/v1/agents/{agent_id}").json()["statistics"]["cost_to_go"] != "ready":
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize(
+    ("value", "match"),
+    [
+        ({"discount": 1.0}, r"value.discount=1.0: Input should be less than or equal to 0.9999"),
+        ({"weight": -1.0}, r"value.weight=-1.0"),
+        ({"hidden_sizes": [0]}, r"value.hidden_sizes.0=0"),
+        ({"target_rate": 0.0}, r"value.target_rate=0.0"),
+        ({"refit_steps": 10**7}, r"value.refit_steps=10000000"),
+        ({"activation": "relu"}, r"value.activation='relu'"),
+        ({"enabled": "yes"}, r"value.enabled='yes'"),
+    ],
+    ids=["discount-1", "negative-weight", "no-units", "target-rate-0", "refit-cap", "relu", "str"],
+)
+def test_bad_value_settings_get_a_problem_naming_them(client, value, match):
+    response = client.post("/v1/agents", json={**SMALL, "value": value})
+    assert response.status_code == 422
+    assert response.headers["content-type"].startswith("application/problem+json")
+    assert __import__("re").search(match, response.json()["detail"]), response.json()["detail"]
+    assert client.get("/v1/agents").json()["agents"] == []
+
+
+def test_value_weights_for_an_agent_without_one_are_refused(client, agent_id):
+    weights = client.get(f"/v1/agents/{agent_id}/model").json()
+    response = client.put(f"/v1/agents/{agent_id}/model", json={**weights, "value_phi": [0.0]})
+    assert response.status_code == 422
+    assert "value_phi" in response.json()["detail"]
+
+
+def test_the_paper_preset_is_the_papers_planner(client):
+    info = client.post("/v1/agents", json={**SMALL, "preset": "paper"}).json()["config"]
+    assert info["planner"]["step_rule"] == "fixed"
+    assert (info["planner"]["horizon"], info["planner"]["iterations"]) == (4, 10)
+    assert info["value"]["enabled"] is False
+    own = client.post("/v1/agents", json={**SMALL, "preset": "paper", "planner": {"horizon": 6}})
+    assert own.json()["config"]["planner"]["horizon"] == 6
+    assert own.json()["config"]["planner"]["step_rule"] == "fixed"
