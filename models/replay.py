@@ -48,10 +48,17 @@ class ReplayBuffer:
         """Logical index of the oldest stored transition."""
         return max(0, self.total - self.capacity)
 
-    def append(self, transition: dict[str, NDArray[np.float64]], terminal: bool) -> None:
-        """Store one transition; `terminal` ends its episode."""
+    def append(
+        self,
+        transition: dict[str, NDArray[np.float64]],
+        terminal: bool,
+        absorbing: bool | None = None,
+    ) -> None:
+        """Store one transition; `terminal` ends its episode, and it is `absorbing` (stored in
+        `terminals`; default: `terminal`) unless the episode ended by a time limit."""
         slot = self.total % self.capacity
-        transition = {**transition, "terminals": float(terminal)}
+        absorbing = terminal if absorbing is None else absorbing
+        transition = {**transition, "terminals": float(absorbing)}
         for name in FIELDS:
             self.data[name][slot] = transition[name]
         self.episode_start[slot] = self._current_start

@@ -278,9 +278,12 @@ class WorldModel:
         next_states: ArrayLike,
         reinforcements: ArrayLike,
         terminals: ArrayLike | None = None,
+        truncated: ArrayLike | None = None,
     ) -> NDArray[np.int64]:
         """The first half of `update`: predict, store and fold in the statistics (the context
-        moves on too), without a gradient step. Returns the replay positions to `train` on."""
+        moves on too), without a gradient step. Returns the replay positions to `train` on.
+        `truncated` marks episode ends by a time limit: they end the episode like
+        `terminals`, but the state reached is not absorbing (a cost-to-go bootstraps there)."""
         arch = self.graph.arch
         s = check.rows("states", states, arch.state_dim)
         n = s.shape[0]
@@ -290,10 +293,13 @@ class WorldModel:
         done = np.zeros(n, dtype=bool) if terminals is None else np.asarray(terminals, dtype=bool)
         if done.shape != (n,):
             raise InvalidArgument("terminals", terminals, f"must have shape ({n},)")
+        cut = np.zeros(n, dtype=bool) if truncated is None else np.asarray(truncated, dtype=bool)
+        if cut.shape != (n,):
+            raise InvalidArgument("truncated", truncated, f"must have shape ({n},)")
         if self.config.binary_reinforcement and not np.all((r >= 0) & (r <= 1)):
             raise InvalidArgument("reinforcements", r.tolist(), "must lie in [0, 1] when binary")
         for k in range(n):  # errors first, with the statistics the model had before
-            self._record(s[k], a[k], s1[k], r[k], bool(done[k]))
+            self._record(s[k], a[k], s1[k], r[k], bool(done[k] or cut[k]), bool(done[k]))
         self.normalizers["s"].observe(s)
         self.normalizers["a"].observe(a)
         self.normalizers["y"].observe(s1 - s if self.config.predict_delta else s1)
@@ -313,7 +319,7 @@ class WorldModel:
             raise InvalidArgument(name, value, f"must have {n} rows like states")
         return result
 
-    def _record(self, s, a, s1, r, terminal: bool) -> None:
+    def _record(self, s, a, s1, r, terminal: bool, absorbing: bool) -> None:
         """Predict one transition, track the error, store it and advance the context."""
         norm = self.norm_vector()
         pred_s, pred_r, c1 = (
@@ -335,6 +341,7 @@ class WorldModel:
                 "contexts": self.context,
             },
             terminal,
+            absorbing,
         )
         self.transitions += 1
         self.context = np.zeros_like(c1) if terminal else c1

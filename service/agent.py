@@ -99,9 +99,14 @@ class Agent:
     # ---- what the routes call ---------------------------------------------------------
 
     def step(
-        self, state: list[float], reinforcement: list[float] | None, terminal: bool
+        self,
+        state: list[float],
+        reinforcement: list[float] | None,
+        terminal: bool,
+        truncated: bool = False,
     ) -> PlanResult | None:
-        """Record the transition into `state`, learn, and plan from it (None if terminal).
+        """Record the transition into `state`, learn, and plan from it (None if the episode
+        ended: `terminal`, or `truncated` by a time limit, which is not absorbing).
 
         With `learn_after_reply` the gradient steps on this transition wait in `untrained`
         for `learn` (the service calls it once the answer is sent), or for the next call:
@@ -119,9 +124,9 @@ class Agent:
         if self.previous is not None and r is None:
             self._end_episode()  # a new episode began without a terminal step
         if self.previous is not None and r is not None:
-            self._record(s, r, terminal)
+            self._record(s, r, terminal, truncated)
         self.stats.steps += 1
-        if terminal:
+        if terminal or truncated:
             self._end_episode()
             return None
         action, result = self.controller.act(s, self.model.context if arch.context_dim else None)
@@ -148,6 +153,7 @@ class Agent:
             batch["next_states"],
             batch["reinforcements"],
             batch["terminals"],
+            batch.get("truncated"),
         )
         self._learn(starts)
         accepted = len(batch["states"])
@@ -257,16 +263,20 @@ class Agent:
 
     # ---- internals ----------------------------------------------------------------------
 
-    def _record(self, state: NDArray, reinforcement: NDArray, terminal: bool) -> None:
+    def _record(
+        self, state: NDArray, reinforcement: NDArray, terminal: bool, truncated: bool
+    ) -> None:
         previous_state, previous_action = self.previous
         if self.config.learning:
             model = self.model
-            starts = model.record(previous_state, previous_action, state, reinforcement, [terminal])
+            starts = model.record(
+                previous_state, previous_action, state, reinforcement, [terminal], [truncated]
+            )
             if self.config.learn_after_reply:
                 self.untrained = starts
             else:
                 self._learn(starts)
-        elif terminal:
+        elif terminal or truncated:
             self.model.reset_context()
         else:
             self.model.advance_context(previous_state, previous_action)

@@ -397,7 +397,10 @@ class StepRequest(Body):
     reinforcement: float | Vector | None = Field(
         None, description="Received on arriving in `state`; null at the start of an episode"
     )
-    terminal: bool = False
+    terminal: bool = Field(False, description="The episode ended in `state`, which absorbs")
+    truncated: bool = Field(
+        False, description="The episode ended by a time limit: `state` is not absorbing"
+    )
 
 
 class PlanRequest(Body):
@@ -463,6 +466,7 @@ class Transition(Body):
     next_state: Vector
     reinforcement: float | Vector
     terminal: bool = False
+    truncated: bool = Field(False, description="The episode ended here by a time limit")
 
 
 class TransitionBatch(Body):

@@ -40,6 +40,7 @@ class StepReply:
     status: str
     model_error: float | None
     solve_ms: float
+    cost_to_go: bool
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> StepReply:
@@ -120,12 +121,15 @@ class PlannerClient:
         state: Vector,
         reinforcement: float | Vector | None = None,
         terminal: bool = False,
+        truncated: bool = False,
     ) -> StepReply:
-        """POST /v1/agents/{agent_id}/step: learn from the transition, plan the next action."""
+        """POST /v1/agents/{agent_id}/step: learn from the transition, plan the next action;
+        `truncated`: the episode ended by a time limit (not an absorbing state)."""
         body = {
             "state": list(map(float, state)),
             "reinforcement": _floats(reinforcement),
             "terminal": terminal,
+            "truncated": truncated,
         }
         return StepReply.from_json(self._call("POST", f"/v1/agents/{agent_id}/step", body))
 
@@ -170,7 +174,11 @@ class StepStream:
         self._connection: ClientConnection = self._opened.__enter__()
 
     def step(
-        self, state: Vector, reinforcement: float | Vector | None = None, terminal: bool = False
+        self,
+        state: Vector,
+        reinforcement: float | Vector | None = None,
+        terminal: bool = False,
+        truncated: bool = False,
     ) -> StepReply:
         """Send one step, wait for its answer."""
         self._connection.send(
@@ -179,6 +187,7 @@ class StepStream:
                     "state": list(map(float, state)),
                     "reinforcement": _floats(reinforcement),
                     "terminal": terminal,
+                    "truncated": truncated,
                 }
             )
         )

@@ -137,7 +137,8 @@ def _episode(env, planner, agent, args, total, trace, progress, episode) -> dict
             agent,
             flatten(time_step.observation),
             float(time_step.reward),
-            terminal=time_step.last(),
+            terminal=time_step.last() and time_step.discount == 0,  # the task ended
+            truncated=time_step.last() and time_step.discount != 0,  # its time limit
         )
         trace["model_error"].append(reply.model_error if reply.model_error is not None else np.nan)
         trace["plan_ms"].append(reply.solve_ms)

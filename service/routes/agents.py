@@ -95,7 +95,9 @@ def step(
 ) -> Response:
     """One simulator step: record the transition, learn, plan, answer the next action."""
     with agent.lock:
-        result = agent.step(body.state, as_vector(body.reinforcement), body.terminal)
+        result = agent.step(
+            body.state, as_vector(body.reinforcement), body.terminal, body.truncated
+        )
         error = agent.model.error
         td_error = None if agent.value is None else agent.value.td_error
         untrained = agent.untrained is not None
@@ -130,6 +132,7 @@ def add_transitions(body: TransitionBatch, agent: AgentDep) -> TransitionsAccept
         "next_states": [t.next_state for t in body.transitions],
         "reinforcements": [as_vector(t.reinforcement) for t in body.transitions],
         "terminals": np.array([t.terminal for t in body.transitions]),
+        "truncated": np.array([t.truncated for t in body.transitions]),
     }
     for name, width in (
         ("states", arch.state_dim),

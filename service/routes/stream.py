@@ -29,7 +29,9 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
     def step(body: StepRequest) -> tuple[str, bool]:
         """The answer, and whether gradient steps were left for after it."""
         with agent.lock:
-            result = agent.step(body.state, as_vector(body.reinforcement), body.terminal)
+            result = agent.step(
+                body.state, as_vector(body.reinforcement), body.terminal, body.truncated
+            )
             reply = PlanResponse.from_result(result, agent.model.error).model_dump_json()
             return reply, agent.untrained is not None
 
