@@ -134,6 +134,7 @@ class ValueGraph:
             [phi, phi_target, mean, std, s, s1, r, done, target, g, C, targets, w, gamma],
             [error],
         )
+        one = one.expand("td_error", {"cse": True})
         names = ["S", "S1", "R", "done"]
         batch = [ca.MX.sym(n, rows, b) for n, rows in zip(names, (ns, ns, nr, 1), strict=True)]
         shared_names = ["phi", "phi_target", "s_mean", "s_std"]
@@ -155,7 +156,9 @@ class ValueGraph:
             [*shared_names, *names, *stage_names],
             ["loss", "grad", "errors"],
         )
-        return function.expand(function.name(), {"cse": True})
+        # The batch stays a mapped MX loop over the expanded one-sample graph: expanding
+        # the whole batch would take a minute to build and far longer to compile.
+        return function
 
 
 def stage_energy(s1, r, target, g, C, targets, w):
@@ -268,6 +271,16 @@ class ValueFunction:
         """Re-fit J to another objective from the stored transitions alone (relabelled by its
         stage arrays): `refit_steps` TD steps, the target copy following; no new interaction."""
         self.train(replay, norm_s, stage, self.config.refit_steps)
+
+    @property
+    def jit_pending(self) -> bool:
+        """Whether a value or TD kernel is still being compiled."""
+        return any(k.pending for k in (self._value, *self._kernels.values()))
+
+    def prepare(self, reinforcement_dim: int, max_terms: int) -> None:
+        """Build (and start compiling) the TD kernel now, so that a run can wait for it
+        before its first step instead of swapping it in mid-run."""
+        self._kernel(reinforcement_dim, max_terms)
 
     def _kernel(self, reinforcement_dim: int, max_terms: int) -> Kernel:
         key = (reinforcement_dim, max_terms)

@@ -84,6 +84,9 @@ class Agent:
             else None
         )
         self.value = ValueFunction(config.value, config.model.state_dim) if config.value else None
+        if self.value is not None:  # its TD kernel compiles with the others, before step 1
+            terms = config.planner.max_objective_terms
+            self.value.prepare(config.model.reinforcement_dim, terms)
         self.planner = Planner(
             self.model, config.planner, config.objective, self.experience, self.value
         )
@@ -167,6 +170,12 @@ class Agent:
         self.planner.objective = objective
         if self.value is not None:
             self._start_refit()
+
+    @property
+    def jit_pending(self) -> bool:
+        """Whether any of the agent's kernels is still being compiled."""
+        value = self.value is not None and self.value.jit_pending
+        return self.planner.jit_pending or self.model.jit_pending or value
 
     def wait_refit(self, timeout: float | None = None) -> bool:
         """Block until a running re-fit of the cost-to-go is installed; False on timeout."""

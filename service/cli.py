@@ -41,6 +41,12 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--url", default=None, help="a running service; default: start one")
     run.add_argument("--name", default=None, help="run folder under runs/")
     run.add_argument(
+        "--action-repeat",
+        type=int,
+        default=1,
+        help="simulator steps per action (default 1: dm-control's own step)",
+    )
+    run.add_argument(
         "--agent",
         type=_json_object,
         default={},
@@ -68,7 +74,9 @@ def _parser() -> argparse.ArgumentParser:
     )
 
     bench = commands.add_parser("bench", help="run a benchmark, print a table, write JSON")
-    bench.add_argument("target", choices=["engine", "service"], help="what to measure")
+    bench.add_argument(
+        "target", choices=["engine", "service", "plans"], help="what to measure"
+    )
     bench.add_argument("--output", type=Path, default=None, help="JSON file to write")
     return parser
 
@@ -185,6 +193,7 @@ def _run(args: argparse.Namespace) -> None:
                 url=args.url,
                 name=args.name,
                 agent=args.agent,
+                action_repeat=args.action_repeat,
             )
         )
         returns = [round(e["return"], 1) for e in results["episodes"]]
@@ -196,6 +205,8 @@ def _run(args: argparse.Namespace) -> None:
     elif args.command == "bench":
         if args.target == "engine":
             from bench import engine as bench_module
+        elif args.target == "plans":
+            from bench import plans as bench_module
         else:
             from bench import service as bench_module
         bench_module.main(args.output or Path(f"bench/results/{args.target}.json"))

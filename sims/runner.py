@@ -50,6 +50,14 @@ class Args:
     """Where results.json and the plots go."""
     agent: dict[str, Any] = field(default_factory=dict)
     """Extra fields of the agent-creation body (model, planner, objective, experience)."""
+    action_repeat: int = 1
+    """Simulator steps each action is held for (PlaNet, Dreamer and TD-MPC2 use 2-8). The
+    service sees one transition per action, with the mean reward over the repeat as its
+    reinforcement (it stays in [0, 1]); returns and budgets count simulator steps."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.action_repeat, int) or not 1 <= self.action_repeat <= 100:
+            raise ValueError(f"action_repeat={self.action_repeat!r}: must be an integer 1-100")
 
 
 def flatten(observation: dict[str, Any]) -> list[float]:
@@ -130,20 +138,25 @@ def _episode(env, planner, agent, args, total, trace, progress, episode) -> dict
     reply = planner.step(agent, flatten(time_step.observation), None)
     episode_return, steps = 0.0, 0
     while not time_step.last() and (args.steps is None or total + steps < args.steps):
-        time_step = env.step(np.asarray(reply.action))
-        steps += 1
-        episode_return += float(time_step.reward)
+        rewards = []
+        for _ in range(args.action_repeat):
+            time_step = env.step(np.asarray(reply.action))
+            rewards.append(float(time_step.reward))
+            if time_step.last():
+                break
+        steps += len(rewards)
+        episode_return += sum(rewards)
         reply = planner.step(
             agent,
             flatten(time_step.observation),
-            float(time_step.reward),
+            float(np.mean(rewards)),
             terminal=time_step.last() and time_step.discount == 0,  # the task ended
             truncated=time_step.last() and time_step.discount != 0,  # its time limit
         )
         trace["model_error"].append(reply.model_error if reply.model_error is not None else np.nan)
         trace["plan_ms"].append(reply.solve_ms)
-        progress.update()
-        if steps % 50 == 0:
+        progress.update(len(rewards))
+        if steps % 50 < len(rewards):
             progress.set_postfix(
                 episode=episode,
                 ret=f"{episode_return:.1f}",

@@ -48,7 +48,7 @@ def info(agent: Agent) -> AgentInfo:
             model_error=agent.model.error,
             last_plan_ms=stats.last_plan_ms,
             compiled=agent.planner.compiled,
-            jit_pending=agent.planner.jit_pending or agent.model.jit_pending,
+            jit_pending=agent.jit_pending,
             cost_to_go="off" if agent.value is None else agent.value.status,
             value_td_error=None if agent.value is None else agent.value.td_error,
         ),

@@ -98,3 +98,19 @@ def test_an_agent_value_that_is_no_json_object_is_refused(value, capsys):
         main(["experiment", "arm-ball", "--agent", value])
     assert stopped.value.code == 2
     assert "argument --agent" in capsys.readouterr().err
+
+
+def test_an_action_repeat_holds_each_action_and_counts_simulator_steps(tmp_path, live_url):
+    args = Args(
+        "cartpole", "balance", steps=120, seed=1, url=live_url, runs_dir=tmp_path, action_repeat=3
+    )
+    results = run(args)
+    assert results["environment_steps"] == 120
+    assert results["statistics"]["transitions"] == 40  # one per action held 3 steps
+    assert results["args"]["action_repeat"] == 3
+    assert 0 < results["episodes"][0]["return"] <= 120  # simulator rewards, summed
+
+
+def test_an_action_repeat_outside_its_range_is_refused():
+    with pytest.raises(ValueError, match=r"action_repeat=0: must be an integer 1-100"):
+        Args("cartpole", "balance", action_repeat=0)
