@@ -21,7 +21,9 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
 	$(BIN)/worldplan bench engine
+	$(BIN)/worldplan bench plans
 	$(BIN)/worldplan bench service
 
 # The arm-ball episodes rendered headless by MuJoCo through EGL (Mesa's software renderer).

@@ -12,9 +12,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from bench import jax_planner
 from bench.numpy_planner import NumpyPlanner
 from bench.report import percentiles, print_table
 from models import ModelConfig, Objective, Planner, PlannerConfig, StateTerm, WorldModel
+from models.value import ValueConfig, ValueFunction
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,11 +79,15 @@ def _time(function, states: np.ndarray, repeats: int, warmup: int) -> list[float
     return times
 
 
-def _planner(model: WorldModel, case: Case, **overrides) -> Planner:
-    """The paper's fixed step, which the numpy reference implements, unless overridden."""
+def _planner(model: WorldModel, case: Case, value: bool = False, **overrides) -> Planner:
+    """The paper's fixed step, which the numpy reference implements, unless overridden;
+    with `value`, the chain closed by a ready cost-to-go of the service's default size."""
     settings = {"step_rule": "fixed", **overrides}
     config = PlannerConfig(horizon=case.horizon, iterations=case.iterations, **settings)
-    return Planner(model, config, _objective(case.state_dim))
+    cost_to_go = None
+    if value:
+        cost_to_go = ValueFunction(ValueConfig(min_transitions=0), case.state_dim)
+    return Planner(model, config, _objective(case.state_dim), value=cost_to_go)
 
 
 Timed = dict[tuple[str, str], tuple[Callable[[np.ndarray], object], np.ndarray, int]]
@@ -92,7 +98,7 @@ def _states(dim: int) -> np.ndarray:
     return np.random.default_rng(1).normal(size=(16, dim))
 
 
-def prepare_case(case: Case, progress: tqdm) -> tuple[dict[str, dict], Timed]:
+def prepare_case(case: Case, progress: tqdm) -> tuple[dict[str, dict], Timed, Planner]:
     """Build and compile the reverse, forward and IPOPT planners and the numpy reference
     for one case; return their table rows so far and what to time."""
     model = trained_looking_model(case)
@@ -101,6 +107,8 @@ def prepare_case(case: Case, progress: tqdm) -> tuple[dict[str, dict], Timed]:
     planners, rows = {}, {}
     for variant, overrides in (
         ("reverse", {"gradient": "reverse"}),
+        ("reverse, adam step", {"step_rule": "adam"}),
+        ("reverse, cost-to-go", {"value": True}),
         ("forward", {"gradient": "forward"}),
         ("ipopt", {"solver": "ipopt"}),
     ):
@@ -119,6 +127,8 @@ def prepare_case(case: Case, progress: tqdm) -> tuple[dict[str, dict], Timed]:
     rows["reverse"]["max_abs_diff_vs_numpy"] = float(np.abs(ours.actions - theirs).max())
     timed = {
         "reverse": (reverse.plan, case.repeats),
+        "reverse, adam step": (planners["reverse, adam step"].plan, case.repeats),
+        "reverse, cost-to-go": (planners["reverse, cost-to-go"].plan, case.repeats),
         "forward": (planners["forward"].plan, case.repeats),
         "ipopt": (planners["ipopt"].plan, max(case.repeats // 20, ROUNDS)),
         "numpy": (lambda s: reference.plan(s, zeros), max(case.repeats // 10, 2 * ROUNDS)),
@@ -129,7 +139,53 @@ def prepare_case(case: Case, progress: tqdm) -> tuple[dict[str, dict], Timed]:
         rows["reverse, kernel only"] = {"compiled": rows["reverse"]["compiled"]}
     rows["numpy"] = {"compiled": False}
     progress.update()
-    return rows, {(case.name, v): (f, states, n // ROUNDS) for v, (f, n) in timed.items()}
+    timed = {(case.name, v): (f, states, n // ROUNDS) for v, (f, n) in timed.items()}
+    return rows, timed, reverse
+
+
+def add_jax_peer(case: Case, rows: dict[str, dict], timed: Timed, reverse: Planner) -> None:
+    """The same planner in JAX, when installed, checked against ours to 1e-6 and timed in
+    the same rounds. Built after every CasADi kernel is compiled: the compiler runs in
+    forked processes, and forking beside JAX's threads can deadlock."""
+    if not jax_planner.available():
+        return
+    states = _states(case.state_dim)
+    zeros = np.zeros((case.horizon, case.action_dim))
+    peer = jax_planner.JaxPlanner(reverse)
+    ours = reverse.plan(states[0])
+    theirs, trace = peer.plan(states[0], zeros)
+    difference = float(np.abs(ours.actions - theirs).max())
+    if difference > 1e-6 or not np.allclose(trace, ours.energies, rtol=1e-6):
+        raise AssertionError(f"the JAX peer disagrees with our plan by {difference}")
+    rows["jax"] = {"compiled": True, "max_abs_diff_vs_ours": difference}
+    timed[(case.name, "jax")] = (lambda s: peer.plan(s, zeros), states, case.repeats // ROUNDS)
+
+
+def prepare_training(progress: tqdm) -> Timed:
+    """One world-model gradient step (the service's default model, 5 states) and one TD
+    step of the cost-to-go (its default size and batch), on 2,000 replayed transitions."""
+    case = Case("training", 5, 1, 32, 4, 10, 0)
+    model = trained_looking_model(case)
+    value = ValueFunction(ValueConfig(), case.state_dim)
+    rng = np.random.default_rng(2)
+    states = rng.normal(size=(2001, case.state_dim))
+    actions, rewards = rng.uniform(-1, 1, (2000, 1)), rng.uniform(0, 1, (2000, 1))
+    starts = model.record(states[:-1], actions, states[1:], rewards)
+    norm_s = tuple(model.graph.split_norm(model.norm_vector())[:2])
+    stage = _objective(case.state_dim).stage_arrays(case.state_dim, 1, 8)
+    value.prepare(1, 8)
+    for kernel in (model._loss, *value._kernels.values()):
+        kernel.wait_compiled()
+    progress.update()
+    newest = starts[-1:]
+    return {
+        ("training", "world model step"): (lambda _: model.train(newest), states[:1], 40),
+        ("training", "cost-to-go TD step"): (
+            lambda _: value.train(model.replay, norm_s, stage, 1),
+            states[:1],
+            40,
+        ),
+    }
 
 
 def prepare_scaling(progress: tqdm) -> tuple[dict[int, Planner], Timed]:
@@ -162,11 +218,17 @@ def case_table(case: Case, rows: dict[str, dict], times: dict) -> list[dict]:
     """The latency rows of one case, with speedups over its numpy reference."""
     numpy_p50 = percentiles(times[(case.name, "numpy")])["p50_us"]
     table = []
-    for variant in ("reverse", "reverse, kernel only", "forward", "ipopt", "numpy"):
+    jax_p50 = percentiles(times[(case.name, "jax")])["p50_us"] if "jax" in rows else None
+    reverse_p50 = percentiles(times[(case.name, "reverse")])["p50_us"]
+    variants = ("reverse", "reverse, kernel only", "reverse, adam step", "reverse, cost-to-go")
+    for variant in (*variants, "forward", "ipopt", "jax", "numpy"):
         if variant in rows:
             row = {"case": case.name, "variant": variant, **rows[variant]}
             row.update(percentiles(times[(case.name, variant)]))
             row["speedup_vs_numpy_p50"] = numpy_p50 / row["p50_us"]
+            row["time_vs_reverse_p50"] = row["p50_us"] / reverse_p50
+            if jax_p50 is not None:
+                row["time_vs_jax_p50"] = row["p50_us"] / jax_p50
             table.append(row)
     return table
 
@@ -196,14 +258,17 @@ def scaling_table(planners: dict[int, Planner], times: dict) -> tuple[list[dict]
 def main(output: Path) -> dict:
     """Build and compile everything, time it in interleaved rounds, print tables, write JSON
     to `output`."""
-    total = len(CASES) * 4 + len(SCALING_HORIZONS) + ROUNDS
+    total = len(CASES) * 6 + len(SCALING_HORIZONS) + 1 + ROUNDS
     with tqdm(total=total, unit="step", leave=False) as progress:
         prepared = [(case, *prepare_case(case, progress)) for case in CASES]
         planners, scaling_timed = prepare_scaling(progress)
-        timed = {key: entry for _, _, t in prepared for key, entry in t.items()}
+        training_timed = prepare_training(progress)
+        for case, case_rows, case_timed, reverse in prepared:
+            add_jax_peer(case, case_rows, case_timed, reverse)
+        timed = {key: entry for _, _, t, _ in prepared for key, entry in t.items()}
         progress.set_description("timing")
-        times = interleaved({**timed, **scaling_timed}, progress)
-    rows = [row for case, case_rows, _ in prepared for row in case_table(case, case_rows, times)]
+        times = interleaved({**timed, **scaling_timed, **training_timed}, progress)
+    rows = [row for case, case_rows, *_ in prepared for row in case_table(case, case_rows, times)]
     scaling, fit = scaling_table(planners, times)
     print_table(
         "Plan latency, warm, in process (microseconds)",
@@ -215,6 +280,8 @@ def main(output: Path) -> dict:
             "p50_us",
             "p99_us",
             "speedup_vs_numpy_p50",
+            "time_vs_reverse_p50",
+            "time_vs_jax_p50",
             "first_plan_ms",
         ],
     )
@@ -227,7 +294,20 @@ def main(output: Path) -> dict:
         f"linear fit: {fit['us_per_stage']:.2f} us per stage + {fit['intercept_us']:.1f} us, "
         f"R^2 = {fit['linear_r2']:.4f}; log-log exponent {fit['loglog_exponent']:.2f}"
     )
-    result = {"machine": _machine(), "latency": rows, "scaling": scaling, "scaling_fit": fit}
+    training = [
+        {"step": label, **percentiles(times[("training", label)])}
+        for label in ("world model step", "cost-to-go TD step")
+    ]
+    print_table(
+        "Learning cost per transition (microseconds)", training, ["step", "p50_us", "p99_us"]
+    )
+    result = {
+        "machine": _machine(),
+        "latency": rows,
+        "scaling": scaling,
+        "scaling_fit": fit,
+        "training": training,
+    }
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {output}")

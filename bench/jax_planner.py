@@ -1,0 +1,102 @@
+"""The same planner in JAX, as fast as it can honestly be written: the peer of the engine
+benchmark (jit, `jax.value_and_grad`, `lax.scan` over iterations, the N stages unrolled,
+float64). It reads the numbers (weights, statistics, objective, eta, bounds) from a CasADi
+`Planner` through the numpy reference, so both plan with the same model and energy.
+
+JAX is an optional dependency (`pip install -e '.[bench]'`); nothing in the core needs it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bench.numpy_planner import NumpyPlanner
+from models import Planner
+
+
+def available() -> bool:
+    """Whether JAX is installed."""
+    try:
+        import jax  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+class JaxPlanner:
+    """Fixed-iteration projected gradient descent on eq. (3), as `Planner` with the fixed
+    step rule does it, keeping the lowest-energy plan."""
+
+    def __init__(self, planner: Planner) -> None:
+        import jax
+        import jax.numpy as jnp
+
+        jax.config.update("jax_enable_x64", True)
+        ref = NumpyPlanner(planner)
+        self.numbers: dict[str, Any] = {
+            name: jnp.asarray(getattr(ref, name))
+            for name in (
+                "s_mean", "s_std", "a_mean", "a_std", "y_mean", "y_std", "r_mean", "r_std",
+                "target", "g", "c", "targets", "w", "eta", "low", "high",
+            )
+        }  # fmt: skip
+        self.layers = [(jnp.asarray(w), jnp.asarray(b)) for w, b in ref.layers]
+        self.ns, self.horizon, self.iterations = ref.ns, planner.config.horizon, ref.iterations
+        self._plan = jax.jit(self._descend)
+        self._energies = jax.jit(jax.vmap(self._energy, in_axes=(0, None)))
+
+    def _energy(self, plan, x0):
+        import jax.numpy as jnp
+
+        n, layers = self.numbers, self.layers
+        s, energy = x0, 0.0
+        for tau in range(self.horizon):  # the chain, unrolled
+            h = jnp.concatenate(
+                [(s - n["s_mean"]) / n["s_std"], (plan[tau] - n["a_mean"]) / n["a_std"]]
+            )
+            for w, b in layers[:-1]:
+                h = jnp.tanh(w @ h + b)
+            w, b = layers[-1]
+            out = w @ h + b
+            s = s + out[: self.ns] * n["y_std"] + n["y_mean"]
+            r = out[self.ns :] * n["r_std"] + n["r_mean"]
+            energy += 0.5 * jnp.sum(n["g"][:, tau] * (n["target"] - r) ** 2)
+            energy += jnp.sum(n["w"][:, tau] * (n["c"].T @ s - n["targets"]) ** 2)
+        return energy
+
+    def _descend(self, x0, initial):
+        import jax
+        import jax.numpy as jnp
+
+        n = self.numbers
+        value_and_grad = jax.value_and_grad(self._energy)
+
+        def step(carry, _):
+            plan, best, lowest = carry
+            energy, grad = value_and_grad(plan, x0)
+            better = energy < lowest
+            best = jnp.where(better, plan, best)
+            lowest = jnp.where(better, energy, lowest)
+            plan = jnp.clip(plan - n["eta"][:, None] * grad, n["low"], n["high"])
+            return (plan, best, lowest), energy
+
+        (plan, best, lowest), trace = jax.lax.scan(
+            step, (initial, initial, jnp.inf), None, length=self.iterations
+        )
+        final = self._energy(plan, x0)
+        best = jnp.where(final < lowest, plan, best)
+        return best, jnp.concatenate([trace, final[None]])
+
+    def plan(
+        self, x0: NDArray[np.float64], initial: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(lowest-energy plan N x na, energy trace), waited for."""
+        best, trace = self._plan(x0, initial)
+        return np.asarray(best.block_until_ready()), np.asarray(trace)
+
+    def energies(self, plans: NDArray[np.float64], x0: NDArray[np.float64]) -> NDArray:
+        """Energies of a population of plans (P x N x na), vectorised by `jax.vmap`."""
+        return np.asarray(self._energies(plans, x0).block_until_ready())
