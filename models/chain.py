@@ -202,9 +202,8 @@ class ModelChain:
             phi, scale = self.value_inputs
             s_mean, s_std = self.graph.split_norm(self.norm)[:2]
             last = XS[:, (n - 1) * width : n * width]
-            inputs = (S[:, -1] - s_mean) / s_std
-            _, tangents = self.value.network.forward(phi, inputs, last / ca.repmat(s_std, 1, width))
-            zeta += scale * tangents[-1]
+            _, tangent = self.value.expression(S[:, -1], phi, s_mean, s_std, last)
+            zeta += scale * tangent
         return [self.energy_expression(S, R), ca.reshape(zeta, na, n)]
 
     def _first_action_effect(self) -> ca.MX:

@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from models import validation as check
 from models.errors import InvalidArgument
 from models.kernel import Kernel
-from models.networks import ACTIVATIONS, Network
+from models.networks import ACTIVATIONS, Network, logistic
 from models.optimizers import Adam
 from models.persistence import prefixed, section
 from models.replay import ReplayBuffer
@@ -45,6 +45,8 @@ class ValueConfig:
     """Units per hidden layer."""
     activation: str = "tanh"
     """Hidden-unit nonlinearity ("square" holds a quadratic form exactly)."""
+    nonnegative: bool = True
+    """Softplus on J's output: J >= 0, as every stage energy is."""
     discount: float = 0.99
     """gamma: weight of the stage energy k steps ahead is gamma^k."""
     weight: float = 1.0
@@ -91,8 +93,10 @@ class ValueConfig:
 class ValueGraph:
     """The symbolic J: `value` (s, phi, s_mean, s_std) -> net(s), and the TD loss."""
 
-    def __init__(self, state_dim: int, hidden_sizes: tuple[int, ...], activation: str) -> None:
-        self.state_dim = state_dim
+    def __init__(
+        self, state_dim: int, hidden_sizes: tuple[int, ...], activation: str, nonnegative: bool
+    ) -> None:
+        self.state_dim, self.nonnegative = state_dim, nonnegative
         hidden = (activation,) * len(hidden_sizes)
         self.network = Network((state_dim, *hidden_sizes, 1), (*hidden, "linear"))
         self.n_weights = self.network.n_weights
@@ -106,10 +110,20 @@ class ValueGraph:
             ["J"],
         )
 
-    def expression(self, s, phi, mean, std):
-        """net(s): J(s) in units of the average stage cost, i.e. (1 - gamma) J(s)."""
-        acts, _ = self.network.forward(phi, (s - mean) / std)
-        return acts[-1]
+    def expression(self, s, phi, mean, std, tangent=None):
+        """net(s): J(s) in units of the average stage cost, i.e. (1 - gamma) J(s); softplus
+        of the last layer when `nonnegative` (stage energies are never negative, so neither
+        is J, and a planner cannot steer into states where a fitted J dips below 0).
+
+        With `tangent` (d s / d plan), also returns d net / d plan by eq. (2) through J's
+        layers: the forward recursion carried on past the chain's last state."""
+        scaled = None if tangent is None else tangent / ca.repmat(std, 1, tangent.shape[1])
+        acts, tangents = self.network.forward(phi, (s - mean) / std, scaled)
+        out = ca.log1p(ca.exp(acts[-1])) if self.nonnegative else acts[-1]
+        if tangent is None:
+            return out
+        slope = logistic(acts[-1]) if self.nonnegative else 1
+        return out, slope * tangents[-1]
 
     @cache  # noqa: B019 - graphs live as long as the process, by design
     def td_loss(self, batch_size: int, reinforcement_dim: int, max_terms: int) -> ca.Function:
@@ -170,9 +184,11 @@ def stage_energy(s1, r, target, g, C, targets, w):
 
 
 @cache
-def value_graph(state_dim: int, hidden_sizes: tuple[int, ...], activation: str) -> ValueGraph:
+def value_graph(
+    state_dim: int, hidden_sizes: tuple[int, ...], activation: str, nonnegative: bool
+) -> ValueGraph:
     """The shared value graph for a state size and network shape."""
-    return ValueGraph(state_dim, hidden_sizes, activation)
+    return ValueGraph(state_dim, hidden_sizes, activation, nonnegative)
 
 
 class ValueFunction:
@@ -180,7 +196,9 @@ class ValueFunction:
 
     def __init__(self, config: ValueConfig, state_dim: int) -> None:
         self.config = config
-        self.graph = value_graph(state_dim, config.hidden_sizes, config.activation)
+        self.graph = value_graph(
+            state_dim, config.hidden_sizes, config.activation, config.nonnegative
+        )
         self.rng = np.random.default_rng(config.seed)
         self.phi = self.graph.network.initial_weights(self.rng)
         self.phi_target = self.phi.copy()

@@ -74,9 +74,7 @@ def _parser() -> argparse.ArgumentParser:
     )
 
     bench = commands.add_parser("bench", help="run a benchmark, print a table, write JSON")
-    bench.add_argument(
-        "target", choices=["engine", "service", "plans"], help="what to measure"
-    )
+    bench.add_argument("target", choices=["engine", "service", "plans"], help="what to measure")
     bench.add_argument("--output", type=Path, default=None, help="JSON file to write")
     return parser
 

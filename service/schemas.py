@@ -182,8 +182,9 @@ class ValueSettings(Body):
     enabled: bool = Field(False, description="Close the chain with a learned cost-to-go")
     hidden_sizes: Hidden = [64, 64]
     activation: Literal["tanh", "logistic", "softplus", "square"] = Field(
-        "tanh", description="square: holds a quadratic cost-to-go exactly"
+        "tanh", description="square: holds a quadratic cost-to-go exactly (with nonnegative off)"
     )
+    nonnegative: bool = Field(True, description="Softplus on J's output: J >= 0, as costs are")
     discount: float = Field(0.99, ge=0, le=0.9999, description="gamma of the cost-to-go")
     weight: float = Field(
         1.0, ge=0, le=1e6, description="value_weight: energy + value_weight gamma^N J(s_N)"

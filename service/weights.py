@@ -68,8 +68,10 @@ def import_weights(agent: Agent, body: ModelWeights) -> None:
         )
     value_arrays = _value_arrays(agent, body)
     model.theta[:] = theta
-    if value_arrays is not None:
-        agent.value.phi[:], agent.value.phi_target[:] = value_arrays
+    if value_arrays is not None:  # imported weights count as trained: J is in the energy
+        value = agent.value
+        value.phi[:], value.phi_target[:] = value_arrays
+        value.updates = max(value.updates, value.config.min_transitions)
     if twin is not None:
         model.twin_theta[:] = twin
     for key, state in stats.items():

@@ -46,7 +46,13 @@ def _exact_model():
 
 
 def _value(**overrides) -> ValueFunction:
-    settings = {"hidden_sizes": (4,), "activation": "square", "discount": GAMMA, "jit": False}
+    settings = {
+        "hidden_sizes": (4,),
+        "activation": "square",
+        "nonnegative": False,  # the square units hold s' P s exactly, with no softplus
+        "discount": GAMMA,
+        "jit": False,
+    }
     return ValueFunction(ValueConfig(**{**settings, **overrides}), state_dim=2)
 
 

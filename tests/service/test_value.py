@@ -20,6 +20,7 @@ VALUE = {
     "enabled": True,
     "hidden_sizes": [4],
     "activation": "square",
+    "nonnegative": False,
     "discount": GAMMA,
     "learning_rate": 3e-3,
     "target_rate": 0.05,
@@ -96,6 +97,11 @@ def test_the_value_learns_online_and_reports_itself(client):
     changed = {**weights, "value_phi": [0.0] * len(weights["value_phi"])}
     assert client.put(f"/v1/agents/{agent_id}/model", json=changed).status_code == 200
     assert client.get(f"/v1/agents/{agent_id}/model").json()["value_phi"] == changed["value_phi"]
+    fresh = client.post("/v1/agents", json=body).json()["agent_id"]  # a copy, e.g. frozen
+    assert client.get(f"/v1/agents/{fresh}").json()["statistics"]["cost_to_go"] == "learning"
+    client.put(f"/v1/agents/{fresh}/model", json=weights)
+    assert client.get(f"/v1/agents/{fresh}").json()["statistics"]["cost_to_go"] == "ready"
+    client.delete(f"/v1/agents/{fresh}")
 
     client.delete(f"/v1/agents/{agent_id}")
     assert agent_id not in client.get("/metrics").text
