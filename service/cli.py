@@ -54,8 +54,23 @@ def _parser() -> argparse.ArgumentParser:
     )
 
     experiment = commands.add_parser("experiment", help="reproduce an experiment of the paper")
-    experiment.add_argument("name", choices=["pole-balancing", "arm-ball", "cartpole"])
+    experiment.add_argument("name", choices=["pole-balancing", "arm-ball", "cartpole", "suite"])
     experiment.add_argument("--seed", type=int, default=0)
+    experiment.add_argument(
+        "--seeds", type=_seeds, default=(0, 1, 2), help="suite: seeds, e.g. 0-2 or 0,3 (0-2)"
+    )
+    experiment.add_argument(
+        "--tasks",
+        type=lambda text: tuple(text.split(",")),
+        default=None,
+        help="suite: DOMAIN-TASK,... (default: all eight)",
+    )
+    experiment.add_argument(
+        "--steps", type=int, default=100_000, help="suite: simulator steps per task and seed"
+    )
+    experiment.add_argument(
+        "--action-repeat", type=int, default=1, help="suite: simulator steps per action (1)"
+    )
     experiment.add_argument("--max-failures", type=int, default=50, help="pole-balancing")
     experiment.add_argument("--episodes", type=int, default=60, help="arm-ball: to learn")
     experiment.add_argument(
@@ -65,8 +80,8 @@ def _parser() -> argparse.ArgumentParser:
         "--agent",
         type=_json_object,
         default={},
-        help="pole-balancing, arm-ball: agent settings laid over the experiment's, section by "
-        'section, e.g. \'{"planner": {"horizon": 100}}\'',
+        help="pole-balancing, arm-ball, suite: agent settings laid over the experiment's, "
+        'section by section, e.g. \'{"planner": {"horizon": 100}}\'',
     )
     experiment.add_argument("--url", default=None, help="a running service; default: start one")
     experiment.add_argument(
@@ -112,6 +127,21 @@ def serve(args: argparse.Namespace) -> None:
     )
 
 
+def _seeds(text: str) -> tuple[int, ...]:
+    """'0-2' -> (0, 1, 2); '0,3' -> (0, 3)."""
+    try:
+        if "-" in text:
+            first, last = (int(part) for part in text.split("-", 1))
+            seeds = tuple(range(first, last + 1))
+        else:
+            seeds = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seeds={text!r}: give e.g. 0-2 or 0,3") from None
+    if not seeds or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"--seeds={text!r}: needs seeds >= 0")
+    return seeds
+
+
 def experiment(args: argparse.Namespace) -> None:
     """Run `worldplan experiment NAME` on the service and print its summary."""
     from contextlib import nullcontext
@@ -119,6 +149,7 @@ def experiment(args: argparse.Namespace) -> None:
     if args.video:  # MuJoCo reads this when dm_control is first imported
         os.environ.setdefault("MUJOCO_GL", "egl")
     from sims import arm_ball_experiment, cartpole_curves, pole_balancing
+    from sims import suite as suite_experiment
     from sims.runner import merged
     from sims.server import LocalServer
 
@@ -149,7 +180,17 @@ def experiment(args: argparse.Namespace) -> None:
             cartpole_curves,
             cartpole_curves.Args(seed=args.seed, runs_dir=args.runs_dir),
         ),
-    }[args.name]
+    }.get(args.name) or (
+        suite_experiment,
+        suite_experiment.Args(
+            tasks=args.tasks or tuple(suite_experiment.TDMPC2_100K),
+            seeds=args.seeds,
+            steps=args.steps,
+            action_repeat=args.action_repeat,
+            agent=args.agent,
+            runs_dir=args.runs_dir,
+        ),
+    )
     with LocalServer() if args.url is None else nullcontext(args.url) as url:
         print(module.summary(module.run(settings, url)))
 

@@ -1,0 +1,178 @@
+"""`worldplan experiment suite`: eight dm-control tasks through the service with its
+defaults, three seeds each, beside TD-MPC2's published 100k scores and a random policy.
+
+Each (task, seed) is one `worldplan run` (the runner, over HTTP) whose results land in
+runs/suite/DOMAIN-TASK/seedS/; a run whose results exist with the same settings is not run
+again, so the experiment can be spread over several invocations (`--tasks`, `--seeds`).
+A task's score is the mean over its seeds of each seed's last five episode returns.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from dm_control import suite
+
+from sims import runner
+
+TDMPC2_100K: dict[str, float] = {
+    "cartpole-balance": 997.8,
+    "cartpole-balance_sparse": 1000.0,
+    "cartpole-swingup": 839.4,
+    "pendulum-swingup": 724.0,
+    "ball_in_cup-catch": 981.2,
+    "finger-spin": 947.5,
+    "reacher-easy": 936.9,
+    "cheetah-run": 519.1,
+}
+"""TD-MPC2's episode return at 100,000 environment steps, the mean of its three seeds, from
+the results CSVs of github.com/nicklashansen/tdmpc2 (results/ and results/tdmpc2/: rows
+step = 100000). Chosen for variety: sparse rewards (balance_sparse, pendulum, ball_in_cup),
+contacts (ball_in_cup, finger), more than one action (reacher 2, finger 2, cheetah 6) and
+locomotion (cheetah)."""
+LAST_EPISODES = 5
+RANDOM_EPISODES = 5
+
+
+@dataclass
+class Args:
+    """Which tasks and seeds, and for how long."""
+
+    tasks: tuple[str, ...] = tuple(TDMPC2_100K)
+    seeds: tuple[int, ...] = (0, 1, 2)
+    steps: int = 100_000
+    """Simulator steps per (task, seed)."""
+    action_repeat: int = 1
+    agent: dict[str, Any] = field(default_factory=dict)
+    """A named override laid over the service's defaults (empty: the defaults)."""
+    runs_dir: Path = Path("runs")
+
+    def __post_init__(self) -> None:
+        for task in self.tasks:
+            if task not in TDMPC2_100K:
+                raise ValueError(f"tasks: {task!r} is not one of {sorted(TDMPC2_100K)}")
+
+
+def _split(task: str) -> tuple[str, str]:
+    domain, name = task.split("-", 1)
+    return domain, name
+
+
+def random_returns(task: str, episodes: int = RANDOM_EPISODES, seed: int = 0) -> list[float]:
+    """Returns of uniformly random actions: the floor every learner must clear."""
+    domain, name = _split(task)
+    env = suite.load(domain, name, task_kwargs={"random": seed})
+    spec, rng, returns = env.action_spec(), np.random.default_rng(seed), []
+    for _ in range(episodes):
+        time_step, total = env.reset(), 0.0
+        while not time_step.last():
+            time_step = env.step(rng.uniform(spec.minimum, spec.maximum))
+            total += float(time_step.reward)
+        returns.append(total)
+    return returns
+
+
+def _settings(args: Args) -> dict[str, Any]:
+    return {"steps": args.steps, "action_repeat": args.action_repeat, "agent": args.agent}
+
+
+def run_one(args: Args, task: str, seed: int, url: str) -> list[float]:
+    """One (task, seed): its episode returns, from the saved run if its settings match."""
+    folder = args.runs_dir / "suite" / task / f"seed{seed}"
+    saved = folder / "returns.json"
+    if saved.exists():
+        data = json.loads(saved.read_text())
+        if data["settings"] == _settings(args):
+            return data["returns"]
+    domain, name = _split(task)
+    result = runner.run(
+        runner.Args(
+            domain=domain,
+            task=name,
+            episodes=-(-args.steps // 1000),
+            steps=args.steps,
+            seed=seed,
+            url=url,
+            name=str(Path("suite") / task / f"seed{seed}"),
+            runs_dir=args.runs_dir,
+            agent=args.agent,
+            action_repeat=args.action_repeat,
+        )
+    )
+    returns = [float(e["return"]) for e in result["episodes"]]
+    saved.write_text(json.dumps({"settings": _settings(args), "returns": returns}) + "\n")
+    return returns
+
+
+def score(returns_by_seed: dict[str, list[float]]) -> float:
+    """Mean over seeds of each seed's mean return over its last five episodes."""
+    return float(np.mean([np.mean(r[-LAST_EPISODES:]) for r in returns_by_seed.values()]))
+
+
+def run(args: Args, url: str) -> dict[str, Any]:
+    """Run what is missing; write runs/suite/results.json and curves.png."""
+    folder = args.runs_dir / "suite"
+    path = folder / "results.json"
+    results = json.loads(path.read_text()) if path.exists() else {"tasks": {}}
+    for task in args.tasks:
+        entry = results["tasks"].setdefault(task, {"seeds": {}})
+        entry["tdmpc2_100k"] = TDMPC2_100K[task]
+        entry.setdefault("random", float(np.mean(random_returns(task))))
+        if entry.get("settings") not in (None, _settings(args)):
+            entry["seeds"] = {}  # other settings: these seeds are not comparable
+        entry["settings"] = _settings(args)
+        for seed in args.seeds:
+            entry["seeds"][str(seed)] = run_one(args, task, seed, url)
+        entry["score"] = score(entry["seeds"])
+        entry["within_10_percent"] = bool(entry["score"] >= 0.9 * entry["tdmpc2_100k"])
+        folder.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(results, indent=2) + "\n")  # after every task: resumable
+    results["runs_dir"] = str(args.runs_dir)
+    path.write_text(json.dumps(results, indent=2) + "\n")
+    _plot(folder / "curves.png", results)
+    return results
+
+
+def summary(results: dict[str, Any]) -> str:
+    """A table row per task: score (seeds), random, TD-MPC2 at 100k."""
+    lines = ["| task | score (mean of seeds' last 5) | seeds | random | TD-MPC2 100k |"]
+    lines.append("|---|---|---|---|---|")
+    met = 0
+    for task, entry in results["tasks"].items():
+        per_seed = [np.mean(r[-LAST_EPISODES:]) for r in entry["seeds"].values()]
+        spread = ", ".join(f"{v:.0f}" for v in per_seed)
+        lines.append(
+            f"| {task} | {entry['score']:.1f} | {spread} | {entry['random']:.1f} | "
+            f"{entry['tdmpc2_100k']:.1f} |"
+        )
+        met += entry["within_10_percent"]
+    folder = Path(results["runs_dir"]) / "suite"
+    lines.append(
+        f"within 10 % of TD-MPC2's 100k score on {met} of {len(results['tasks'])} tasks; "
+        f"results in {folder / 'results.json'}, curves in {folder / 'curves.png'}"
+    )
+    return "\n".join(lines)
+
+
+def _plot(path: Path, results: dict[str, Any]) -> None:
+    plt = runner.pyplot()
+    tasks = list(results["tasks"])
+    columns = min(4, len(tasks))
+    rows = -(-len(tasks) // columns)
+    figure, axes = plt.subplots(rows, columns, figsize=(4.5 * columns, 3.4 * rows), squeeze=False)
+    for axis, task in zip(axes.ravel(), tasks, strict=False):
+        entry = results["tasks"][task]
+        for seed, returns in entry["seeds"].items():
+            steps = np.arange(1, len(returns) + 1) * 1000
+            axis.plot(steps, returns, "o-", ms=2, lw=1, label=f"seed {seed}")
+        axis.axhline(entry["tdmpc2_100k"], color="green", ls="--", lw=0.8, label="TD-MPC2 100k")
+        axis.axhline(entry["random"], color="grey", ls=":", lw=0.8, label="random")
+        axis.set(title=task, xlabel="environment steps", ylabel="episode return", ylim=(0, 1000))
+        axis.legend(fontsize=6)
+    for axis in axes.ravel()[len(tasks) :]:
+        axis.set_visible(False)
+    runner.save_figure(figure, path)

@@ -1,0 +1,36 @@
+"""The suite experiment: runs through the service, scores against TD-MPC2 and a random
+policy, and resumes instead of running a (task, seed) twice."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from sims import runner, suite
+
+
+def test_a_short_suite_writes_its_results_and_resumes(tmp_path, live_url, monkeypatch):
+    args = suite.Args(tasks=("cartpole-balance",), seeds=(0, 1), steps=40, runs_dir=tmp_path)
+    results = suite.run(args, live_url)
+    saved = json.loads((tmp_path / "suite" / "results.json").read_text())
+    entry = saved["tasks"]["cartpole-balance"]
+    assert entry["tdmpc2_100k"] == pytest.approx(997.8)
+    assert set(entry["seeds"]) == {"0", "1"}
+    assert all(len(returns) == 1 and 0 < returns[0] <= 40 for returns in entry["seeds"].values())
+    assert entry["score"] == pytest.approx((entry["seeds"]["0"][0] + entry["seeds"]["1"][0]) / 2)
+    assert 0 < entry["random"] < 1000
+    assert (tmp_path / "suite" / "curves.png").stat().st_size > 10_000
+    assert "cartpole-balance" in suite.summary(results)
+
+    def no_second_run(*_):
+        raise AssertionError("a finished (task, seed) must not run again")
+
+    monkeypatch.setattr(runner, "run", no_second_run)
+    again = suite.run(args, live_url)
+    assert again["tasks"]["cartpole-balance"]["seeds"] == entry["seeds"]
+
+
+def test_an_unknown_task_is_refused():
+    with pytest.raises(ValueError, match=r"tasks: 'cartpole-dance' is not one of"):
+        suite.Args(tasks=("cartpole-dance",))
