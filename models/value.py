@@ -206,6 +206,8 @@ class ValueFunction:
         self.updates = 0
         self.td_error: float | None = None
         """Exponential average of the batches' root mean squared TD error (J's units)."""
+        self.skipped = 0
+        """TD steps left out because their batch's loss or gradient was not finite."""
         self.refitting = False
         """True while a re-fit for a new objective runs: the planner leaves J out."""
         self._kernels: dict[tuple[int, int], Kernel] = {}
@@ -274,6 +276,9 @@ class ValueFunction:
             )
             kernel.trigger()
             loss, gradient, _ = kernel.outputs
+            if not (np.isfinite(loss[0, 0]) and np.all(np.isfinite(gradient))):
+                self.skipped += 1  # an overflowing cost must not leave NaN in J
+                continue
             self.optimizer.step(self.phi, gradient.ravel())
             self.phi_target += config.target_rate * (self.phi - self.phi_target)
             rms = float(np.sqrt(2 * loss[0, 0])) / (1 - config.discount)

@@ -139,3 +139,14 @@ def test_without_a_ready_value_the_energy_is_the_papers():
     value.updates = 10
     assert closed.value_ready
     assert closed.energy_and_gradient(state, plan)[0] > paper.energy_and_gradient(state, plan)[0]
+
+
+def test_an_overflowing_cost_leaves_no_nan_in_the_value():
+    value = _value(min_transitions=0)
+    replay = _closed_loop_replay(_riccati()[1], 64, seed=3)
+    replay.data["reinforcements"][:5] = 1e200  # its stage energy overflows to inf
+    before = value.phi.copy()
+    value.train(replay, NORM, _objective().stage_arrays(2, 1, 2), steps=20)
+    assert np.all(np.isfinite(value.phi)) and np.all(np.isfinite(value.phi_target))
+    assert value.skipped == 20  # every batch of 64 drew one of the five
+    np.testing.assert_array_equal(value.phi, before)
