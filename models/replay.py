@@ -112,6 +112,19 @@ class ReplayBuffer:
             mask=mask,
         )
 
+    def sequences(
+        self, starts: NDArray[np.int64], length: int
+    ) -> tuple[dict[str, NDArray[np.float64]], NDArray[np.float64]]:
+        """Every field of `length` consecutive transitions from each of `starts`, as
+        (B, length, dim) arrays, and the (B, length) mask that is 0 from where the window
+        leaves its episode (or passes the newest transition) on."""
+        index = starts[:, None] + np.arange(length)[None, :]
+        valid = index < self.total
+        slots = np.where(valid, index, starts[:, None]) % self.capacity
+        same = self.episode_start[slots] == self.episode_start[starts % self.capacity][:, None]
+        mask = np.cumprod(valid & same, axis=1).astype(np.float64)
+        return {name: self.data[name][slots] for name in FIELDS}, mask
+
     def copy(self) -> ReplayBuffer:
         """An independent buffer with the same contents."""
         twin = ReplayBuffer.__new__(ReplayBuffer)

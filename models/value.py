@@ -41,8 +41,9 @@ MAX_VALUE_UNITS = 1024
 class ValueConfig:
     """Shape and learning settings of the cost-to-go network."""
 
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    """Units per hidden layer."""
+    hidden_sizes: tuple[int, ...] = (64,)
+    """Units per hidden layer (one layer of 64: a TD step of batch 64 costs about 2.5 world
+    model steps; two layers of 64 cost 15x more, `worldplan bench engine`)."""
     activation: str = "tanh"
     """Hidden-unit nonlinearity ("square" holds a quadratic form exactly)."""
     nonnegative: bool = True
@@ -60,6 +61,9 @@ class ValueConfig:
     """TD steps per new transition."""
     target_rate: float = 0.01
     """tau of the target copy: phi_target <- (1 - tau) phi_target + tau phi after each step."""
+    n_step: int = 5
+    """Transitions summed before the target copy bootstraps (1: one-step TD); an episode's
+    end cuts the sum short (bootstrapping there after a time limit)."""
     min_transitions: int = 256
     """TD steps taken before the planner uses J."""
     refit_steps: int = 5000
@@ -81,6 +85,7 @@ class ValueConfig:
         check.positive_int("batch_size", self.batch_size, maximum=4096)
         check.positive_int("updates_per_transition", self.updates_per_transition, maximum=100)
         check.finite_float("target_rate", self.target_rate, low=1e-6, high=1.0)
+        check.positive_int("n_step", self.n_step, maximum=64)
         check.non_negative_int("min_transitions", self.min_transitions)
         check.positive_int("refit_steps", self.refit_steps, maximum=1_000_000)
         check.non_negative_int("seed", self.seed)
@@ -126,31 +131,51 @@ class ValueGraph:
         return out, slope * tangents[-1]
 
     @cache  # noqa: B019 - graphs live as long as the process, by design
-    def td_loss(self, batch_size: int, reinforcement_dim: int, max_terms: int) -> ca.Function:
-        """Mean squared TD error of a batch and its gradient in phi.
+    def td_loss(
+        self, batch_size: int, reinforcement_dim: int, max_terms: int, n_step: int = 1
+    ) -> ca.Function:
+        """Mean squared n-step TD error of a batch and its gradient in phi.
 
-        Inputs: phi, phi_target, s_mean, s_std, S, S1 (state_dim x B), R (nr x B), done
-        (1 x B), the stage arrays reinf_target, g (nr), C (ns x M), targets, w (M), gamma.
+        Inputs: phi, phi_target, s_mean, s_std, S (state_dim x B), S1 (state_dim x n*B: each
+        sample's n next states), R (nr x n*B), done and valid (1 x n*B: absorbing, and still
+        in the sample's episode), the stage arrays reinf_target, g (nr), C (ns x M),
+        targets, w (M), and gamma. In net units nu = (1 - gamma) J, the target is
+        sum_k gamma^k (1 - gamma) c_k + gamma^m nu_target(s_m), cut at the window's last
+        valid transition m; an absorbing transition k ends it with gamma^k c_k.
         """
-        ns, nr, m, b = self.state_dim, reinforcement_dim, max_terms, batch_size
+        ns, nr, m, b, n = self.state_dim, reinforcement_dim, max_terms, batch_size, n_step
         phi, phi_target = ca.SX.sym("phi", self.n_weights), ca.SX.sym("phi_target", self.n_weights)
         mean, std = ca.SX.sym("s_mean", ns), ca.SX.sym("s_std", ns)
-        s, s1, r, done = ca.SX.sym("s", ns), ca.SX.sym("s1", ns), ca.SX.sym("r", nr), ca.SX.sym("d")
+        s, s1, r = ca.SX.sym("s", ns), ca.SX.sym("s1", ns, n), ca.SX.sym("r", nr, n)
+        done, valid = ca.SX.sym("done", 1, n), ca.SX.sym("valid", 1, n)
         target, g = ca.SX.sym("reinf_target", nr), ca.SX.sym("g", nr)
         C, targets, w = ca.SX.sym("C", ns, m), ca.SX.sym("targets", m), ca.SX.sym("w", m)
         gamma = ca.SX.sym("gamma")
-        cost = stage_energy(s1, r, target, g, C, targets, w)
-        bootstrap = (1 - gamma) * cost + gamma * self.expression(s1, phi_target, mean, std)
-        td_target = done * cost + (1 - done) * bootstrap
+        td_target, alive, discount = 0, 1, 1
+        bootstrap_weight, bootstrap_state = 0, ca.SX.zeros(ns)
+        for k in range(n):
+            live = alive * valid[k]
+            cost = stage_energy(s1[:, k], r[:, k], target, g, C, targets, w)
+            td_target += live * discount * (done[k] * cost + (1 - done[k]) * (1 - gamma) * cost)
+            last = live * (1 - done[k]) * (1 - (valid[k + 1] if k + 1 < n else 0))
+            bootstrap_weight += last * discount * gamma
+            bootstrap_state += last * s1[:, k]
+            alive, discount = live * (1 - done[k]), discount * gamma
+        nu_target = self.expression(bootstrap_state, phi_target, mean, std)
+        td_target += bootstrap_weight * nu_target
         error = self.expression(s, phi, mean, std) - td_target
-        one = ca.Function(
+        half_square = 0.5 * error**2
+        one = ca.Function(  # one sample's TD error and the gradient of its half square
             "td_error",
-            [phi, phi_target, mean, std, s, s1, r, done, target, g, C, targets, w, gamma],
-            [error],
-        )
-        one = one.expand("td_error", {"cse": True})
-        names = ["S", "S1", "R", "done"]
-        batch = [ca.MX.sym(n, rows, b) for n, rows in zip(names, (ns, ns, nr, 1), strict=True)]
+            [phi, phi_target, mean, std, s, s1, r, done, valid, target, g, C, targets, w, gamma],
+            [error, ca.gradient(half_square, phi)],
+        ).expand("td_error", {"cse": True})
+        names = ["S", "S1", "R", "done", "valid"]
+        widths = (b, n * b, n * b, n * b, n * b)
+        batch = [
+            ca.MX.sym(name, rows, width)
+            for name, rows, width in zip(names, (ns, ns, nr, 1, 1), widths, strict=True)
+        ]
         shared_names = ["phi", "phi_target", "s_mean", "s_std"]
         stage_names = ["reinf_target", "g", "C", "targets", "w", "gamma"]
         shared = [
@@ -161,17 +186,18 @@ class ValueGraph:
             ca.MX.sym(name, *x.shape)
             for name, x in zip(stage_names, (target, g, C, targets, w, gamma), strict=True)
         ]
-        errors = one.map(b, "serial")(*shared, *batch, *stage)
+        # The batch is a loop over the compiled one-sample graph (no reverse mode through
+        # the loop itself): expanding the whole batch took a minute to build.
+        errors, grads = one.map(b, "serial")(*shared, *batch, *stage)
         loss = 0.5 * ca.sumsqr(errors) / b
+        gradient = ca.sum2(grads) / b
         function = ca.Function(
-            f"td_loss_x{b}",
+            f"td_loss_x{b}_n{n}",
             [*shared, *batch, *stage],
-            [loss, ca.gradient(loss, shared[0]), errors],
+            [loss, gradient, errors],
             [*shared_names, *names, *stage_names],
             ["loss", "grad", "errors"],
         )
-        # The batch stays a mapped MX loop over the expanded one-sample graph: expanding
-        # the whole batch would take a minute to build and far longer to compile.
         return function
 
 
@@ -257,24 +283,9 @@ class ValueFunction:
         if len(replay) == 0:
             return
         config = self.config
-        kernel = self._kernel(replay.data["reinforcements"].shape[1], stage[2].shape[1])
-        kernel.refresh()
-        kernel.set_named({"s_mean": norm_s[0], "s_std": norm_s[1], "gamma": config.discount})
-        kernel.set_named(dict(zip(("reinf_target", "g", "C", "targets", "w"), stage, strict=True)))
         for _ in range(steps):
             drawn = self.rng.integers(replay.oldest, replay.total, config.batch_size)
-            rows = replay.transitions(drawn)
-            kernel.set_named(
-                {
-                    "phi": self.phi,
-                    "phi_target": self.phi_target,
-                    "S": rows["states"].T,
-                    "S1": rows["next_states"].T,
-                    "R": rows["reinforcements"].T,
-                    "done": rows["terminals"].T,
-                }
-            )
-            kernel.trigger()
+            kernel = self._evaluate(replay, norm_s, stage, drawn)
             loss, gradient, _ = kernel.outputs
             if not (np.isfinite(loss[0, 0]) and np.all(np.isfinite(gradient))):
                 self.skipped += 1  # an overflowing cost must not leave NaN in J
@@ -284,6 +295,38 @@ class ValueFunction:
             rms = float(np.sqrt(2 * loss[0, 0])) / (1 - config.discount)
             self.td_error = rms if self.td_error is None else 0.95 * self.td_error + 0.05 * rms
             self.updates += 1
+
+    def td_errors(
+        self,
+        replay: ReplayBuffer,
+        norm_s: tuple[NDArray, NDArray],
+        stage: list[NDArray[np.float64]],
+        starts: NDArray[np.int64],
+    ) -> NDArray[np.float64]:
+        """net(s) minus its n-step TD target, in net units, for `batch_size` replay starts."""
+        return self._evaluate(replay, norm_s, stage, starts).outputs[2].ravel().copy()
+
+    def _evaluate(self, replay, norm_s, stage, starts: NDArray[np.int64]) -> Kernel:
+        """The TD kernel run on the n-step windows from `starts`."""
+        config = self.config
+        kernel = self._kernel(replay.data["reinforcements"].shape[1], stage[2].shape[1])
+        kernel.refresh()
+        kernel.set_named({"s_mean": norm_s[0], "s_std": norm_s[1], "gamma": config.discount})
+        kernel.set_named(dict(zip(("reinf_target", "g", "C", "targets", "w"), stage, strict=True)))
+        rows, valid = replay.sequences(starts, config.n_step)
+        kernel.set_named(
+            {
+                "phi": self.phi,
+                "phi_target": self.phi_target,
+                "S": rows["states"][:, 0, :].T,
+                "S1": _columns(rows["next_states"]),
+                "R": _columns(rows["reinforcements"]),
+                "done": _columns(rows["terminals"]),
+                "valid": valid.reshape(1, -1),
+            }
+        )
+        kernel.trigger()
+        return kernel
 
     def refit(
         self,
@@ -308,7 +351,10 @@ class ValueFunction:
     def _kernel(self, reinforcement_dim: int, max_terms: int) -> Kernel:
         key = (reinforcement_dim, max_terms)
         if key not in self._kernels:
-            function = self.graph.td_loss(self.config.batch_size, reinforcement_dim, max_terms)
+            config = self.config
+            function = self.graph.td_loss(
+                config.batch_size, reinforcement_dim, max_terms, config.n_step
+            )
             self._kernels[key] = Kernel(function, self.config.jit)
         return self._kernels[key]
 
@@ -335,3 +381,8 @@ class ValueFunction:
         self.td_error = None if np.isnan(td) else td
         self.rng.bit_generator.state = json.loads(str(state["rng"]))
         self.optimizer.load_state_dict(section(state, "opt."))
+
+
+def _columns(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(B, n, d) to (d, B*n), each sample's n columns side by side."""
+    return x.reshape(-1, x.shape[-1]).T

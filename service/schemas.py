@@ -180,7 +180,7 @@ class ValueSettings(Body):
     """The learned cost-to-go J(s_N) that closes the chain of models."""
 
     enabled: bool = Field(False, description="Close the chain with a learned cost-to-go")
-    hidden_sizes: Hidden = [64, 64]
+    hidden_sizes: Hidden = [64]
     activation: Literal["tanh", "logistic", "softplus", "square"] = Field(
         "tanh", description="square: holds a quadratic cost-to-go exactly (with nonnegative off)"
     )

@@ -84,7 +84,7 @@ def _closed_loop_replay(K: np.ndarray, count: int, seed: int) -> ReplayBuffer:
             "reinforcements": a,
             "contexts": np.zeros(0),
         }
-        replay.append(transition, terminal=False)
+        replay.append(transition, terminal=True, absorbing=False)  # each its own episode
     return replay
 
 
@@ -150,3 +150,48 @@ def test_an_overflowing_cost_leaves_no_nan_in_the_value():
     assert np.all(np.isfinite(value.phi)) and np.all(np.isfinite(value.phi_target))
     assert value.skipped == 20  # every batch of 64 drew one of the five
     np.testing.assert_array_equal(value.phi, before)
+
+
+def test_the_n_step_target_stops_at_absorbing_states_and_bootstraps_at_cuts():
+    # Costs r^2 (target 0, weight 2); gamma 0.5; nu_target = 0.5 everywhere, nu = 0.
+    value = ValueFunction(
+        ValueConfig(
+            hidden_sizes=(2,), nonnegative=False, discount=0.5, n_step=3, batch_size=4, jit=False
+        ),
+        state_dim=1,
+    )
+    value.phi[:] = 0.0
+    value.phi_target[:] = 0.0
+    value.phi_target[-1] = 0.5  # the output bias
+    replay = ReplayBuffer(
+        8, {"states": 1, "actions": 1, "next_states": 1, "reinforcements": 1, "contexts": 0}
+    )
+
+    def add(r: float, terminal: bool, absorbing: bool) -> None:
+        replay.append(
+            {
+                "states": [0.0],
+                "actions": [0.0],
+                "next_states": [0.0],
+                "reinforcements": [r],
+                "contexts": np.zeros(0),
+            },
+            terminal,
+            absorbing,
+        )
+
+    add(1.0, False, False)  # episode A: costs 1, 4, 9, the last absorbing
+    add(2.0, False, False)
+    add(3.0, True, True)
+    add(1.0, False, False)  # episode B: costs 1, 1, cut by a time limit
+    add(1.0, True, False)
+    objective = Objective(reinforcement_target=0.0, reinforcement_weight=2.0)
+    stage = objective.stage_arrays(1, 1, 0)
+    errors = value.td_errors(replay, (np.zeros(1), np.ones(1)), stage, np.array([0, 1, 3, 4]))
+    expected = [
+        0.5 * 1 + 0.5 * 0.5 * 4 + 0.25 * 9,  # A0: two stages, then absorbed: gamma^2 c
+        0.5 * 4 + 0.5 * 9,  # A1: absorbed at its second transition
+        0.5 * 1 + 0.5 * 0.5 * 1 + 0.25 * 0.5,  # B0: two stages, then bootstrap gamma^2 nu
+        0.5 * 1 + 0.5 * 0.5,  # B1: cut at once: bootstrap gamma nu
+    ]
+    np.testing.assert_allclose(-errors, expected, rtol=1e-12)

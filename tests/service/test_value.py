@@ -40,6 +40,7 @@ def _lqr_batch(count: int, seed: int) -> dict[str, np.ndarray]:
         "next_states": states @ A.T + actions @ B.T,
         "reinforcements": actions,
         "terminals": np.zeros(count, dtype=bool),
+        "truncated": np.ones(count, dtype=bool),  # independent draws: each its own episode
     }
 
 
