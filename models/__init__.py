@@ -5,6 +5,7 @@ from models.experience import ExperienceConfig, ExperienceNetwork
 from models.objective import Objective, StateTerm
 from models.planner import Planner, PlannerConfig, PlanResult
 from models.receding import RecedingHorizon
+from models.value import ValueConfig, ValueFunction
 from models.world_model import ModelConfig, Prediction, WorldModel
 
 __all__ = [
@@ -20,6 +21,8 @@ __all__ = [
     "Prediction",
     "RecedingHorizon",
     "StateTerm",
+    "ValueConfig",
+    "ValueFunction",
     "WorldModel",
     "WorldplanError",
 ]
