@@ -131,6 +131,8 @@ class Kernel:
         self.compiled = False
         self.index = {function.name_in(i): i for i in range(function.n_in())}
         """Input positions by name (`Function.index_in`), read once from the graph."""
+        self.index_out = {function.name_out(i): i for i in range(function.n_out())}
+        """Output positions by name."""
         self._bind(function)
 
     def _bind(self, function: ca.Function) -> None:

@@ -346,10 +346,12 @@ class Planner:
         if mode not in self._gradients:
             self._gradients[mode] = Kernel(self.chain.gradients[mode])
         kernel = self._gradients[mode]
-        kernel.set_named(self._values(x0, c0, norm))
+        kernel.refresh()
+        kernel.set_named({**self._values(x0, c0, norm), "U": columns})
         arrays = self._arrays_for(self.config.horizon)
         kernel.set_named(dict(zip(OBJECTIVE_NAMES, arrays, strict=True)))
-        energy, grad = kernel(None, None, columns)
+        kernel.trigger()
+        energy, grad = kernel.outputs
         return float(energy[0, 0]), grad.T.copy()
 
     def horizon_for(self, x0: NDArray, c0: NDArray, columns: NDArray, norm: NDArray) -> int:

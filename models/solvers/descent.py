@@ -138,7 +138,7 @@ class GradientDescent(Solver):
             fused_descent(chain, config.gradient, rule, config.iterations) if self.fused else single
         )
         self.kernel = Kernel(function, config.jit)
-        self.n_moments = len(_moments(chain, rule))
+        self.moment_names = [str(x.name()) for x in _moments(chain, rule)]
         stages = np.arange(1, config.horizon + 1)
         self.eta = config.step_size * config.step_decay**stages  # eta(tau), section 3
         self._loaded: tuple | None = None
@@ -151,7 +151,7 @@ class GradientDescent(Solver):
         kernel = self.kernel
         if kernel.refresh():  # the compiled Function came in: its buffers are new
             self._loaded = None
-        kernel.set(0, initial)
+        kernel.set(kernel.index["U"], initial)
         kernel.set_named(problem.values)
         if self._loaded != problem.version:  # objective, eta and bounds
             kernel.set_named(problem.fixed)
@@ -186,11 +186,14 @@ class GradientDescent(Solver):
 
     def _stepwise(self, initial: NDArray) -> Outcome:
         """One kernel call per iteration, stopping once the energy stops changing."""
-        kernel, config, k_moments = self.kernel, self.config, self.n_moments
-        for moment in kernel.inputs[1 : 1 + k_moments]:
+        kernel, config = self.kernel, self.config
+        carried = [  # (input, output) pairs a step hands to the next: the plan, the moments
+            (kernel.inputs[kernel.index[name]], kernel.outputs[kernel.index_out[f"{name}_next"]])
+            for name in ("U", *self.moment_names)
+        ]
+        for moment, _ in carried[1:]:
             moment[...] = 0.0
-        plan, outputs = kernel.inputs[0], kernel.outputs
-        energy = outputs[-1]
+        plan, energy = carried[0][0], kernel.outputs[kernel.index_out["E"]]
         best, best_energy = plan.copy(), np.inf
         every, trace, status = [initial], [], "max_iterations"
         for k in range(config.iterations + 1):
@@ -208,8 +211,8 @@ class GradientDescent(Solver):
                     break
             if k == config.iterations:
                 break
-            for index in range(1 + k_moments):
-                kernel.inputs[index][...] = outputs[index]
+            for current, following in carried:
+                current[...] = following
             if config.record_plans:
                 every.append(plan.copy())
         status = best_index(trace, status)[1]
