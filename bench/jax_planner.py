@@ -42,6 +42,7 @@ class JaxPlanner:
                 "s_mean", "s_std", "a_mean", "a_std", "y_mean", "y_std", "r_mean", "r_std",
                 "target", "g", "c", "targets", "w", "eta", "low", "high",
             )
+            if getattr(ref, name) is not None  # eta: the descent's only
         }  # fmt: skip
         self.layers = [(jnp.asarray(w), jnp.asarray(b)) for w, b in ref.layers]
         self.ns, self.horizon, self.iterations = ref.ns, planner.config.horizon, ref.iterations
@@ -100,3 +101,81 @@ class JaxPlanner:
     def energies(self, plans: NDArray[np.float64], x0: NDArray[np.float64]) -> NDArray:
         """Energies of a population of plans (P x N x na), vectorised by `jax.vmap`."""
         return np.asarray(self._energies(plans, x0).block_until_ready())
+
+
+class JaxSampling:
+    """CEM and MPPI in JAX at the settings of our solvers (same samples, iterations, elites,
+    initial std, momentum and temperature), each one jitted loop, for `bench plans`."""
+
+    def __init__(self, planner: Planner) -> None:
+        import jax
+        import jax.numpy as jnp
+
+        self.peer = JaxPlanner(planner)
+        config = planner.config
+        self.samples = config.resolved("samples")
+        self.iterations = config.resolved("sampling_iterations")
+        self.elites = config.resolved("elites")
+        self.momentum, self.temperature = config.momentum, config.temperature
+        low, high = jnp.asarray(planner.low), jnp.asarray(planner.high)
+        self.low, self.high = low, high
+        self.std0 = config.initial_std * (high - low) / 2
+        self._energies = jax.vmap(self.peer._energy, in_axes=(0, None))
+        self._cem = jax.jit(self._cem_loop)
+        self._mppi = jax.jit(self._mppi_loop)
+        self.key = jax.random.PRNGKey(planner.config.seed)
+
+    def _cem_loop(self, x0, initial, key):
+        import jax
+        import jax.numpy as jnp
+
+        def step(carry, key):
+            mean, std, best, lowest = carry
+            noise = jax.random.normal(key, (self.samples, *mean.shape))
+            plans = jnp.clip(mean + std * noise, self.low, self.high).at[0].set(mean)
+            energies = self._energies(plans, x0)
+            order = jnp.argsort(energies)
+            elite = plans[order[: self.elites]]
+            better = energies[order[0]] < lowest
+            best = jnp.where(better, plans[order[0]], best)
+            lowest = jnp.where(better, energies[order[0]], lowest)
+            a = self.momentum
+            mean = a * mean + (1 - a) * elite.mean(axis=0)
+            std = a * std + (1 - a) * elite.std(axis=0)
+            return (mean, std, best, lowest), None
+
+        std = jnp.broadcast_to(self.std0, initial.shape)
+        keys = jax.random.split(key, self.iterations)
+        (_, _, best, lowest), _ = jax.lax.scan(step, (initial, std, initial, jnp.inf), keys)
+        return best, lowest
+
+    def _mppi_loop(self, x0, initial, key):
+        import jax
+        import jax.numpy as jnp
+
+        def step(carry, key):
+            mean, best, lowest = carry
+            noise = jax.random.normal(key, (self.samples, *mean.shape)).at[0].set(0.0)
+            plans = jnp.clip(mean + self.std0 * noise, self.low, self.high)
+            energies = self._energies(plans, x0)
+            k = jnp.argmin(energies)
+            better = energies[k] < lowest
+            best = jnp.where(better, plans[k], best)
+            lowest = jnp.where(better, energies[k], lowest)
+            scale = self.temperature * jnp.maximum(jnp.std(energies), 1e-300)
+            weights = jax.nn.softmax(-(energies - energies[k]) / scale)
+            mean = jnp.tensordot(weights, plans, axes=1)
+            return (mean, best, lowest), None
+
+        keys = jax.random.split(key, self.iterations)
+        (mean, best, lowest), _ = jax.lax.scan(step, (initial, initial, jnp.inf), keys)
+        final = self.peer._energy(mean, x0)
+        return jnp.where(final < lowest, mean, best), jnp.minimum(final, lowest)
+
+    def plan(self, method: str, x0: NDArray, initial: NDArray) -> NDArray[np.float64]:
+        """The best plan CEM or MPPI found (N x na), waited for."""
+        import jax
+
+        self.key, key = jax.random.split(self.key)
+        best, _ = (self._cem if method == "cem" else self._mppi)(x0, initial, key)
+        return np.asarray(best.block_until_ready())

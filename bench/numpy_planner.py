@@ -35,7 +35,8 @@ class NumpyPlanner:
         self.target, self.g, self.c, self.targets, self.w = planner._arrays_for(
             planner.config.horizon
         )
-        self.eta, self.low, self.high = planner.solver.eta, planner.low, planner.high
+        self.eta = getattr(planner.solver, "eta", None)  # the descent's eta(tau)
+        self.low, self.high = planner.low, planner.high
         self.iterations = planner.config.iterations
 
     def energy_and_gradient(

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from bench import jax_planner
 from bench.report import print_table
 from models import ModelConfig, Planner, PlannerConfig, WorldModel
 
@@ -93,27 +94,48 @@ def _planners(task: Task) -> dict[str, Planner]:
     return planners
 
 
-def measure(task: Task, progress: tqdm) -> list[dict[str, Any]]:
-    """Energies from each state and times per decision, solvers interleaved per round."""
-    planners = _planners(task)
+def _jax_peers(planners: dict[str, Planner]) -> dict[str, Any]:
+    """JAX's CEM and MPPI at our settings, on the same numbers (when JAX is installed)."""
+    if not jax_planner.available():
+        return {}
+    peers = {}
+    for label, method in (("cem 500 x 5", "cem"), ("mppi 500 x 5", "mppi")):
+        sampler = jax_planner.JaxSampling(planners[label])
+        peers[f"jax {label}"] = (planners[label], sampler, method)
+    return peers
+
+
+def measure(task: Task, planners: dict[str, Planner], progress: tqdm) -> list[dict[str, Any]]:
+    """Energies from each state and times per decision, solvers interleaved per round; the
+    JAX peers' plans are scored by our energy. Call it once every planner is compiled: the
+    compiler runs in forked processes, and forking beside JAX's threads can deadlock."""
     zero = np.zeros((HORIZON, task.action_dim))
-    energies = {label: [] for label in planners}
-    times = {label: [] for label in planners}
+    solvers = {
+        label: (lambda p: lambda s: p.plan(s, initial_plan=zero).energy)(planner)
+        for label, planner in planners.items()
+    }
+    peers = _jax_peers(planners)
+    for label, (ours, sampler, method) in peers.items():
+        solvers[label] = (lambda o, m, j: lambda s: _scored(o, j.plan(m, s, zero), s))(
+            ours, method, sampler
+        )
+    energies = {label: [] for label in solvers}
+    times = {label: [] for label in solvers}
     for round_ in range(ROUNDS):
-        for label, planner in planners.items():
+        for label, solve in solvers.items():
             for state in task.states:
                 start = time.perf_counter()
-                result = planner.plan(state, initial_plan=zero)
+                energy = solve(state)
                 times[label].append(time.perf_counter() - start)
                 if round_ == 0:
-                    energies[label].append(result.energy)
+                    energies[label].append(energy)
         progress.update()
     reference = np.array(energies["ipopt (reference)"])
-    best = np.min([energies[label] for label in planners], axis=0)  # IPOPT is local too
+    best = np.min([energies[label] for label in solvers], axis=0)  # IPOPT is local too
     cem = np.array(energies["cem 500 x 5"])
     cem_time = float(np.median(times["cem 500 x 5"]))
     rows = []
-    for label in planners:
+    for label in solvers:
         energy = np.array(energies[label])
         gap = (energy - reference) / np.maximum(np.abs(reference), 1e-12)
         p50 = float(np.median(times[label]))
@@ -133,6 +155,11 @@ def measure(task: Task, progress: tqdm) -> list[dict[str, Any]]:
             }
         )
     return rows
+
+
+def _scored(planner: Planner, plan: np.ndarray, state: np.ndarray) -> float:
+    """Our energy of a plan found elsewhere (timed with the search, as a user would)."""
+    return planner.energy_and_gradient(state, plan)[0]
 
 
 def plot(rows: list[dict[str, Any]], path: Path) -> None:
@@ -166,12 +193,15 @@ def main(output: Path) -> dict[str, Any]:
     """Train, plan, print the table, write JSON and a PNG beside it."""
     rows = []
     with tqdm(total=len(TASKS) * (ROUNDS + 1), unit="step", leave=False) as progress:
+        prepared = []
         for domain, task_name in TASKS:
-            progress.set_description(f"{domain}-{task_name}: training")
+            progress.set_description(f"{domain}-{task_name}: training and compiling")
             task = record(domain, task_name)
+            prepared.append((task, _planners(task)))
             progress.update()
-            progress.set_description(f"{domain}-{task_name}: planning")
-            rows += measure(task, progress)
+        for task, planners in prepared:
+            progress.set_description(f"{task.name}: planning")
+            rows += measure(task, planners, progress)
     print_table(
         f"Plan quality against time, N = {HORIZON}, {STATES} states per task, warm start 0",
         rows,

@@ -17,9 +17,9 @@ def test_every_solver_is_measured_against_the_reference(monkeypatch):
     states = np.random.default_rng(0).normal(size=(4, 3))
     task = plans.Task("random", model, states, action_dim=2)
     with tqdm(disable=True) as progress:
-        rows = plans.measure(task, progress)
+        rows = plans.measure(task, plans._planners(task), progress)
     by_solver = {row["solver"]: row for row in rows}
-    assert set(by_solver) == set(plans.SOLVERS)
+    assert set(plans.SOLVERS) <= set(by_solver)  # and the JAX peers, where installed
     assert by_solver["ipopt (reference)"]["median_gap_vs_ipopt"] == 0.0
     assert by_solver["cem 500 x 5"]["time_vs_cem"] == pytest.approx(1.0)
     for row in rows:
