@@ -48,16 +48,17 @@ class ValueConfig:
     """Hidden-unit nonlinearity ("square" holds a quadratic form exactly)."""
     nonnegative: bool = True
     """Softplus on J's output: J >= 0, as every stage energy is."""
-    discount: float = 0.99
-    """gamma: weight of the stage energy k steps ahead is gamma^k."""
+    discount: float = 0.95
+    """gamma: weight of the stage energy k steps ahead is gamma^k (0.95: about 20 steps;
+    0.99 learned too slowly from 10,000 transitions on cartpole, EXPERIMENTS.md)."""
     weight: float = 1.0
     """value_weight: the chain's energy gains value_weight * gamma^N * J(s_N); 0 switches
     the cost-to-go off (the paper's planner)."""
-    learning_rate: float = 1e-3
+    learning_rate: float = 3e-3
     """Adam step size."""
     batch_size: int = 64
     """Replay transitions per TD step."""
-    updates_per_transition: int = 1
+    updates_per_transition: int = 4
     """TD steps per new transition."""
     target_rate: float = 0.01
     """tau of the target copy: phi_target <- (1 - tau) phi_target + tau phi after each step."""

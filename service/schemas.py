@@ -185,15 +185,18 @@ class ValueSettings(Body):
         "tanh", description="square: holds a quadratic cost-to-go exactly (with nonnegative off)"
     )
     nonnegative: bool = Field(True, description="Softplus on J's output: J >= 0, as costs are")
-    discount: float = Field(0.99, ge=0, le=0.9999, description="gamma of the cost-to-go")
+    discount: float = Field(0.95, ge=0, le=0.9999, description="gamma of the cost-to-go")
     weight: float = Field(
         1.0, ge=0, le=1e6, description="value_weight: energy + value_weight gamma^N J(s_N)"
     )
-    learning_rate: float = Field(1e-3, gt=0, le=10)
+    learning_rate: float = Field(3e-3, gt=0, le=10)
     batch_size: int = Field(64, ge=1, le=1024)
-    updates_per_transition: int = Field(1, ge=1, le=20)
+    updates_per_transition: int = Field(4, ge=1, le=20)
     target_rate: float = Field(
         0.01, ge=1e-6, le=1, description="Polyak rate of the target copy behind the TD targets"
+    )
+    n_step: int = Field(
+        5, ge=1, le=64, description="Transitions summed before the target copy bootstraps"
     )
     min_transitions: int = Field(
         256, ge=0, le=MAX_REPLAY, description="TD steps before the planner uses J"

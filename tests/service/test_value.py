@@ -129,10 +129,20 @@ def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
         ({"hidden_sizes": [0]}, r"value.hidden_sizes.0=0"),
         ({"target_rate": 0.0}, r"value.target_rate=0.0"),
         ({"refit_steps": 10**7}, r"value.refit_steps=10000000"),
+        ({"n_step": 0}, r"value.n_step=0"),
         ({"activation": "relu"}, r"value.activation='relu'"),
         ({"enabled": "yes"}, r"value.enabled='yes'"),
     ],
-    ids=["discount-1", "negative-weight", "no-units", "target-rate-0", "refit-cap", "relu", "str"],
+    ids=[
+        "discount-1",
+        "negative-weight",
+        "no-units",
+        "target-rate-0",
+        "refit-cap",
+        "n-step-0",
+        "relu",
+        "str",
+    ],
 )
 def test_bad_value_settings_get_a_problem_naming_them(client, value, match):
     response = client.post("/v1/agents", json={**SMALL, "value": value})
