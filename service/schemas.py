@@ -179,7 +179,9 @@ class ExperienceSettings(Body):
 class ValueSettings(Body):
     """The learned cost-to-go J(s_N) that closes the chain of models."""
 
-    enabled: bool = Field(False, description="Close the chain with a learned cost-to-go")
+    enabled: bool = Field(
+        True, description="Close the chain with a learned cost-to-go (false: the paper's energy)"
+    )
     hidden_sizes: Hidden = [64]
     activation: Literal["tanh", "logistic", "softplus", "square"] = Field(
         "tanh", description="square: holds a quadratic cost-to-go exactly (with nonnegative off)"
@@ -508,6 +510,13 @@ class ModelWeights(Body):
     experience_normalizer: NormalizerState | None = None
     value_phi: Weights | None = Field(None, description="The cost-to-go's weights")
     value_phi_target: Weights | None = Field(None, description="Its target copy")
+    value_updates: int | None = Field(
+        None,
+        ge=0,
+        le=10**12,
+        description="TD steps J has taken (it is in the energy from min_transitions on); "
+        "weights given without it count as trained",
+    )
 
 
 class Problem(BaseModel):

@@ -38,6 +38,7 @@ def export_weights(agent: Agent) -> ModelWeights:
         experience_normalizer=None if experience is None else _state(experience.normalizer),
         value_phi=None if agent.value is None else agent.value.phi.tolist(),
         value_phi_target=None if agent.value is None else agent.value.phi_target.tolist(),
+        value_updates=None if agent.value is None else agent.value.updates,
     )
 
 
@@ -68,10 +69,11 @@ def import_weights(agent: Agent, body: ModelWeights) -> None:
         )
     value_arrays = _value_arrays(agent, body)
     model.theta[:] = theta
-    if value_arrays is not None:  # imported weights count as trained: J is in the energy
+    if value_arrays is not None:
         value = agent.value
         value.phi[:], value.phi_target[:] = value_arrays
-        value.updates = max(value.updates, value.config.min_transitions)
+        trained = max(value.updates, value.config.min_transitions)  # without a count: trained
+        value.updates = trained if body.value_updates is None else body.value_updates
     if twin is not None:
         model.twin_theta[:] = twin
     for key, state in stats.items():

@@ -63,6 +63,7 @@ def default_agent() -> dict[str, Any]:
         },
         "objective": {"stage_weight_base": 1.3},
         "experience": {"enabled": True},
+        "value": {"enabled": False},  # the paper's energy: no cost-to-go
     }
 
 

@@ -17,10 +17,11 @@ import numpy as np
 
 from sims import runner
 
-PAPER = {"planner": {"step_rule": "fixed"}}
+PAPER = {"planner": {"step_rule": "fixed"}, "value": {"enabled": False}}
 """The paper's descent: N = 4, 10 iterations of the fixed step eta = 0.05."""
 LONG_HORIZON = {
-    "planner": {"horizon": 50, "iterations": 20, "step_rule": "fixed", "step_size": 1.0}
+    "planner": {"horizon": 50, "iterations": 20, "step_rule": "fixed", "step_size": 1.0},
+    "value": {"enabled": False},
 }
 """A longer look-ahead within the method: 0.5 s instead of the paper's 0.04 s."""
 WHOLE_REPLAY = {**LONG_HORIZON, "model": {"replay_capacity": 100_000}}
@@ -30,6 +31,7 @@ session 3): our reading is that the swing-up data leaves the replay once the pol
 MORE_UPDATES = {
     "planner": {"horizon": 50, "iterations": 50, "step_rule": "fixed", "step_size": 1.0},
     "model": {"updates_per_transition": 4, "learning_rate": 3e-3},
+    "value": {"enabled": False},
 }
 """The same look-ahead with more descent steps per plan and four model updates per
 transition at a higher learning rate: the best balance settings of the scratch runs of

@@ -82,6 +82,7 @@ class Args:
                 "learning_rate": 3e-3,
                 "updates_per_transition": 2,
             },
+            "value": {"enabled": False},  # the paper's energy: no cost-to-go
             "planner": {
                 "horizon": 4,
                 "iterations": 10,

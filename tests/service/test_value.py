@@ -100,7 +100,9 @@ def test_the_value_learns_online_and_reports_itself(client):
     assert client.get(f"/v1/agents/{agent_id}/model").json()["value_phi"] == changed["value_phi"]
     fresh = client.post("/v1/agents", json=body).json()["agent_id"]  # a copy, e.g. frozen
     assert client.get(f"/v1/agents/{fresh}").json()["statistics"]["cost_to_go"] == "learning"
-    client.put(f"/v1/agents/{fresh}/model", json=weights)
+    client.put(f"/v1/agents/{fresh}/model", json={**weights, "value_updates": 2})
+    assert client.get(f"/v1/agents/{fresh}").json()["statistics"]["cost_to_go"] == "learning"
+    client.put(f"/v1/agents/{fresh}/model", json={**weights, "value_updates": None})
     assert client.get(f"/v1/agents/{fresh}").json()["statistics"]["cost_to_go"] == "ready"
     client.delete(f"/v1/agents/{fresh}")
 
