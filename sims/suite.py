@@ -2,8 +2,9 @@
 defaults, three seeds each, beside TD-MPC2's published 100k scores and a random policy.
 
 Each (task, seed) is one `worldplan run` (the runner, over HTTP) whose results land in
-runs/suite/DOMAIN-TASK/seedS/; a run whose results exist with the same settings is not run
-again, so the experiment can be spread over several invocations (`--tasks`, `--seeds`).
+runs/suite/DOMAIN-TASK/seedS/; a run whose results exist with the same budget and the same
+effective agent configuration (the service's defaults filled in) is not run again, so the
+experiment can be spread over several invocations (`--tasks`, `--seeds`).
 A task's score is the mean over its seeds of each seed's last five episode returns.
 """
 
@@ -18,6 +19,7 @@ import numpy as np
 from dm_control import suite
 
 from sims import runner
+from sims.client import PlannerClient
 
 TDMPC2_100K: dict[str, float] = {
     "cartpole-balance": 997.8,
@@ -76,17 +78,25 @@ def random_returns(task: str, episodes: int = RANDOM_EPISODES, seed: int = 0) ->
     return returns
 
 
-def _settings(args: Args) -> dict[str, Any]:
-    return {"steps": args.steps, "action_repeat": args.action_repeat, "agent": args.agent}
+def _settings(args: Args, task: str, seed: int, url: str) -> dict[str, Any]:
+    """What makes a run the same run: the budget and the agent's effective configuration,
+    every default filled in by the service (so a changed default is a different run)."""
+    domain, name = _split(task)
+    env = suite.load(domain, name, task_kwargs={"random": seed})
+    with PlannerClient(url) as client:
+        info = client.create_agent(**runner.agent_body(env, seed, args.agent))
+        client.delete_agent(info["agent_id"])
+    return {"steps": args.steps, "action_repeat": args.action_repeat, "config": info["config"]}
 
 
 def run_one(args: Args, task: str, seed: int, url: str) -> list[float]:
     """One (task, seed): its episode returns, from the saved run if its settings match."""
     folder = args.runs_dir / "suite" / task / f"seed{seed}"
     saved = folder / "returns.json"
+    settings = _settings(args, task, seed, url)
     if saved.exists():
         data = json.loads(saved.read_text())
-        if data["settings"] == _settings(args):
+        if data["settings"] == settings:
             return data["returns"]
     domain, name = _split(task)
     result = runner.run(
@@ -104,7 +114,7 @@ def run_one(args: Args, task: str, seed: int, url: str) -> list[float]:
         )
     )
     returns = [float(e["return"]) for e in result["episodes"]]
-    saved.write_text(json.dumps({"settings": _settings(args), "returns": returns}) + "\n")
+    saved.write_text(json.dumps({"settings": settings, "returns": returns}) + "\n")
     return returns
 
 
@@ -122,10 +132,12 @@ def run(args: Args, url: str) -> dict[str, Any]:
         entry = results["tasks"].setdefault(task, {"seeds": {}})
         entry["tdmpc2_100k"] = TDMPC2_100K[task]
         entry.setdefault("random", float(np.mean(random_returns(task))))
-        if entry.get("settings") not in (None, _settings(args)):
+        overrides = {"steps": args.steps, "action_repeat": args.action_repeat}
+        overrides["agent"] = args.agent
+        if entry.get("settings") not in (None, overrides):
             entry["seeds"] = {}  # other settings: these seeds are not comparable
-        entry["settings"] = _settings(args)
-        for seed in args.seeds:
+        entry["settings"] = overrides
+        for seed in args.seeds:  # each run also checks the effective configuration
             entry["seeds"][str(seed)] = run_one(args, task, seed, url)
         entry["score"] = score(entry["seeds"])
         entry["within_10_percent"] = bool(entry["score"] >= 0.9 * entry["tdmpc2_100k"])

@@ -34,3 +34,21 @@ def test_a_short_suite_writes_its_results_and_resumes(tmp_path, live_url, monkey
 def test_an_unknown_task_is_refused():
     with pytest.raises(ValueError, match=r"tasks: 'cartpole-dance' is not one of"):
         suite.Args(tasks=("cartpole-dance",))
+
+
+def test_a_changed_agent_setting_is_a_different_run(tmp_path, live_url):
+    args = suite.Args(tasks=("cartpole-balance",), seeds=(0,), steps=20, runs_dir=tmp_path)
+    suite.run(args, live_url)
+    saved = tmp_path / "suite" / "cartpole-balance" / "seed0" / "returns.json"
+    before = json.loads(saved.read_text())
+    assert before["settings"]["config"]["value"]["enabled"] is True  # the defaults, filled in
+    other = suite.Args(
+        tasks=("cartpole-balance",),
+        seeds=(0,),
+        steps=20,
+        runs_dir=tmp_path,
+        agent={"value": {"enabled": False}},
+    )
+    suite.run(other, live_url)
+    after = json.loads(saved.read_text())
+    assert after["settings"]["config"]["value"]["enabled"] is False
