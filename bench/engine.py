@@ -3,7 +3,6 @@ with the numpy reference, and plan time against the horizon N."""
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -14,7 +13,7 @@ from tqdm import tqdm
 
 from bench import jax_planner
 from bench.numpy_planner import NumpyPlanner
-from bench.report import percentiles, print_table
+from bench.report import percentiles, print_table, write_json
 from models import ModelConfig, Objective, Planner, PlannerConfig, StateTerm, WorldModel
 from models.value import ValueConfig, ValueFunction
 
@@ -308,8 +307,7 @@ def main(output: Path) -> dict:
         "scaling_fit": fit,
         "training": training,
     }
-    output.parent.mkdir(parents=True, exist_ok=True)
-    output.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(output, result)
     print(f"wrote {output}")
     return result
 

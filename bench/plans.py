@@ -11,7 +11,6 @@ rounds.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bench import jax_planner
-from bench.report import print_table
+from bench.report import print_table, write_json
 from models import ModelConfig, Planner, PlannerConfig, WorldModel
 
 TASKS = (("cartpole", "swingup"), ("reacher", "easy"), ("cheetah", "run"))
@@ -221,8 +220,7 @@ def main(output: Path) -> dict[str, Any]:
         "training_steps": TRAINING_STEPS,
         "rows": rows,
     }
-    output.parent.mkdir(parents=True, exist_ok=True)
-    output.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(output, result)
     plot(rows, output.with_suffix(".png"))
     print(f"wrote {output} and {output.with_suffix('.png')}")
     return result

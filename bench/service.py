@@ -11,7 +11,6 @@ routes that parse the same body and answer a real step's bytes without doing any
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from contextlib import ExitStack
@@ -21,7 +20,7 @@ import httpx
 import numpy as np
 from tqdm import tqdm
 
-from bench.report import percentiles, print_table
+from bench.report import percentiles, print_table, write_json
 from sims.client import PlannerClient
 from sims.server import LocalServer
 
@@ -138,7 +137,6 @@ def main(output: Path) -> dict:
         ["endpoint", "p50_us", "p99_us", "ratio_to_healthz_p50", "samples"],
     )
     result = {"compiled": compiled, "agent": AGENT, "latency": rows}
-    output.parent.mkdir(parents=True, exist_ok=True)
-    output.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(output, result)
     print(f"wrote {output}")
     return result
