@@ -240,6 +240,8 @@ class Agent:
         if self.previous is not None:
             state["previous_state"], state["previous_action"] = self.previous
         state["controller_rng"] = np.array(json.dumps(self.controller.rng.bit_generator.state))
+        if hasattr(self.planner.solver, "state_dict"):  # a sampling solver's generator
+            state["solver"] = np.array(json.dumps(self.planner.solver.state_dict()))
         state["stats"] = np.array(json.dumps(asdict(self.stats)))
         return state
 
@@ -257,6 +259,8 @@ class Agent:
             else None
         )
         self.controller.rng.bit_generator.state = json.loads(str(state["controller_rng"]))
+        if "solver" in state:
+            self.planner.solver.load_state_dict(json.loads(str(state["solver"])))
         self.stats = Statistics(**json.loads(str(state["stats"])))
 
     def learn(self) -> None:

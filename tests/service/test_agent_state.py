@@ -9,14 +9,15 @@ from service.agent import Agent
 from service.schemas import AgentCreate
 
 
-def _agent() -> Agent:
+def _agent(planner: dict | None = None) -> Agent:
     body = AgentCreate(
         state_dim=2,
         action_dim=1,
         seed=4,
         model={"kind": "elman", "window": 3, "smoothing_weight_decay": 0.5},
-        planner={"exploration_noise": 0.1},
+        planner={"exploration_noise": 0.1, **(planner or {})},
         experience={"enabled": True, "min_samples": 2},
+        value={"min_transitions": 4},  # the cost-to-go is in the energy from step 5 on
     )
     return Agent("a", body.to_core(jit=False), body.model_dump())
 
@@ -29,11 +30,15 @@ def _drive(agent: Agent, steps: int, seed: int) -> list[list[float]]:
     return actions
 
 
-def test_a_restored_agent_continues_exactly_like_the_original():
-    original = _agent()
+@pytest.mark.parametrize(
+    "planner", [{}, {"solver": "cem", "samples": 16}], ids=["descent", "cem-generator"]
+)
+def test_a_restored_agent_continues_exactly_like_the_original(planner):
+    original = _agent(planner)
     _drive(original, 12, seed=0)
+    assert original.value.ready
     state = original.state_dict()
-    restored = _agent()
+    restored = _agent(planner)
     restored.load_state_dict(state)
     assert restored.stats.steps == 12 and restored.previous is not None
     np.testing.assert_array_equal(restored.controller.next_plan, original.controller.next_plan)
