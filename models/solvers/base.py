@@ -13,6 +13,8 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from models.kernel import Kernel
+
 if TYPE_CHECKING:
     from models.chain import ModelChain
     from models.planner import PlannerConfig
@@ -59,6 +61,27 @@ class Problem:
         Functions positionally)."""
         named = {**self.values, **self.fixed}
         return [named[name] for name in chain.input_names if name != "U"]
+
+
+class ProblemKernel(Kernel):
+    """A Kernel that plans: each call binds a problem's per-plan values, and its fixed arrays
+    (with `constants`, such as a descent's eta) only when their version changed."""
+
+    def __init__(self, function, jit: bool, constants: dict[str, NDArray] | None = None):
+        super().__init__(function, jit)
+        self.constants = constants or {}
+        self._loaded: tuple | None = None
+
+    def bind(self, problem: Problem, plan: NDArray[np.float64]) -> None:
+        """Bind `problem` and the plan(s) U, swapping in the compiled Function if ready."""
+        if self.refresh():  # the compiled Function came in: its buffers are new
+            self._loaded = None
+        self.set(self.index["U"], plan)
+        self.set_named(problem.values)
+        if self._loaded != problem.version:
+            self.set_named(problem.fixed)
+            self.set_named({"low": problem.low, "high": problem.high, **self.constants})
+            self._loaded = problem.version
 
 
 class Solver:

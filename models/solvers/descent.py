@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from models.chain import ModelChain
 from models.kernel import Kernel
-from models.solvers.base import Outcome, Problem, Solver, best_index
+from models.solvers.base import Outcome, Problem, ProblemKernel, Solver, best_index
 
 STEP_RULES = ("adam", "fixed")
 ADAM_BETAS = (0.9, 0.999)
@@ -137,29 +137,17 @@ class GradientDescent(Solver):
         function = (
             fused_descent(chain, config.gradient, rule, config.iterations) if self.fused else single
         )
-        self.kernel = Kernel(function, config.jit)
-        self.moment_names = [str(x.name()) for x in _moments(chain, rule)]
         stages = np.arange(1, config.horizon + 1)
         self.eta = config.step_size * config.step_decay**stages  # eta(tau), section 3
-        self._loaded: tuple | None = None
+        self.kernel = ProblemKernel(function, config.jit, {"eta": self.eta})
+        self.moment_names = [str(x.name()) for x in _moments(chain, rule)]
 
     @property
     def kernels(self) -> tuple[Kernel, ...]:
         return (self.kernel,)
 
-    def _bind(self, initial: NDArray, problem: Problem) -> None:
-        kernel = self.kernel
-        if kernel.refresh():  # the compiled Function came in: its buffers are new
-            self._loaded = None
-        kernel.set(kernel.index["U"], initial)
-        kernel.set_named(problem.values)
-        if self._loaded != problem.version:  # objective, eta and bounds
-            kernel.set_named(problem.fixed)
-            kernel.set_named({"eta": self.eta, "low": problem.low, "high": problem.high})
-            self._loaded = problem.version
-
     def solve(self, initial: NDArray, problem: Problem) -> Outcome:
-        self._bind(initial, problem)
+        self.kernel.bind(problem, initial)
         kernel, config = self.kernel, self.config
         if self.fused:
             kernel.set_named({"theta_predict": problem.theta_predict})

@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 
 from models.chain import ModelChain
 from models.kernel import Kernel
-from models.solvers.base import Problem, Solver
+from models.solvers.base import Problem, ProblemKernel, Solver
 
 
 @cache
@@ -33,9 +33,8 @@ class SamplingSolver(Solver):
         super().__init__(chain, config)
         self.samples = samples
         self.rng = np.random.default_rng(config.seed)
-        self.population = Kernel(population_energy(chain, samples), config.jit)
-        self.single = Kernel(chain.energy, config.jit)
-        self._loaded: tuple | None = None
+        self.population = ProblemKernel(population_energy(chain, samples), config.jit)
+        self.single = ProblemKernel(chain.energy, config.jit)
 
     @property
     def kernels(self) -> tuple[Kernel, ...]:
@@ -44,10 +43,7 @@ class SamplingSolver(Solver):
     def energy_of(self, plan: NDArray[np.float64], problem: Problem) -> float:
         """Energy of one plan (action_dim x N); inf when not finite."""
         kernel = self.single
-        kernel.refresh()
-        kernel.set_named(problem.values)
-        kernel.set_named(problem.fixed)
-        kernel.set(kernel.index["U"], plan)
+        kernel.bind(problem, plan)
         kernel.trigger()
         energy = float(kernel.outputs[0][0, 0])
         return energy if np.isfinite(energy) else np.inf
@@ -55,13 +51,7 @@ class SamplingSolver(Solver):
     def energies(self, plans: NDArray[np.float64], problem: Problem) -> NDArray[np.float64]:
         """Energy of each of `samples` plans, given as (samples, action_dim, N)."""
         kernel = self.population
-        if kernel.refresh():
-            self._loaded = None
-        if self._loaded != problem.version:
-            kernel.set_named(problem.fixed)
-            self._loaded = problem.version
-        kernel.set_named(problem.values)
-        kernel.set(kernel.index["U"], np.concatenate(plans, axis=1))  # na x N*samples
+        kernel.bind(problem, np.concatenate(plans, axis=1))  # na x N*samples
         kernel.trigger()
         energies = kernel.outputs[0].ravel().copy()
         energies[~np.isfinite(energies)] = np.inf  # NaN never wins
