@@ -11,6 +11,12 @@ FIELDS = ("states", "actions", "next_states", "reinforcements", "contexts", "ter
 """What each stored transition holds; `terminals` is 1 where the transition ended its episode."""
 
 
+def columns(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(B, L, d) windows to the (d, B*L) column layout of the mapped losses: each window's L
+    columns side by side."""
+    return x.reshape(-1, x.shape[-1]).T
+
+
 @dataclass(slots=True)
 class Windows:
     """A batch of B windows of L consecutive transitions; `mask` is 0 past an episode's end."""

@@ -32,7 +32,7 @@ from models.kernel import Kernel
 from models.networks import ACTIVATIONS, Network, logistic
 from models.optimizers import Adam
 from models.persistence import prefixed, section
-from models.replay import ReplayBuffer
+from models.replay import ReplayBuffer, columns
 
 MAX_VALUE_UNITS = 1024
 
@@ -284,9 +284,10 @@ class ValueFunction:
         if len(replay) == 0:
             return
         config = self.config
+        kernel = self._prepared(replay, norm_s, stage)
         for _ in range(steps):
             drawn = self.rng.integers(replay.oldest, replay.total, config.batch_size)
-            kernel = self._evaluate(replay, norm_s, stage, drawn)
+            self._evaluate(kernel, replay, drawn)
             loss, gradient, _ = kernel.outputs
             if not (np.isfinite(loss[0, 0]) and np.all(np.isfinite(gradient))):
                 self.skipped += 1  # an overflowing cost must not leave NaN in J
@@ -305,29 +306,34 @@ class ValueFunction:
         starts: NDArray[np.int64],
     ) -> NDArray[np.float64]:
         """net(s) minus its n-step TD target, in net units, for `batch_size` replay starts."""
-        return self._evaluate(replay, norm_s, stage, starts).outputs[2].ravel().copy()
+        kernel = self._prepared(replay, norm_s, stage)
+        self._evaluate(kernel, replay, starts)
+        return kernel.outputs[2].ravel().copy()
 
-    def _evaluate(self, replay, norm_s, stage, starts: NDArray[np.int64]) -> Kernel:
-        """The TD kernel run on the n-step windows from `starts`."""
-        config = self.config
+    def _prepared(self, replay, norm_s, stage) -> Kernel:
+        """The TD kernel with what stays fixed over a call bound: the state statistics, the
+        discount and the objective's stage arrays."""
         kernel = self._kernel(replay.data["reinforcements"].shape[1], stage[2].shape[1])
         kernel.refresh()
-        kernel.set_named({"s_mean": norm_s[0], "s_std": norm_s[1], "gamma": config.discount})
+        kernel.set_named({"s_mean": norm_s[0], "s_std": norm_s[1], "gamma": self.config.discount})
         kernel.set_named(dict(zip(("reinf_target", "g", "C", "targets", "w"), stage, strict=True)))
-        rows, valid = replay.sequences(starts, config.n_step)
+        return kernel
+
+    def _evaluate(self, kernel: Kernel, replay: ReplayBuffer, starts: NDArray[np.int64]) -> None:
+        """Run the prepared TD kernel on the n-step windows from `starts`."""
+        rows, valid = replay.sequences(starts, self.config.n_step)
         kernel.set_named(
             {
                 "phi": self.phi,
                 "phi_target": self.phi_target,
                 "S": rows["states"][:, 0, :].T,
-                "S1": _columns(rows["next_states"]),
-                "R": _columns(rows["reinforcements"]),
-                "done": _columns(rows["terminals"]),
+                "S1": columns(rows["next_states"]),
+                "R": columns(rows["reinforcements"]),
+                "done": columns(rows["terminals"]),
                 "valid": valid.reshape(1, -1),
             }
         )
         kernel.trigger()
-        return kernel
 
     def refit(
         self,
@@ -382,8 +388,3 @@ class ValueFunction:
         self.td_error = None if np.isnan(td) else td
         self.rng.bit_generator.state = json.loads(str(state["rng"]))
         self.optimizer.load_state_dict(section(state, "opt."))
-
-
-def _columns(x: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(B, n, d) to (d, B*n), each sample's n columns side by side."""
-    return x.reshape(-1, x.shape[-1]).T

@@ -25,7 +25,7 @@ from models.networks import ACTIVATIONS
 from models.normalizer import RunningNormalizer
 from models.optimizers import Optimizer, make_optimizer
 from models.persistence import prefixed, section
-from models.replay import ReplayBuffer
+from models.replay import ReplayBuffer, columns
 
 MAX_DIM = 256
 MAX_HIDDEN_UNITS = 1024
@@ -352,14 +352,14 @@ class WorldModel:
         starts = self.replay.random_starts(self.rng, arch.batch_size)
         starts[0] = newest
         batch = self.replay.windows(starts, arch.window)
-        columns = [
-            _columns(x)
+        data = [
+            columns(x)
             for x in (batch.states, batch.actions, batch.next_states, batch.reinforcements)
         ]
         loss = self._loss
         loss.refresh()
         for index, value in enumerate(
-            [self.norm_vector(), *columns, batch.contexts.T, batch.mask.reshape(1, -1)], start=1
+            [self.norm_vector(), *data, batch.contexts.T, batch.mask.reshape(1, -1)], start=1
         ):
             loss.set(index, value)  # the batch, shared by the model and its twin
         thetas = [self.theta] if self.twin_theta is None else [self.theta, self.twin_theta]
@@ -436,11 +436,6 @@ class WorldModel:
         """Read a model written by `save`."""
         with np.load(path, allow_pickle=False) as data:
             return cls.from_state_dict({key: data[key] for key in data.files})
-
-
-def _columns(x: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(B, L, d) windows to the (d, B*L) column layout of the mapped loss."""
-    return x.reshape(-1, x.shape[-1]).T
 
 
 def _average(old: float | None, new: float, rate: float) -> float:
