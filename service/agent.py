@@ -91,6 +91,7 @@ class Agent:
             self.model, config.planner, config.objective, self.experience, self.value
         )
         self._refit: threading.Thread | None = None
+        self._stage: tuple[Objective, list[NDArray[np.float64]]] | None = None
         self.controller = RecedingHorizon(
             self.planner, config.exploration_noise, config.seed, train_experience=config.learning
         )
@@ -208,10 +209,14 @@ class Agent:
         return parts[0].copy(), parts[1].copy()
 
     def _stage_arrays(self) -> list[NDArray[np.float64]]:
-        arch = self.model.graph.arch
+        """The current objective's stage arrays, built again only when it is swapped."""
         objective = self.planner.objective
-        terms = self.config.planner.max_objective_terms
-        return objective.stage_arrays(arch.state_dim, arch.reinforcement_dim, terms)
+        if self._stage is None or self._stage[0] is not objective:
+            arch = self.model.graph.arch
+            terms = self.config.planner.max_objective_terms
+            arrays = objective.stage_arrays(arch.state_dim, arch.reinforcement_dim, terms)
+            self._stage = (objective, arrays)
+        return self._stage[1]
 
     def _learn(self, starts: NDArray[np.int64]) -> None:
         """The world model's gradient steps on `starts`, then as many TD steps for J per
