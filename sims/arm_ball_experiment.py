@@ -46,6 +46,7 @@ def default_agent() -> dict[str, Any]:
     change (`observe_change`): trained by gradient descent, the Elman context alone
     predicted the ball's next position barely better than "it stays where it is"."""
     return {
+        "preset": "paper",  # fixed steps, no cost-to-go; the settings below on top
         "model": {
             "kind": "elman",
             "observe_change": True,
@@ -56,14 +57,12 @@ def default_agent() -> dict[str, Any]:
         "planner": {
             "horizon": 4,
             "iterations": 9,
-            "step_rule": "fixed",
             "step_size": 0.05,
             "step_decay": 0.9,
             "exploration_noise": 0.02,
         },
         "objective": {"stage_weight_base": 1.3},
         "experience": {"enabled": True},
-        "value": {"enabled": False},  # the paper's energy: no cost-to-go
     }
 
 

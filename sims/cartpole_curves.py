@@ -17,11 +17,11 @@ import numpy as np
 
 from sims import runner
 
-PAPER = {"planner": {"step_rule": "fixed"}, "value": {"enabled": False}}
-"""The paper's descent: N = 4, 10 iterations of the fixed step eta = 0.05."""
+PAPER = {"preset": "paper"}
+"""The paper's descent: N = 4, 10 iterations of the fixed step eta = 0.05, no cost-to-go."""
 LONG_HORIZON = {
-    "planner": {"horizon": 50, "iterations": 20, "step_rule": "fixed", "step_size": 1.0},
-    "value": {"enabled": False},
+    "preset": "paper",
+    "planner": {"horizon": 50, "iterations": 20, "step_size": 1.0},
 }
 """A longer look-ahead within the method: 0.5 s instead of the paper's 0.04 s."""
 WHOLE_REPLAY = {**LONG_HORIZON, "model": {"replay_capacity": 100_000}}
@@ -29,9 +29,9 @@ WHOLE_REPLAY = {**LONG_HORIZON, "model": {"replay_capacity": 100_000}}
 default 20,000 the swingup return peaked at 600 and then swung between 79 and 525 (a run of
 session 3): our reading is that the swing-up data leaves the replay once the pole is up."""
 MORE_UPDATES = {
-    "planner": {"horizon": 50, "iterations": 50, "step_rule": "fixed", "step_size": 1.0},
+    "preset": "paper",
+    "planner": {"horizon": 50, "iterations": 50, "step_size": 1.0},
     "model": {"updates_per_transition": 4, "learning_rate": 3e-3},
-    "value": {"enabled": False},
 }
 """The same look-ahead with more descent steps per plan and four model updates per
 transition at a higher learning rate: the best balance settings of the scratch runs of

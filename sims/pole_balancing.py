@@ -73,6 +73,7 @@ class Args:
     agent: dict[str, Any] = field(
         # The best of the settings tried so far; it does not yet balance (see the README).
         default_factory=lambda: {
+            "preset": "paper",  # the paper's planner and energy: fixed steps, no cost-to-go
             "model": {
                 "hidden_sizes": [32],
                 "activation": "softplus",
@@ -82,11 +83,9 @@ class Args:
                 "learning_rate": 3e-3,
                 "updates_per_transition": 2,
             },
-            "value": {"enabled": False},  # the paper's energy: no cost-to-go
             "planner": {
                 "horizon": 4,
                 "iterations": 10,
-                "step_rule": "fixed",
                 "step_size": 1e4,
                 "exploration_noise": 0.2,
             },
