@@ -145,7 +145,7 @@ class ExperienceNetwork:
                 self.inputs[picks].T,
                 self.targets[picks].T,
             )
-            self.optimizer.step(self.phi, grad.ravel().copy())
+            self.optimizer.step(self.phi, grad.ravel().copy())  # refuses an overflowing step
 
     def state_dict(self) -> dict[str, NDArray]:
         """Every number of the network."""

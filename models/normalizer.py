@@ -36,6 +36,17 @@ class RunningNormalizer:
         self.m2 = self.m2 + batch_m2 + delta**2 * self.count * n / total
         self.count = total
 
+    def copy(self) -> RunningNormalizer:
+        """An independent copy of the statistics."""
+        twin = RunningNormalizer(self.size, self.min_std)
+        twin.count, twin.mean, twin.m2 = self.count, self.mean.copy(), self.m2.copy()
+        return twin
+
+    @property
+    def finite(self) -> bool:
+        """Whether the mean and m2 are finite numbers (a huge input can overflow them)."""
+        return bool(np.isfinite(self.mean).all() and np.isfinite(self.m2).all())
+
     @property
     def std(self) -> NDArray[np.float64]:
         """Standard deviation, floored at `min_std` (1 before any data)."""

@@ -5,6 +5,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+MAX_GRADIENT = 1e150
+"""Gradients at or above this magnitude are refused: their square would overflow."""
+
 
 class Optimizer:
     """Turns a gradient into a weight step; keeps its own state for exact save and load."""
@@ -13,8 +16,16 @@ class Optimizer:
         self.learning_rate = learning_rate
         self.size = size
 
-    def step(self, theta: NDArray[np.float64], grad: NDArray[np.float64]) -> None:
-        """Update `theta` in place."""
+    def step(self, theta: NDArray[np.float64], grad: NDArray[np.float64]) -> bool:
+        """Update `theta` in place and return True; a gradient that is not finite, or whose
+        square overflows, is refused (False) and changes nothing, so that no overflowing
+        loss can leave NaN in the weights or the optimiser's moments."""
+        if not np.abs(grad).max(initial=0.0) < MAX_GRADIENT:  # NaN fails the comparison too
+            return False
+        self._apply(theta, grad)
+        return True
+
+    def _apply(self, theta: NDArray[np.float64], grad: NDArray[np.float64]) -> None:
         raise NotImplementedError
 
     def state_dict(self) -> dict[str, NDArray[np.float64]]:
@@ -34,7 +45,7 @@ class Momentum(Optimizer):
         self.momentum = momentum
         self.velocity = np.zeros(size)
 
-    def step(self, theta: NDArray[np.float64], grad: NDArray[np.float64]) -> None:
+    def _apply(self, theta: NDArray[np.float64], grad: NDArray[np.float64]) -> None:
         self.velocity *= self.momentum
         self.velocity -= self.learning_rate * grad
         theta += self.velocity
@@ -58,7 +69,7 @@ class Adam(Optimizer):
         self.v = np.zeros(size)
         self.t = 0
 
-    def step(self, theta: NDArray[np.float64], grad: NDArray[np.float64]) -> None:
+    def _apply(self, theta: NDArray[np.float64], grad: NDArray[np.float64]) -> None:
         self.t += 1
         self.m *= self.beta1
         self.m += (1 - self.beta1) * grad

@@ -11,6 +11,14 @@ from numpy.typing import NDArray
 
 from models.errors import InvalidArgument
 
+MAX_VALUE = 1e12
+"""The largest magnitude of a number that enters learning (states, actions, reinforcements,
+targets, bounds). Its square summed over the largest replay (2e5 rows) is about 2e29, far
+inside float64's 1.8e308, so no normaliser, loss or energy built from such numbers overflows."""
+MAX_WEIGHT = 1e6
+"""The largest magnitude of an imported network weight: a weight times a normalised input
+(at most about sqrt(replay size)) times 256 units stays near 1e11."""
+
 
 def positive_int(field: str, value: Any, *, maximum: int | None = None) -> int:
     """Check that `value` is an integer >= 1 (and <= `maximum`) and return it."""
@@ -29,14 +37,25 @@ def non_negative_int(field: str, value: Any) -> int:
 
 
 def finite_float(
-    field: str, value: Any, *, low: float | None = None, high: float | None = None
+    field: str,
+    value: Any,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    bound: float = MAX_VALUE,
 ) -> float:
-    """Check that `value` is a finite real number inside [low, high] and return it."""
+    """Check that `value` is a finite real number inside [low, high] and within +-`bound`,
+    and return it."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.number):
         raise InvalidArgument(field, value, "must be a number")
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError as exc:  # an int beyond float's range
+        raise InvalidArgument(field, value, f"must lie within +-{bound:g}") from exc
     if not math.isfinite(number):
         raise InvalidArgument(field, value, "must be finite")
+    if abs(number) > bound:
+        raise InvalidArgument(field, value, f"must lie within +-{bound:g}")
     if low is not None and number < low:
         raise InvalidArgument(field, value, f"must be >= {low}")
     if high is not None and number > high:
@@ -51,47 +70,61 @@ def choice(field: str, value: Any, options: Sequence[str]) -> str:
     return value
 
 
-def array(field: str, value: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
-    """Convert `value` to a finite float64 array of exactly `shape` (a scalar fits shape (1,))."""
+def array(
+    field: str, value: Any, shape: tuple[int, ...], *, bound: float = MAX_VALUE
+) -> NDArray[np.float64]:
+    """Convert `value` to a float64 array of exactly `shape` (a scalar fits shape (1,)) whose
+    entries are finite and within +-`bound`."""
     if (
         type(value) is np.ndarray
         and value.dtype == np.float64
         and value.shape == shape
-        and np.isfinite(value).all()
+        and _within(value, bound)
     ):
         return value  # the hot path: already a clean array
     try:
         result = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise InvalidArgument(field, value, "must be an array of numbers") from exc
     if result.shape != shape:
         if result.size == math.prod(shape) and result.ndim <= 1 and len(shape) == 1:
             result = result.reshape(shape)
         else:
             raise InvalidArgument(field, value, f"must have shape {shape}, got {result.shape}")
-    if not np.all(np.isfinite(result)):
-        raise InvalidArgument(field, value, "must contain only finite numbers (no NaN or inf)")
+    _check_range(field, value, result, bound)
     return result
 
 
 def rows(field: str, value: Any, width: int) -> NDArray[np.float64]:
-    """Convert `value` to a finite (n, width) float64 array; a single row of length width fits."""
+    """Convert `value` to an (n, width) float64 array of finite entries within +-MAX_VALUE; a
+    single row of length width fits."""
     if (
         type(value) is np.ndarray
         and value.dtype == np.float64
         and value.shape[-1:] == (width,)
         and value.ndim <= 2
-        and np.isfinite(value).all()
+        and _within(value, MAX_VALUE)
     ):
         return value.reshape(-1, width)  # the hot path: already a clean array
     try:
         result = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise InvalidArgument(field, value, "must be an array of numbers") from exc
     if result.ndim == 1 and result.size == width:
         result = result.reshape(1, width)
     if result.ndim != 2 or result.shape[1] != width or result.shape[0] < 1:
         raise InvalidArgument(field, value, f"must have shape (n, {width}), got {result.shape}")
+    _check_range(field, value, result, MAX_VALUE)
+    return result
+
+
+def _within(values: NDArray[np.float64], bound: float) -> bool:
+    """Whether every entry is finite and within +-bound (NaN fails the comparison)."""
+    return values.size == 0 or bool(np.abs(values).max() <= bound)
+
+
+def _check_range(field: str, value: Any, result: NDArray[np.float64], bound: float) -> None:
     if not np.all(np.isfinite(result)):
         raise InvalidArgument(field, value, "must contain only finite numbers (no NaN or inf)")
-    return result
+    if not _within(result, bound):
+        raise InvalidArgument(field, value, f"must lie within +-{bound:g}")

@@ -289,10 +289,9 @@ class ValueFunction:
             drawn = self.rng.integers(replay.oldest, replay.total, config.batch_size)
             self._evaluate(kernel, replay, drawn)
             loss, gradient, _ = kernel.outputs
-            if not (np.isfinite(loss[0, 0]) and np.all(np.isfinite(gradient))):
+            if not (np.isfinite(loss[0, 0]) and self.optimizer.step(self.phi, gradient.ravel())):
                 self.skipped += 1  # an overflowing cost must not leave NaN in J
                 continue
-            self.optimizer.step(self.phi, gradient.ravel())
             self.phi_target += config.target_rate * (self.phi - self.phi_target)
             rms = float(np.sqrt(2 * loss[0, 0])) / (1 - config.discount)
             self.td_error = rms if self.td_error is None else 0.95 * self.td_error + 0.05 * rms

@@ -190,6 +190,8 @@ class WorldModel:
         self.error: float | None = None
         self.reinforcement_error: float | None = None
         self.transitions = 0
+        self.skipped = 0
+        """Gradient steps refused because the gradient was not finite or its square overflows."""
         self._step = Kernel(self.graph.step, config.jit)
         self._loss = Kernel(self.graph.training_loss, config.jit)
 
@@ -298,12 +300,10 @@ class WorldModel:
             raise InvalidArgument("truncated", truncated, f"must have shape ({n},)")
         if self.config.binary_reinforcement and not np.all((r >= 0) & (r <= 1)):
             raise InvalidArgument("reinforcements", r.tolist(), "must lie in [0, 1] when binary")
+        updated = self._observed(s, a, s1, r)  # refused here, before anything is stored
         for k in range(n):  # errors first, with the statistics the model had before
             self._record(s[k], a[k], s1[k], r[k], bool(done[k] or cut[k]), bool(done[k]))
-        self.normalizers["s"].observe(s)
-        self.normalizers["a"].observe(a)
-        self.normalizers["y"].observe(s1 - s if self.config.predict_delta else s1)
-        self.normalizers["r"].observe(r)
+        self.normalizers = updated
         self._norm = None
         newest = self.replay.newest_starts(n, arch.window)
         return np.repeat(newest, self.config.updates_per_transition)
@@ -312,6 +312,20 @@ class WorldModel:
         """The second half of `update`: one gradient step per replay position in `starts`."""
         for start in starts:
             self._train_step(int(start))
+
+    def _observed(self, s, a, s1, r) -> dict[str, RunningNormalizer]:
+        """The normalisers with the batch folded in, as copies; a batch that would make any
+        statistic non-finite is refused, and the model keeps its own."""
+        batches = {"s": s, "a": a, "y": s1 - s if self.config.predict_delta else s1, "r": r}
+        updated = {}
+        for key, normalizer in self.normalizers.items():
+            updated[key] = normalizer.copy()
+            with np.errstate(over="ignore", invalid="ignore"):  # an overflow is checked below
+                updated[key].observe(batches[key])
+            if not updated[key].finite:
+                name = {"s": "states", "a": "actions", "y": "next_states", "r": "reinforcements"}
+                raise InvalidArgument(name[key], batches[key].tolist(), "overflows the statistics")
+        return updated
 
     def _rows_of(self, name: str, value: ArrayLike, width: int, n: int) -> NDArray[np.float64]:
         result = check.rows(name, value, width)
@@ -373,7 +387,8 @@ class WorldModel:
             # well-fitted binary patterns back up and the twin would stay as sharp.
             if decay:
                 gradient = gradient + decay * self.decay_mask * theta
-            optimizer.step(theta, gradient)
+            if not optimizer.step(theta, gradient):
+                self.skipped += 1  # refused: an overflowing step must not leave NaN behind
 
     # ---- persistence -------------------------------------------------------------------
 

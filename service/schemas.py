@@ -21,6 +21,7 @@ from models import (
 )
 from models.errors import InvalidArgument
 from models.planner import SAMPLING_DEFAULTS
+from models.validation import MAX_VALUE, MAX_WEIGHT
 from models.value import ValueConfig
 from service.agent import AgentConfig
 
@@ -46,8 +47,11 @@ class Body(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 
-Vector = Annotated[list[float], Field(min_length=1, max_length=MAX_DIM)]
-Bound = float | Annotated[list[float], Field(min_length=1, max_length=MAX_DIM)]
+Number = Annotated[float, Field(ge=-MAX_VALUE, le=MAX_VALUE)]
+"""A number that enters learning: finite, and small enough that its squares and sums cannot
+overflow (`models.validation.MAX_VALUE`)."""
+Vector = Annotated[list[Number], Field(min_length=1, max_length=MAX_DIM)]
+Bound = Number | Vector
 Hidden = Annotated[
     list[Annotated[int, Field(ge=1, le=MAX_HIDDEN_UNITS)]],
     Field(min_length=1, max_length=MAX_HIDDEN_LAYERS),
@@ -129,7 +133,7 @@ class PlannerSettings(Body):
     variable_horizon: bool = False
     exploration_noise: float = Field(0.0, ge=0, le=1e3)
     tolerance: float = Field(0.0, ge=0, le=1)
-    min_improvement: float = Field(0.0, ge=0)
+    min_improvement: float = Field(0.0, ge=0, le=MAX_VALUE)
     max_objective_terms: int = Field(8, ge=0, le=MAX_TERMS)
     smoothed_gradients: bool = True
     ipopt_max_wall_time: float = Field(1.0, ge=1e-3, le=10)
@@ -139,8 +143,8 @@ class StateTermSchema(Body):
     """weight * base^tau * (coefficients . s(tau) - target)^2."""
 
     coefficients: Vector
-    target: float = 0.0
-    weight: float = Field(1.0, ge=0)
+    target: Number = 0.0
+    weight: float = Field(1.0, ge=0, le=MAX_VALUE)
     stage_weight_base: float = Field(1.0, ge=0, le=100)
 
 
@@ -400,7 +404,7 @@ class StepRequest(Body):
     """One simulator step: the state arrived in and the reinforcement received there."""
 
     state: Vector
-    reinforcement: float | Vector | None = Field(
+    reinforcement: Number | Vector | None = Field(
         None, description="Received on arriving in `state`; null at the start of an episode"
     )
     terminal: bool = Field(False, description="The episode ended in `state`, which absorbs")
@@ -470,7 +474,7 @@ class Transition(Body):
     state: Vector
     action: Vector
     next_state: Vector
-    reinforcement: float | Vector
+    reinforcement: Number | Vector
     terminal: bool = False
     truncated: bool = Field(False, description="The episode ended here by a time limit")
 
@@ -489,15 +493,18 @@ class TransitionsAccepted(BaseModel):
     model_error: float | None
 
 
-Weights = Annotated[list[float], Field(max_length=5_000_000)]
+Weights = Annotated[
+    list[Annotated[float, Field(ge=-MAX_WEIGHT, le=MAX_WEIGHT)]], Field(max_length=5_000_000)
+]
 
 
 class NormalizerState(Body):
-    """Running statistics of one normaliser."""
+    """Running statistics of one normaliser: `count` vectors seen, their `mean` and their sum
+    of squared deviations `m2` (Welford's), which cannot be negative."""
 
-    count: int = Field(ge=0)
-    mean: Annotated[list[float], Field(max_length=1024)]
-    m2: Annotated[list[float], Field(max_length=1024)]
+    count: int = Field(ge=0, le=2**53, description="Exact as a float up to 2^53")
+    mean: Annotated[list[Number], Field(max_length=1024)]
+    m2: Annotated[list[Annotated[float, Field(ge=0)]], Field(max_length=1024)]
 
 
 class ModelWeights(Body):

@@ -17,12 +17,25 @@ def _state(normalizer) -> NormalizerState:
 
 
 def _checked(field: str, given: NormalizerState, size: int) -> dict[str, np.ndarray]:
-    """A normaliser state from JSON, its vectors checked against `size`."""
+    """A normaliser state from JSON, checked as data: the vectors against `size`, the count
+    within float's exact integers, m2 non-negative."""
+    count = check.non_negative_int(f"{field}.count", given.count)
+    if count > 2**53:
+        raise InvalidArgument(f"{field}.count", count, "must be at most 2^53")
+    m2 = check.array(f"{field}.m2", given.m2, (size,), bound=np.inf)
+    if np.any(m2 < 0):
+        raise InvalidArgument(f"{field}.m2", given.m2, "must be >= 0 (a sum of squares)")
+    if np.any(m2 > max(count, 1) * (2 * check.MAX_VALUE) ** 2):
+        raise InvalidArgument(f"{field}.m2", given.m2, "exceeds count x (2 MAX_VALUE)^2")
     return {
-        "count": np.array(given.count),
+        "count": np.array(count),
         "mean": check.array(f"{field}.mean", given.mean, (size,)),
-        "m2": check.array(f"{field}.m2", given.m2, (size,)),
+        "m2": m2,
     }
+
+
+def _weights(field: str, given: list[float], shape: tuple[int, ...]) -> np.ndarray:
+    return check.array(field, given, shape, bound=check.MAX_WEIGHT)
 
 
 def export_weights(agent: Agent) -> ModelWeights:
@@ -43,17 +56,20 @@ def export_weights(agent: Agent) -> ModelWeights:
 
 
 def import_weights(agent: Agent, body: ModelWeights) -> None:
-    """Check every array against the agent's shapes, then replace them all (after the
-    gradient steps a step left for later, so that none lands on the imported weights; the
-    caller holds the agent's lock)."""
+    """Check every field as data (shapes, ranges, consistency), then replace them all: a field
+    is either applied or refused with the agent unchanged, never silently ignored. Runs after
+    the gradient steps a step left for later, so that none lands on the imported weights;
+    the caller holds the agent's lock."""
     agent.train_pending()
     model, experience = agent.model, agent.experience
-    theta = check.array("theta", body.theta, model.theta.shape)
+    theta = _weights("theta", body.theta, model.theta.shape)
     twin = None
+    if model.twin_theta is None and body.twin_theta is not None:
+        raise InvalidArgument("twin_theta", "given", "this agent has no smoothed twin")
     if model.twin_theta is not None:
         if body.twin_theta is None:
             raise InvalidArgument("twin_theta", None, "this agent has a smoothed twin")
-        twin = check.array("twin_theta", body.twin_theta, model.twin_theta.shape)
+        twin = _weights("twin_theta", body.twin_theta, model.twin_theta.shape)
     if set(body.normalizers) != set(model.normalizers):
         raise InvalidArgument("normalizers", sorted(body.normalizers), "needs s, a, y and r")
     stats = {
@@ -61,8 +77,12 @@ def import_weights(agent: Agent, body: ModelWeights) -> None:
         for key, normalizer in model.normalizers.items()
     }
     phi, experience_stats = None, None
+    if experience is None:
+        for name in ("experience_phi", "experience_normalizer"):
+            if getattr(body, name) is not None:
+                raise InvalidArgument(name, "given", "this agent has no experience network")
     if experience is not None and body.experience_phi is not None:
-        phi = check.array("experience_phi", body.experience_phi, experience.phi.shape)
+        phi = _weights("experience_phi", body.experience_phi, experience.phi.shape)
     if experience is not None and body.experience_normalizer is not None:
         experience_stats = _checked(
             "experience_normalizer", body.experience_normalizer, experience.normalizer.size
@@ -98,6 +118,6 @@ def _value_arrays(agent: Agent, body: ModelWeights) -> tuple[np.ndarray, np.ndar
     if body.value_phi is None or body.value_phi_target is None:
         raise InvalidArgument("value_phi", "one of two", "give value_phi and value_phi_target")
     return (
-        check.array("value_phi", body.value_phi, value.phi.shape),
-        check.array("value_phi_target", body.value_phi_target, value.phi_target.shape),
+        _weights("value_phi", body.value_phi, value.phi.shape),
+        _weights("value_phi_target", body.value_phi_target, value.phi_target.shape),
     )
