@@ -27,6 +27,7 @@ from models import (
     WorldModel,
 )
 from models import validation as check
+from models.errors import NotFound
 from models.persistence import prefixed, section
 from models.value import ValueConfig, ValueFunction
 
@@ -70,6 +71,8 @@ class Agent:
         self.request = request or {}
         """The creation body with every default filled in, as the service shows it."""
         self.lock = threading.Lock()
+        self.deleted = False
+        """Set by the registry on delete: open streams close instead of stepping on."""
         self.model = WorldModel(config.model)
         low, high = config.planner.bounds(config.model.action_dim)
         self.experience = (
@@ -117,6 +120,7 @@ class Agent:
         either way every plan comes from a model trained on all transitions but the newest,
         so runs are the same whatever the timing.
         """
+        self._alive()
         self.train_pending()
         arch = self.model.graph.arch
         s = check.array("state", state, (arch.state_dim,))
@@ -141,6 +145,7 @@ class Agent:
 
     def plan(self, state: list[float], initial_plan: list[list[float]] | None) -> PlanResult:
         """Plan from `state` with the current context; nothing is recorded or learned."""
+        self._alive()
         self.train_pending()
         arch = self.model.graph.arch
         context = self.model.context if arch.context_dim else None
@@ -150,6 +155,7 @@ class Agent:
 
     def add_transitions(self, batch: dict[str, NDArray]) -> int:
         """Learn from a batch of recorded transitions; returns how many were accepted."""
+        self._alive()
         self.train_pending()
         starts = self.model.record(
             batch["states"],
@@ -168,9 +174,14 @@ class Agent:
         """Swap the objective (section 3): no model or network changes. The cost-to-go, if
         any, belongs to the objective: it is re-fitted from the replay in the background,
         and until it is ready the planner uses the chain alone (the caller holds `lock`)."""
+        self._alive()
         self.planner.objective = objective
         if self.value is not None:
             self._start_refit()
+
+    def _alive(self) -> None:
+        if self.deleted:
+            raise NotFound("agent", self.id)
 
     @property
     def jit_pending(self) -> bool:

@@ -123,6 +123,7 @@ def serve(args: argparse.Namespace) -> None:
         port=settings.port,
         workers=settings.workers,
         log_level=settings.log_level,
+        ws_max_size=2 * settings.max_body_bytes,  # over the cap: a 413 message; far over: 1009
         **UVICORN_OPTIONS,
     )
 

@@ -47,6 +47,16 @@ class Metrics:
             registry=self.registry,
         )
 
+    def record_step(self, agent_id: str, result, model_error, value) -> None:
+        """Note one step, over HTTP or the WebSocket: its plan time (if it planned), and the
+        agent's model error and TD error."""
+        if result is not None:
+            self.plan.observe(result.solve_time)
+        if model_error is not None:
+            self.model_error.labels(agent_id).set(model_error)
+        if value is not None and value.td_error is not None:
+            self.value_td_error.labels(agent_id).set(value.td_error)
+
     def forget(self, agent_id: str) -> None:
         """Drop a deleted agent's series."""
         for gauge in (self.model_error, self.value_td_error):

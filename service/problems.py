@@ -48,7 +48,7 @@ def validation_detail(errors: list[dict]) -> tuple[str, list[dict]]:
     lines, items = [], []
     for error in errors:
         if error.get("type") == "json_invalid":
-            position = error.get("loc", ("body", "?"))[-1]
+            position = (error.get("loc") or ("?",))[-1]  # loc is () for a bare string
             reason = (error.get("ctx") or {}).get("error", "invalid JSON")
             message = f"malformed JSON at character {position}: {reason}"
             lines.append(f"body: {message}")

@@ -27,7 +27,7 @@ class AgentRegistry(ABC):
 
     @abstractmethod
     def delete(self, agent_id: str) -> None:
-        """Remove the agent, or `NotFound`."""
+        """Remove the agent and mark it `deleted`, or `NotFound`."""
 
     @abstractmethod
     def all(self) -> list[Agent]:
@@ -40,15 +40,21 @@ class MemoryRegistry(AgentRegistry):
     def __init__(self, max_agents: int) -> None:
         self.max_agents = max_agents
         self._agents: dict[str, Agent] = {}
+        self._building = 0
         self._lock = threading.Lock()
 
     def create(self, config: AgentConfig, request: dict) -> Agent:
-        with self._lock:
-            if len(self._agents) >= self.max_agents:
+        with self._lock:  # a slot is reserved before the build, so concurrent creates count
+            if len(self._agents) + self._building >= self.max_agents:
                 raise RegistryFull(f"at most {self.max_agents} agents; delete one first")
-        agent = Agent(uuid.uuid4().hex[:16], config, request)  # outside the lock: it takes time
-        with self._lock:
-            self._agents[agent.id] = agent
+            self._building += 1
+        try:
+            agent = Agent(uuid.uuid4().hex[:16], config, request)  # outside the lock: slow
+            with self._lock:
+                self._agents[agent.id] = agent
+        finally:
+            with self._lock:
+                self._building -= 1
         return agent
 
     def get(self, agent_id: str) -> Agent:
@@ -59,8 +65,11 @@ class MemoryRegistry(AgentRegistry):
 
     def delete(self, agent_id: str) -> None:
         with self._lock:
-            if self._agents.pop(agent_id, None) is None:
-                raise NotFound("agent", agent_id)
+            agent = self._agents.pop(agent_id, None)
+        if agent is None:
+            raise NotFound("agent", agent_id)
+        with agent.lock:  # a step in progress finishes; open streams stop at their next one
+            agent.deleted = True
 
     def all(self) -> list[Agent]:
         with self._lock:

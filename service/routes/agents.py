@@ -78,7 +78,7 @@ def get_agent(agent: AgentDep) -> AgentInfo:
 @router.delete("/{agent_id}", status_code=status.HTTP_204_NO_CONTENT)
 def delete_agent(agent_id: str, registry: RegistryDep, metrics: MetricsDep) -> Response:
     """Forget an agent."""
-    registry.delete(agent_id)
+    registry.delete(agent_id)  # marks it deleted under its lock: no step records after this
     metrics.forget(agent_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
@@ -99,16 +99,10 @@ def step(
             body.state, as_vector(body.reinforcement), body.terminal, body.truncated
         )
         error = agent.model.error
-        td_error = None if agent.value is None else agent.value.td_error
         untrained = agent.untrained is not None
+        metrics.record_step(agent.id, result, error, agent.value)
     if untrained:  # learn_after_reply: once the answer is out
         after.add_task(agent.learn)
-    if result is not None:
-        metrics.plan.observe(result.solve_time)
-    if error is not None:
-        metrics.model_error.labels(agent.id).set(error)
-    if td_error is not None:
-        metrics.value_td_error.labels(agent.id).set(td_error)
     return _json(PlanResponse.from_result(result, error))
 
 

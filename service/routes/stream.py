@@ -1,9 +1,17 @@
-"""WebSocket /v1/agents/{agent_id}/stream: step messages over one connection."""
+"""WebSocket /v1/agents/{agent_id}/stream: step messages over one connection.
+
+Every text message is a step request and gets one answer: a plan response, or a problem
+message (`{"type", "title", "status", "detail"}` as over HTTP). Binary frames, malformed
+JSON and messages over the body cap get a problem message and the connection stays open.
+Close codes: 4404 when the agent does not exist or is deleted while the stream is open;
+1009 from the server (uvicorn's `ws_max_size`) for a frame far over the cap.
+"""
 
 from __future__ import annotations
 
 import asyncio
 import json
+import logging
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
@@ -14,42 +22,72 @@ from service.problems import validation_detail
 from service.schemas import PlanResponse, StepRequest, as_vector
 
 router = APIRouter(tags=["agents"])
+log = logging.getLogger(__name__)
+GONE = 4404
+"""Close code: the agent does not exist, or was deleted while the stream was open."""
 
 
 @router.websocket("/v1/agents/{agent_id}/stream")
 async def stream(websocket: WebSocket, agent_id: str) -> None:
     """Each text message is a step request; each answer a plan response or a problem."""
+    registry = websocket.app.state.registry
     try:
-        agent = websocket.app.state.registry.get(agent_id)
+        agent = registry.get(agent_id)
     except NotFound as exc:
-        await websocket.close(code=4404, reason=str(exc))
+        await websocket.close(code=GONE, reason=str(exc))
         return
     await websocket.accept()
+    cap = websocket.app.state.settings.max_body_bytes
+    metrics = websocket.app.state.metrics
 
-    def step(body: StepRequest) -> tuple[str, bool]:
-        """The answer, and whether gradient steps were left for after it."""
+    def step(message: str) -> tuple[str, bool]:
+        """Parse and take one step off the event loop: the answer, and whether gradient
+        steps were left for after it."""
+        body = StepRequest.model_validate_json(message)
         with agent.lock:
             result = agent.step(
                 body.state, as_vector(body.reinforcement), body.terminal, body.truncated
             )
-            reply = PlanResponse.from_result(result, agent.model.error).model_dump_json()
-            return reply, agent.untrained is not None
+            error = agent.model.error
+            reply = PlanResponse.from_result(result, error).model_dump_json()
+            untrained = agent.untrained is not None
+            metrics.record_step(agent.id, result, error, agent.value)
+        return reply, untrained
 
     learning = None  # learn_after_reply: gradient steps running while the simulator moves
     try:
         while True:
-            message = await websocket.receive_text()
+            message = await websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            text = message.get("text")
             try:
-                body = StepRequest.model_validate_json(message)
-                reply, untrained = await run_in_threadpool(step, body)
+                if text is None:
+                    raise _Refused(422, "body: binary frames are not accepted; send JSON text")
+                if len(text) > cap:
+                    raise _Refused(413, f"message exceeds {cap} bytes")
+                if learning is not None:
+                    await learning  # the previous step's gradient steps land first
+                    learning = None
+                reply, untrained = await run_in_threadpool(step, text)
                 await websocket.send_text(reply)
                 if untrained:
                     learning = asyncio.ensure_future(run_in_threadpool(agent.learn))
+            except NotFound as exc:
+                await websocket.close(code=GONE, reason=str(exc))
+                return
+            except _Refused as exc:
+                await websocket.send_text(_problem(exc.status, exc.detail))
             except ValidationError as exc:
                 detail, items = validation_detail(exc.errors())
                 await websocket.send_text(_problem(422, detail, errors=items))
             except InvalidArgument as exc:
                 await websocket.send_text(_problem(422, str(exc)))
+            except Exception:  # noqa: BLE001 - the connection and the server stay up
+                log.exception("unexpected error on the stream of %s", agent_id)
+                await websocket.send_text(
+                    _problem(500, "the server failed; nothing was changed", title="Internal error")
+                )
     except WebSocketDisconnect:
         return
     finally:
@@ -57,13 +95,12 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
             await learning
 
 
-def _problem(status: int, detail: str, **extra) -> str:
+class _Refused(Exception):
+    def __init__(self, status: int, detail: str) -> None:
+        self.status, self.detail = status, detail
+
+
+def _problem(status: int, detail: str, title: str = "Invalid message", **extra) -> str:
     return json.dumps(
-        {
-            "type": "about:blank",
-            "title": "Invalid message",
-            "status": status,
-            "detail": detail,
-            **extra,
-        }
+        {"type": "about:blank", "title": title, "status": status, "detail": detail, **extra}
     )
