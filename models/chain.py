@@ -86,7 +86,7 @@ class ModelChain:
             self.input_names[:5],
             ["S", "R", "contexts"],
         )
-        return expanded(rollout)
+        return self.finish(rollout, "rollout")
 
     @cached_property
     def energy(self) -> ca.Function:
@@ -96,19 +96,20 @@ class ModelChain:
         return self.finish(energy, "rollout")
 
     @cached_property
-    def gradients(self) -> dict[str, ca.Function]:
-        """Energy and dE/dU by "reverse" mode and by the "forward" recursion of eq. (4)."""
+    def gradients(self) -> _Gradients:
+        """Energy and dE/dU by "reverse" mode and by the "forward" recursion of eq. (4), as
+        `chain.gradients[mode]`; each is built on first use (an agent needs only one)."""
+        return _Gradients(self)
+
+    def _gradient(self, mode: str) -> ca.Function:
         energy = self.energy_expression(self._S, self._R)
-        reverse = [energy, ca.gradient(energy, self.U)]
-        return {
-            mode: self.finish(
-                ca.Function(
-                    f"energy_{mode}", self.inputs, outputs, self.input_names, ["E", "dE_dU"]
-                ),
-                mode,
-            )
-            for mode, outputs in (("reverse", reverse), ("forward", self._forward_gradient()))
-        }
+        outputs = (
+            [energy, ca.gradient(energy, self.U)] if mode == "reverse" else self._forward_gradient()
+        )
+        function = ca.Function(
+            f"energy_{mode}", self.inputs, outputs, self.input_names, ["E", "dE_dU"]
+        )
+        return self.finish(function, mode)
 
     @cached_property
     def first_action_effect(self) -> ca.Function:
@@ -120,7 +121,7 @@ class ModelChain:
             self.input_names[:5],
             ["effect"],
         )
-        return expanded(effect)
+        return self.finish(effect, "forward")
 
     def _rollout_expressions(self) -> tuple[ca.MX, ca.MX, ca.MX]:
         """Predicted states S (ns x N), reinforcements R (nr x N), contexts: Fig. 2."""
@@ -137,8 +138,8 @@ class ModelChain:
         s1, r, c1 = graph.step(s, a, c, theta, norm)
         # mapaccum feeds its first inputs back: order (s, c) first.
         copy = ca.Function("model_copy", [s, c, a, theta, norm], [s1, c1, r])
-        S, contexts, R = copy.mapaccum("chain", self.horizon, 2)(
-            self.x0, self.c0, self.U, self.theta, self.norm
+        S, contexts, R = self._chained(
+            copy, 2, [self.x0, self.c0, self.U, self.theta, self.norm], "rollout"
         )
         return S, R, contexts
 
@@ -178,9 +179,36 @@ class ModelChain:
             "tangent_copy", [s, c, xs, xc, a, xa, theta, norm], [s1, c1, xs1, xc1, r, xr]
         )
         zero_s, zero_c = ca.MX.zeros(ns, width), ca.MX.zeros(nc, width)
-        return copy.mapaccum("tangent_chain", self.horizon, 4)(
-            self.x0, self.c0, zero_s, zero_c, self.U, selection, self.theta, self.norm
+        return self._chained(
+            copy,
+            4,
+            [self.x0, self.c0, zero_s, zero_c, self.U, selection, self.theta, self.norm],
+            "forward",
         )
+
+    def _chained(self, copy: ca.Function, carried: int, args: list, what: str) -> list[ca.MX]:
+        """N copies of `copy` in a chain (Fig. 2): its first `carried` inputs take the previous
+        copy's first outputs, the per-stage inputs are split into N column blocks, the rest
+        are shared; every output comes back with the N stages side by side. A mapaccum where
+        the chain will be expanded to SX; past EXPAND_LIMIT, a loop of N calls, because
+        CasADi takes seconds to build a mapaccum of a large SX copy (12 s at N = 128 for
+        hidden 256, against 0.01 s for the loop)."""
+        n = self.horizon
+        if self.estimated_instructions(what) <= EXPAND_LIMIT:
+            return copy.mapaccum(f"{copy.name()}_chain", n, carried)(*args)
+        state, outputs = list(args[:carried]), [[] for _ in range(copy.n_out())]
+        for tau in range(n):
+            stage = [
+                arg[:, tau * width : (tau + 1) * width] if arg.size2() == n * width else arg
+                for arg, width in (
+                    (arg, copy.size2_in(k)) for k, arg in enumerate(args[carried:], carried)
+                )
+            ]
+            results = copy(*state, *stage)
+            state = results[:carried]
+            for collected, result in zip(outputs, results, strict=True):
+                collected.append(result)
+        return [ca.horzcat(*collected) for collected in outputs]
 
     def _forward_gradient(self) -> list[ca.MX]:
         """Energy and zeta_is = dE/d action_i(s) by eq. (4), from the forward tangents."""
@@ -213,6 +241,20 @@ class ModelChain:
         selection[:, :na] = ca.DM.eye(na)
         *_, XR = self._tangent_chain(na, selection)
         return ca.horzcat(*[ca.mmax(ca.fabs(XR[:, t * na : (t + 1) * na])) for t in range(n)])
+
+
+class _Gradients(dict):
+    """mode -> the chain's energy-and-gradient Function, built when first asked for."""
+
+    def __init__(self, chain: ModelChain) -> None:
+        super().__init__()
+        self.chain = chain
+
+    def __missing__(self, mode: str) -> ca.Function:
+        if mode not in MODES:
+            raise KeyError(mode)
+        self[mode] = self.chain._gradient(mode)
+        return self[mode]
 
 
 @cache

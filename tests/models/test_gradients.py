@@ -121,3 +121,27 @@ def test_the_cost_to_go_term_agrees_in_every_mode(kind, overrides):
     state, context, plan, g_rev = _assert_modes_agree(planner, seed=8)
     _, g_paper = paper.energy_and_gradient(state, plan, context=context)
     assert not np.allclose(g_rev, g_paper), "the terminal term must reach the plan"
+
+
+@pytest.mark.parametrize(("kind", "overrides"), [CASES[0], CASES[7]], ids=[IDS[0], IDS[7]])
+def test_a_chain_too_large_to_expand_gives_the_same_energy_and_gradients(
+    kind, overrides, monkeypatch
+):
+    """Past EXPAND_LIMIT the chain is a loop of MX calls instead of an expanded mapaccum:
+    the same numbers, and still reverse = forward = central differences."""
+    import models.chain
+
+    expanded = _planner(kind, overrides)
+    state, context, plan, g_expanded = _assert_modes_agree(expanded, seed=9)
+    monkeypatch.setattr(models.chain, "EXPAND_LIMIT", 0)
+    models.chain.model_chain.cache_clear()
+    try:
+        looped = Planner(expanded.model, expanded.config, expanded.objective)
+        assert not looped.chain.rollout.is_a("SXFunction")
+        _, _, _, g_looped = _assert_modes_agree(looped, seed=9)
+        e_expanded, _ = expanded.energy_and_gradient(state, plan, context=context)
+        e_looped, _ = looped.energy_and_gradient(state, plan, context=context)
+    finally:
+        models.chain.model_chain.cache_clear()
+    assert e_looped == pytest.approx(e_expanded, rel=1e-12)
+    assert np.abs(g_looped - g_expanded).max() <= 1e-10 * np.abs(g_expanded).max()

@@ -66,10 +66,10 @@ def test_a_frame_far_over_the_cap_closes_with_1009_and_the_server_carries_on():
     # rather than a reset of the connection while the client is still writing.
     with LocalServer(env={"WORLDPLAN_JIT": "0", "WORLDPLAN_MAX_BODY_BYTES": "4096"}) as url:
         agent = _agent(url)
-        ws = _ws(url, agent)
-        ws.send("x" * 3 * 4096)
-        with pytest.raises(ConnectionClosed) as closed:
-            ws.recv()
+        with _ws(url, agent) as ws:
+            ws.send("x" * 3 * 4096)
+            with pytest.raises(ConnectionClosed) as closed:
+                ws.recv()
         assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009
         with _ws(url, agent) as again:
             again.send(json.dumps({"state": [0.1, 0.2]}))
