@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
-import resource
 import shutil
 import subprocess
 import sys
@@ -70,9 +69,41 @@ generator.generate(folder + os.sep)
 """
 
 
-def _unlimited_stack() -> None:
-    """gcc recurses deeply on large generated functions; give it all the stack it wants."""
-    resource.setrlimit(resource.RLIMIT_STACK, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+def jit_memory_bytes() -> int:
+    """Address-space limit of each C generation and gcc child: $WORLDPLAN_JIT_MEMORY_MB,
+    default 4096. A child past it fails, and the kernel stays interpreted."""
+    return int(os.environ.get("WORLDPLAN_JIT_MEMORY_MB", "4096")) * 2**20
+
+
+def _limited(command: list[str]) -> list[str]:
+    """`command` run by a shell that first limits its memory and lifts its stack limit (gcc
+    recurses deeply on large generated functions). A shell rather than `preexec_fn`, which
+    is unsafe in a process with threads."""
+    kib = jit_memory_bytes() // 1024
+    return ["sh", "-c", f'ulimit -v {kib} && ulimit -s unlimited; exec "$@"', "sh", *command]
+
+
+def remove_stale_partials() -> int:
+    """Delete half-written libraries (`*.PID.tmp`) in the cache whose process is gone (a
+    compiler killed with its server); returns how many."""
+    removed = 0
+    for partial in cache_dir().glob("*.tmp"):
+        pid = partial.suffixes[-2].lstrip(".") if len(partial.suffixes) >= 2 else ""
+        if pid.isdigit() and _alive(int(pid)):
+            continue
+        partial.unlink(missing_ok=True)
+        removed += 1
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _compile(function: ca.Function) -> ca.Function | None:
@@ -83,7 +114,7 @@ def _compile(function: ca.Function) -> ca.Function | None:
         # plan in this one never waits behind it.
         function.save(str(Path(scratch, f"{name}.casadi")))
         done = subprocess.run(
-            [sys.executable, "-c", _GENERATE, name, scratch],
+            _limited([sys.executable, "-c", _GENERATE, name, scratch]),
             capture_output=True,
             text=True,
             check=False,
@@ -100,10 +131,9 @@ def _compile(function: ca.Function) -> ca.Function | None:
             library.parent.mkdir(parents=True, exist_ok=True)
             partial = library.with_suffix(f".{os.getpid()}.tmp")
             command = ["gcc", *COMPILER_FLAGS, str(generated), "-o", str(partial)]
-            done = subprocess.run(
-                command, capture_output=True, text=True, check=False, preexec_fn=_unlimited_stack
-            )
+            done = subprocess.run(_limited(command), capture_output=True, text=True, check=False)
             if done.returncode != 0:
+                partial.unlink(missing_ok=True)
                 log.warning("JIT of %s failed: %s", name, done.stderr[-2000:])
                 return None
             partial.replace(library)
@@ -129,6 +159,7 @@ class Kernel:
         self.outputs: list[NDArray[np.float64]] = []
         self._future = compile_async(function) if jit and jit_available() else None
         self.compiled = False
+        self._failed = False
         self.index = {function.name_in(i): i for i in range(function.n_in())}
         """Input positions by name (`Function.index_in`), read once from the graph."""
         self.index_out = {function.name_out(i): i for i in range(function.n_out())}
@@ -160,6 +191,13 @@ class Kernel:
         )
 
     @property
+    def failed(self) -> bool:
+        """Whether its compilation failed (over the memory limit, say): it runs the
+        interpreted graph for good."""
+        future = self._future
+        return self._failed or (future is not None and future.done() and future.result() is None)
+
+    @property
     def pending(self) -> bool:
         """Whether a compilation is still running (results may change in the last bits
         when it lands: wait for it where runs must be reproducible)."""
@@ -175,6 +213,7 @@ class Kernel:
                 self._bind(compiled)
                 self.compiled = True
                 return True
+            self._failed = True
         return False
 
     def wait_compiled(self, timeout: float | None = None) -> bool:

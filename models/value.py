@@ -347,7 +347,12 @@ class ValueFunction:
     @property
     def jit_pending(self) -> bool:
         """Whether a value or TD kernel is still being compiled."""
-        return any(k.pending for k in (self._value, *self._kernels.values()))
+        return any(k.pending for k in self.kernels)
+
+    @property
+    def kernels(self) -> tuple[Kernel, ...]:
+        """J's own kernel and the TD kernels built so far."""
+        return (self._value, *self._kernels.values())
 
     def prepare(self, reinforcement_dim: int, max_terms: int) -> None:
         """Build (and start compiling) the TD kernel now, so that a run can wait for it

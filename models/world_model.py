@@ -196,6 +196,11 @@ class WorldModel:
         self._loss = Kernel(self.graph.training_loss, config.jit)
 
     @property
+    def kernels(self) -> tuple[Kernel, ...]:
+        """The prediction and training kernels."""
+        return (self._step, self._loss)
+
+    @property
     def jit_pending(self) -> bool:
         """Whether a training or prediction kernel is still being compiled."""
         return self._step.pending or self._loss.pending

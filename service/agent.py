@@ -189,6 +189,20 @@ class Agent:
         value = self.value is not None and self.value.jit_pending
         return self.planner.jit_pending or self.model.jit_pending or value
 
+    @property
+    def warnings(self) -> list[str]:
+        """What runs slower than it should, for GET .../agent: kernels whose compilation
+        failed (the server's log says why) run the interpreted graph."""
+        kernels = [*self.planner.kernels, *self.model.kernels]
+        if self.value is not None:
+            kernels += self.value.kernels
+        return [
+            f"compiling {kernel.function.name()} failed (see the server log); "
+            "it runs the interpreted graph"
+            for kernel in kernels
+            if kernel.failed
+        ]
+
     def wait_refit(self, timeout: float | None = None) -> bool:
         """Block until a running re-fit of the cost-to-go is installed; False on timeout."""
         thread = self._refit

@@ -89,7 +89,9 @@ def _parser() -> argparse.ArgumentParser:
     )
 
     bench = commands.add_parser("bench", help="run a benchmark, print a table, write JSON")
-    bench.add_argument("target", choices=["engine", "service", "plans"], help="what to measure")
+    bench.add_argument(
+        "target", choices=["engine", "service", "plans", "costs"], help="what to measure"
+    )
     bench.add_argument("--output", type=Path, default=None, help="JSON file to write")
     return parser
 
@@ -102,7 +104,10 @@ def serve(args: argparse.Namespace) -> None:
     """Start uvicorn on `create_app(settings)`, settings from flags over WORLDPLAN_*."""
     import uvicorn
 
+    from models.kernel import remove_stale_partials
     from service.settings import Settings
+
+    remove_stale_partials()  # libraries half-written by a compiler killed with its server
 
     overrides = {
         k: v
@@ -247,6 +252,8 @@ def _run(args: argparse.Namespace) -> None:
             from bench import engine as bench_module
         elif args.target == "plans":
             from bench import plans as bench_module
+        elif args.target == "costs":
+            from bench import costs as bench_module
         else:
             from bench import service as bench_module
         bench_module.main(args.output or Path(f"bench/results/{args.target}.json"))

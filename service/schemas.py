@@ -24,6 +24,7 @@ from models.planner import SAMPLING_DEFAULTS
 from models.validation import MAX_VALUE, MAX_WEIGHT
 from models.value import ValueConfig
 from service.agent import AgentConfig
+from service.costs import MAX_STEP_SECONDS, StepCost, mlp_weights, step_cost
 
 MAX_DIM = 64
 MAX_HIDDEN_UNITS = 256
@@ -34,8 +35,6 @@ MAX_BATCH = 5000
 MAX_TERMS = 16
 MAX_REPLAY = 200_000
 MAX_SAMPLES = 4096
-MAX_PLAN_WORK = 10**9
-"""Cap on horizon x iterations x network weights: about a second of planning per request."""
 MAX_AGENT_BYTES = 256 * 2**20
 """Cap on the replay memory one agent may hold."""
 
@@ -284,21 +283,13 @@ class AgentCreate(Body):
             core = self._planner_config(jit=False)
         except InvalidArgument:
             return self  # inconsistent settings: `to_core` names them
-        planner = self.planner
-        work = planner.horizon * max(planner.iterations, 1) * arch.n_weights
-        if work > MAX_PLAN_WORK:
+        cost = self.step_cost(arch, core)
+        if cost.total > MAX_STEP_SECONDS:
             raise ValueError(
-                f"planner.horizon x planner.iterations x network weights = {work} exceeds "
-                f"{MAX_PLAN_WORK}: plan fewer stages or iterations, or use a smaller network"
+                f"a step would take about {cost.total:.2g} s on the slowest path ({cost.parts()}),"
+                f" over the {MAX_STEP_SECONDS:g} s cap: plan fewer stages, iterations or "
+                f"samples, learn in fewer or smaller batches, or use smaller networks"
             )
-        if planner.solver in SAMPLING_DEFAULTS:
-            rollouts = core.resolved("samples") * core.resolved("sampling_iterations")
-            work = planner.horizon * rollouts * arch.n_weights
-            if work > MAX_PLAN_WORK:
-                raise ValueError(
-                    f"planner.horizon x planner.samples x planner.sampling_iterations x network "
-                    f"weights = {work} exceeds {MAX_PLAN_WORK}: sample fewer plans"
-                )
         row = 2 * self.state_dim + self.action_dim + self.reinforcement_dim + arch.context_dim
         replay_bytes = self.model.replay_capacity * row * 8
         if replay_bytes > MAX_AGENT_BYTES:
@@ -307,6 +298,31 @@ class AgentCreate(Body):
                 f"of replay memory, over {MAX_AGENT_BYTES}"
             )
         return self
+
+    def step_cost(self, arch, core: PlannerConfig) -> StepCost:
+        """What one step of this agent costs on the slowest path (`service.costs`)."""
+        planner, model, value, experience = self.planner, self.model, self.value, self.experience
+        rollouts = 0
+        if planner.solver in SAMPLING_DEFAULTS:
+            rollouts = core.resolved("samples") * core.resolved("sampling_iterations")
+        input_dim = self.state_dim + arch.context_dim
+        return step_cost(
+            horizon=planner.horizon,
+            iterations=planner.iterations,
+            rollouts=rollouts,
+            model_weights=arch.n_weights,
+            model_updates=model.updates_per_transition * model.batch_size * model.window,
+            twin=model.smoothing_weight_decay > 0,
+            value_weights=mlp_weights([self.state_dim, *value.hidden_sizes, 1])
+            if value.enabled
+            else 0,
+            value_updates=value.updates_per_transition,
+            value_batch=value.batch_size,
+            experience_weights=mlp_weights([input_dim, *experience.hidden_sizes, self.action_dim])
+            if experience.enabled
+            else 0,
+            experience_batch=experience.batch_size,
+        )
 
     def _model_config(self, jit: bool) -> ModelConfig:
         model_settings = self.model.model_dump()
@@ -383,6 +399,9 @@ class AgentStatistics(BaseModel):
     )
     value_td_error: float | None = Field(
         None, description="Recent root mean squared TD error of the cost-to-go, energy units"
+    )
+    warnings: list[str] = Field(
+        [], description="What runs slower than it should: a compilation that failed, say"
     )
 
 

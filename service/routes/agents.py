@@ -51,6 +51,7 @@ def info(agent: Agent) -> AgentInfo:
             jit_pending=agent.jit_pending,
             cost_to_go="off" if agent.value is None else agent.value.status,
             value_td_error=None if agent.value is None else agent.value.td_error,
+            warnings=agent.warnings,
         ),
     )
 

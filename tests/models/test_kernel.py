@@ -45,3 +45,33 @@ def test_compiled_tanh_matches_numpy_and_keeps_nan(monkeypatch, tmp_path):
     (result,) = kernel(values)
     np.testing.assert_allclose(result.ravel()[:-1], np.tanh(values[:-1]), rtol=0, atol=4e-16)
     assert np.isnan(result.ravel()[-1])
+
+
+def test_a_compilation_over_the_memory_limit_falls_back_to_the_interpreted_graph(
+    monkeypatch, tmp_path
+):
+    monkeypatch.setenv("WORLDPLAN_JIT", "1")
+    monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("WORLDPLAN_JIT_MEMORY_MB", "16")  # too little to start the generator
+    x = ca.SX.sym("x", 3)
+    kernel = Kernel(ca.Function("starved", [x], [2 * x + 1]), jit=True)
+    assert not kernel.wait_compiled(timeout=120)
+    assert kernel.failed and not kernel.compiled and not kernel.pending
+    (result,) = kernel(np.array([1.0, 2.0, 3.0]))
+    np.testing.assert_array_equal(result.ravel(), [3.0, 5.0, 7.0])  # interpreted, still right
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_stale_partial_libraries_are_removed_and_live_ones_kept(monkeypatch, tmp_path):
+    import os
+
+    from models.kernel import remove_stale_partials
+
+    monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
+    dead = tmp_path / "energy-0123abcd.4194303.tmp"  # above any pid this kernel hands out
+    live = tmp_path / f"energy-0123abcd.{os.getpid()}.tmp"
+    built = tmp_path / "energy-0123abcd.so"
+    for path in (dead, live, built):
+        path.write_bytes(b"")
+    assert remove_stale_partials() == 1
+    assert not dead.exists() and live.exists() and built.exists()

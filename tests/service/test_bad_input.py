@@ -80,7 +80,7 @@ BAD_REQUESTS = [
             }
         ),
         422,
-        r"planner.horizon x planner.iterations x network weights = \d+ exceeds",
+        r"a step would take about .* s on the slowest path \(plan .* s, .*over the 1 s cap",
     ),
     (
         "POST",
@@ -89,7 +89,7 @@ BAD_REQUESTS = [
             {
                 **SMALL,
                 "state_dim": 64,
-                "model": {"kind": "elman", "hidden_sizes": [256], "replay_capacity": 200000},
+                "model": {"kind": "elman", "hidden_sizes": [64], "replay_capacity": 200000},
             }
         ),
         422,
@@ -169,7 +169,7 @@ BAD_REQUESTS = [
             }
         ),
         422,
-        r"planner.samples x planner.sampling_iterations x network weights = \d+ exceeds",
+        r"a step would take about .* s .*\(plan .* s.*over the 1 s cap: plan fewer .* samples",
     ),
     (
         "POST",
@@ -258,19 +258,23 @@ def test_an_ipopt_failure_status_is_reported_with_its_best_plan(client):
     assert len(reply.json()["plan"]) == 4
 
 
-def test_the_plan_work_cap_counts_the_weights_the_core_builds():
+def test_the_step_cost_counts_the_weights_the_core_builds():
     """The cap multiplies the weights of the graph the agent would get (head, context and
     observed change included), not an estimate of its own."""
     from pydantic import ValidationError
 
     from models.model_graph import ModelGraph
-    from service.schemas import MAX_PLAN_WORK, AgentCreate
+    from service.costs import MAX_STEP_SECONDS, PLAN_SECONDS
+    from service.schemas import AgentCreate
 
-    model = {"kind": "elman", "hidden_sizes": [256, 256], "observe_change": True}
+    model = {"kind": "elman", "hidden_sizes": [64, 64], "observe_change": True}
     model["reinforcement_from_state"] = True
-    body = {"state_dim": 6, "action_dim": 4, "model": model}
+    body = {"state_dim": 6, "action_dim": 4, "model": model, "value": {"enabled": False}}
     weights = ModelGraph(AgentCreate(**body).to_core(jit=False).model.architecture).n_weights
-    iterations = MAX_PLAN_WORK // (100 * weights) + 1  # just over the cap at horizon 100
-    with pytest.raises(ValidationError, match=f"= {100 * iterations * weights} exceeds"):
+    per_iteration = PLAN_SECONDS * 100 * weights  # the plan's cost of one more iteration
+    iterations = int(MAX_STEP_SECONDS / per_iteration)  # just over the cap at horizon 100
+    with pytest.raises(ValidationError, match=r"plan 1 s, model training"):
         AgentCreate(**body, planner={"horizon": 100, "iterations": iterations})
-    AgentCreate(**body, planner={"horizon": 100, "iterations": iterations - 1})
+    fits = AgentCreate(**body, planner={"horizon": 100, "iterations": iterations - 3})
+    core = fits.to_core(jit=False)
+    assert fits.step_cost(core.model.architecture, core.planner).total <= MAX_STEP_SECONDS

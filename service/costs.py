@@ -1,0 +1,94 @@
+"""What one step of an agent costs on this machine, before the agent exists: the cost model
+behind the caps on what a creation request may ask for.
+
+A step plans (the descent, or a sampler) and learns (the world model, its twin, the
+cost-to-go and the experience network). Each part's time is a measured rate times a count of
+network weights touched. The rates are the slowest path an agent can run on: the
+interpreted CasADi graph (while its C is compiling, or without gcc), for a chain past
+`models.chain.EXPAND_LIMIT` the MX graph. Measured on this project's 2-core machine,
+2026-12-16 (`worldplan bench costs`), median times over 15 calls after 300 steps:
+
+| case (state 5, action 1) | plan, 10 it. | per N x (it.+1) x weight | model step, batch 32 | per sample x weight |
+|---|---|---|---|---|
+| hidden 32, N 4, compiled | 0.052 ms | 2.8 ns | 0.12 ms | 9.0 ns |
+| hidden 32, N 4, interpreted | 0.26 ms | 14 ns | 0.19 ms | 14 ns |
+| hidden 64, N 16, interpreted | 1.27 ms | 8.6 ns | 0.60 ms | 22 ns |
+| hidden 128, N 32, MX interpreted | 18.3 ms | 31 ns | 1.16 ms | 22 ns |
+| hidden 256 x 256, N 8, MX interpreted | 129 ms | 21 ns | 60.1 ms | 27 ns |
+
+A TD step of the default cost-to-go (batch 64, 449 weights) took 0.31 ms compiled and
+0.94 ms interpreted: 33 ns per sample x weight, the training rate.
+
+The rates below are the largest of each column, rounded up; the compiled kernels that an
+agent normally runs on are 3-6x faster.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+PLAN_SECONDS = 70e-9
+"""Per stage x (iteration + 1) x model weight: one energy-and-gradient evaluation."""
+ROLLOUT_SECONDS = 12e-9
+"""Per sample x iteration x stage x model weight: a sampler's energy (a third of the above)."""
+TRAIN_SECONDS = 30e-9
+"""Per gradient step x sample x window x weight: the world model and the experience network."""
+TD_SECONDS = 60e-9
+"""Per TD step x sample x weight of the cost-to-go (J now and the target copy n steps on)."""
+MAX_STEP_SECONDS = 1.0
+"""The cap: a step (plan and learning) costs at most this much on the slowest path."""
+
+
+@dataclass(frozen=True)
+class StepCost:
+    """Predicted seconds per step, by part."""
+
+    plan: float
+    model_training: float
+    value_training: float
+    experience_training: float
+
+    @property
+    def total(self) -> float:
+        """The whole step."""
+        return self.plan + self.model_training + self.value_training + self.experience_training
+
+    def parts(self) -> str:
+        """Each part, for an error message."""
+        return ", ".join(
+            f"{name.replace('_', ' ')} {getattr(self, name):.2g} s"
+            for name in ("plan", "model_training", "value_training", "experience_training")
+            if getattr(self, name) > 0
+        )
+
+
+def mlp_weights(sizes: list[int] | tuple[int, ...]) -> int:
+    """Weights and biases of a fully connected network with these layer sizes."""
+    return sum((n_in + 1) * n_out for n_in, n_out in zip(sizes[:-1], sizes[1:], strict=True))
+
+
+def step_cost(
+    *,
+    horizon: int,
+    iterations: int,
+    rollouts: int,
+    model_weights: int,
+    model_updates: int,
+    twin: bool,
+    value_weights: int,
+    value_updates: int,
+    value_batch: int,
+    experience_weights: int,
+    experience_batch: int,
+) -> StepCost:
+    """The cost model: `rollouts` is samples x sampling iterations (0 for the descent);
+    `model_updates` is updates per transition x batch x window; a zero weight count means
+    the part is off."""
+    plan = PLAN_SECONDS * horizon * (iterations + 1) * model_weights
+    plan += ROLLOUT_SECONDS * rollouts * horizon * model_weights
+    return StepCost(
+        plan=plan,
+        model_training=TRAIN_SECONDS * model_updates * model_weights * (2 if twin else 1),
+        value_training=TD_SECONDS * value_updates * value_batch * value_weights,
+        experience_training=TRAIN_SECONDS * experience_batch * experience_weights,
+    )
