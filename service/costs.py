@@ -1,26 +1,16 @@
 """What one step of an agent costs on this machine, before the agent exists: the cost model
-behind the caps on what a creation request may ask for.
+behind the cap on what a creation request may ask for.
 
-A step plans (the descent, or a sampler) and learns (the world model, its twin, the
-cost-to-go and the experience network). Each part's time is a measured rate times a count of
-network weights touched. The rates are the slowest path an agent can run on: the
-interpreted CasADi graph (while its C is compiling, or without gcc), for a chain past
-`models.chain.EXPAND_LIMIT` the MX graph. Measured on this project's 2-core machine,
-2026-12-16 (`worldplan bench costs`), median times over 15 calls after 300 steps:
-
-| case (state 5, action 1) | plan, 10 it. | per N x (it.+1) x weight | model step, batch 32 | per sample x weight |
-|---|---|---|---|---|
-| hidden 32, N 4, compiled | 0.052 ms | 2.8 ns | 0.12 ms | 9.0 ns |
-| hidden 32, N 4, interpreted | 0.26 ms | 14 ns | 0.19 ms | 14 ns |
-| hidden 64, N 16, interpreted | 1.27 ms | 8.6 ns | 0.60 ms | 22 ns |
-| hidden 128, N 32, MX interpreted | 18.3 ms | 31 ns | 1.16 ms | 22 ns |
-| hidden 256 x 256, N 8, MX interpreted | 129 ms | 21 ns | 60.1 ms | 27 ns |
-
-A TD step of the default cost-to-go (batch 64, 449 weights) took 0.31 ms compiled and
-0.94 ms interpreted: 33 ns per sample x weight, the training rate.
-
-The rates below are the largest of each column, rounded up; the compiled kernels that an
-agent normally runs on are 3-6x faster.
+A step plans (the descent, or a sampler) and learns (the world model and its twin, the
+cost-to-go, the experience network). Each part's time is a measured rate times a count of
+network weights touched. The rates are those of the slowest path an agent runs on: the
+interpreted CasADi graph (while its C compiles, or without gcc), and past
+`models.chain.EXPAND_LIMIT` the MX graph. They were fitted on this project's 2-core machine,
+2026-12-16, to whole steps timed by `worldplan bench costs` (seven agents from the default
+to a predicted second, `bench/results/costs.json`), rounded up so that the prediction
+bounds the measured median; compiled kernels, what an agent normally runs on, are 3-6x
+faster (scratch timings of the default case: a plan 0.052 ms compiled against 0.26 ms
+interpreted, a model step 0.12 against 0.19 ms, a TD step 0.31 against 0.94 ms).
 """
 
 from __future__ import annotations
