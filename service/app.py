@@ -24,7 +24,10 @@ answers the first. Errors are `application/problem+json` bodies naming the field
 def create_app(settings: Settings | None = None, registry: AgentRegistry | None = None) -> FastAPI:
     """Build the planning service."""
     settings = settings or Settings()
-    app = FastAPI(title="worldplan", version="0.1.0", description=DESCRIPTION)
+    # No redirect of a trailing slash: it would send the client to whatever Host it gave.
+    app = FastAPI(
+        title="worldplan", version="0.1.0", description=DESCRIPTION, redirect_slashes=False
+    )
     app.state.settings = settings
     app.state.registry = registry or MemoryRegistry(settings.max_agents)
     app.state.metrics = Metrics()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 from pathlib import Path
 
 
@@ -100,6 +101,10 @@ UVICORN_OPTIONS = {"loop": "uvloop", "http": "httptools", "access_log": False, "
 """How `worldplan serve` runs uvicorn (the service benchmark's floor app runs the same)."""
 
 
+def _exit_cleanly(signum: int, frame: object) -> None:
+    raise SystemExit(0)
+
+
 def serve(args: argparse.Namespace) -> None:
     """Start uvicorn on `create_app(settings)`, settings from flags over WORLDPLAN_*."""
     import uvicorn
@@ -108,6 +113,10 @@ def serve(args: argparse.Namespace) -> None:
     from service.settings import Settings
 
     remove_stale_partials()  # libraries half-written by a compiler killed with its server
+    # uvicorn shuts down gracefully on SIGTERM, then raises the signal again under the
+    # handler it found: this one makes that a clean exit (status 0) rather than death by
+    # signal (-15).
+    signal.signal(signal.SIGTERM, _exit_cleanly)
 
     overrides = {
         k: v

@@ -68,8 +68,9 @@ class LocalServer:
         self.stop()
         raise RuntimeError(f"{self.name} did not answer on {self.url}")
 
-    def stop(self) -> None:
-        """Terminate the child and wait for it."""
+    def stop(self) -> int | None:
+        """Terminate the child (SIGTERM), wait for it and return its exit status (None if
+        it never started); one that has not stopped after 10 s is killed."""
         if self._process is not None and self._process.poll() is None:
             self._process.terminate()
             try:
@@ -77,6 +78,7 @@ class LocalServer:
             except subprocess.TimeoutExpired:
                 self._process.kill()
                 self._process.wait()
+        return None if self._process is None else self._process.returncode
         self._process = None
 
     def __enter__(self) -> str:
