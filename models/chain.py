@@ -10,11 +10,12 @@ value_scale on J(s_N) (`models/value.py`). The gradient comes either by reverse 
 
 from __future__ import annotations
 
-from functools import cache, cached_property
+from functools import cached_property
 
 import casadi as ca
 
 from models.model_graph import ModelGraph, expanded
+from models.sharing import shared
 from models.value import ValueGraph
 
 MODES = ("reverse", "forward")
@@ -257,7 +258,7 @@ class _Gradients(dict):
         return self[mode]
 
 
-@cache
+@shared
 def model_chain(
     graph: ModelGraph, horizon: int, max_terms: int, value: ValueGraph | None = None
 ) -> ModelChain:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass
-from functools import cache
 from typing import Any
 
 import casadi as ca
@@ -25,6 +24,7 @@ from models.networks import ACTIVATIONS, Network
 from models.normalizer import RunningNormalizer
 from models.optimizers import Adam
 from models.persistence import prefixed, section
+from models.sharing import owned, shared
 
 
 @dataclass(frozen=True, slots=True)
@@ -207,14 +207,14 @@ class PolicyGraph:
         )
 
 
-@cache
+@shared
 def _policy_graph(
     dims: tuple[int, int, int], hidden: tuple[int, ...], activation: str, batch_size: int
 ) -> PolicyGraph:
     return PolicyGraph(dims, hidden, activation, batch_size)
 
 
-@cache
+@owned
 def _plan_rollout(policy: PolicyGraph, model: ModelGraph, horizon: int) -> ca.Function:
     """(x0, c0, phi, norm, bounds, theta, model_norm) -> plan (na x horizon), Fig. 3a."""
     arch = model.arch

@@ -17,6 +17,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import weakref
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -44,7 +45,7 @@ __attribute__((noinline)) static double worldplan_tanh(double x) {
 """
 """Prepended to every generated source (CasADi's C calls tanh from math.h by name)."""
 _executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="worldplan-jit")
-_compiled: dict[int, tuple[ca.Function, Future[ca.Function | None]]] = {}
+_compiled: dict[int, tuple[weakref.ref, Future[ca.Function | None]]] = {}
 _compiled_lock = threading.Lock()
 
 
@@ -141,13 +142,22 @@ def _compile(function: ca.Function) -> ca.Function | None:
 
 
 def compile_async(function: ca.Function) -> Future[ca.Function | None]:
-    """Start (or join) the background compilation of `function`."""
+    """Start (or join) the background compilation of `function`: every kernel of one
+    Function shares one build, and the entry goes when the Function does."""
+    key = id(function)
     with _compiled_lock:
-        entry = _compiled.get(id(function))
-        if entry is None or entry[0] is not function:
-            entry = (function, _executor.submit(_compile, function))
-            _compiled[id(function)] = entry
+        entry = _compiled.get(key)
+        if entry is None or entry[0]() is not function:
+            entry = (weakref.ref(function), _executor.submit(_compile, function))
+            _compiled[key] = entry
+            weakref.finalize(function, _forget, key, entry[0])
         return entry[1]
+
+
+def _forget(key: int, reference: weakref.ref) -> None:
+    with _compiled_lock:
+        if key in _compiled and _compiled[key][0] is reference:
+            del _compiled[key]
 
 
 class Kernel:

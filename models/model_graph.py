@@ -8,12 +8,12 @@ every model of the same shape shares them.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
 
 import casadi as ca
 import numpy as np
 
 from models.networks import Network, logistic
+from models.sharing import owned, shared
 
 EXPAND_LIMIT = 200_000
 """Training losses estimated above this many SX instructions stay mapped MX graphs."""
@@ -255,7 +255,7 @@ class ModelGraph:
         return expanded(function) if size <= EXPAND_LIMIT else function
 
 
-@cache
+@owned
 def _tangent_step(graph: ModelGraph, width: int) -> ca.Function:
     arch = graph.arch
     ns, na, nc = arch.state_dim, arch.action_dim, arch.context_dim
@@ -272,7 +272,7 @@ def _tangent_step(graph: ModelGraph, width: int) -> ca.Function:
     )
 
 
-@cache
+@shared
 def model_graph(arch: Architecture) -> ModelGraph:
     """The shared graph for `arch`, built on first use."""
     return ModelGraph(arch)

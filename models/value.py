@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass
-from functools import cache
 from typing import Any
 
 import casadi as ca
@@ -33,6 +32,7 @@ from models.networks import ACTIVATIONS, Network, logistic
 from models.optimizers import Adam
 from models.persistence import prefixed, section
 from models.replay import ReplayBuffer, columns
+from models.sharing import owned, shared
 
 MAX_VALUE_UNITS = 1024
 
@@ -131,7 +131,7 @@ class ValueGraph:
         slope = logistic(acts[-1]) if self.nonnegative else 1
         return out, slope * tangents[-1]
 
-    @cache  # noqa: B019 - graphs live as long as the process, by design
+    @owned
     def td_loss(
         self, batch_size: int, reinforcement_dim: int, max_terms: int, n_step: int = 1
     ) -> ca.Function:
@@ -210,7 +210,7 @@ def stage_energy(s1, r, target, g, C, targets, w):
     return reinforcement + state
 
 
-@cache
+@shared
 def value_graph(
     state_dim: int, hidden_sizes: tuple[int, ...], activation: str, nonnegative: bool
 ) -> ValueGraph:

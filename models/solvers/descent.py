@@ -9,14 +9,13 @@ loop over the one-step Function in compiled code and keep the lowest-energy plan
 
 from __future__ import annotations
 
-from functools import cache
-
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
 from models.chain import ModelChain
 from models.kernel import Kernel
+from models.sharing import owned
 from models.solvers.base import Outcome, Problem, ProblemKernel, Solver, best_index
 
 STEP_RULES = ("adam", "fixed")
@@ -43,7 +42,7 @@ def _names(chain: ModelChain) -> list[str]:
     return [name for name in chain.input_names if name != "U"]
 
 
-@cache
+@owned
 def descent_step(chain: ModelChain, mode: str, rule: str) -> ca.Function:
     """One projected step: (U, moments..., x0, c0, theta, norm, objective..., eta, low, high)
     -> (U_next, moments_next..., E), E being the energy of U."""
@@ -73,7 +72,7 @@ def descent_step(chain: ModelChain, mode: str, rule: str) -> ca.Function:
     return chain.finish(single, mode)
 
 
-@cache
+@owned
 def fused_descent(chain: ModelChain, mode: str, rule: str, iterations: int) -> ca.Function:
     """`iterations` steps fused into one Function: (U, x0, ..., eta, low, high,
     theta_predict) -> every plan (na x N*iterations), the energy of the initial plan and

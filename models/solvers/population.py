@@ -3,18 +3,17 @@
 
 from __future__ import annotations
 
-from functools import cache
-
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
 from models.chain import ModelChain
 from models.kernel import Kernel
+from models.sharing import owned
 from models.solvers.base import Problem, ProblemKernel, Solver
 
 
-@cache
+@owned
 def population_energy(chain: ModelChain, size: int) -> ca.Function:
     """(x0, c0, U of size plans side by side: na x N*size, theta, norm, objective...) ->
     the energy of each plan (1 x size), eq. (3) plus the state terms."""

@@ -34,3 +34,38 @@ def test_a_failed_compilation_is_a_warning_and_the_agent_steps_on(monkeypatch, t
         assert (
             client.post(f"/v1/agents/{agent}/step", json={"state": [0.0, 0.0]}).status_code == 200
         )
+
+
+def test_the_graphs_of_a_shape_go_with_its_last_agent():
+    import gc
+
+    from models.chain import model_chain
+
+    with TestClient(create_app(Settings(jit=False))) as client:
+        horizons = range(11, 21)  # shapes no other test plans with
+        agents = [
+            client.post("/v1/agents", json={**SMALL, "planner": {"horizon": h}}).json()
+            for h in horizons
+        ]
+        alive = {chain.horizon for chain in model_chain.cache.values()}
+        assert set(horizons) <= alive
+        keep = agents[0]["agent_id"]
+        for agent in agents[1:]:
+            assert client.delete(f"/v1/agents/{agent['agent_id']}").status_code == 204
+        gc.collect()
+        alive = {chain.horizon for chain in model_chain.cache.values()}
+        assert 11 in alive and not set(horizons[1:]) & alive
+        assert client.post(f"/v1/agents/{keep}/step", json={"state": [0.0, 0.0]}).status_code == 200
+
+
+def test_concurrent_creations_of_one_shape_share_one_set_of_graphs():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from service.agent import Agent
+    from service.schemas import AgentCreate
+
+    config = AgentCreate(**{**SMALL, "planner": {"horizon": 23}}).to_core(jit=False)
+    with ThreadPoolExecutor(4) as pool:
+        agents = list(pool.map(lambda k: Agent(str(k), config, {}), range(4)))
+    assert len({id(agent.planner.chain) for agent in agents}) == 1
+    assert len({id(agent.planner.solver.kernel.function) for agent in agents}) == 1
