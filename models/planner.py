@@ -98,6 +98,10 @@ class PlannerConfig:
     """Seed of the sampling solvers' generator."""
     ipopt_max_wall_time: float = 1.0
     """IPOPT's wall-time limit in seconds."""
+    time_limit: float = 10.0
+    """Seconds a plan may take: past them the stepwise descent and the samplers stop with
+    the best plan so far and status "time_limit" (the fused descent, one compiled call, is
+    bounded by its iterations)."""
     jit: bool = True
     """Compile the planning Functions to C in the background and use them once built."""
 
@@ -128,6 +132,7 @@ class PlannerConfig:
                 "max_objective_terms", self.max_objective_terms, f"at most {MAX_OBJECTIVE_TERMS}"
             )
         check.finite_float("ipopt_max_wall_time", self.ipopt_max_wall_time, low=1e-3, high=600)
+        check.finite_float("time_limit", self.time_limit, low=1e-3, high=3600)
         for name, cap in (
             ("samples", MAX_SAMPLES),
             ("sampling_iterations", MAX_SAMPLING_ITERATIONS),

@@ -136,6 +136,13 @@ class PlannerSettings(Body):
     max_objective_terms: int = Field(8, ge=0, le=MAX_TERMS)
     smoothed_gradients: bool = True
     ipopt_max_wall_time: float = Field(1.0, ge=1e-3, le=10)
+    time_limit: float = Field(
+        2.0,
+        ge=1e-3,
+        le=60,
+        description="Seconds a plan may take: past them a stepwise descent or a sampler "
+        'answers its best plan so far with status "time_limit"',
+    )
 
 
 class StateTermSchema(Body):

@@ -7,6 +7,7 @@ same box bounds, starting from the same warm start. They differ only in how they
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -20,6 +21,22 @@ if TYPE_CHECKING:
     from models.planner import PlannerConfig
 
 Predictions = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+
+
+TIME_LIMIT = "time_limit"
+"""The status of a plan stopped by its deadline, with the best plan found so far."""
+
+
+class Deadline:
+    """When a plan must stop: `seconds` from now."""
+
+    def __init__(self, seconds: float) -> None:
+        self.at = time.perf_counter() + seconds
+
+    @property
+    def passed(self) -> bool:
+        """Whether the time is up."""
+        return time.perf_counter() > self.at
 
 
 class Outcome(NamedTuple):

@@ -7,7 +7,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from models.chain import ModelChain
-from models.solvers.base import Outcome, Problem
+from models.solvers.base import TIME_LIMIT, Deadline, Outcome, Problem
 from models.solvers.population import SamplingSolver
 
 
@@ -24,15 +24,20 @@ class CrossEntropy(SamplingSolver):
 
     def search(
         self, initial: NDArray, problem: Problem
-    ) -> tuple[NDArray, float, list[float], list[NDArray]]:
-        """(best plan, its energy, the best energy after each iteration, the means)."""
+    ) -> tuple[NDArray, float, list[float], list[NDArray], str]:
+        """(best plan, its energy, the best energy after each iteration, the means, the
+        status: "max_iterations", or "time_limit" when the deadline stopped it)."""
         config = self.config
         low, high = problem.low[:, None], problem.high[:, None]
         mean = initial.copy()
         std = np.broadcast_to(config.initial_std * (high - low) / 2, mean.shape).copy()
         best, best_energy = initial.copy(), np.inf
-        trace, means = [], [initial]
-        for _ in range(self.iterations):
+        trace, means, status = [], [initial], "max_iterations"
+        deadline = Deadline(config.time_limit)
+        for k in range(self.iterations):
+            if k > 0 and deadline.passed:
+                status = TIME_LIMIT
+                break
             noise = self.rng.standard_normal((self.samples, *mean.shape))
             plans = np.clip(mean + std * noise, low, high)
             plans[0] = mean
@@ -48,8 +53,8 @@ class CrossEntropy(SamplingSolver):
             std = alpha * std + (1 - alpha) * elite.std(axis=0)
             trace.append(best_energy)
             means.append(mean.copy())
-        return np.asfortranarray(best), best_energy, trace, means
+        return np.asfortranarray(best), best_energy, trace, means, status
 
     def solve(self, initial: NDArray, problem: Problem) -> Outcome:
-        best, energy, trace, means = self.search(initial, problem)
-        return Outcome(best, trace, self.iterations, "max_iterations", means, energy)
+        best, energy, trace, means, status = self.search(initial, problem)
+        return Outcome(best, trace, len(trace) - 1, status, means, energy)

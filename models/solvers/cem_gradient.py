@@ -7,7 +7,7 @@ from numpy.typing import NDArray
 
 from models.chain import ModelChain
 from models.kernel import Kernel
-from models.solvers.base import Outcome, Problem, Solver
+from models.solvers.base import TIME_LIMIT, Outcome, Problem, Solver
 from models.solvers.cem import CrossEntropy
 from models.solvers.descent import GradientDescent
 
@@ -26,14 +26,16 @@ class CrossEntropyGradient(Solver):
         return (*self.sampling.kernels, *self.descent.kernels)
 
     def solve(self, initial: NDArray, problem: Problem) -> Outcome:
-        start, start_energy, trace, means = self.sampling.search(initial, problem)
+        start, start_energy, trace, means, status = self.sampling.search(initial, problem)
+        if status == TIME_LIMIT:  # no time left to refine
+            return Outcome(start, trace, len(trace) - 1, status, means, start_energy)
         refined = self.descent.solve(start, problem)
         energies = trace + refined.energies[1:]
         if refined.energy <= start_energy:
             plan, energy, predictions = refined.plan, refined.energy, refined.predictions
         else:
             plan, energy, predictions = start, start_energy, None
-        iterations = self.sampling.iterations + refined.iterations
+        iterations = len(trace) - 1 + refined.iterations
         return Outcome(
             plan,
             energies,

@@ -16,7 +16,15 @@ from numpy.typing import NDArray
 from models.chain import ModelChain
 from models.kernel import Kernel
 from models.sharing import owned
-from models.solvers.base import Outcome, Problem, ProblemKernel, Solver, best_index
+from models.solvers.base import (
+    TIME_LIMIT,
+    Deadline,
+    Outcome,
+    Problem,
+    ProblemKernel,
+    Solver,
+    best_index,
+)
 
 STEP_RULES = ("adam", "fixed")
 ADAM_BETAS = (0.9, 0.999)
@@ -183,11 +191,15 @@ class GradientDescent(Solver):
         plan, energy = carried[0][0], kernel.outputs[kernel.index_out["E"]]
         best, best_energy = plan.copy(), np.inf
         every, trace, status = [initial], [], "max_iterations"
+        deadline = Deadline(config.time_limit)
         for k in range(config.iterations + 1):
             kernel.trigger()  # energy of `plan`, the stepped plan and the moments after
             trace.append(float(energy[0, 0]))
             if trace[-1] < best_energy:
                 best[...], best_energy = plan, trace[-1]
+            if k < config.iterations and deadline.passed:
+                status = TIME_LIMIT
+                break
             if k > 0:
                 gain = trace[-2] - trace[-1]
                 if config.tolerance > 0 and abs(gain) <= config.tolerance * abs(trace[-2]):

@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from models.chain import ModelChain
-from models.solvers.base import Outcome, Problem
+from models.solvers.base import TIME_LIMIT, Deadline, Outcome, Problem
 from models.solvers.population import SamplingSolver
 
 
@@ -29,8 +29,12 @@ class PathIntegral(SamplingSolver):
         std = config.initial_std * (high - low) / 2
         mean = initial.copy()
         best, best_energy = initial.copy(), np.inf
-        trace, means = [], [initial]
-        for _ in range(self.iterations):
+        trace, means, status = [], [initial], "max_iterations"
+        deadline = Deadline(config.time_limit)
+        for k in range(self.iterations):
+            if k > 0 and deadline.passed:
+                status = TIME_LIMIT
+                break
             noise = self.rng.standard_normal((self.samples, *mean.shape))
             noise[0] = 0.0
             plans = np.clip(mean + std * noise, low, high)
@@ -52,6 +56,4 @@ class PathIntegral(SamplingSolver):
         if final < best_energy:
             best, best_energy = mean, final
             trace[-1] = final
-        return Outcome(
-            np.asfortranarray(best), trace, self.iterations, "max_iterations", means, best_energy
-        )
+        return Outcome(np.asfortranarray(best), trace, len(trace) - 1, status, means, best_energy)

@@ -104,3 +104,26 @@ def test_fused_and_stepwise_adam_give_the_same_plan():
     np.testing.assert_allclose(a.energies, b.energies, rtol=1e-12)
     np.testing.assert_allclose(a.actions, b.actions, rtol=1e-12)
     np.testing.assert_allclose(a.states, b.states, rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("solver", "settings"),
+    [
+        ("gradient", {"iterations": 1000, "tolerance": 1e-300}),  # the stepwise descent
+        ("cem", {"sampling_iterations": 50}),
+        ("mppi", {"sampling_iterations": 50}),
+        ("cem+gradient", {"sampling_iterations": 50}),
+    ],
+    ids=["stepwise-descent", "cem", "mppi", "cem+gradient"],
+)
+def test_a_plan_past_its_time_limit_answers_its_best_so_far(solver, settings):
+    model = random_model("mlp", seed=3)
+    state = np.array([0.2, -0.1, 0.4])
+    config = PlannerConfig(horizon=5, solver=solver, jit=False, time_limit=1e-3, **settings)
+    result = Planner(model, config).plan(state)
+    assert result.status == "time_limit"
+    limit = settings.get("iterations", settings.get("sampling_iterations"))
+    assert 1 <= result.iterations < limit
+    assert result.energy <= result.energies[0] + 1e-12
+    energy, _ = Planner(model, config).energy_and_gradient(state, result.actions)
+    assert result.energy == pytest.approx(energy, rel=1e-9)
