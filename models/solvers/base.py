@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -37,6 +38,22 @@ class Deadline:
     def passed(self) -> bool:
         """Whether the time is up."""
         return time.perf_counter() > self.at
+
+
+class Rounds:
+    """The iterations 0 .. count-1 of a sampler, stopping early (after the first) once
+    `time_limit` seconds have passed; `status` then says "time_limit"."""
+
+    def __init__(self, count: int, time_limit: float) -> None:
+        self.count, self.time_limit, self.status = count, time_limit, "max_iterations"
+
+    def __iter__(self) -> Iterator[int]:
+        deadline = Deadline(self.time_limit)
+        for k in range(self.count):
+            if k > 0 and deadline.passed:
+                self.status = TIME_LIMIT
+                return
+            yield k
 
 
 class Outcome(NamedTuple):

@@ -7,7 +7,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from models.chain import ModelChain
-from models.solvers.base import TIME_LIMIT, Deadline, Outcome, Problem
+from models.solvers.base import Outcome, Problem, Rounds
 from models.solvers.population import SamplingSolver
 
 
@@ -32,12 +32,9 @@ class CrossEntropy(SamplingSolver):
         mean = initial.copy()
         std = np.broadcast_to(config.initial_std * (high - low) / 2, mean.shape).copy()
         best, best_energy = initial.copy(), np.inf
-        trace, means, status = [], [initial], "max_iterations"
-        deadline = Deadline(config.time_limit)
-        for k in range(self.iterations):
-            if k > 0 and deadline.passed:
-                status = TIME_LIMIT
-                break
+        trace, means = [], [initial]
+        rounds = Rounds(self.iterations, config.time_limit)
+        for _ in rounds:
             noise = self.rng.standard_normal((self.samples, *mean.shape))
             plans = np.clip(mean + std * noise, low, high)
             plans[0] = mean
@@ -53,7 +50,7 @@ class CrossEntropy(SamplingSolver):
             std = alpha * std + (1 - alpha) * elite.std(axis=0)
             trace.append(best_energy)
             means.append(mean.copy())
-        return np.asfortranarray(best), best_energy, trace, means, status
+        return np.asfortranarray(best), best_energy, trace, means, rounds.status
 
     def solve(self, initial: NDArray, problem: Problem) -> Outcome:
         best, energy, trace, means, status = self.search(initial, problem)

@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from models.chain import ModelChain
-from models.solvers.base import TIME_LIMIT, Deadline, Outcome, Problem
+from models.solvers.base import Outcome, Problem, Rounds
 from models.solvers.population import SamplingSolver
 
 
@@ -29,12 +29,9 @@ class PathIntegral(SamplingSolver):
         std = config.initial_std * (high - low) / 2
         mean = initial.copy()
         best, best_energy = initial.copy(), np.inf
-        trace, means, status = [], [initial], "max_iterations"
-        deadline = Deadline(config.time_limit)
-        for k in range(self.iterations):
-            if k > 0 and deadline.passed:
-                status = TIME_LIMIT
-                break
+        trace, means = [], [initial]
+        rounds = Rounds(self.iterations, config.time_limit)
+        for _ in rounds:
             noise = self.rng.standard_normal((self.samples, *mean.shape))
             noise[0] = 0.0
             plans = np.clip(mean + std * noise, low, high)
@@ -56,4 +53,5 @@ class PathIntegral(SamplingSolver):
         if final < best_energy:
             best, best_energy = mean, final
             trace[-1] = final
+        status = rounds.status
         return Outcome(np.asfortranarray(best), trace, len(trace) - 1, status, means, best_energy)
