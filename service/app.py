@@ -6,7 +6,7 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
 from service import problems
-from service.limits import BodyLimitMiddleware
+from service.limits import RequestLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
 from service.registry import AgentRegistry, MemoryRegistry
 from service.routes import agents, health, stream
@@ -35,7 +35,7 @@ def create_app(settings: Settings | None = None, registry: AgentRegistry | None 
     app.include_router(health.router)
     app.include_router(agents.router)
     app.include_router(stream.router)
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(RequestLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=app.state.metrics)
     app.openapi = lambda: _openapi_with_problems(app)
     return app

@@ -138,6 +138,8 @@ def serve(args: argparse.Namespace) -> None:
         workers=settings.workers,
         log_level=settings.log_level,
         ws_max_size=2 * settings.max_body_bytes,  # over the cap: a 413 message; far over: 1009
+        timeout_keep_alive=5,  # an idle keep-alive connection closes after 5 s
+        limit_concurrency=512,  # connections and tasks past it get a 503 at once
         **UVICORN_OPTIONS,
     )
 

@@ -1,4 +1,4 @@
-"""A cap on request body size, enforced before the body is parsed."""
+"""Caps on request size: headers (431) and body (413), enforced before anything is parsed."""
 
 from __future__ import annotations
 
@@ -6,11 +6,15 @@ import json
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+MAX_HEADER_BYTES = 64 * 1024
+"""Cap on a request's headers, names and values together (as nginx's default buffers)."""
 
-class BodyLimitMiddleware:
-    """Answers 413 problem+json to bodies over `max_bytes`, declared (Content-Length) or
-    streamed (chunked): the body is read here, up to the cap, before the app sees it, so
-    that no parser upstream turns the overflow into a 400."""
+
+class RequestLimitMiddleware:
+    """Answers 431 problem+json to headers over MAX_HEADER_BYTES, and 413 to bodies over
+    `max_bytes`, declared (Content-Length) or streamed (chunked): the body is read here, up
+    to the cap, before the app sees it, so that no parser upstream turns the overflow into
+    a 400."""
 
     def __init__(self, app: ASGIApp, max_bytes: int) -> None:
         self.app, self.max_bytes = app, max_bytes
@@ -19,7 +23,13 @@ class BodyLimitMiddleware:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        declared = dict(scope.get("headers", ())).get(b"content-length")
+        headers = scope.get("headers", ())
+        if sum(len(name) + len(value) for name, value in headers) > MAX_HEADER_BYTES:
+            await _problem(
+                send, 431, "Request headers too large", f"headers exceed {MAX_HEADER_BYTES} bytes"
+            )
+            return
+        declared = dict(headers).get(b"content-length")
         if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
             await self._reject(send)
             return
@@ -39,26 +49,28 @@ class BodyLimitMiddleware:
         await self.app(scope, _replay(chunks, receive), send)
 
     async def _reject(self, send: Send) -> None:
-        body = json.dumps(
-            {
-                "type": "about:blank",
-                "title": "Payload too large",
-                "status": 413,
-                "detail": f"request body exceeds {self.max_bytes} bytes",
-            }
-        ).encode()
-        await send(
-            {
-                "type": "http.response.start",
-                "status": 413,
-                "headers": [
-                    (b"content-type", b"application/problem+json"),
-                    (b"content-length", str(len(body)).encode()),
-                    (b"connection", b"close"),
-                ],
-            }
+        await _problem(
+            send, 413, "Payload too large", f"request body exceeds {self.max_bytes} bytes"
         )
-        await send({"type": "http.response.body", "body": body})
+
+
+async def _problem(send: Send, status: int, title: str, detail: str) -> None:
+    """Answer a problem+json and close the connection (the rest of the request is unread)."""
+    body = json.dumps(
+        {"type": "about:blank", "title": title, "status": status, "detail": detail}
+    ).encode()
+    await send(
+        {
+            "type": "http.response.start",
+            "status": status,
+            "headers": [
+                (b"content-type", b"application/problem+json"),
+                (b"content-length", str(len(body)).encode()),
+                (b"connection", b"close"),
+            ],
+        }
+    )
+    await send({"type": "http.response.body", "body": body})
 
 
 def _replay(messages: list[Message], receive: Receive) -> Receive:

@@ -41,3 +41,13 @@ def test_sigterm_shuts_the_server_down_with_status_0():
     url = server.start()
     assert httpx.post(url + "/v1/agents", json=SMALL).status_code == 201
     assert server.stop() == 0  # stop() sends SIGTERM
+
+
+def test_headers_over_the_cap_get_431_and_the_server_carries_on(live_url):
+    from service.limits import MAX_HEADER_BYTES
+
+    big = {f"x-filler-{k}": "y" * 1000 for k in range(MAX_HEADER_BYTES // 1000 + 1)}
+    reply = httpx.get(live_url + "/healthz", headers=big)
+    assert reply.status_code == 431
+    assert reply.headers["content-type"] == "application/problem+json"
+    assert httpx.get(live_url + "/healthz").status_code == 200
