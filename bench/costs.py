@@ -42,10 +42,10 @@ CASES: dict[str, dict] = {
         "action_dim": 1,
         "planner": {"horizon": 128, "iterations": 200},
     },
-    "near the cap: elman 128, window 16, batch 64": {
+    "near the cap: elman 128, window 16, batch 48": {
         "state_dim": 8,
         "action_dim": 2,
-        "model": {"kind": "elman", "hidden_sizes": [128], "window": 16, "batch_size": 64},
+        "model": {"kind": "elman", "hidden_sizes": [128], "window": 16, "batch_size": 48},
         "planner": {"horizon": 16},
     },
 }

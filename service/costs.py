@@ -21,7 +21,7 @@ PLAN_SECONDS = 70e-9
 """Per stage x (iteration + 1) x model weight: one energy-and-gradient evaluation."""
 ROLLOUT_SECONDS = 12e-9
 """Per sample x iteration x stage x model weight: a sampler's energy (a third of the above)."""
-TRAIN_SECONDS = 30e-9
+TRAIN_SECONDS = 45e-9
 """Per gradient step x sample x window x weight: the world model and the experience network."""
 TD_SECONDS = 60e-9
 """Per TD step x sample x weight of the cost-to-go (J now and the target copy n steps on)."""

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from fastapi import APIRouter, BackgroundTasks, Response, status
+from fastapi import APIRouter, BackgroundTasks, Request, Response, status
+from starlette.concurrency import run_in_threadpool
 
 from models import validation as check
 from service.agent import Agent
@@ -57,10 +58,21 @@ def info(agent: Agent) -> AgentInfo:
 
 
 @router.post("", status_code=status.HTTP_201_CREATED)
-def create_agent(body: AgentCreate, registry: RegistryDep, settings: SettingsDep) -> AgentInfo:
-    """Create an agent: a world model, an experience network and a planner."""
+async def create_agent(
+    body: AgentCreate,
+    request: Request,
+    registry: RegistryDep,
+    settings: SettingsDep,
+    metrics: MetricsDep,
+) -> AgentInfo:
+    """Create an agent: a world model, an experience network and a planner. Built off the
+    event loop; a client that hangs up before it is built leaves no agent behind."""
     config = body.to_core(jit=settings.jit)
-    return info(registry.create(config, body.model_dump()))
+    agent = await run_in_threadpool(registry.create, config, body.model_dump())
+    if await request.is_disconnected():
+        registry.delete(agent.id)
+        metrics.forget(agent.id)
+    return info(agent)
 
 
 @router.get("")

@@ -3,6 +3,8 @@ redirect goes to a client-supplied Host, and SIGTERM stops the server cleanly.""
 
 from __future__ import annotations
 
+import time
+
 import httpx
 
 from sims.server import LocalServer
@@ -51,3 +53,22 @@ def test_headers_over_the_cap_get_431_and_the_server_carries_on(live_url):
     assert reply.status_code == 431
     assert reply.headers["content-type"] == "application/problem+json"
     assert httpx.get(live_url + "/healthz").status_code == 200
+
+
+def test_a_client_that_gives_up_on_a_creation_leaves_no_agent(live_url):
+    slow = {  # about two seconds to build
+        "state_dim": 8,
+        "action_dim": 2,
+        "model": {"hidden_sizes": [256, 256]},
+        "planner": {"horizon": 12},
+    }
+    before = len(httpx.get(live_url + "/v1/agents").json()["agents"])
+    try:
+        httpx.post(live_url + "/v1/agents", json=slow, timeout=0.2)
+    except httpx.TimeoutException:
+        pass
+    else:
+        raise AssertionError("the creation answered within 0.2 s: nothing to give up on")
+    for _ in range(30):  # the build finishes in the background; a kept agent would show
+        time.sleep(0.2)
+        assert len(httpx.get(live_url + "/v1/agents").json()["agents"]) == before
