@@ -6,6 +6,8 @@ import json
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from service.problems import PROBLEM, problem_body
+
 MAX_HEADER_BYTES = 64 * 1024
 """Cap on a request's headers, names and values together (as nginx's default buffers)."""
 
@@ -56,15 +58,13 @@ class RequestLimitMiddleware:
 
 async def _problem(send: Send, status: int, title: str, detail: str) -> None:
     """Answer a problem+json and close the connection (the rest of the request is unread)."""
-    body = json.dumps(
-        {"type": "about:blank", "title": title, "status": status, "detail": detail}
-    ).encode()
+    body = json.dumps(problem_body(status, title, detail)).encode()
     await send(
         {
             "type": "http.response.start",
             "status": status,
             "headers": [
-                (b"content-type", b"application/problem+json"),
+                (b"content-type", PROBLEM.encode()),
                 (b"content-length", str(len(body)).encode()),
                 (b"connection", b"close"),
             ],

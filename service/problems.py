@@ -17,6 +17,15 @@ log = logging.getLogger(__name__)
 PROBLEM = "application/problem+json"
 
 
+def problem_body(status: int, title: str, detail: str, instance: str = "", **extra) -> dict:
+    """The RFC 9457 body every error carries, over HTTP and the WebSocket."""
+    body = {"type": "about:blank", "title": title, "status": status, "detail": detail}
+    if instance:
+        body["instance"] = instance
+    body.update(extra)
+    return body
+
+
 def problem(
     status: int,
     title: str,
@@ -26,10 +35,7 @@ def problem(
     **extra,
 ) -> JSONResponse:
     """A problem+json response."""
-    body = {"type": "about:blank", "title": title, "status": status, "detail": detail}
-    if instance:
-        body["instance"] = instance
-    body.update(extra)
+    body = problem_body(status, title, detail, instance, **extra)
     return JSONResponse(body, status_code=status, media_type=PROBLEM, headers=headers)
 
 

@@ -23,6 +23,7 @@ from service.schemas import (
     TransitionsAccepted,
     as_vector,
 )
+from service.stepping import take_step
 from service.weights import export_weights, import_weights
 
 PROBLEMS = {
@@ -107,16 +108,10 @@ def step(
     body: StepRequest, agent: AgentDep, metrics: MetricsDep, after: BackgroundTasks
 ) -> Response:
     """One simulator step: record the transition, learn, plan, answer the next action."""
-    with agent.lock:
-        result = agent.step(
-            body.state, as_vector(body.reinforcement), body.terminal, body.truncated
-        )
-        error = agent.model.error
-        untrained = agent.untrained is not None
-        metrics.record_step(agent.id, result, error, agent.value)
+    reply, untrained = take_step(agent, body, metrics)
     if untrained:  # learn_after_reply: once the answer is out
         after.add_task(agent.learn)
-    return _json(PlanResponse.from_result(result, error))
+    return Response(reply, media_type="application/json")
 
 
 @router.post("/{agent_id}/plan", response_model=PlanResponse)

@@ -18,8 +18,9 @@ from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from models.errors import InvalidArgument, NotFound
-from service.problems import validation_detail
-from service.schemas import PlanResponse, StepRequest, as_vector
+from service.problems import problem_body, validation_detail
+from service.schemas import StepRequest
+from service.stepping import take_step
 
 router = APIRouter(tags=["agents"])
 log = logging.getLogger(__name__)
@@ -41,18 +42,8 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
     metrics = websocket.app.state.metrics
 
     def step(message: str) -> tuple[str, bool]:
-        """Parse and take one step off the event loop: the answer, and whether gradient
-        steps were left for after it."""
-        body = StepRequest.model_validate_json(message)
-        with agent.lock:
-            result = agent.step(
-                body.state, as_vector(body.reinforcement), body.terminal, body.truncated
-            )
-            error = agent.model.error
-            reply = PlanResponse.from_result(result, error).model_dump_json()
-            untrained = agent.untrained is not None
-            metrics.record_step(agent.id, result, error, agent.value)
-        return reply, untrained
+        """Parse and take one step, both off the event loop."""
+        return take_step(agent, StepRequest.model_validate_json(message), metrics)
 
     learning = None  # learn_after_reply: gradient steps running while the simulator moves
     try:
@@ -101,6 +92,4 @@ class _Refused(Exception):
 
 
 def _problem(status: int, detail: str, title: str = "Invalid message", **extra) -> str:
-    return json.dumps(
-        {"type": "about:blank", "title": title, "status": status, "detail": detail, **extra}
-    )
+    return json.dumps(problem_body(status, title, detail, **extra))
