@@ -20,25 +20,67 @@ def _json_object(text: str) -> dict:
     return value
 
 
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """--help shows each option's default, where it has one its help does not name."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        quiet = action.default is None or action.default is False
+        if quiet or action.default is argparse.SUPPRESS or "default" in text:
+            return text
+        return super()._get_help_string(action) or ""
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("worldplan")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="worldplan", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="worldplan",
+        description=__doc__,
+        formatter_class=_Help,
+    )
+    parser.add_argument("--version", action="version", version=f"worldplan {_version()}")
     commands = parser.add_subparsers(dest="command", required=True)
 
-    serve = commands.add_parser("serve", help="run the planning service (uvicorn)")
+    serve = commands.add_parser(
+        formatter_class=_Help,
+        name="serve",
+        help="run the planning service (uvicorn)",
+    )
     serve.add_argument("--host", default=None, help="default 127.0.0.1 or $WORLDPLAN_HOST")
     serve.add_argument("--port", type=int, default=None, help="default 8000 or $WORLDPLAN_PORT")
     serve.add_argument("--workers", type=int, default=None, help="uvicorn worker processes")
     serve.add_argument("--log-level", default=None, help="uvicorn log level")
 
-    spec = commands.add_parser("openapi", help="write the OpenAPI contract generated from the app")
+    spec = commands.add_parser(
+        formatter_class=_Help,
+        name="openapi",
+        help="write the OpenAPI contract generated from the app",
+    )
     spec.add_argument("--output", type=Path, default=Path("openapi/openapi.json"))
 
-    run = commands.add_parser("run", help="run a dm-control suite task through the service")
+    run = commands.add_parser(
+        formatter_class=_Help,
+        name="run",
+        help="run a dm-control suite task through the service",
+    )
     run.add_argument("domain", help="suite domain, e.g. cartpole")
     run.add_argument("task", help="task of the domain, e.g. balance")
-    run.add_argument("--episodes", type=int, default=3)
-    run.add_argument("--steps", type=int, default=None, help="stop after this many steps")
-    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--episodes", type=int, default=3, help="episodes to run")
+    run.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="stop after this many simulator steps in all (default: the episodes' length)",
+    )
+    run.add_argument("--seed", type=int, default=0, help="seeds the task and the agent")
     run.add_argument("--url", default=None, help="a running service; default: start one")
     run.add_argument("--name", default=None, help="run folder under runs/")
     run.add_argument(
@@ -54,9 +96,13 @@ def _parser() -> argparse.ArgumentParser:
         help='extra agent fields as JSON, e.g. \'{"planner": {"horizon": 8}}\'',
     )
 
-    experiment = commands.add_parser("experiment", help="reproduce an experiment of the paper")
+    experiment = commands.add_parser(
+        formatter_class=_Help,
+        name="experiment",
+        help="reproduce an experiment of the paper",
+    )
     experiment.add_argument("name", choices=["pole-balancing", "arm-ball", "cartpole", "suite"])
-    experiment.add_argument("--seed", type=int, default=0)
+    experiment.add_argument("--seed", type=int, default=0, help="seeds the task and the agent")
     experiment.add_argument(
         "--seeds", type=_seeds, default=(0, 1, 2), help="suite: seeds, e.g. 0-2 or 0,3 (0-2)"
     )
@@ -89,7 +135,11 @@ def _parser() -> argparse.ArgumentParser:
         "--runs-dir", type=Path, default=Path("runs"), help="where results go (default runs/)"
     )
 
-    bench = commands.add_parser("bench", help="run a benchmark, print a table, write JSON")
+    bench = commands.add_parser(
+        formatter_class=_Help,
+        name="bench",
+        help="run a benchmark, print a table, write JSON",
+    )
     bench.add_argument(
         "target", choices=["engine", "service", "plans", "costs"], help="what to measure"
     )
@@ -131,6 +181,11 @@ def serve(args: argparse.Namespace) -> None:
     settings = Settings(**overrides)
     for key, value in overrides.items():  # the app, maybe in worker processes, reads these
         os.environ[f"WORLDPLAN_{key.upper()}"] = str(value)
+    url = f"http://{settings.host}:{settings.port}"
+    print(
+        f"worldplan {_version()} serving on {url} (docs: {url}/docs); Ctrl-C stops it",
+        flush=True,
+    )
     uvicorn.run(
         "service.main:app",
         host=settings.host,
@@ -225,12 +280,23 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point of the `worldplan` console script."""
     parser = _parser()
     args = parser.parse_args(argv)
+    import httpx
+
     from sims.client import PlannerError
 
+    if args.command == "run":
+        from dm_control import suite
+
+        if (args.domain, args.task) not in suite.ALL_TASKS:
+            tasks = ", ".join(f"{d} {t}" for d, t in suite.ALL_TASKS[:4])
+            parser.error(f"run: no dm-control task {args.domain} {args.task} (e.g. {tasks})")
     try:
         _run(args)
     except PlannerError as exc:  # the service refused a request: say what, not where
         parser.exit(2, f"worldplan {args.command}: the service answered {exc}\n")
+    except httpx.TransportError as exc:  # --url names nothing that answers
+        where = getattr(args, "url", None) or "the local service"
+        parser.exit(2, f"worldplan {args.command}: cannot reach {where}: {exc}\n")
 
 
 def _run(args: argparse.Namespace) -> None:

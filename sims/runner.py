@@ -11,9 +11,13 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 import time
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -104,23 +108,39 @@ def run(args: Args) -> dict[str, Any]:
     total = 0
     server = LocalServer() if args.url is None else nullcontext(args.url)
     with server as url, PlannerClient(url) as planner:
-        agent = planner.create_agent(**agent_body(env, args.seed, args.agent))["agent_id"]
-        planner.wait_settled(agent)  # reproducible: no kernel swaps in mid-run
-        limit = args.steps if args.steps is not None else args.episodes * 1000
-        with tqdm(total=limit, unit="step", desc=name) as progress:
-            for episode in range(args.episodes):
-                if args.steps is not None and total >= args.steps:
-                    break
-                started, result = (
-                    time.perf_counter(),
-                    _episode(env, planner, agent, args, total, trace, progress, episode),
+        print(f"{name}: creating the agent on {url}", file=sys.stderr, flush=True)
+        created = planner.create_agent(**agent_body(env, args.seed, args.agent))
+        agent = created["agent_id"]
+        try:
+            if created["statistics"]["jit_pending"]:
+                print(
+                    f"{name}: waiting for the server to compile its kernels to C (the first "
+                    "run of a shape only: the server caches them)",
+                    file=sys.stderr,
+                    flush=True,
                 )
-                total += result["steps"]
-                result["wall_s"] = time.perf_counter() - started
-                episodes.append(result)
-        statistics = planner.get_agent(agent)["statistics"]
+            planner.wait_settled(agent)  # reproducible: no kernel swaps in mid-run
+            limit = args.steps if args.steps is not None else args.episodes * 1000
+            with tqdm(total=limit, unit="step", desc=name) as progress:
+                for episode in range(args.episodes):
+                    if args.steps is not None and total >= args.steps:
+                        break
+                    started, result = (
+                        time.perf_counter(),
+                        _episode(env, planner, agent, args, total, trace, progress, episode),
+                    )
+                    total += result["steps"]
+                    result["wall_s"] = time.perf_counter() - started
+                    episodes.append(result)
+            statistics = planner.get_agent(agent)["statistics"]
+        finally:
+            planner.delete_agent(agent)  # a run leaves nothing on a shared server
     results = {
         "args": {**asdict(args), "runs_dir": str(args.runs_dir)},
+        "agent_config": created["config"],
+        "version": _version(),
+        "commit": _commit(),
+        "finished": datetime.now(UTC).isoformat(timespec="seconds"),
         "episodes": episodes,
         "environment_steps": total,
         "statistics": statistics,
@@ -130,6 +150,33 @@ def run(args: Args) -> dict[str, Any]:
     (folder / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     _plot(folder, episodes, trace)
     return results
+
+
+def _version() -> str:
+    try:
+        return metadata.version("worldplan")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _commit() -> str | None:
+    """The git commit of this checkout, with "+dirty" for uncommitted changes (None outside
+    a git checkout)."""
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return commit + ("+dirty" if dirty else "")
 
 
 def _episode(env, planner, agent, args, total, trace, progress, episode) -> dict[str, Any]:

@@ -1,0 +1,55 @@
+"""The command line as a new user meets it: a version, defaults in --help, one-line errors
+for a task that does not exist and a service that does not answer, and runs that leave
+nothing behind on a shared server."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import httpx
+
+WORLDPLAN = [sys.executable, "-m", "service.cli"]
+
+
+def _worldplan(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*WORLDPLAN, *args], capture_output=True, text=True, timeout=300)
+
+
+def test_version_and_defaults_in_help():
+    assert _worldplan("--version").stdout.startswith("worldplan ")
+    helped = _worldplan("run", "--help").stdout
+    assert "(default: 3)" in helped and "(default: 0)" in helped
+
+
+def test_an_unknown_task_is_one_line_not_a_traceback():
+    done = _worldplan("run", "cartpole", "balanc")
+    assert done.returncode == 2
+    assert "no dm-control task cartpole balanc" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_an_unreachable_service_is_one_line_not_a_traceback():
+    done = _worldplan("run", "cartpole", "balance", "--url", "http://127.0.0.1:9", "--steps", "5")
+    assert done.returncode == 2
+    assert "cannot reach http://127.0.0.1:9" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_run_against_a_shared_server_deletes_its_agent_and_says_what_ran(live_url, tmp_path):
+    before = httpx.get(live_url + "/v1/agents").json()["agents"]
+    done = subprocess.run(
+        [*WORLDPLAN, "run", "cartpole", "balance", "--url", live_url, "--steps", "20"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "creating the agent" in done.stderr
+    assert httpx.get(live_url + "/v1/agents").json()["agents"] == before
+    results = json.loads((tmp_path / "runs" / "cartpole-balance" / "results.json").read_text())
+    assert results["agent_config"]["planner"]["horizon"] >= 1  # every default filled in
+    assert results["version"] and results["finished"].endswith("+00:00")
+    assert results["commit"] is None or len(results["commit"].split("+")[0]) == 40
