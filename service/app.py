@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
+from fastapi_offline import FastAPIOffline
 
 from service import problems
 from service.limits import RequestLimitMiddleware
@@ -24,8 +25,10 @@ answers the first. Errors are `application/problem+json` bodies naming the field
 def create_app(settings: Settings | None = None, registry: AgentRegistry | None = None) -> FastAPI:
     """Build the planning service."""
     settings = settings or Settings()
-    # No redirect of a trailing slash: it would send the client to whatever Host it gave.
-    app = FastAPI(
+    # /docs and /redoc load their scripts from the app itself (fastapi-offline's copies),
+    # not from a CDN: simulators and robots often run offline. No redirect of a trailing
+    # slash: it would send the client to whatever Host it gave.
+    app = FastAPIOffline(
         title="worldplan", version="0.1.0", description=DESCRIPTION, redirect_slashes=False
     )
     app.state.settings = settings

@@ -38,3 +38,16 @@ def test_checked_in_spec_matches_the_served_one():
 @settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 def test_no_5xx_and_every_response_conforms(case):
     case.call_and_validate()
+
+
+def test_the_docs_pages_load_their_assets_from_the_app_not_a_cdn(client):
+    import re
+
+    for page in ("/docs", "/redoc"):
+        html = client.get(page).text
+        assets = re.findall(r'(?:src|href)="([^"]+\.(?:js|css))"', html)
+        assert assets, page
+        for asset in assets:
+            assert asset.startswith("/"), f"{page} loads {asset} from elsewhere"
+            served = client.get(asset)
+            assert served.status_code == 200 and len(served.content) > 10_000, asset
