@@ -31,6 +31,9 @@ from tqdm import tqdm  # noqa: E402
 from sims.client import PlannerClient  # noqa: E402
 from sims.server import LocalServer  # noqa: E402
 
+RANDOM_EPISODES = 5
+"""Episodes of random actions behind the baseline of a run's results and plot."""
+
 
 @dataclass
 class Args:
@@ -147,9 +150,33 @@ def run(args: Args) -> dict[str, Any]:
         "trace": trace,
         "folder": str(folder),
     }
+    print(f"{name}: five episodes of random actions, the baseline", file=sys.stderr, flush=True)
+    results["random_return"] = float(np.mean(random_returns(args.domain, args.task)))
+    if (folder / "results.json").exists():
+        print(f"{name}: replacing the earlier results in {folder}", file=sys.stderr, flush=True)
     (folder / "results.json").write_text(json.dumps(results, indent=2) + "\n")
-    _plot(folder, episodes, trace)
+    settings = json.dumps(args.agent) if args.agent else "the service's defaults"
+    title = f"{args.domain} {args.task}, seed {args.seed}, {settings}"
+    if args.action_repeat > 1:
+        title += f", action repeat {args.action_repeat}"
+    _plot(folder, episodes, trace, title, results["random_return"])
     return results
+
+
+def random_returns(
+    domain: str, task: str, episodes: int = RANDOM_EPISODES, seed: int = 0
+) -> list[float]:
+    """Returns of uniformly random actions, one per simulator step: the floor every learner
+    must clear."""
+    env = suite.load(domain, task, task_kwargs={"random": seed})
+    spec, rng, returns = env.action_spec(), np.random.default_rng(seed), []
+    for _ in range(episodes):
+        time_step, total = env.reset(), 0.0
+        while not time_step.last():
+            time_step = env.step(rng.uniform(spec.minimum, spec.maximum))
+            total += float(time_step.reward)
+        returns.append(total)
+    return returns
 
 
 def _version() -> str:
@@ -230,14 +257,26 @@ def save_figure(figure: Any, path: Path) -> None:
     pyplot().close(figure)
 
 
-def _plot(folder: Path, episodes: list[dict[str, Any]], trace: dict[str, list[float]]) -> None:
-    """Return per episode against environment steps, model error and plan latency, as PNG."""
+def _plot(
+    folder: Path,
+    episodes: list[dict[str, Any]],
+    trace: dict[str, list[float]],
+    title: str,
+    random_return: float,
+) -> None:
+    """Return per episode against simulator steps (beside a random policy's), model error
+    and plan time per step, as PNG; `title` names the task and the settings."""
     plt = pyplot()
-    figure, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    figure, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     axes[0].plot([e["end_step"] for e in episodes], [e["return"] for e in episodes], "o-")
-    axes[0].set(xlabel="environment steps", ylabel="episode return", title="Learning curve")
+    axes[0].axhline(random_return, color="grey", linestyle=":", label="random actions")
+    axes[0].set(xlabel="simulator steps", ylabel="episode return", title="Learning curve")
+    axes[0].set_ylim(bottom=0)
+    axes[0].legend(loc="best", fontsize="small")
     axes[1].plot(trace["model_error"])
-    axes[1].set(xlabel="step", ylabel="model error", yscale="log", title="World model error")
+    axes[1].set(xlabel="actions", ylabel="model error", yscale="log", title="World model error")
     axes[2].plot(trace["plan_ms"])
-    axes[2].set(xlabel="step", ylabel="ms", title="Plan time")
+    axes[2].set(xlabel="actions", ylabel="plan time, ms", title="Plan time")
+    axes[2].set_ylim(bottom=0)
+    figure.suptitle(title, fontsize="medium")
     save_figure(figure, folder / "learning.png")

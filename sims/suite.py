@@ -37,7 +37,6 @@ step = 100000). Chosen for variety: sparse rewards (balance_sparse, pendulum, ba
 contacts (ball_in_cup, finger), more than one action (reacher 2, finger 2, cheetah 6) and
 locomotion (cheetah)."""
 LAST_EPISODES = 5
-RANDOM_EPISODES = 5
 
 
 @dataclass
@@ -62,20 +61,6 @@ class Args:
 def _split(task: str) -> tuple[str, str]:
     domain, name = task.split("-", 1)
     return domain, name
-
-
-def random_returns(task: str, episodes: int = RANDOM_EPISODES, seed: int = 0) -> list[float]:
-    """Returns of uniformly random actions: the floor every learner must clear."""
-    domain, name = _split(task)
-    env = suite.load(domain, name, task_kwargs={"random": seed})
-    spec, rng, returns = env.action_spec(), np.random.default_rng(seed), []
-    for _ in range(episodes):
-        time_step, total = env.reset(), 0.0
-        while not time_step.last():
-            time_step = env.step(rng.uniform(spec.minimum, spec.maximum))
-            total += float(time_step.reward)
-        returns.append(total)
-    return returns
 
 
 def _settings(args: Args, task: str, seed: int, url: str) -> dict[str, Any]:
@@ -131,7 +116,7 @@ def run(args: Args, url: str) -> dict[str, Any]:
     for task in args.tasks:
         entry = results["tasks"].setdefault(task, {"seeds": {}})
         entry["tdmpc2_100k"] = TDMPC2_100K[task]
-        entry.setdefault("random", float(np.mean(random_returns(task))))
+        entry.setdefault("random", float(np.mean(runner.random_returns(*_split(task)))))
         overrides = {"steps": args.steps, "action_repeat": args.action_repeat}
         overrides["agent"] = args.agent
         if entry.get("settings") not in (None, overrides):
