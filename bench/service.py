@@ -36,9 +36,9 @@ class FloorServer(LocalServer):
 
 _FLOOR = """
 import sys, uvicorn
-from service.cli import UVICORN_OPTIONS
+from service.cli import uvicorn_options
 uvicorn.run("bench.floor_app:app", host="127.0.0.1", port=int(sys.argv[1]),
-            log_level="warning", **UVICORN_OPTIONS)
+            log_level="warning", **uvicorn_options())
 """
 
 

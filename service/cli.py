@@ -147,8 +147,12 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-UVICORN_OPTIONS = {"loop": "uvloop", "http": "httptools", "access_log": False, "env_file": None}
-"""How `worldplan serve` runs uvicorn (the service benchmark's floor app runs the same)."""
+def uvicorn_options() -> dict:
+    """How `worldplan serve` runs uvicorn (the service benchmark's floor app runs the same):
+    uvloop, and httptools with problem+json 400s and caps on header size and time."""
+    from service.protocol import HardenedHttpTools
+
+    return {"loop": "uvloop", "http": HardenedHttpTools, "access_log": False, "env_file": None}
 
 
 def _exit_cleanly(signum: int, frame: object) -> None:
@@ -195,7 +199,7 @@ def serve(args: argparse.Namespace) -> None:
         ws_max_size=2 * settings.max_body_bytes,  # over the cap: a 413 message; far over: 1009
         timeout_keep_alive=5,  # an idle keep-alive connection closes after 5 s
         limit_concurrency=512,  # connections and tasks past it get a 503 at once
-        **UVICORN_OPTIONS,
+        **uvicorn_options(),
     )
 
 

@@ -3,6 +3,7 @@ redirect goes to a client-supplied Host, and SIGTERM stops the server cleanly.""
 
 from __future__ import annotations
 
+import json
 import time
 
 import httpx
@@ -72,3 +73,53 @@ def test_a_client_that_gives_up_on_a_creation_leaves_no_agent(live_url):
     for _ in range(30):  # the build finishes in the background; a kept agent would show
         time.sleep(0.2)
         assert len(httpx.get(live_url + "/v1/agents").json()["agents"]) == before
+
+
+def _raw(url: str, data: bytes, wait: float = 5.0) -> bytes:
+    """Send raw bytes to the server and read until it closes (or `wait` passes)."""
+    import socket
+
+    host, port = url.removeprefix("http://").split(":")
+    with socket.create_connection((host, int(port)), timeout=wait) as sock:
+        sock.sendall(data)
+        received = b""
+        try:
+            while chunk := sock.recv(65536):
+                received += chunk
+        except TimeoutError:
+            return received + b"<still open>"
+    return received
+
+
+def test_unreadable_http_gets_a_problem_json_400(live_url):
+    answer = _raw(live_url, b"NOT HTTP AT ALL\r\n\r\n")
+    head, _, body = answer.partition(b"\r\n\r\n")
+    assert head.startswith(b"HTTP/1.1 400") and b"application/problem+json" in head
+    assert json.loads(body)["status"] == 400
+
+
+def test_headers_that_never_end_are_cut_off_at_the_cap(live_url):
+    """Without the cap the server would read all of them and wait for their end (recv
+    would time out); with it, it answers 431 or closes long before."""
+    import socket
+
+    host, port = live_url.removeprefix("http://").split(":")
+    answer = b""
+    with socket.create_connection((host, int(port)), timeout=5) as sock:
+        try:
+            sock.sendall(b"GET /healthz HTTP/1.1\r\nhost: x\r\n")
+            for k in range(1000):  # 1 MB of headers that never end
+                sock.sendall(b"x-filler-%d: %s\r\n" % (k, b"y" * 1000))
+            answer = sock.recv(65536)  # TimeoutError here: still waiting for more headers
+        except (BrokenPipeError, ConnectionResetError):
+            pass
+    assert answer == b"" or answer.startswith(b"HTTP/1.1 431")
+
+
+def test_a_client_that_sends_its_headers_too_slowly_is_closed():
+    env = {"WORLDPLAN_JIT": "0", "WORLDPLAN_HEADER_SECONDS": "1"}
+    with LocalServer(env=env) as url:
+        started = time.monotonic()
+        answer = _raw(url, b"GET /healthz HTTP/1.1\r\nhost: x\r\n", wait=8.0)
+        assert answer == b"" and time.monotonic() - started < 8.0  # closed, not timed out
+        assert httpx.get(url + "/healthz").status_code == 200
