@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -73,6 +74,8 @@ class Agent:
         self.lock = threading.Lock()
         self.deleted = False
         """Set by the registry on delete: open streams close instead of stepping on."""
+        self.on_delete: list[Callable[[], None]] = []
+        """Called once the agent is deleted (open streams close themselves)."""
         self.model = WorldModel(config.model)
         low, high = config.planner.bounds(config.model.action_dim)
         self.experience = (

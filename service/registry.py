@@ -68,8 +68,10 @@ class MemoryRegistry(AgentRegistry):
             agent = self._agents.pop(agent_id, None)
         if agent is None:
             raise NotFound("agent", agent_id)
-        with agent.lock:  # a step in progress finishes; open streams stop at their next one
+        with agent.lock:  # a step in progress finishes first
             agent.deleted = True
+        for notify in list(agent.on_delete):  # open streams close
+            notify()
 
     def all(self) -> list[Agent]:
         with self._lock:

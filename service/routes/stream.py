@@ -3,7 +3,8 @@
 Every text message is a step request and gets one answer: a plan response, or a problem
 message (`{"type", "title", "status", "detail"}` as over HTTP). Binary frames, malformed
 JSON and messages over the body cap get a problem message and the connection stays open.
-Close codes: 4404 when the agent does not exist or is deleted while the stream is open;
+Close codes: 4404 when the agent does not exist or is deleted while the stream is open
+(at once, even while the stream is idle);
 1009 from the server (uvicorn's `ws_max_size`) for a frame far over the cap.
 """
 
@@ -45,11 +46,18 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
         """Parse and take one step, both off the event loop."""
         return take_step(agent, StepRequest.model_validate_json(message), metrics)
 
+    loop, deleted = asyncio.get_running_loop(), asyncio.Event()
+
+    def on_delete() -> None:  # called by the registry, from whichever thread deletes
+        loop.call_soon_threadsafe(deleted.set)
+
+    agent.on_delete.append(on_delete)
+    closer = asyncio.ensure_future(_close_when(deleted, websocket, agent_id))
     learning = None  # learn_after_reply: gradient steps running while the simulator moves
     try:
         while True:
             message = await websocket.receive()
-            if message["type"] == "websocket.disconnect":
+            if message["type"] == "websocket.disconnect" or deleted.is_set():
                 return
             text = message.get("text")
             try:
@@ -79,11 +87,19 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
                 await websocket.send_text(
                     _problem(500, "the server failed; nothing was changed", title="Internal error")
                 )
-    except WebSocketDisconnect:
+    except (WebSocketDisconnect, RuntimeError):  # RuntimeError: closed by `closer` meanwhile
         return
     finally:
+        agent.on_delete.remove(on_delete)
+        closer.cancel()
         if learning is not None:
             await learning
+
+
+async def _close_when(deleted: asyncio.Event, websocket: WebSocket, agent_id: str) -> None:
+    """Close the stream with GONE once its agent is deleted, even while it waits idle."""
+    await deleted.wait()
+    await websocket.close(code=GONE, reason=f"agent {agent_id!r} was deleted")
 
 
 class _Refused(Exception):

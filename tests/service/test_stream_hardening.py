@@ -82,10 +82,12 @@ def test_deleting_an_agent_closes_its_open_streams(live_url):
         ws.send(json.dumps({"state": [0.1, 0.2]}))
         ws.recv()
         assert httpx.delete(f"{live_url}/v1/agents/{agent}").status_code == 204
-        ws.send(json.dumps({"state": [0.2, 0.1], "reinforcement": 1.0}))
-        with pytest.raises(ConnectionClosed) as closed:
+        with pytest.raises(ConnectionClosed) as closed:  # the step is refused either way
+            ws.send(json.dumps({"state": [0.2, 0.1], "reinforcement": 1.0}))
             ws.recv()
     assert closed.value.rcvd.code == GONE and agent in closed.value.rcvd.reason
+    stats = httpx.get(f"{live_url}/v1/agents").json()["agents"]
+    assert agent not in [a["agent_id"] for a in stats]
 
 
 def test_websocket_steps_are_counted_and_a_deleted_agents_series_go(live_url):
@@ -136,3 +138,14 @@ def test_a_deleted_agent_refuses_the_step_its_caller_already_held():
     registry.delete(agent.id)
     with pytest.raises(NotFound, match=agent.id):
         agent.step([0.0, 0.0], None, False)
+
+
+def test_an_idle_stream_of_a_deleted_agent_closes_at_once(live_url):
+    agent = _agent(live_url)
+    with _ws(live_url, agent) as ws:
+        ws.send(json.dumps({"state": [0.1, 0.2]}))
+        ws.recv()
+        assert httpx.delete(f"{live_url}/v1/agents/{agent}").status_code == 204
+        with pytest.raises(ConnectionClosed) as closed:
+            ws.recv(timeout=5)  # nothing sent: the server closes the idle stream itself
+    assert closed.value.rcvd.code == GONE
