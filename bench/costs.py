@@ -34,18 +34,25 @@ CASES: dict[str, dict] = {
     "near the cap: hidden 256 x 256, N 12": {
         "state_dim": 8,
         "action_dim": 2,
-        "model": {"hidden_sizes": [256, 256]},
+        "model": {"hidden_sizes": [256, 256], "updates_per_transition": 1},
         "planner": {"horizon": 12, "iterations": 10},
     },
     "near the cap: hidden 32, N 128, 200 it.": {
         "state_dim": 5,
         "action_dim": 1,
+        "model": {"hidden_sizes": [32], "updates_per_transition": 1},
         "planner": {"horizon": 128, "iterations": 200},
     },
     "near the cap: elman 128, window 16, batch 48": {
         "state_dim": 8,
         "action_dim": 2,
-        "model": {"kind": "elman", "hidden_sizes": [128], "window": 16, "batch_size": 48},
+        "model": {
+            "kind": "elman",
+            "hidden_sizes": [128],
+            "window": 16,
+            "batch_size": 48,
+            "updates_per_transition": 1,
+        },
         "planner": {"horizon": 16},
     },
 }

@@ -70,7 +70,9 @@ class ModelSettings(Body):
     """The world model (section 2.1)."""
 
     kind: Literal["mlp", "elman"] = "mlp"
-    hidden_sizes: Hidden = [32]
+    hidden_sizes: Hidden = Field(
+        [64], description="64 units learn more of the suite than 32 in 20,000 steps"
+    )
     activation: Literal["tanh", "logistic", "softplus", "linear"] = "tanh"
     predict_delta: bool = True
     binary_reinforcement: bool = False
@@ -81,7 +83,7 @@ class ModelSettings(Body):
     optimizer: Literal["adam", "momentum"] = "adam"
     learning_rate: float = Field(1e-3, gt=0, le=10)
     batch_size: int = Field(32, ge=1, le=512)
-    updates_per_transition: int = Field(1, ge=1, le=20)
+    updates_per_transition: int = Field(4, ge=1, le=20)
     window: int | None = Field(None, ge=1, le=32, description="Default 1 (mlp), 8 (elman)")
     replay_capacity: int = Field(20_000, ge=1, le=MAX_REPLAY)
     smoothing_weight_decay: float = Field(0.0, ge=0, le=1e3, description="0: no twin")
@@ -228,11 +230,13 @@ class ValueSettings(Body):
 
 
 PAPER_PRESET = {
+    "model": {"hidden_sizes": [32], "updates_per_transition": 1},
     "planner": {"horizon": 4, "iterations": 10, "step_rule": "fixed", "solver": "gradient"},
     "value": {"enabled": False},
 }
 """`"preset": "paper"`: the paper's planner (N = 4, 10 fixed steps of eta = 0.05, no
-cost-to-go) under whatever the request sets itself."""
+cost-to-go) and the model its rows here were measured with (32 units, one gradient step
+per transition), under whatever the request sets itself."""
 
 
 class AgentCreate(Body):

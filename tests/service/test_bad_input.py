@@ -268,6 +268,7 @@ def test_the_step_cost_counts_the_weights_the_core_builds():
     from service.schemas import AgentCreate
 
     model = {"kind": "elman", "hidden_sizes": [64, 64], "observe_change": True}
+    model["updates_per_transition"] = 1
     model["reinforcement_from_state"] = True
     body = {"state_dim": 6, "action_dim": 4, "model": model, "value": {"enabled": False}}
     weights = ModelGraph(AgentCreate(**body).to_core(jit=False).model.architecture).n_weights

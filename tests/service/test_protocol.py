@@ -60,7 +60,7 @@ def test_a_client_that_gives_up_on_a_creation_leaves_no_agent(live_url):
     slow = {  # about two seconds to build
         "state_dim": 8,
         "action_dim": 2,
-        "model": {"hidden_sizes": [256, 256]},
+        "model": {"hidden_sizes": [256, 256], "updates_per_transition": 1},
         "planner": {"horizon": 12},
     }
     before = len(httpx.get(live_url + "/v1/agents").json()["agents"])
