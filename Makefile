@@ -24,6 +24,7 @@ bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
 	$(BIN)/worldplan bench engine
 	$(BIN)/worldplan bench plans
+	$(BIN)/worldplan bench costs
 	$(BIN)/worldplan bench service
 
 # The arm-ball episodes rendered headless by MuJoCo through EGL (Mesa's software renderer).
