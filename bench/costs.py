@@ -71,19 +71,22 @@ agent = Agent("bench", core, request.model_dump())
 created = time.perf_counter() - started
 rng = np.random.default_rng(0)
 n = body["state_dim"]
-times = []
+times, finite = [], True
 for k in range(75):
     state = rng.normal(size=n).tolist()
     started = time.perf_counter()
-    agent.step(state, None if k == 0 else [float(rng.uniform())], False)
+    result = agent.step(state, None if k == 0 else [float(rng.uniform())], False)
     agent.train_pending()
     times.append(time.perf_counter() - started)
+    numbers = np.concatenate([np.ravel(result.energies), np.ravel(result.actions)])
+    finite = finite and bool(np.isfinite(numbers).all())
 print(json.dumps({
     "predicted_s": cost.total,
     "predicted_parts": cost.parts(),
     "step_p50_s": statistics.median(times[60:]),
     "created_s": created,
     "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    "finite": finite,
 }))
 """
 
