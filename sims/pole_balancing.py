@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -162,8 +163,9 @@ def run(args: Args, url: str) -> dict[str, Any]:
             lambda *_: rng.uniform(-1.0, 1.0, 1).tolist(),
             args.balance_steps,
         )
-        for k in range(args.baseline_runs)
+        for k in tqdm(range(args.baseline_runs), desc="random baseline", unit="run")
     ]
+    print("the linear case: costs at N = 4 and N = 100 (a few seconds)", file=sys.stderr)
     results = {
         "failures_to_learn": failures,
         "learn_steps": learn_steps,
