@@ -27,6 +27,8 @@ TD_SECONDS = 60e-9
 """Per TD step x sample x weight of the cost-to-go (J now and the target copy n steps on)."""
 MAX_STEP_SECONDS = 1.0
 """The cap: a step (plan and learning) costs at most this much on the slowest path."""
+MAX_BATCH_SECONDS = 10.0
+"""The cap on one batch of recorded transitions: learning from it costs at most this much."""
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,12 @@ class StepCost:
     model_training: float
     value_training: float
     experience_training: float
+
+    @property
+    def per_transition(self) -> float:
+        """Learning from one recorded transition: the world model's and the cost-to-go's
+        gradient steps."""
+        return self.model_training + self.value_training
 
     @property
     def total(self) -> float:

@@ -7,7 +7,9 @@ from fastapi import APIRouter, BackgroundTasks, Request, Response, status
 from starlette.concurrency import run_in_threadpool
 
 from models import validation as check
+from models.errors import InvalidArgument
 from service.agent import Agent
+from service.costs import MAX_BATCH_SECONDS
 from service.deps import AgentDep, MetricsDep, RegistryDep, SettingsDep
 from service.schemas import (
     AgentCreate,
@@ -126,8 +128,10 @@ def plan(body: PlanRequest, agent: AgentDep, metrics: MetricsDep) -> Response:
 
 @router.post("/{agent_id}/transitions")
 def add_transitions(body: TransitionBatch, agent: AgentDep) -> TransitionsAccepted:
-    """Learn from a batch of recorded (offline or replayed) transitions."""
+    """Learn from a batch of recorded (offline or replayed) transitions; a batch that would
+    take over MAX_BATCH_SECONDS to learn from is refused (422) with the size that fits."""
     arch = agent.model.graph.arch
+    _check_batch_cost(agent, len(body.transitions))
     batch = {
         "states": [t.state for t in body.transitions],
         "actions": [t.action for t in body.transitions],
@@ -149,6 +153,21 @@ def add_transitions(body: TransitionBatch, agent: AgentDep) -> TransitionsAccept
         accepted = agent.add_transitions(batch)
         return TransitionsAccepted(
             accepted=accepted, transitions=agent.stats.transitions, model_error=agent.model.error
+        )
+
+
+def _check_batch_cost(agent: Agent, size: int) -> None:
+    request = AgentCreate.model_validate(agent.request)
+    core = request.to_core(jit=False)
+    each = request.step_cost(core.model.architecture, core.planner).per_transition
+    if size * each > MAX_BATCH_SECONDS:
+        fits = max(int(MAX_BATCH_SECONDS / each), 1)
+        raise InvalidArgument(
+            "transitions",
+            f"{size} transitions",
+            f"would take about {size * each:.2g} s to learn from ({each:.2g} s each on the "
+            f"slowest path), over the {MAX_BATCH_SECONDS:g} s cap: send at most {fits} per "
+            "request",
         )
 
 

@@ -69,3 +69,20 @@ def test_concurrent_creations_of_one_shape_share_one_set_of_graphs():
         agents = list(pool.map(lambda k: Agent(str(k), config, {}), range(4)))
     assert len({id(agent.planner.chain) for agent in agents}) == 1
     assert len({id(agent.planner.solver.kernel.function) for agent in agents}) == 1
+
+
+def test_a_batch_of_transitions_too_costly_to_learn_from_is_refused_with_the_size_that_fits():
+    from service.costs import MAX_BATCH_SECONDS
+
+    body = {**SMALL, "model": {"hidden_sizes": [256, 256], "updates_per_transition": 4}}
+    body["planner"] = {"horizon": 2}
+    with TestClient(create_app(Settings(jit=False))) as client:
+        agent = client.post("/v1/agents", json=body).json()["agent_id"]
+        row = {"state": [0.0, 0.0], "action": [0.0], "next_state": [0.1, 0.0], "reinforcement": 1}
+        reply = client.post(f"/v1/agents/{agent}/transitions", json={"transitions": [row] * 5000})
+        assert reply.status_code == 422
+        detail = reply.json()["detail"]
+        assert f"over the {MAX_BATCH_SECONDS:g} s cap: send at most" in detail
+        fits = int(detail.rsplit("send at most ", 1)[1].split()[0])
+        assert 1 <= fits < 5000
+        assert client.get(f"/v1/agents/{agent}").json()["statistics"]["transitions"] == 0
