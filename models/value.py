@@ -18,6 +18,7 @@ stays a failure). An episode that ends by a time limit is not terminal.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -35,6 +36,10 @@ from models.replay import ReplayBuffer, columns
 from models.sharing import owned, shared
 
 MAX_VALUE_UNITS = 1024
+
+
+REFIT_CHUNK = 100
+"""TD steps of a re-fit between checks that a newer objective has not superseded it."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -339,10 +344,20 @@ class ValueFunction:
         replay: ReplayBuffer,
         norm_s: tuple[NDArray, NDArray],
         stage: list[NDArray[np.float64]],
-    ) -> None:
+        cancelled: Callable[[], bool] = lambda: False,
+    ) -> bool:
         """Re-fit J to another objective from the stored transitions alone (relabelled by its
-        stage arrays): `refit_steps` TD steps, the target copy following; no new interaction."""
-        self.train(replay, norm_s, stage, self.config.refit_steps)
+        stage arrays): `refit_steps` TD steps, the target copy following; no new interaction.
+        Checks `cancelled` every REFIT_CHUNK steps and stops if it says so; returns whether
+        the re-fit ran to the end."""
+        done = 0
+        while done < self.config.refit_steps:
+            if cancelled():
+                return False
+            chunk = min(REFIT_CHUNK, self.config.refit_steps - done)
+            self.train(replay, norm_s, stage, chunk)
+            done += chunk
+        return True
 
     @property
     def jit_pending(self) -> bool:

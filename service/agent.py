@@ -182,6 +182,12 @@ class Agent:
         if self.value is not None:
             self._start_refit()
 
+    def retire(self) -> None:
+        """Mark the agent deleted (after a step in progress) and stop a running re-fit."""
+        with self.lock:
+            self.deleted = True
+            self._refit = None
+
     def _alive(self) -> None:
         if self.deleted:
             raise NotFound("agent", self.id)
@@ -215,14 +221,15 @@ class Agent:
 
     def _start_refit(self) -> None:
         """Train a copy of J on a snapshot of the replay, off the lock; install it when done
-        (a newer swap supersedes an older re-fit)."""
+        (a newer swap supersedes an older re-fit, which stops within REFIT_CHUNK TD steps)."""
         value, model = self.value, self.model
         inputs = (model.replay.copy(), self._norm_s(), self._stage_arrays())
         fitted = value.copy()
         value.refitting = True
 
         def run() -> None:
-            fitted.refit(*inputs)
+            if not fitted.refit(*inputs, cancelled=lambda: self._refit is not thread):
+                return  # a newer objective superseded this one (or the agent was deleted)
             with self.lock:
                 if self._refit is thread:
                     value.load_state_dict(fitted.state_dict())

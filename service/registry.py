@@ -68,8 +68,7 @@ class MemoryRegistry(AgentRegistry):
             agent = self._agents.pop(agent_id, None)
         if agent is None:
             raise NotFound("agent", agent_id)
-        with agent.lock:  # a step in progress finishes first
-            agent.deleted = True
+        agent.retire()
         for notify in list(agent.on_delete):  # open streams close
             notify()
 

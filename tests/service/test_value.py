@@ -169,3 +169,26 @@ def test_the_paper_preset_is_the_papers_planner(client):
     own = client.post("/v1/agents", json={**SMALL, "preset": "paper", "planner": {"horizon": 6}})
     assert own.json()["config"]["planner"]["horizon"] == 6
     assert own.json()["config"]["planner"]["step_rule"] == "fixed"
+
+
+def test_a_superseded_refit_stops_and_only_the_newest_lands():
+    import threading
+
+    body = {**SMALL, "action_low": -10.0, "action_high": 10.0}
+    body["value"] = {**VALUE, "refit_steps": 100_000}  # minutes each, if none stopped
+    agent = Agent("a", AgentCreate(**body).to_core(jit=False))
+    agent.add_transitions(_lqr_batch(500, seed=0))
+    for weight in (0.1, 0.5, 1.0, 2.0):
+        with agent.lock:
+            agent.set_objective(_objective(weight))
+    newest = agent._refit
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:  # superseded re-fits stop within REFIT_CHUNK steps
+        running = [t for t in threading.enumerate() if t.name == "refit-a"]
+        if running == [newest]:
+            break
+        time.sleep(0.05)
+    assert running == [newest]
+    agent.retire()  # and deleting the agent stops the newest one too
+    newest.join(60)
+    assert not newest.is_alive()
