@@ -174,6 +174,31 @@ BAD_REQUESTS = [
     (
         "POST",
         "/v1/agents",
+        json.dumps({**SMALL, "planner": {"horizon": 128, "iterations": 1000}}),
+        422,
+        r"a step would take about .* s on the slowest path \(plan .* s.*over the 1 s cap",
+    ),
+    (
+        "POST",
+        "/v1/agents",
+        json.dumps(
+            {
+                **SMALL,
+                "model": {
+                    "kind": "elman",
+                    "hidden_sizes": [256, 256],
+                    "window": 32,
+                    "batch_size": 512,
+                    "updates_per_transition": 20,
+                },
+            }
+        ),
+        422,
+        r"a step would take about .* s .*model training .* s.*over the 1 s cap",
+    ),
+    (
+        "POST",
+        "/v1/agents",
         json.dumps({**SMALL, "planner": {"momentum": 1.0}}),
         422,
         r"planner.momentum=1.0: Input should be less than 1",
@@ -207,6 +232,8 @@ IDS = [
     "elites-above-samples",
     "samples-cap",
     "sampling-work-cap",
+    "long-plan-cheap-network",
+    "training-heavy-elman",
     "momentum-1",
 ]
 
