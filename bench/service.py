@@ -59,14 +59,12 @@ def _in_process(states: list[list[float]]) -> dict[str, list[float]]:
 
     agent = Agent("bench", AgentCreate(**AGENT).to_core(jit=True), AGENT)
     agent.step(states[0], None, False)
-    for kernel in (
-        agent.planner._rollout,
-        agent.planner.solver.kernel,
-        agent.model._loss,
-        agent.model._step,
-    ):
+    kernels = [*agent.planner.kernels, *agent.model.kernels]
+    if agent.value is not None:
+        kernels += agent.value.kernels
+    for kernel in kernels:
         kernel.wait_compiled()
-    hot, idle = [], []
+    hot, idle, plans = [], [], []
     for k in range(WARMUP + ROUNDS * PER_ROUND):
         start = time.perf_counter()
         agent.step(states[k % 64], [0.5], False)
@@ -77,7 +75,43 @@ def _in_process(states: list[list[float]]) -> dict[str, list[float]]:
         start = time.perf_counter()
         agent.step(states[k % 64], [0.5], False)
         idle.append(time.perf_counter() - start)
-    return {"in-process step, back to back": hot, "in-process step, after 1 ms idle": idle}
+    for k in range(ROUNDS * PER_ROUND // 3):
+        start = time.perf_counter()
+        agent.plan(states[k % 64], None)
+        plans.append(time.perf_counter() - start)
+    return {
+        "in-process step, back to back": hot,
+        "in-process step, after 1 ms idle": idle,
+        "in-process plan, back to back": plans,
+    }
+
+
+LATENCY_RULE = (  # (route, its floor, the in-process work it wraps)
+    ("/step", "floor: sync step route, no work", "in-process step, back to back"),
+    ("/plan", "floor: sync step route, no work", "in-process plan, back to back"),
+    ("ws step", "floor: ws echo, one threadpool hop", "in-process step, back to back"),
+)
+"""What our code may add: a route's p50 at most its floor's p50 plus 1.2x the p50 of the
+work it does in process."""
+
+
+def latency_rule(rows: list[dict]) -> list[dict]:
+    """Each route of LATENCY_RULE against its bound, from the same run's rows."""
+    p50 = {row["endpoint"]: row["p50_us"] for row in rows}
+    checks = []
+    for route, floor, work in LATENCY_RULE:
+        bound = p50[floor] + 1.2 * p50[work]
+        checks.append(
+            {
+                "route": route,
+                "p50_us": p50[route],
+                "floor_us": p50[floor],
+                "in_process_us": p50[work],
+                "bound_us": bound,
+                "met": p50[route] <= bound,
+            }
+        )
+    return checks
 
 
 def main(output: Path) -> dict:
@@ -102,6 +136,7 @@ def main(output: Path) -> dict:
             ).text
             floor = stack.enter_context(FloorServer(env={"WORLDPLAN_FLOOR_REPLY": step_reply}))
             bare = stack.enter_context(PlannerClient(floor))
+            echo = stack.enter_context(bare.stream("echo"))
             calls = {
                 "/healthz": lambda k: client.healthz(),
                 "GET agent (sync, no planning)": lambda k: client.get_agent(agent),
@@ -115,6 +150,7 @@ def main(output: Path) -> dict:
                 "floor: async step route, no work": lambda k: bare.step(
                     "async", states[k % 64], 0.5
                 ),
+                "floor: ws echo, one threadpool hop": lambda k: echo.step(states[k % 64], 0.5),
             }
             for call in calls.values():
                 for k in range(WARMUP):
@@ -136,7 +172,13 @@ def main(output: Path) -> dict:
         rows,
         ["endpoint", "p50_us", "p99_us", "ratio_to_healthz_p50", "samples"],
     )
-    result = {"compiled": compiled, "agent": AGENT, "latency": rows}
+    rule = latency_rule(rows)
+    print_table(
+        "What our code adds: p50 at most the floor's p50 + 1.2x the in-process p50",
+        rule,
+        ["route", "p50_us", "floor_us", "in_process_us", "bound_us", "met"],
+    )
+    result = {"compiled": compiled, "agent": AGENT, "latency": rows, "latency_rule": rule}
     write_json(output, result)
     print(f"wrote {output}")
     return result

@@ -18,6 +18,9 @@ def test_floor_routes_parse_a_step_and_send_the_given_reply(monkeypatch):
             assert reply.status_code == 200 and reply.json() == {"action": [0.25]}
             assert client.post(f"/v1/agents/{route}/step", json={"state": "x"}).status_code == 422
         assert client.get("/healthz").json() == {"status": "ok"}
+        with client.websocket_connect("/v1/agents/echo/stream") as ws:
+            ws.send_text('{"state": [0.1, 0.2]}')
+            assert ws.receive_json() == {"action": [0.25]}
 
 
 def test_the_floor_server_runs_under_the_services_uvicorn_options():
@@ -28,3 +31,14 @@ def test_the_floor_server_runs_under_the_services_uvicorn_options():
     with FloorServer(env={"WORLDPLAN_FLOOR_REPLY": '{"action": [0.5]}'}) as url:
         reply = httpx.post(f"{url}/v1/agents/sync/step", json={"state": [0.1]})
         assert reply.status_code == 200 and reply.json() == {"action": [0.5]}
+
+
+def test_the_latency_rule_compares_each_route_with_its_floor_plus_its_own_work():
+    from bench.service import LATENCY_RULE, latency_rule
+
+    names = {name for rule in LATENCY_RULE for name in rule}
+    rows = [{"endpoint": name, "p50_us": 100.0} for name in names]
+    rows = [{**row, "p50_us": 400.0} if row["endpoint"] == "/step" else row for row in rows]
+    checks = {check["route"]: check for check in latency_rule(rows)}
+    assert checks["/step"]["bound_us"] == 220.0 and not checks["/step"]["met"]
+    assert checks["/plan"]["met"] and checks["ws step"]["met"]
