@@ -76,15 +76,19 @@ def test_a_frame_far_over_the_cap_closes_with_1009_and_the_server_carries_on():
             assert json.loads(again.recv())["action"] is not None
 
 
-def test_deleting_an_agent_closes_its_open_streams(live_url):
+@pytest.mark.parametrize("idle", [False, True], ids=["stepping", "idle"])
+def test_deleting_an_agent_closes_its_open_streams(live_url, idle):
+    """Closed with GONE at once: an idle stream by the server itself, a stepping one before
+    its next step is taken."""
     agent = _agent(live_url)
     with _ws(live_url, agent) as ws:
         ws.send(json.dumps({"state": [0.1, 0.2]}))
         ws.recv()
         assert httpx.delete(f"{live_url}/v1/agents/{agent}").status_code == 204
-        with pytest.raises(ConnectionClosed) as closed:  # the step is refused either way
-            ws.send(json.dumps({"state": [0.2, 0.1], "reinforcement": 1.0}))
-            ws.recv()
+        with pytest.raises(ConnectionClosed) as closed:
+            if not idle:
+                ws.send(json.dumps({"state": [0.2, 0.1], "reinforcement": 1.0}))
+            ws.recv(timeout=5)
     assert closed.value.rcvd.code == GONE and agent in closed.value.rcvd.reason
     stats = httpx.get(f"{live_url}/v1/agents").json()["agents"]
     assert agent not in [a["agent_id"] for a in stats]
@@ -138,14 +142,3 @@ def test_a_deleted_agent_refuses_the_step_its_caller_already_held():
     registry.delete(agent.id)
     with pytest.raises(NotFound, match=agent.id):
         agent.step([0.0, 0.0], None, False)
-
-
-def test_an_idle_stream_of_a_deleted_agent_closes_at_once(live_url):
-    agent = _agent(live_url)
-    with _ws(live_url, agent) as ws:
-        ws.send(json.dumps({"state": [0.1, 0.2]}))
-        ws.recv()
-        assert httpx.delete(f"{live_url}/v1/agents/{agent}").status_code == 204
-        with pytest.raises(ConnectionClosed) as closed:
-            ws.recv(timeout=5)  # nothing sent: the server closes the idle stream itself
-    assert closed.value.rcvd.code == GONE
