@@ -50,9 +50,7 @@ def _parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
 
     serve = commands.add_parser(
-        formatter_class=_Help,
-        name="serve",
-        help="run the planning service (uvicorn)",
+        "serve", help="run the planning service (uvicorn)", formatter_class=_Help
     )
     serve.add_argument("--host", default=None, help="default 127.0.0.1 or $WORLDPLAN_HOST")
     serve.add_argument("--port", type=int, default=None, help="default 8000 or $WORLDPLAN_PORT")
@@ -60,16 +58,12 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--log-level", default=None, help="uvicorn log level")
 
     spec = commands.add_parser(
-        formatter_class=_Help,
-        name="openapi",
-        help="write the OpenAPI contract generated from the app",
+        "openapi", help="write the OpenAPI contract generated from the app", formatter_class=_Help
     )
     spec.add_argument("--output", type=Path, default=Path("openapi/openapi.json"))
 
     run = commands.add_parser(
-        formatter_class=_Help,
-        name="run",
-        help="run a dm-control suite task through the service",
+        "run", help="run a dm-control suite task through the service", formatter_class=_Help
     )
     run.add_argument("domain", help="suite domain, e.g. cartpole")
     run.add_argument("task", help="task of the domain, e.g. balance")
@@ -97,9 +91,7 @@ def _parser() -> argparse.ArgumentParser:
     )
 
     experiment = commands.add_parser(
-        formatter_class=_Help,
-        name="experiment",
-        help="reproduce an experiment of the paper",
+        "experiment", help="reproduce an experiment of the paper", formatter_class=_Help
     )
     experiment.add_argument("name", choices=["pole-balancing", "arm-ball", "cartpole", "suite"])
     experiment.add_argument("--seed", type=int, default=0, help="seeds the task and the agent")
@@ -136,9 +128,7 @@ def _parser() -> argparse.ArgumentParser:
     )
 
     bench = commands.add_parser(
-        formatter_class=_Help,
-        name="bench",
-        help="run a benchmark, print a table, write JSON",
+        "bench", help="run a benchmark, print a table, write JSON", formatter_class=_Help
     )
     bench.add_argument(
         "target", choices=["engine", "service", "plans", "costs"], help="what to measure"
