@@ -17,6 +17,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from models.networks import Network
+
 PLAN_SECONDS = 70e-9
 """Per stage x (iteration + 1) x model weight: one energy-and-gradient evaluation."""
 ROLLOUT_SECONDS = 12e-9
@@ -61,8 +63,9 @@ class StepCost:
 
 
 def mlp_weights(sizes: list[int] | tuple[int, ...]) -> int:
-    """Weights and biases of a fully connected network with these layer sizes."""
-    return sum((n_in + 1) * n_out for n_in, n_out in zip(sizes[:-1], sizes[1:], strict=True))
+    """Weights and biases of the core's fully connected network with these layer sizes
+    (its count does not depend on the activations)."""
+    return Network(sizes, ["linear"] * (len(sizes) - 1)).n_weights
 
 
 def step_cost(
