@@ -14,8 +14,9 @@ from functools import cached_property
 
 import casadi as ca
 
+from models import validation as check
 from models.model_graph import ModelGraph, expanded
-from models.sharing import shared
+from models.sharing import owned, shared
 from models.value import ValueGraph
 
 MODES = ("reverse", "forward")
@@ -96,13 +97,11 @@ class ModelChain:
         energy = ca.Function("energy", self.inputs, [energy], self.input_names, ["E"])
         return self.finish(energy, "rollout")
 
-    @cached_property
-    def gradients(self) -> _Gradients:
-        """Energy and dE/dU by "reverse" mode and by the "forward" recursion of eq. (4), as
-        `chain.gradients[mode]`; each is built on first use (an agent needs only one)."""
-        return _Gradients(self)
-
-    def _gradient(self, mode: str) -> ca.Function:
+    @owned
+    def gradient(self, mode: str) -> ca.Function:
+        """Energy and dE/dU by "reverse" mode or by the "forward" recursion of eq. (4), built
+        on first use (an agent needs only one)."""
+        check.choice("mode", mode, MODES)
         energy = self.energy_expression(self._S, self._R)
         outputs = (
             [energy, ca.gradient(energy, self.U)] if mode == "reverse" else self._forward_gradient()
@@ -242,20 +241,6 @@ class ModelChain:
         selection[:, :na] = ca.DM.eye(na)
         *_, XR = self._tangent_chain(na, selection)
         return ca.horzcat(*[ca.mmax(ca.fabs(XR[:, t * na : (t + 1) * na])) for t in range(n)])
-
-
-class _Gradients(dict):
-    """mode -> the chain's energy-and-gradient Function, built when first asked for."""
-
-    def __init__(self, chain: ModelChain) -> None:
-        super().__init__()
-        self.chain = chain
-
-    def __missing__(self, mode: str) -> ca.Function:
-        if mode not in MODES:
-            raise KeyError(mode)
-        self[mode] = self.chain._gradient(mode)
-        return self[mode]
 
 
 @shared

@@ -350,7 +350,7 @@ class Planner:
         columns = self._plan_rows("plan", plan).T
         norm = self.model.norm_vector()
         if mode not in self._gradients:
-            self._gradients[mode] = Kernel(self.chain.gradients[mode])
+            self._gradients[mode] = Kernel(self.chain.gradient(mode))
         kernel = self._gradients[mode]
         kernel.refresh()
         kernel.set_named({**self._values(x0, c0, norm), "U": columns})

@@ -57,7 +57,7 @@ def descent_step(chain: ModelChain, mode: str, rule: str) -> ca.Function:
     na, n = chain.graph.arch.action_dim, chain.horizon
     eta, low, high = ca.MX.sym("eta", 1, n), ca.MX.sym("low", na), ca.MX.sym("high", na)
     others, moments = _others(chain), _moments(chain, rule)
-    energy, grad = chain.gradients[mode](chain.x0, chain.c0, chain.U, *others[2:])
+    energy, grad = chain.gradient(mode)(chain.x0, chain.c0, chain.U, *others[2:])
     if rule == "fixed":  # the paper's eta(tau)
         stepped, after = chain.U - ca.repmat(eta, na, 1) * grad, []
     else:

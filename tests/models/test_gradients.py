@@ -97,7 +97,7 @@ def test_gradient_vanishes_for_actions_outside_the_active_stages():
     planner = _planner("mlp", {})
     state, plan = np.ones(3), np.zeros((5, 2))
     inputs = planner._arrays_for(2)
-    energy, grad = planner.chain.gradients["forward"](
+    energy, grad = planner.chain.gradient("forward")(
         state, np.zeros(0), plan.T, planner.gradient_theta, planner.model.norm_vector(), *inputs
     )
     grad = np.array(grad)
