@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import signal
@@ -63,10 +64,12 @@ def _parser() -> argparse.ArgumentParser:
     spec.add_argument("--output", type=Path, default=Path("openapi/openapi.json"))
 
     run = commands.add_parser(
-        "run", help="run a dm-control suite task through the service", formatter_class=_Help
+        "run",
+        help="run a dm-control suite task or a Gymnasium environment through the service",
+        formatter_class=_Help,
     )
-    run.add_argument("domain", help="suite domain, e.g. cartpole")
-    run.add_argument("task", help="task of the domain, e.g. balance")
+    run.add_argument("domain", help="suite domain, e.g. cartpole; or gym:ENV_ID")
+    run.add_argument("task", nargs="?", default=None, help="task of the domain, e.g. balance")
     run.add_argument("--episodes", type=int, default=3, help="episodes to run")
     run.add_argument(
         "--steps",
@@ -82,6 +85,13 @@ def _parser() -> argparse.ArgumentParser:
         type=int,
         default=1,
         help="simulator steps per action (default 1: dm-control's own step)",
+    )
+    run.add_argument(
+        "--reward-range",
+        type=_reward_range,
+        default=(0.0, 1.0),
+        help="LOW,HIGH: the reward per step, scaled from this into the service's [0, 1] "
+        "(Gymnasium does not declare it; e.g. --reward-range=-16.3,0 for gym:Pendulum-v1)",
     )
     run.add_argument(
         "--agent",
@@ -279,18 +289,43 @@ def main(argv: list[str] | None = None) -> None:
     from sims.client import PlannerError
 
     if args.command == "run":
-        from dm_control import suite
-
-        if (args.domain, args.task) not in suite.ALL_TASKS:
-            tasks = ", ".join(f"{d} {t}" for d, t in suite.ALL_TASKS[:4])
-            parser.error(f"run: no dm-control task {args.domain} {args.task} (e.g. {tasks})")
+        _check_task(parser, args)
     try:
         _run(args)
+    except ValueError as exc:  # a setting the runner or the environment refused
+        parser.exit(2, f"worldplan {args.command}: {exc}\n")
     except PlannerError as exc:  # the service refused a request: say what, not where
         parser.exit(2, f"worldplan {args.command}: the service answered {exc}\n")
     except httpx.TransportError as exc:  # --url names nothing that answers
         where = getattr(args, "url", None) or "the local service"
         parser.exit(2, f"worldplan {args.command}: cannot reach {where}: {exc}\n")
+
+
+def _check_task(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """A one-line error for a task that does not exist, before anything starts."""
+    from sims.gym_env import PREFIX
+
+    if args.domain.startswith(PREFIX):
+        if importlib.util.find_spec("gymnasium") is None:
+            parser.error(f"run: {args.domain} needs Gymnasium: pip install 'worldplan[gym]'")
+        if args.task is not None:
+            parser.error(f"run: {args.domain} takes no task (got {args.task!r})")
+        return
+    from dm_control import suite
+
+    if (args.domain, args.task) not in suite.ALL_TASKS:
+        tasks = ", ".join(f"{d} {t}" for d, t in suite.ALL_TASKS[:4])
+        parser.error(
+            f"run: no dm-control task {args.domain} {args.task or ''} (e.g. {tasks}, or gym:ENV_ID)"
+        )
+
+
+def _reward_range(text: str) -> tuple[float, float]:
+    try:
+        low, high = (float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not LOW,HIGH (e.g. -16.3,0)") from None
+    return low, high
 
 
 def _run(args: argparse.Namespace) -> None:
@@ -310,6 +345,7 @@ def _run(args: argparse.Namespace) -> None:
                 name=args.name,
                 agent=args.agent,
                 action_repeat=args.action_repeat,
+                reward_range=args.reward_range,
             )
         )
         returns = [round(e["return"], 1) for e in results["episodes"]]

@@ -1,8 +1,10 @@
-"""`worldplan run DOMAIN TASK`: any dm-control suite task, driven through the service.
+"""`worldplan run DOMAIN TASK`: any dm-control suite task, or any Gymnasium environment
+(`worldplan run gym:ENV_ID`), driven through the service.
 
 One readable script with a typed `Args` (the cleanrl habit). The task's observation dict is
-flattened into the state, its reward (in [0, 1]) is the reinforcement, the agent is sized
-from the task's specs and action bounds and learns online from scratch. Without `--url` the
+flattened into the state, its reward, scaled from `reward_range` into [0, 1], is the
+reinforcement, the agent is sized from the task's specs and action bounds and learns online
+from scratch. Without `--url` the
 service is started on a free loopback port and stopped afterwards; either way the runner
 talks to it over HTTP, as any user's simulator would.
 """
@@ -29,6 +31,7 @@ from dm_control import suite  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from sims.client import PlannerClient  # noqa: E402
+from sims.gym_env import PREFIX, GymEnvironment  # noqa: E402
 from sims.server import LocalServer  # noqa: E402
 
 RANDOM_EPISODES = 5
@@ -40,9 +43,9 @@ class Args:
     """What to run."""
 
     domain: str
-    """dm-control suite domain, e.g. cartpole."""
-    task: str
-    """Task of that domain, e.g. balance."""
+    """dm-control suite domain, e.g. cartpole; or gym:ENV_ID, e.g. gym:Pendulum-v1."""
+    task: str | None = None
+    """Task of a dm-control domain, e.g. balance (none for a Gymnasium environment)."""
     episodes: int = 3
     """Episodes to run (unless `steps` ends the run first)."""
     steps: int | None = None
@@ -60,11 +63,42 @@ class Args:
     action_repeat: int = 1
     """Simulator steps each action is held for (PlaNet, Dreamer and TD-MPC2 use 2-8). The
     service sees one transition per action, with the mean reward over the repeat as its
-    reinforcement (it stays in [0, 1]); returns and budgets count simulator steps."""
+    reinforcement; returns and budgets count simulator steps."""
+    reward_range: tuple[float, float] = (0.0, 1.0)
+    """The lowest and highest reward per step; the service's reinforcement is the reward
+    scaled from this range into its [0, 1] (clipped). dm-control's rewards are in [0, 1]
+    already; Gymnasium environments do not declare theirs (Pendulum-v1: -16.3 to 0)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.action_repeat, int) or not 1 <= self.action_repeat <= 100:
             raise ValueError(f"action_repeat={self.action_repeat!r}: must be an integer 1-100")
+        low, high = self.reward_range
+        if not (np.isfinite(low) and np.isfinite(high) and low < high):
+            raise ValueError(f"reward_range={self.reward_range!r}: must be finite, low < high")
+        if self.domain.startswith(PREFIX) == (self.task is not None):
+            raise ValueError(
+                f"task={self.task!r}: a dm-control domain needs a task, gym:ENV_ID takes none"
+            )
+
+    @property
+    def label(self) -> str:
+        """The task's name in folders and titles: DOMAIN-TASK, or gym-ENV_ID."""
+        if self.task is None:
+            return self.domain.replace(":", "-", 1)
+        return f"{self.domain}-{self.task}"
+
+    def reinforcement(self, rewards: list[float]) -> float:
+        """The mean reward over an action's simulator steps, scaled into [0, 1]."""
+        low, high = self.reward_range
+        return float(np.clip((np.mean(rewards) - low) / (high - low), 0.0, 1.0))
+
+
+def load(domain: str, task: str | None, seed: int) -> Any:
+    """A dm_env environment: the dm-control suite task, or the Gymnasium environment named
+    gym:ENV_ID, seeded."""
+    if domain.startswith(PREFIX):
+        return GymEnvironment.make(domain.removeprefix(PREFIX), seed)
+    return suite.load(domain, task, task_kwargs={"random": seed})
 
 
 def flatten(observation: dict[str, Any]) -> list[float]:
@@ -102,8 +136,8 @@ def agent_body(env: Any, seed: int, extra: dict[str, Any]) -> dict[str, Any]:
 
 def run(args: Args) -> dict[str, Any]:
     """Run the episodes; write results.json and plots; return the results."""
-    env = suite.load(args.domain, args.task, task_kwargs={"random": args.seed})
-    name = args.name or f"{args.domain}-{args.task}"
+    env = load(args.domain, args.task, args.seed)
+    name = args.name or args.label
     folder = args.runs_dir / name
     folder.mkdir(parents=True, exist_ok=True)
     episodes: list[dict[str, Any]] = []
@@ -123,7 +157,8 @@ def run(args: Args) -> dict[str, Any]:
                     flush=True,
                 )
             planner.wait_settled(agent)  # reproducible: no kernel swaps in mid-run
-            limit = args.steps if args.steps is not None else args.episodes * 1000
+            episode_steps = getattr(env, "episode_steps", None) or 1000  # dm-control's: 1000
+            limit = args.steps if args.steps is not None else args.episodes * episode_steps
             with tqdm(total=limit, unit="step", desc=name) as progress:
                 for episode in range(args.episodes):
                     if args.steps is not None and total >= args.steps:
@@ -152,11 +187,12 @@ def run(args: Args) -> dict[str, Any]:
     }
     print(f"{name}: five episodes of random actions, the baseline", file=sys.stderr, flush=True)
     results["random_return"] = float(np.mean(random_returns(args.domain, args.task)))
+    env.close()
     if (folder / "results.json").exists():
         print(f"{name}: replacing the earlier results in {folder}", file=sys.stderr, flush=True)
     (folder / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     settings = json.dumps(args.agent) if args.agent else "the service's defaults"
-    title = f"{args.domain} {args.task}, seed {args.seed}, {settings}"
+    title = f"{args.label}, seed {args.seed}, {settings}"
     if args.action_repeat > 1:
         title += f", action repeat {args.action_repeat}"
     _plot(folder, episodes, trace, title, results["random_return"])
@@ -168,7 +204,7 @@ def random_returns(
 ) -> list[float]:
     """Returns of uniformly random actions, one per simulator step: the floor every learner
     must clear."""
-    env = suite.load(domain, task, task_kwargs={"random": seed})
+    env = load(domain, task, seed)
     spec, rng, returns = env.action_spec(), np.random.default_rng(seed), []
     for _ in range(episodes):
         time_step, total = env.reset(), 0.0
@@ -176,6 +212,7 @@ def random_returns(
             time_step = env.step(rng.uniform(spec.minimum, spec.maximum))
             total += float(time_step.reward)
         returns.append(total)
+    env.close()
     return returns
 
 
@@ -223,7 +260,7 @@ def _episode(env, planner, agent, args, total, trace, progress, episode) -> dict
         reply = planner.step(
             agent,
             flatten(time_step.observation),
-            float(np.mean(rewards)),
+            args.reinforcement(rewards),
             terminal=time_step.last() and time_step.discount == 0,  # the task ended
             truncated=time_step.last() and time_step.discount != 0,  # its time limit
         )
@@ -271,7 +308,7 @@ def _plot(
     axes[0].plot([e["end_step"] for e in episodes], [e["return"] for e in episodes], "o-")
     axes[0].axhline(random_return, color="grey", linestyle=":", label="random actions")
     axes[0].set(xlabel="simulator steps", ylabel="episode return", title="Learning curve")
-    axes[0].set_ylim(bottom=0)
+    axes[0].set_ylim(bottom=min(0.0, random_return, *(e["return"] for e in episodes)))
     axes[0].legend(loc="best", fontsize="small")
     axes[1].plot(trace["model_error"])
     axes[1].set(xlabel="actions", ylabel="model error", yscale="log", title="World model error")
