@@ -159,6 +159,19 @@ class StateTermSchema(Body):
 class ObjectiveSchema(Body):
     """Eq. (3) plus quadratic state terms."""
 
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {"reinforcement_target": 1.0},
+                {
+                    "terms": [
+                        {"coefficients": [1.0, 0.0, 0.0, 0.0, 0.0], "target": 0.0, "weight": 0.1}
+                    ]
+                },
+            ]
+        }
+    )
+
     reinforcement_target: Bound = 1.0
     reinforcement_weight: Bound = 1.0
     stage_weight_base: float = Field(1.0, ge=0, le=100)
@@ -243,6 +256,15 @@ class AgentCreate(Body):
     """POST /v1/agents. Beyond each field's cap: planner.horizon x planner.iterations x
     network weights <= 1e9, and replay_capacity x (2 state_dim + action_dim +
     reinforcement_dim + context units) x 8 bytes <= 256 MiB."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {"state_dim": 5, "action_dim": 1, "seed": 0, "planner": {"horizon": 8}},
+                {"state_dim": 5, "action_dim": 1, "preset": "paper"},
+            ]
+        }
+    )
 
     state_dim: int = Field(ge=1, le=MAX_DIM)
     action_dim: int = Field(ge=1, le=MAX_DIM)
@@ -433,6 +455,16 @@ class AgentList(BaseModel):
 class StepRequest(Body):
     """One simulator step: the state arrived in and the reinforcement received there."""
 
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {"state": [0.0, 1.0, 0.0, 0.2, -0.1], "reinforcement": None},
+                {"state": [0.0, 1.0, 0.0, 0.2, -0.1], "reinforcement": 0.8},
+                {"state": [0.0, 1.0, 0.0, 0.2, -0.1], "reinforcement": 0.1, "terminal": True},
+            ]
+        }
+    )
+
     state: Vector
     reinforcement: Number | Vector | None = Field(
         None, description="Received on arriving in `state`; null at the start of an episode"
@@ -445,6 +477,10 @@ class StepRequest(Body):
 
 class PlanRequest(Body):
     """Plan from `state` without recording or learning anything."""
+
+    model_config = ConfigDict(
+        json_schema_extra={"examples": [{"state": [0.0, 1.0, 0.0, 0.2, -0.1]}]}
+    )
 
     state: Vector
     initial_plan: Annotated[list[Vector], Field(max_length=MAX_HORIZON)] | None = None
@@ -511,6 +547,23 @@ class Transition(Body):
 
 class TransitionBatch(Body):
     """POST /v1/agents/{agent_id}/transitions."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "transitions": [
+                        {
+                            "state": [0.0, 1.0, 0.0, 0.2, -0.1],
+                            "action": [0.5],
+                            "next_state": [0.01, 1.0, 0.0, 0.25, -0.1],
+                            "reinforcement": 0.9,
+                        }
+                    ]
+                }
+            ]
+        }
+    )
 
     transitions: Annotated[list[Transition], Field(min_length=1, max_length=MAX_BATCH)]
 
