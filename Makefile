@@ -17,7 +17,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/worldplan experiment pole-balancing
 
+# Headless Chromium (Debian's package) renders /docs and /redoc offline in the tests; without
+# root or apt the install is skipped, and so are those two tests, saying why.
 test: $(STAMP)
+	command -v chromium >/dev/null 2>&1 || \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+			--no-install-recommends chromium >/dev/null) || \
+		echo "chromium not installed: the offline docs tests will be skipped"
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
