@@ -105,6 +105,10 @@ class Agent:
         self.previous: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self.untrained: NDArray[np.int64] | None = None
         """Replay positions recorded by `step` whose gradient steps are still to come."""
+        self.journal: Callable[[str, dict], None] | None = None
+        """Told, under the lock, of every request that changed the agent, once it has (the
+        durable registry logs them; `apply` replays them)."""
+        self._replayed_fit: ValueFunction | None = None
 
     # ---- what the routes call ---------------------------------------------------------
 
@@ -139,11 +143,22 @@ class Agent:
         self.stats.steps += 1
         if terminal or truncated:
             self._end_episode()
-            return None
-        action, result = self.controller.act(s, self.model.context if arch.context_dim else None)
-        self.previous = (s, action)
-        self._count_plan(result)
-        result.actions[0] = action  # the executed action, exploration noise included
+            result = None
+        else:
+            context = self.model.context if arch.context_dim else None
+            action, result = self.controller.act(s, context)
+            self.previous = (s, action)
+            self._count_plan(result)
+            result.actions[0] = action  # the executed action, exploration noise included
+        self._logged(
+            "step",
+            {
+                "state": s.tolist(),
+                "reinforcement": None if r is None else r.tolist(),
+                "terminal": terminal,
+                "truncated": truncated,
+            },
+        )
         return result
 
     def plan(self, state: list[float], initial_plan: list[list[float]] | None) -> PlanResult:
@@ -171,6 +186,7 @@ class Agent:
         self._learn(starts)
         accepted = len(batch["states"])
         self.stats.transitions += accepted
+        self._logged("transitions", {k: np.asarray(v).tolist() for k, v in batch.items()})
         return accepted
 
     def set_objective(self, objective: Objective) -> None:
@@ -179,14 +195,58 @@ class Agent:
         and until it is ready the planner uses the chain alone (the caller holds `lock`)."""
         self._alive()
         self.planner.objective = objective
+        self.request = {**self.request, "objective": objective.to_dict()}
         if self.value is not None:
             self._start_refit()
+        self._logged("objective", objective.to_dict())
 
-    def retire(self) -> None:
-        """Mark the agent deleted (after a step in progress) and stop a running re-fit."""
-        with self.lock:
-            self.deleted = True
-            self._refit = None
+    def apply(self, kind: str, body: dict) -> None:
+        """Replay one logged request (`journal`) through the same code that first ran it.
+        An objective swap's re-fit runs here at once, on the replay as it was at the swap,
+        and is installed where the log says it was."""
+        if kind == "step":
+            self.step(**body)
+        elif kind == "transitions":
+            self.add_transitions({k: np.asarray(v) for k, v in body.items()})
+        elif kind == "objective":
+            objective = Objective.from_dict(body)
+            self.planner.objective = objective
+            self.request = {**self.request, "objective": objective.to_dict()}
+            if self.value is not None:
+                fitted, inputs = self._refit_inputs()
+                fitted.refit(*inputs, cancelled=lambda: False)
+                self._replayed_fit = fitted
+        elif kind == "refit":
+            self._install(self._replayed_fit)
+        else:
+            raise ValueError(f"kind={kind!r}: not a logged request")
+
+    def finish_replay(self) -> None:
+        """After the log: a re-fit that was still running when the process ended installs
+        what it would have (the fit of the swap's replay)."""
+        if self._replayed_fit is not None and self.value.refitting:
+            self._install(self._replayed_fit)
+            self._logged("refit", {})
+        self._replayed_fit = None
+
+    def saved(self) -> None:
+        """Tell the journal to snapshot the agent now (after `PUT .../model`, which is not
+        logged as a request)."""
+        self._logged("snapshot", {})
+
+    def _logged(self, kind: str, body: dict) -> None:
+        if self.journal is not None:
+            self.journal(kind, body)
+
+    def retire(self, locked: bool = False) -> None:
+        """Mark the agent deleted (after a step in progress, unless the caller holds the
+        lock already) and stop a running re-fit."""
+        if not locked:
+            with self.lock:
+                self.retire(locked=True)
+            return
+        self.deleted = True
+        self._refit = None
 
     def _alive(self) -> None:
         if self.deleted:
@@ -222,22 +282,32 @@ class Agent:
     def _start_refit(self) -> None:
         """Train a copy of J on a snapshot of the replay, off the lock; install it when done
         (a newer swap supersedes an older re-fit, which stops within REFIT_CHUNK TD steps)."""
-        value, model = self.value, self.model
-        inputs = (model.replay.copy(), self._norm_s(), self._stage_arrays())
-        fitted = value.copy()
-        value.refitting = True
+        fitted, inputs = self._refit_inputs()
 
         def run() -> None:
             if not fitted.refit(*inputs, cancelled=lambda: self._refit is not thread):
                 return  # a newer objective superseded this one (or the agent was deleted)
             with self.lock:
                 if self._refit is thread:
-                    value.load_state_dict(fitted.state_dict())
-                    value.refitting = False
+                    self._install(fitted)
+                    self._logged("refit", {})
 
         thread = threading.Thread(target=run, name=f"refit-{self.id}", daemon=True)
         self._refit = thread
         thread.start()
+
+    def _refit_inputs(self) -> tuple[ValueFunction, tuple]:
+        """A copy of J to re-fit, and what it learns from: the replay as it is now, the state
+        normaliser and the new objective's stage arrays. Marks J as re-fitting."""
+        inputs = (self.model.replay.copy(), self._norm_s(), self._stage_arrays())
+        fitted = self.value.copy()
+        self.value.refitting = True
+        return fitted, inputs
+
+    def _install(self, fitted: ValueFunction) -> None:
+        self.value.load_state_dict(fitted.state_dict())
+        self.value.refitting = False
+        self._refit = None
 
     def _norm_s(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         parts = self.model.graph.split_norm(self.model.norm_vector())

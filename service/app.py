@@ -2,17 +2,24 @@
 
 from __future__ import annotations
 
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from fastapi_offline import FastAPIOffline
+from starlette.concurrency import run_in_threadpool
 
 from service import problems
+from service.agent import AgentConfig
 from service.limits import RequestLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
-from service.registry import AgentRegistry, MemoryRegistry
+from service.registry import AgentRegistry, DurableRegistry, MemoryRegistry
 from service.routes import agents, health, stream
-from service.schemas import Problem
+from service.schemas import AgentCreate, Problem
 from service.settings import Settings
+from service.store import MEMORY, AgentStore
 
 DESCRIPTION = """Trajectory optimisation with a world model learned while it controls
 (Thrun, Möller and Linden, *Planning with an Adaptive World Model*, NIPS 1990).
@@ -28,11 +35,25 @@ def create_app(settings: Settings | None = None, registry: AgentRegistry | None 
     # /docs and /redoc load their scripts from the app itself (fastapi-offline's copies),
     # not from a CDN: simulators and robots often run offline. No redirect of a trailing
     # slash: it would send the client to whatever Host it gave.
+    registry = registry or _registry(settings)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # Stored agents are back before the server answers anything, /healthz included;
+        # at a graceful stop, after the last request, every agent is snapshotted.
+        await run_in_threadpool(registry.open)
+        yield
+        await run_in_threadpool(registry.close)
+
     app = FastAPIOffline(
-        title="worldplan", version="0.1.0", description=DESCRIPTION, redirect_slashes=False
+        title="worldplan",
+        version="0.1.0",
+        description=DESCRIPTION,
+        redirect_slashes=False,
+        lifespan=lifespan,
     )
     app.state.settings = settings
-    app.state.registry = registry or MemoryRegistry(settings.max_agents)
+    app.state.registry = registry
     app.state.metrics = Metrics()
     problems.install(app)
     app.include_router(health.router)
@@ -42,6 +63,23 @@ def create_app(settings: Settings | None = None, registry: AgentRegistry | None 
     app.add_middleware(MetricsMiddleware, metrics=app.state.metrics)
     app.openapi = lambda: _openapi_with_problems(app)
     return app
+
+
+def _registry(settings: Settings) -> AgentRegistry:
+    """In memory for `data` ":memory:", else backed by the SQLite store in that folder."""
+    if settings.data == MEMORY:
+        return MemoryRegistry(settings.max_agents)
+
+    def build(request: dict) -> AgentConfig:
+        return AgentCreate.model_validate(request).to_core(jit=settings.jit)
+
+    return DurableRegistry(
+        settings.max_agents,
+        lambda: AgentStore(Path(settings.data), settings.synchronous),
+        build,
+        settings.snapshot_every,
+        settings.snapshot_seconds,
+    )
 
 
 def _openapi_with_problems(app: FastAPI) -> dict:

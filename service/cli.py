@@ -55,8 +55,26 @@ def _parser() -> argparse.ArgumentParser:
     )
     serve.add_argument("--host", default=None, help="default 127.0.0.1 or $WORLDPLAN_HOST")
     serve.add_argument("--port", type=int, default=None, help="default 8000 or $WORLDPLAN_PORT")
-    serve.add_argument("--workers", type=int, default=None, help="uvicorn worker processes")
+    serve.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="uvicorn worker processes: 1, as agents live in one process",
+    )
     serve.add_argument("--log-level", default=None, help="uvicorn log level")
+    serve.add_argument(
+        "--data",
+        default=None,
+        help="folder of the agents' SQLite store, or :memory: (default "
+        "$WORLDPLAN_DATA, else ~/.local/share/worldplan)",
+    )
+    serve.add_argument(
+        "--synchronous",
+        choices=["NORMAL", "FULL"],
+        default=None,
+        help="SQLite synchronous: NORMAL survives a killed process, FULL a power loss too "
+        "(default NORMAL)",
+    )
 
     spec = commands.add_parser(
         "openapi", help="write the OpenAPI contract generated from the app", formatter_class=_Help
@@ -165,6 +183,7 @@ def serve(args: argparse.Namespace) -> None:
 
     from models.kernel import remove_stale_partials
     from service.settings import Settings
+    from service.store import FILE_NAME, MEMORY, AgentStore, StoreError
 
     remove_stale_partials()  # libraries half-written by a compiler killed with its server
     # uvicorn shuts down gracefully on SIGTERM, then raises the signal again under the
@@ -179,15 +198,29 @@ def serve(args: argparse.Namespace) -> None:
             "port": args.port,
             "workers": args.workers,
             "log_level": args.log_level,
+            "data": args.data,
+            "synchronous": args.synchronous,
         }.items()
         if v is not None
     }
     settings = Settings(**overrides)
+    if settings.workers > 1:
+        raise SystemExit(
+            f"worldplan serve: --workers {settings.workers}: agents live in one process, so "
+            "a second worker would serve none of the first one's agents; run one worker"
+        )
+    if settings.data != MEMORY:  # a store that cannot be opened fails here, in one line
+        try:
+            AgentStore(Path(settings.data), settings.synchronous).close()
+        except StoreError as exc:
+            raise SystemExit(f"worldplan serve: {exc}") from None
     for key, value in overrides.items():  # the app, maybe in worker processes, reads these
         os.environ[f"WORLDPLAN_{key.upper()}"] = str(value)
     url = f"http://{settings.host}:{settings.port}"
+    where = "in memory" if settings.data == MEMORY else f"in {Path(settings.data) / FILE_NAME}"
     print(
-        f"worldplan {_version()} serving on {url} (docs: {url}/docs); Ctrl-C stops it",
+        f"worldplan {_version()} serving on {url} (docs: {url}/docs), agents kept {where}; "
+        "Ctrl-C stops it",
         flush=True,
     )
     uvicorn.run(
@@ -199,6 +232,7 @@ def serve(args: argparse.Namespace) -> None:
         ws_max_size=2 * settings.max_body_bytes,  # over the cap: a 413 message; far over: 1009
         timeout_keep_alive=5,  # an idle keep-alive connection closes after 5 s
         limit_concurrency=512,  # connections and tasks past it get a 503 at once
+        timeout_graceful_shutdown=30,  # in-flight requests finish, then agents snapshot
         **uvicorn_options(),
     )
 

@@ -12,6 +12,7 @@ from starlette.exceptions import HTTPException
 from starlette.routing import Match
 
 from models.errors import InvalidArgument, NotFound, WorldplanError
+from service.store import StoreError
 
 log = logging.getLogger(__name__)
 PROBLEM = "application/problem+json"
@@ -101,6 +102,11 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(NotFound)
     async def _not_found(request: Request, exc: NotFound) -> JSONResponse:
         return problem(404, "Not found", str(exc), request.url.path)
+
+    @app.exception_handler(StoreError)
+    async def _store_error(request: Request, exc: StoreError) -> JSONResponse:
+        title = "Store full" if exc.status == 507 else "Store unavailable"
+        return problem(exc.status, title, str(exc), request.url.path)
 
     @app.exception_handler(WorldplanError)
     async def _worldplan_error(request: Request, exc: WorldplanError) -> JSONResponse:

@@ -1,13 +1,20 @@
-"""Where agents live: a small interface, and the in-memory registry behind it."""
+"""Where agents live: a small interface, the in-memory registry behind it, and the durable
+registry that backs each agent by the SQLite store."""
 
 from __future__ import annotations
 
+import logging
 import threading
+import time
 import uuid
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 
 from models.errors import NotFound, WorldplanError
 from service.agent import Agent, AgentConfig
+from service.store import AgentStore, StoredAgent, StoreError, decode_state, encode_state
+
+log = logging.getLogger(__name__)
 
 
 class RegistryFull(WorldplanError):
@@ -32,6 +39,14 @@ class AgentRegistry(ABC):
     @abstractmethod
     def all(self) -> list[Agent]:
         """Every agent, oldest first."""
+
+    @abstractmethod
+    def open(self) -> None:
+        """Bring back the agents a store holds (at start-up)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Keep what must outlive the process (at shutdown)."""
 
 
 class MemoryRegistry(AgentRegistry):
@@ -75,3 +90,135 @@ class MemoryRegistry(AgentRegistry):
     def all(self) -> list[Agent]:
         with self._lock:
             return list(self._agents.values())
+
+    def open(self) -> None:
+        """Nothing to bring back: agents in memory start with the process."""
+
+    def close(self) -> None:
+        """Nothing to keep: agents in memory end with the process."""
+
+
+class DurableRegistry(MemoryRegistry):
+    """Agents in memory, each backed by the SQLite store (`service/store.py`): its creation
+    request and first snapshot are committed before the creation is answered, every request
+    that changes it before its reply (the agent's `journal`), a snapshot every
+    `snapshot_every` logged requests or `snapshot_seconds`, and one of every agent at
+    `close`. `open` brings every stored agent back as it was."""
+
+    def __init__(
+        self,
+        max_agents: int,
+        open_store: Callable[[], AgentStore],
+        build: Callable[[dict], AgentConfig],
+        snapshot_every: int = 1000,
+        snapshot_seconds: float = 300.0,
+    ) -> None:
+        super().__init__(max_agents)
+        self.open_store, self.build = open_store, build
+        self.snapshot_every, self.snapshot_seconds = snapshot_every, snapshot_seconds
+        self.store: AgentStore | None = None
+
+    def open(self) -> None:
+        """Open the store and rebuild every stored agent: its snapshot, then its log."""
+        self.store = self.open_store()
+        for stored in self.store.agents():
+            agent = self._rebuilt(stored)
+            with self._lock:
+                self._agents[agent.id] = agent
+
+    def create(self, config: AgentConfig, request: dict) -> Agent:
+        agent = super().create(config, request)
+        try:
+            self.store.add_agent(agent.id, agent.request, encode_state(agent.state_dict()))
+        except StoreError:
+            super().delete(agent.id)
+            raise
+        agent.journal = Journal(self, agent, 0)
+        return agent
+
+    def delete(self, agent_id: str) -> None:
+        super().delete(agent_id)  # retired after the request it is serving: no more logging
+        try:
+            self.store.delete(agent_id)
+        except StoreError:  # still stored, so it still exists
+            with self._lock:
+                self._agents[agent_id] = self._rebuilt(self.store.agent(agent_id))
+            raise
+
+    def close(self) -> None:
+        """Snapshot every agent (after the request it is serving), then close the store."""
+        for agent in self.all():
+            with agent.lock:
+                if isinstance(agent.journal, Journal):
+                    try:
+                        agent.journal.snapshot()
+                    except StoreError as exc:  # its log is committed: nothing is lost
+                        log.warning("no snapshot of agent %s at shutdown: %s", agent.id, exc)
+        self.store.close()
+
+    def reload(self, agent: Agent) -> None:
+        """After a failed write (the caller holds the agent's lock): replace the agent by
+        what the store holds of it, which is everything acknowledged (its open streams
+        close; clients reconnect)."""
+        fresh = self._rebuilt(self.store.agent(agent.id))
+        with self._lock:
+            self._agents[agent.id] = fresh
+        agent.retire(locked=True)
+        for notify in list(agent.on_delete):
+            notify()
+
+    def _rebuilt(self, stored: StoredAgent) -> Agent:
+        agent = Agent(stored.id, self.build(stored.request), stored.request)
+        agent.load_state_dict(decode_state(stored.state))
+        for _, kind, body in stored.log:
+            agent.apply(kind, body)
+        sequence = stored.log[-1][0] if stored.log else stored.sequence
+        agent.journal = Journal(self, agent, sequence, snapshotted=stored.sequence)
+        agent.finish_replay()
+        return agent
+
+
+class Journal:
+    """Commits an agent's requests to the store, and snapshots it when one is due."""
+
+    def __init__(
+        self, registry: DurableRegistry, agent: Agent, sequence: int, snapshotted: int = 0
+    ) -> None:
+        self.registry, self.agent = registry, agent
+        self.sequence, self.snapshotted = sequence, snapshotted
+        self.snapshot_time = time.monotonic()
+
+    def __call__(self, kind: str, body: dict) -> None:
+        if kind == "snapshot":  # PUT .../model: applied, not logged
+            self._failing_reloads(self.snapshot)
+            return
+        self._failing_reloads(
+            lambda: self.registry.store.append(self.agent.id, self.sequence + 1, kind, body)
+        )
+        self.sequence += 1
+        due = (
+            self.sequence - self.snapshotted >= self.registry.snapshot_every
+            or time.monotonic() - self.snapshot_time >= self.registry.snapshot_seconds
+        )
+        value = self.agent.value
+        if due and not (value is not None and value.refitting):  # a re-fit is not in state
+            try:
+                self.snapshot()
+            except StoreError as exc:  # the request is in the log: nothing is lost
+                log.warning("snapshot of agent %s failed: %s", self.agent.id, exc)
+
+    def snapshot(self) -> None:
+        """Store all the agent's numbers; the log before them goes."""
+        agent = self.agent
+        state = encode_state(agent.state_dict())
+        self.registry.store.snapshot(agent.id, self.sequence, agent.request, state)
+        self.snapshotted, self.snapshot_time = self.sequence, time.monotonic()
+
+    def _failing_reloads(self, write: Callable[[], None]) -> None:
+        """Run `write`; if the store refuses it, the agent in memory is ahead of the store,
+        so it is replaced by the stored one before the error is answered."""
+        try:
+            write()
+        except StoreError:
+            self.registry.reload(self.agent)
+            raise

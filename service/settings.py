@@ -2,8 +2,19 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+from typing import Literal
+
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+def default_data() -> str:
+    """Where agents are stored unless told: $XDG_DATA_HOME/worldplan, else
+    ~/.local/share/worldplan."""
+    base = os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share"
+    return str(Path(base) / "worldplan")
 
 
 class Settings(BaseSettings):
@@ -18,3 +29,14 @@ class Settings(BaseSettings):
     max_agents: int = Field(64, ge=1, description="Agents alive at once")
     max_body_bytes: int = Field(1 << 20, ge=1024, description="Largest request body accepted")
     jit: bool = Field(True, description="Compile planning and training kernels in the background")
+    data: str = Field(
+        default_factory=default_data,
+        description="Folder of the agents' SQLite store; :memory: keeps them in memory only",
+    )
+    synchronous: Literal["NORMAL", "FULL"] = Field(
+        "NORMAL",
+        description="SQLite's synchronous setting: NORMAL survives a killed process, FULL "
+        "also a power loss",
+    )
+    snapshot_every: int = Field(1000, ge=1, description="Logged requests between snapshots")
+    snapshot_seconds: float = Field(300.0, gt=0, description="Most seconds between snapshots")

@@ -14,6 +14,8 @@ from sims.server import LocalServer
 
 # Unit tests run the interpreted graphs; tests of the compiled kernels switch this back on.
 os.environ.setdefault("WORLDPLAN_JIT", "0")
+# Apps and servers keep their agents in memory; the durability tests name a folder.
+os.environ.setdefault("WORLDPLAN_DATA", ":memory:")
 
 
 def linear_model(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> WorldModel:

@@ -177,7 +177,6 @@ def set_objective(body: ObjectiveSchema, agent: AgentDep) -> AgentInfo:
     objective = body.to_core()
     with agent.lock:
         agent.set_objective(objective)
-        agent.request = {**agent.request, "objective": body.model_dump()}
         return info(agent)
 
 
@@ -193,4 +192,5 @@ def put_model(body: ModelWeights, agent: AgentDep) -> AgentInfo:
     """Replace the learned weights (all checked before any is changed)."""
     with agent.lock:
         import_weights(agent, body)
+        agent.saved()  # a durable agent snapshots what it imported
         return info(agent)

@@ -22,6 +22,7 @@ from models.errors import InvalidArgument, NotFound
 from service.problems import problem_body, validation_detail
 from service.schemas import StepRequest
 from service.stepping import take_step
+from service.store import StoreError
 
 router = APIRouter(tags=["agents"])
 log = logging.getLogger(__name__)
@@ -82,6 +83,8 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
                 await websocket.send_text(_problem(422, detail, errors=items))
             except InvalidArgument as exc:
                 await websocket.send_text(_problem(422, str(exc)))
+            except StoreError as exc:  # not acknowledged; the agent is what the store holds
+                await websocket.send_text(_problem(exc.status, str(exc), title="Store error"))
             except Exception:  # noqa: BLE001 - the connection and the server stay up
                 log.exception("unexpected error on the stream of %s", agent_id)
                 await websocket.send_text(

@@ -1,0 +1,136 @@
+"""The durable registry over a real SQLite file: an agent rebuilt from the store is the agent
+that would have existed without the crash, bit for bit; bad stores are refused by name."""
+
+from __future__ import annotations
+
+import sqlite3
+
+import numpy as np
+import pytest
+
+from models import Objective, StateTerm
+from service.registry import DurableRegistry
+from service.schemas import AgentCreate
+from service.store import FILE_NAME, AgentStore, StoreError
+
+
+def build(request: dict):
+    return AgentCreate.model_validate(request).to_core(jit=False)
+
+
+def registry(folder, every=1000) -> DurableRegistry:
+    durable = DurableRegistry(8, lambda: AgentStore(folder), build, snapshot_every=every)
+    durable.open()
+    return durable
+
+
+REQUEST = AgentCreate.model_validate(
+    {"state_dim": 2, "action_dim": 1, "seed": 3, "planner": {"horizon": 6}}
+).model_dump()
+
+
+def drive(agent, steps: int, start: int = 0) -> list[list[float]]:
+    """A damped point mass, stepped through the agent; the actions it answered."""
+    rng = np.random.default_rng(start)
+    state, reinforcement, actions = rng.normal(size=2), None, []
+    for t in range(steps):
+        with agent.lock:
+            result = agent.step(state.tolist(), reinforcement, False, truncated=t % 40 == 39)
+        if result is None:
+            state, reinforcement = rng.normal(size=2), None
+            continue
+        action = result.actions[0]
+        actions.append(action.tolist())
+        state = np.array([state[0] + 0.1 * state[1], 0.9 * state[1] + 0.1 * action[0]])
+        reinforcement = [float(np.exp(-(state[0] ** 2)))]
+    return actions
+
+
+def same(a, b) -> None:
+    sa, sb = a.state_dict(), b.state_dict()
+    assert sa.keys() == sb.keys()
+    for key in sa:
+        if key == "stats":  # last_plan_ms is a timing
+            continue
+        assert np.array_equal(sa[key], sb[key]), key
+
+
+@pytest.mark.parametrize("every", [1000, 37])  # the log alone; snapshots between
+def test_an_agent_rebuilt_from_the_store_is_the_same_agent(tmp_path, every):
+    first = registry(tmp_path, every)
+    agent = first.create(build(REQUEST), REQUEST)
+    drive(agent, 150)
+    with agent.lock:
+        agent.set_objective(Objective(terms=(StateTerm((0.0, 1.0), 0.0, 0.1),)))
+    assert agent.wait_refit(60)
+    drive(agent, 30, start=1)
+    # no close(): the process "dies" here (and its agent stops writing); a second registry
+    # opens the same file
+    agent.journal = None
+    again = registry(tmp_path, every).get(agent.id)
+    same(agent, again)
+    assert again.request == agent.request
+    assert again.stats.steps == agent.stats.steps == 180
+    assert drive(again, 100, start=2) == drive(agent, 100, start=2)  # the next 100 actions
+
+
+def test_a_reference_agent_never_stored_matches(tmp_path):
+    """Storing changes nothing: the stored agent steps as one kept in memory only."""
+    from service.agent import Agent
+
+    stored = registry(tmp_path).create(build(REQUEST), REQUEST)
+    memory = Agent("reference", build(REQUEST), REQUEST)
+    assert drive(stored, 120) == drive(memory, 120)
+    same(stored, memory)
+
+
+def test_delete_removes_the_agent_from_the_store(tmp_path):
+    first = registry(tmp_path)
+    kept, gone = (first.create(build(REQUEST), REQUEST) for _ in range(2))
+    first.delete(gone.id)
+    assert [a.id for a in registry(tmp_path).all()] == [kept.id]
+
+
+def test_close_snapshots_and_empties_the_log(tmp_path):
+    first = registry(tmp_path)
+    agent = first.create(build(REQUEST), REQUEST)
+    drive(agent, 50)
+    first.close()
+    stored = AgentStore(tmp_path).agent(agent.id)
+    assert stored.log == [] and stored.sequence == 50
+
+
+def test_a_full_store_answers_507_and_keeps_what_was_acknowledged(tmp_path):
+    first = registry(tmp_path)
+    agent = first.create(build(REQUEST), REQUEST)
+    drive(agent, 20)
+    database = first.store._db
+    pages = database.execute("PRAGMA page_count").fetchone()[0]
+    database.execute(f"PRAGMA max_page_count={pages}")  # no room for one more page
+    with pytest.raises(StoreError) as full:
+        drive(first.get(agent.id), 400, start=5)
+    assert full.value.status == 507 and str(tmp_path / FILE_NAME) in str(full.value)
+    reloaded = first.get(agent.id)  # replaced by what the store holds
+    assert reloaded is not agent and agent.deleted
+    assert registry(tmp_path).get(agent.id).stats.steps == reloaded.stats.steps
+
+
+def test_a_file_that_is_not_a_database_is_refused_by_name(tmp_path):
+    (tmp_path / FILE_NAME).write_bytes(b"not a database" * 100)
+    with pytest.raises(StoreError, match=f"store {tmp_path / FILE_NAME}: file is not a database"):
+        AgentStore(tmp_path)
+
+
+def test_a_store_of_another_schema_version_is_refused(tmp_path):
+    AgentStore(tmp_path).close()
+    with sqlite3.connect(tmp_path / FILE_NAME) as db:
+        db.execute("PRAGMA user_version=99")
+    with pytest.raises(StoreError, match="schema version 99, this worldplan reads version 1"):
+        AgentStore(tmp_path)
+
+
+def test_a_folder_that_cannot_be_made_is_refused_by_name(tmp_path):
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    with pytest.raises(StoreError, match=f"store {blocked / FILE_NAME}"):
+        AgentStore(blocked)
