@@ -81,7 +81,12 @@ class LocalServer:
                 self._process.kill()
                 self._process.wait()
         return None if self._process is None else self._process.returncode
-        self._process = None
+
+    def kill(self) -> None:
+        """SIGKILL the child, as a crash would, and wait for it."""
+        if self._process is not None and self._process.poll() is None:
+            self._process.kill()
+            self._process.wait()
 
     def __enter__(self) -> str:
         return self.start()

@@ -34,6 +34,8 @@ PROBLEMS = {
     409: {"description": "No room for another agent (application/problem+json)"},
     413: {"description": "Body over the size cap (application/problem+json)"},
     422: {"description": "Invalid request (application/problem+json)"},
+    503: {"description": "The agents' store cannot be written (application/problem+json)"},
+    507: {"description": "The agents' store is full (application/problem+json)"},
 }
 router = APIRouter(prefix="/v1/agents", tags=["agents"], responses=PROBLEMS)
 

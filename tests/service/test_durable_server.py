@@ -1,0 +1,139 @@
+"""Durable agents through real server processes: SIGKILL at random moments of a dm-control
+run, restarts on the same folder, and the agent is bit for bit the one an uninterrupted
+server (in memory) has; SIGTERM snapshots and exits 0."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+
+import httpx
+import numpy as np
+import pytest
+from dm_control import suite
+
+from sims.client import PlannerClient, PlannerError
+from sims.runner import agent_body, flatten
+from sims.server import LocalServer
+from service.store import AgentStore
+
+STEPS = 2000
+KILLS = 5
+
+
+def body(env) -> dict:
+    return agent_body(env, 4, {"model": {"updates_per_transition": 1}})
+
+
+class Run:
+    """A cartpole stepped through one agent, one step per call."""
+
+    def __init__(self) -> None:
+        self.env = suite.load("cartpole", "balance", task_kwargs={"random": 4})
+        self.time_step = self.env.reset()
+        self.reward: float | None = None
+
+    def request(self) -> tuple[list[float], float | None, bool]:
+        last = self.time_step.last()
+        return flatten(self.time_step.observation), self.reward, last
+
+    def apply(self, action) -> None:
+        if self.time_step.last():
+            self.time_step, self.reward = self.env.reset(), None
+            return
+        self.time_step = self.env.step(np.asarray(action))
+        self.reward = float(self.time_step.reward)
+
+
+def step(client: PlannerClient, agent: str, run: Run) -> list[float] | None:
+    state, reward, last = run.request()
+    reply = client.step(agent, state, reward, truncated=last)
+    run.apply(reply.action)
+    return reply.action
+
+
+def learned(client: PlannerClient, agent: str) -> tuple[dict, dict]:
+    stats = client.get_agent(agent)["statistics"]
+    counters = {k: stats[k] for k in ("steps", "episodes", "transitions", "plans", "model_error")}
+    return client.get_model(agent), counters
+
+
+def test_sigkill_at_random_moments_loses_nothing(tmp_path):
+    kills = sorted(np.random.default_rng(7).choice(np.arange(100, STEPS), KILLS, replace=False))
+    env = {"WORLDPLAN_DATA": str(tmp_path), "WORLDPLAN_SNAPSHOT_EVERY": "300"}
+    reference_run, durable_run = Run(), Run()
+    with LocalServer() as reference_url, PlannerClient(reference_url) as reference:
+        reference_agent = reference.create_agent(**body(reference_run.env))["agent_id"]
+        server = LocalServer(env=env)
+        durable = PlannerClient(server.start())
+        agent = durable.create_agent(**body(durable_run.env))["agent_id"]
+        try:
+            for t in range(STEPS):
+                if t in kills:  # between two acknowledged steps
+                    acknowledged = durable.get_agent(agent)["statistics"]["steps"]
+                    server.kill()
+                    durable.close()
+                    server = LocalServer(port=server.port, env=env)
+                    durable = PlannerClient(server.start())
+                    assert durable.get_agent(agent)["statistics"]["steps"] == acknowledged
+                assert step(durable, agent, durable_run) == step(
+                    reference, reference_agent, reference_run
+                )
+            assert learned(durable, agent) == learned(reference, reference_agent)
+            for _ in range(100):  # the next 100 actions, learning as they go
+                assert step(durable, agent, durable_run) == step(
+                    reference, reference_agent, reference_run
+                )
+        finally:
+            durable.close()
+            server.stop()
+
+
+def test_a_kill_during_steps_keeps_every_acknowledged_step(tmp_path):
+    env = {"WORLDPLAN_DATA": str(tmp_path)}
+    server = LocalServer(env=env)
+    run = Run()
+    with PlannerClient(server.start()) as client:
+        agent = client.create_agent(**body(run.env))["agent_id"]
+    acknowledged, stop = [0], threading.Event()
+
+    def stepping() -> None:
+        with PlannerClient(server.url) as client:
+            while not stop.is_set():
+                try:
+                    step(client, agent, run)
+                except (httpx.TransportError, PlannerError):
+                    return
+                acknowledged[0] += 1
+
+    thread = threading.Thread(target=stepping)
+    thread.start()
+    while acknowledged[0] < 60:
+        thread.join(0.01)
+    server.kill()  # in the middle of whatever request is in flight
+    stop.set()
+    thread.join(30)
+    with LocalServer(port=server.port, env=env) as url, PlannerClient(url) as client:
+        steps = client.get_agent(agent)["statistics"]["steps"]
+    assert steps in (acknowledged[0], acknowledged[0] + 1)  # at most the one unanswered
+
+
+def test_sigterm_snapshots_every_agent_and_exits_0(tmp_path):
+    server = LocalServer(env={"WORLDPLAN_DATA": str(tmp_path)})
+    run = Run()
+    with PlannerClient(server.start()) as client:
+        agent = client.create_agent(**body(run.env))["agent_id"]
+        for _ in range(40):
+            step(client, agent, run)
+    os.kill(server._process.pid, signal.SIGTERM)
+    assert server._process.wait(timeout=60) == 0
+    stored = AgentStore(tmp_path).agent(agent)
+    assert stored.log == [] and stored.sequence == 40
+
+
+@pytest.mark.parametrize("workers", ["2"])
+def test_more_than_one_worker_is_refused(tmp_path, workers):
+    server = LocalServer(env={"WORLDPLAN_WORKERS": workers, "WORLDPLAN_DATA": str(tmp_path)})
+    with pytest.raises(RuntimeError, match="exited with 1"):
+        server.start()
