@@ -6,12 +6,14 @@ hidden 32, N = 4, 10 iterations), waits for its compiled kernels, then times /he
 /plan and /step over one keep-alive HTTP connection, and step over one WebSocket, in
 interleaved rounds so that drift of the shared machine hits them all alike. In the same
 rounds it times the framework's floor (`bench/floor_app.py`, a second child process): step
-routes that parse the same body and answer a real step's bytes without doing anything.
+routes that parse the same body and answer a real step's bytes without doing anything, and
+the same agent in two more servers that store it (SQLite, synchronous NORMAL and FULL).
 """
 
 from __future__ import annotations
 
 import sys
+import tempfile
 import time
 from contextlib import ExitStack
 from pathlib import Path
@@ -114,6 +116,30 @@ def latency_rule(rows: list[dict]) -> list[dict]:
     return checks
 
 
+DURABLE_RATIO = 1.15
+"""A stored agent's /step at most this times the in-memory /step, at p50."""
+
+
+def durability(rows: list[dict]) -> list[dict]:
+    """The stored agents' /step against the in-memory one, from the same run's rows."""
+    p50 = {row["endpoint"]: row["p50_us"] for row in rows}
+    checks = []
+    for mode in ("NORMAL", "FULL"):
+        route = f"/step, durable (synchronous={mode})"
+        ratio = p50[route] / p50["/step"]
+        met = ratio <= DURABLE_RATIO if mode == "NORMAL" else None  # FULL: reported only
+        checks.append(
+            {
+                "route": route,
+                "p50_us": p50[route],
+                "in_memory_us": p50["/step"],
+                "ratio": ratio,
+                "met": met,
+            }
+        )
+    return checks
+
+
 def main(output: Path) -> dict:
     """Run the benchmark, print the table, write JSON to `output`."""
     rng = np.random.default_rng(0)
@@ -134,6 +160,17 @@ def main(output: Path) -> dict:
             step_reply = httpx.post(  # a real answer's bytes, for the floor to send back
                 f"{url}/v1/agents/{agent}/step", json={"state": states[0], "reinforcement": 0.5}
             ).text
+            durable = {}  # the same agent in servers that store it, side by side
+            for synchronous in ("NORMAL", "FULL"):
+                folder = stack.enter_context(tempfile.TemporaryDirectory())
+                env = {"WORLDPLAN_DATA": folder, "WORLDPLAN_SYNCHRONOUS": synchronous}
+                stored = stack.enter_context(
+                    PlannerClient(stack.enter_context(LocalServer(env=env)))
+                )
+                stored_agent = stored.create_agent(**AGENT)["agent_id"]
+                stored.step(stored_agent, states[0])
+                stored.wait_settled(stored_agent)
+                durable[synchronous] = (stored, stored_agent)
             floor = stack.enter_context(FloorServer(env={"WORLDPLAN_FLOOR_REPLY": step_reply}))
             bare = stack.enter_context(PlannerClient(floor))
             echo = stack.enter_context(bare.stream("echo"))
@@ -143,6 +180,12 @@ def main(output: Path) -> dict:
                 "/plan": lambda k: client.plan(agent, states[k % 64]),
                 "/step": lambda k: client.step(agent, states[k % 64], 0.5),
                 "/step, learn_after_reply": lambda k: client.step(after, states[k % 64], 0.5),
+                **{
+                    f"/step, durable (synchronous={mode})": (
+                        lambda k, c=c, a=a: c.step(a, states[k % 64], 0.5)
+                    )
+                    for mode, (c, a) in durable.items()
+                },
                 "ws step": lambda k: stream.step(states[k % 64], 0.5),
                 "ws step, learn_after_reply": lambda k: stream_after.step(states[k % 64], 0.5),
                 "floor: /healthz": lambda k: bare.healthz(),
@@ -178,7 +221,20 @@ def main(output: Path) -> dict:
         rule,
         ["route", "p50_us", "floor_us", "in_process_us", "bound_us", "met"],
     )
-    result = {"compiled": compiled, "agent": AGENT, "latency": rows, "latency_rule": rule}
+    store = durability(rows)
+    print_table(
+        "Durability: /step with the agent stored, against in memory (target: at most 1.15x "
+        "at p50 with the default NORMAL)",
+        store,
+        ["route", "p50_us", "in_memory_us", "ratio", "met"],
+    )
+    result = {
+        "compiled": compiled,
+        "agent": AGENT,
+        "latency": rows,
+        "latency_rule": rule,
+        "durability": store,
+    }
     write_json(output, result)
     print(f"wrote {output}")
     return result

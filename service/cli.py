@@ -159,7 +159,9 @@ def _parser() -> argparse.ArgumentParser:
         "bench", help="run a benchmark, print a table, write JSON", formatter_class=_Help
     )
     bench.add_argument(
-        "target", choices=["engine", "service", "plans", "costs"], help="what to measure"
+        "target",
+        choices=["engine", "service", "plans", "costs", "store"],
+        help="what to measure",
     )
     bench.add_argument("--output", type=Path, default=None, help="JSON file to write")
     return parser
@@ -395,6 +397,8 @@ def _run(args: argparse.Namespace) -> None:
             from bench import plans as bench_module
         elif args.target == "costs":
             from bench import costs as bench_module
+        elif args.target == "store":
+            from bench import store as bench_module
         else:
             from bench import service as bench_module
         bench_module.main(args.output or Path(f"bench/results/{args.target}.json"))

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from dm_control import suite
 
+from service.store import AgentStore
 from sims.client import PlannerClient, PlannerError
 from sims.runner import agent_body, flatten
 from sims.server import LocalServer
-from service.store import AgentStore
 
 STEPS = 2000
 KILLS = 5

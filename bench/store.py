@@ -1,0 +1,138 @@
+"""`worldplan bench store`: what durable agents cost in disk and in recovery time.
+
+The small agent of `worldplan bench service` (state 5, action 1), its kernels compiled,
+steps 100,000 times through the durable registry on a real SQLite file (WAL, synchronous
+NORMAL, the default snapshot every 1,000 logged requests), fed a damped point mass. It
+reports the store's size as it grows, the snapshot's size beside the replay it holds, and
+the time a new registry takes to bring the agent back (as after a crash: no shutdown
+snapshot, so it loads the latest snapshot and replays the log after it). A second agent
+with snapshots off shows what replaying a whole log costs per step.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.report import print_table, write_json
+from bench.service import AGENT
+from service.registry import DurableRegistry
+from service.schemas import AgentCreate
+from service.store import FILE_NAME, AgentStore
+
+STEPS = int(os.environ.get("WORLDPLAN_BENCH_STORE_STEPS", 100_000))
+CHECKPOINTS = tuple(sorted({STEPS // 10, STEPS // 2, STEPS}))
+FULL_LOG = 10_000
+"""Steps of the agent without snapshots, whose whole log a recovery replays."""
+
+
+def _build(request: dict):
+    return AgentCreate.model_validate(request).to_core(jit=True)
+
+
+def _registry(folder: Path, every: int) -> DurableRegistry:
+    registry = DurableRegistry(4, lambda: AgentStore(folder), _build, snapshot_every=every)
+    registry.open()
+    return registry
+
+
+def _settled(agent) -> None:
+    kernels = [*agent.planner.kernels, *agent.model.kernels]
+    if agent.value is not None:
+        kernels += agent.value.kernels
+    for kernel in kernels:
+        kernel.wait_compiled()
+
+
+def _drive(agent, steps: int, on_step=None) -> None:
+    rng = np.random.default_rng(0)
+    state = rng.normal(size=5)
+    reinforcement = None
+    for t in range(1, steps + 1):
+        with agent.lock:
+            result = agent.step(state.tolist(), reinforcement, False, truncated=t % 1000 == 0)
+        if result is None:
+            state, reinforcement = rng.normal(size=5), None
+        else:
+            push = np.zeros(5)
+            push[1] = result.actions[0][0]
+            state = 0.95 * state + 0.05 * push + 0.01 * rng.normal(size=5)
+            reinforcement = [float(np.exp(-np.sum(state**2)))]
+        if on_step is not None:
+            on_step(t)
+
+
+def _bytes(folder: Path) -> int:
+    return sum(f.stat().st_size for f in folder.glob(FILE_NAME + "*"))
+
+
+def main(output: Path) -> dict:
+    """Run the benchmark, print the tables, write JSON to `output`."""
+    request = AgentCreate.model_validate(AGENT).model_dump()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "default"
+        registry = _registry(folder, every=1000)
+        agent = registry.create(_build(request), request)
+        _settled(agent)
+        growth, started = [], time.perf_counter()
+
+        def checkpoint(t: int) -> None:
+            if t in CHECKPOINTS:
+                store = registry.store
+                growth.append(
+                    {
+                        "steps": t,
+                        "file_bytes": _bytes(folder),
+                        "pages_in_use_bytes": store.size_bytes(),
+                        "seconds": time.perf_counter() - started,
+                    }
+                )
+
+        _drive(agent, STEPS, checkpoint)
+        stored = registry.store.agent(agent.id)
+        replay = sum(
+            v.nbytes for k, v in agent.state_dict().items() if k.startswith("model.replay")
+        )
+        sizes = {
+            "snapshot_bytes": len(stored.state),
+            "replay_bytes_in_memory": replay,
+            "log_entries_after_snapshot": len(stored.log),
+        }
+        start = time.perf_counter()
+        again = _registry(folder, every=1000).get(agent.id)  # no close(): as after a crash
+        default_recovery = time.perf_counter() - start
+        assert again.stats.steps == agent.stats.steps
+
+        full = Path(tmp) / "full-log"
+        registry = _registry(full, every=10**9)
+        unsnapshotted = registry.create(_build(request), request)
+        _settled(unsnapshotted)
+        _drive(unsnapshotted, FULL_LOG)
+        start = time.perf_counter()
+        _registry(full, every=10**9).get(unsnapshotted.id)
+        full_recovery = time.perf_counter() - start
+    recovery = [
+        {
+            "case": f"{STEPS:,} steps, snapshot every 1,000 (the default)",
+            "replayed_steps": sizes["log_entries_after_snapshot"],
+            "seconds": default_recovery,
+            "target_met": default_recovery < 10,
+        },
+        {
+            "case": f"{FULL_LOG:,} steps, no snapshot: the whole log replayed",
+            "replayed_steps": FULL_LOG,
+            "seconds": full_recovery,
+            "target_met": None,
+        },
+    ]
+    print_table("Store size as the agent steps", growth, list(growth[0]))
+    print_table("The latest snapshot against the replay it holds", [sizes], list(sizes))
+    print_table("Recovery (a new registry on the file)", recovery, list(recovery[0]))
+    result = {"agent": AGENT, "growth": growth, "snapshot": sizes, "recovery": recovery}
+    write_json(output, result)
+    print(f"wrote {output}")
+    return result
