@@ -62,8 +62,10 @@ class ModelConfig:
     """Gradient steps taken for each new transition."""
     window: int = 1
     """Transitions per training window; the Elman network trains by truncated BPTT over it."""
-    replay_capacity: int = 20_000
-    """Transitions kept for replay."""
+    replay_capacity: int = 100_000
+    """Transitions kept for replay: a whole 100,000-step run, so that a model that has learned
+    to stay near its goal still sees where it failed (with 20,000, cartpole balance fell from
+    990 to about 500 once the replay held nothing but balancing; EXPERIMENTS.md)."""
     smoothing_weight_decay: float = 0.0
     """L2 weight decay of the smoothed twin, which minimises loss + decay/2 |theta|^2; 0
     disables the twin (section 4). With `reinforcement_from_state` only the reinforcement

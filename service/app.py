@@ -59,7 +59,11 @@ def create_app(settings: Settings | None = None, registry: AgentRegistry | None 
     app.include_router(health.router)
     app.include_router(agents.router)
     app.include_router(stream.router)
-    app.add_middleware(RequestLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(
+        RequestLimitMiddleware,
+        max_bytes=settings.max_body_bytes,
+        max_snapshot_bytes=settings.max_snapshot_bytes,
+    )
     app.add_middleware(MetricsMiddleware, metrics=app.state.metrics)
     app.openapi = lambda: _openapi_with_problems(app)
     return app

@@ -118,6 +118,16 @@ def _parser() -> argparse.ArgumentParser:
         help='extra agent fields as JSON, e.g. \'{"planner": {"horizon": 8}}\'',
     )
 
+    agent = commands.add_parser(
+        "agent", help="export an agent to a snapshot file, or import one", formatter_class=_Help
+    )
+    agent.add_argument("action", choices=["export", "import"])
+    agent.add_argument("target", help="export: the agent id; import: the snapshot file")
+    agent.add_argument("--url", default="http://127.0.0.1:8000", help="the service")
+    agent.add_argument(
+        "--output", type=Path, default=None, help="export: the file (default agent-ID.npz)"
+    )
+
     experiment = commands.add_parser(
         "experiment", help="reproduce an experiment of the paper", formatter_class=_Help
     )
@@ -237,6 +247,26 @@ def serve(args: argparse.Namespace) -> None:
         timeout_graceful_shutdown=30,  # in-flight requests finish, then agents snapshot
         **uvicorn_options(),
     )
+
+
+def transfer(args: argparse.Namespace) -> None:
+    """`worldplan agent export ID` writes the agent's snapshot file; `worldplan agent import
+    FILE` makes the agent it holds on the service and prints its new id."""
+    from sims.client import PlannerClient
+
+    with PlannerClient(args.url) as client:
+        if args.action == "export":
+            output = args.output or Path(f"agent-{args.target}.npz")
+            data = client.export_agent(args.target)
+            output.write_bytes(data)
+            print(f"wrote {output} ({len(data)} bytes)")
+        else:
+            try:
+                data = Path(args.target).read_bytes()
+            except OSError as exc:
+                raise SystemExit(f"worldplan agent import: {exc}") from None
+            created = client.import_agent(data)
+            print(f"imported as agent {created['agent_id']} on {args.url}")
 
 
 def _seeds(text: str) -> tuple[int, ...]:
@@ -386,6 +416,8 @@ def _run(args: argparse.Namespace) -> None:
         )
         returns = [round(e["return"], 1) for e in results["episodes"]]
         print(f"returns per episode: {returns}; results and plots in {results['folder']}")
+    elif args.command == "agent":
+        transfer(args)
     elif args.command == "experiment":
         experiment(args)
     elif args.command == "openapi":

@@ -8,6 +8,9 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.problems import PROBLEM, problem_body
 
+SNAPSHOT_TYPE = "application/vnd.worldplan.snapshot"
+"""The media type of a whole-agent snapshot (`service/snapshots.py`), capped on its own."""
+
 MAX_HEADER_BYTES = 64 * 1024
 """Cap on a request's headers, names and values together (as nginx's default buffers)."""
 
@@ -18,8 +21,8 @@ class RequestLimitMiddleware:
     to the cap, before the app sees it, so that no parser upstream turns the overflow into
     a 400."""
 
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
-        self.app, self.max_bytes = app, max_bytes
+    def __init__(self, app: ASGIApp, max_bytes: int, max_snapshot_bytes: int) -> None:
+        self.app, self.max_bytes, self.max_snapshot_bytes = app, max_bytes, max_snapshot_bytes
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -31,9 +34,12 @@ class RequestLimitMiddleware:
                 send, 431, "Request headers too large", f"headers exceed {MAX_HEADER_BYTES} bytes"
             )
             return
-        declared = dict(headers).get(b"content-length")
-        if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
-            await self._reject(send)
+        fields = dict(headers)
+        snapshot = fields.get(b"content-type", b"").startswith(SNAPSHOT_TYPE.encode())
+        cap = self.max_snapshot_bytes if snapshot else self.max_bytes  # a whole agent's file
+        declared = fields.get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > cap:
+            await self._reject(send, cap)
             return
         chunks, seen = [], 0
         while True:
@@ -43,17 +49,15 @@ class RequestLimitMiddleware:
                 return
             chunks.append(message)
             seen += len(message.get("body", b""))
-            if seen > self.max_bytes:
-                await self._reject(send)
+            if seen > cap:
+                await self._reject(send, cap)
                 return
             if not message.get("more_body", False):
                 break
         await self.app(scope, _replay(chunks, receive), send)
 
-    async def _reject(self, send: Send) -> None:
-        await _problem(
-            send, 413, "Payload too large", f"request body exceeds {self.max_bytes} bytes"
-        )
+    async def _reject(self, send: Send, cap: int) -> None:
+        await _problem(send, 413, "Payload too large", f"request body exceeds {cap} bytes")
 
 
 async def _problem(send: Send, status: int, title: str, detail: str) -> None:

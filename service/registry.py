@@ -12,6 +12,7 @@ from collections.abc import Callable
 
 from models.errors import NotFound, WorldplanError
 from service.agent import Agent, AgentConfig
+from service.snapshots import load_checked
 from service.store import AgentStore, StoredAgent, StoreError, decode_state, encode_state
 
 log = logging.getLogger(__name__)
@@ -25,8 +26,9 @@ class AgentRegistry(ABC):
     """Creates, finds and deletes agents."""
 
     @abstractmethod
-    def create(self, config: AgentConfig, request: dict) -> Agent:
-        """Build and store a new agent; `request` is its creation body with defaults."""
+    def create(self, config: AgentConfig, request: dict, state: dict | None = None) -> Agent:
+        """Build and store a new agent; `request` is its creation body with defaults, and
+        `state` what a snapshot holds of it (`service/snapshots.py`), if it comes from one."""
 
     @abstractmethod
     def get(self, agent_id: str) -> Agent:
@@ -58,13 +60,15 @@ class MemoryRegistry(AgentRegistry):
         self._building = 0
         self._lock = threading.Lock()
 
-    def create(self, config: AgentConfig, request: dict) -> Agent:
+    def create(self, config: AgentConfig, request: dict, state: dict | None = None) -> Agent:
         with self._lock:  # a slot is reserved before the build, so concurrent creates count
             if len(self._agents) + self._building >= self.max_agents:
                 raise RegistryFull(f"at most {self.max_agents} agents; delete one first")
             self._building += 1
         try:
             agent = Agent(uuid.uuid4().hex[:16], config, request)  # outside the lock: slow
+            if state is not None:
+                load_checked(agent, state)  # refused whole: no agent is added
             with self._lock:
                 self._agents[agent.id] = agent
         finally:
@@ -126,8 +130,8 @@ class DurableRegistry(MemoryRegistry):
             with self._lock:
                 self._agents[agent.id] = agent
 
-    def create(self, config: AgentConfig, request: dict) -> Agent:
-        agent = super().create(config, request)
+    def create(self, config: AgentConfig, request: dict, state: dict | None = None) -> Agent:
+        agent = super().create(config, request, state)
         try:
             self.store.add_agent(agent.id, agent.request, encode_state(agent.state_dict()))
         except StoreError:

@@ -85,7 +85,9 @@ class ModelSettings(Body):
     batch_size: int = Field(32, ge=1, le=512)
     updates_per_transition: int = Field(4, ge=1, le=20)
     window: int | None = Field(None, ge=1, le=32, description="Default 1 (mlp), 8 (elman)")
-    replay_capacity: int = Field(20_000, ge=1, le=MAX_REPLAY)
+    replay_capacity: int = Field(
+        100_000, ge=1, le=MAX_REPLAY, description="Transitions kept: a whole 100k-step run"
+    )
     smoothing_weight_decay: float = Field(0.0, ge=0, le=1e3, description="0: no twin")
     error_rate: float = Field(0.05, ge=1e-6, le=1)
 

@@ -28,6 +28,9 @@ class Settings(BaseSettings):
     log_level: str = "warning"
     max_agents: int = Field(64, ge=1, description="Agents alive at once")
     max_body_bytes: int = Field(1 << 20, ge=1024, description="Largest request body accepted")
+    max_snapshot_bytes: int = Field(
+        320 << 20, ge=1024, description="Largest snapshot file accepted by POST /v1/agents"
+    )
     jit: bool = Field(True, description="Compile planning and training kernels in the background")
     data: str = Field(
         default_factory=default_data,

@@ -15,6 +15,9 @@ from typing import Any
 import httpx
 from websockets.sync.client import ClientConnection, connect
 
+SNAPSHOT_TYPE = "application/vnd.worldplan.snapshot"
+"""The media type of a whole-agent snapshot file."""
+
 Vector = Sequence[float]
 
 
@@ -159,6 +162,22 @@ class PlannerClient:
     def put_model(self, agent_id: str, weights: dict[str, Any]) -> dict[str, Any]:
         """PUT /v1/agents/{agent_id}/model."""
         return self._call("PUT", f"/v1/agents/{agent_id}/model", weights)
+
+    def export_agent(self, agent_id: str) -> bytes:
+        """GET /v1/agents/{agent_id}/snapshot: the whole agent as a portable file."""
+        response = self._http.get(f"/v1/agents/{agent_id}/snapshot")
+        if response.status_code >= 400:
+            raise PlannerError(response.status_code, response.json())
+        return response.content
+
+    def import_agent(self, snapshot: bytes) -> dict[str, Any]:
+        """POST /v1/agents with a snapshot file: the agent it holds, under a new id."""
+        response = self._http.post(
+            "/v1/agents", content=snapshot, headers={"content-type": SNAPSHOT_TYPE}
+        )
+        if response.status_code >= 400:
+            raise PlannerError(response.status_code, response.json())
+        return response.json()
 
     def stream(self, agent_id: str) -> StepStream:
         """Open the agent's WebSocket step stream."""

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 from fastapi import APIRouter, BackgroundTasks, Request, Response, status
+from fastapi.exceptions import RequestValidationError
+from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from models import validation as check
@@ -25,6 +27,7 @@ from service.schemas import (
     TransitionsAccepted,
     as_vector,
 )
+from service.snapshots import MEDIA_TYPE, export_snapshot, read_snapshot
 from service.stepping import take_step
 from service.weights import export_weights, import_weights
 
@@ -62,22 +65,64 @@ def info(agent: Agent) -> AgentInfo:
     )
 
 
-@router.post("", status_code=status.HTTP_201_CREATED)
+CREATE_BODY = {
+    "required": True,
+    "content": {
+        "application/json": {"schema": {"$ref": "#/components/schemas/AgentCreate"}},
+        MEDIA_TYPE: {
+            "schema": {"type": "string", "format": "binary"},
+            "description": "A snapshot file from GET .../snapshot: the agent as it was",
+        },
+    },
+}
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, openapi_extra={"requestBody": CREATE_BODY})
 async def create_agent(
-    body: AgentCreate,
-    request: Request,
-    registry: RegistryDep,
-    settings: SettingsDep,
-    metrics: MetricsDep,
+    request: Request, registry: RegistryDep, settings: SettingsDep, metrics: MetricsDep
 ) -> AgentInfo:
-    """Create an agent: a world model, an experience network and a planner. Built off the
-    event loop; a client that hangs up before it is built leaves no agent behind."""
+    """Create an agent: a world model, an experience network and a planner (a JSON body), or
+    the agent a snapshot file holds (its media type). Built off the event loop; a client
+    that hangs up before it is built leaves no agent behind."""
+    raw = await request.body()
+    snapshot = request.headers.get("content-type", "").startswith(MEDIA_TYPE)
+    state = None
+    if snapshot:
+        settings_json, state = await run_in_threadpool(read_snapshot, raw)
+        body = _validated(lambda: AgentCreate.model_validate(settings_json), ("snapshot",))
+    else:
+        body = _validated(lambda: AgentCreate.model_validate_json(raw), ())
     config = body.to_core(jit=settings.jit)
-    agent = await run_in_threadpool(registry.create, config, body.model_dump())
+    agent = await run_in_threadpool(registry.create, config, body.model_dump(), state)
     if await request.is_disconnected():
         registry.delete(agent.id)
         metrics.forget(agent.id)
     return info(agent)
+
+
+def _validated(parse, where: tuple[str, ...]) -> AgentCreate:
+    """Parse as FastAPI would, and answer the same 422 (under `where`) when it fails."""
+    try:
+        return parse()
+    except ValidationError as exc:
+        errors = [{**e, "loc": (*where, *e.get("loc", ()))} for e in exc.errors()]
+        raise RequestValidationError(errors) from None
+
+
+@router.get(
+    "/{agent_id}/snapshot",
+    response_class=Response,
+    responses={200: {"content": {MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}}}}},
+)
+def get_snapshot(agent: AgentDep) -> Response:
+    """The whole agent as a portable file, to make it again with POST /v1/agents."""
+    with agent.lock:
+        data = export_snapshot(agent)
+    return Response(
+        data,
+        media_type=MEDIA_TYPE,
+        headers={"content-disposition": f'attachment; filename="agent-{agent.id}.npz"'},
+    )
 
 
 @router.get("")
