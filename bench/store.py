@@ -1,7 +1,7 @@
 """`worldplan bench store`: what durable agents cost in disk and in recovery time.
 
 The small agent of `worldplan bench service` (state 5, action 1), its kernels compiled,
-steps 100,000 times through the durable registry on a real SQLite file (WAL, synchronous
+steps 100,999 times through the durable registry on a real SQLite file (WAL, synchronous
 NORMAL, the default snapshot every 1,000 logged requests), fed a damped point mass. It
 reports the store's size as it grows, the snapshot's size beside the replay it holds, and
 the time a new registry takes to bring the agent back (as after a crash: no shutdown
@@ -26,6 +26,8 @@ from service.store import FILE_NAME, AgentStore
 
 STEPS = int(os.environ.get("WORLDPLAN_BENCH_STORE_STEPS", 100_000))
 CHECKPOINTS = tuple(sorted({STEPS // 10, STEPS // 2, STEPS}))
+SNAPSHOT_EVERY = 1000
+"""The service's default."""
 FULL_LOG = 10_000
 """Steps of the agent without snapshots, whose whole log a recovery replays."""
 
@@ -75,7 +77,7 @@ def main(output: Path) -> dict:
     request = AgentCreate.model_validate(AGENT).model_dump()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "default"
-        registry = _registry(folder, every=1000)
+        registry = _registry(folder, every=SNAPSHOT_EVERY)
         agent = registry.create(_build(request), request)
         _settled(agent)
         growth, started = [], time.perf_counter()
@@ -92,7 +94,8 @@ def main(output: Path) -> dict:
                     }
                 )
 
-        _drive(agent, STEPS, checkpoint)
+        _drive(agent, STEPS + SNAPSHOT_EVERY - 1, checkpoint)  # the crash comes just before
+        # a snapshot is due, so that recovery replays the longest log it can
         stored = registry.store.agent(agent.id)
         replay = sum(
             v.nbytes for k, v in agent.state_dict().items() if k.startswith("model.replay")
@@ -103,7 +106,9 @@ def main(output: Path) -> dict:
             "log_entries_after_snapshot": len(stored.log),
         }
         start = time.perf_counter()
-        again = _registry(folder, every=1000).get(agent.id)  # no close(): as after a crash
+        again = _registry(folder, every=SNAPSHOT_EVERY).get(
+            agent.id
+        )  # no close(): as after a crash
         default_recovery = time.perf_counter() - start
         assert again.stats.steps == agent.stats.steps
 
@@ -117,7 +122,7 @@ def main(output: Path) -> dict:
         full_recovery = time.perf_counter() - start
     recovery = [
         {
-            "case": f"{STEPS:,} steps, snapshot every 1,000 (the default)",
+            "case": f"{STEPS + SNAPSHOT_EVERY - 1:,} steps, snapshot every 1,000 (the default)",
             "replayed_steps": sizes["log_entries_after_snapshot"],
             "seconds": default_recovery,
             "target_met": default_recovery < 10,
