@@ -119,6 +119,34 @@ def test_a_kill_during_steps_keeps_every_acknowledged_step(tmp_path):
     assert steps in (acknowledged[0], acknowledged[0] + 1)  # at most the one unanswered
 
 
+def test_sigterm_during_steps_answers_every_request_it_took(tmp_path):
+    env = {"WORLDPLAN_DATA": str(tmp_path)}
+    server = LocalServer(env=env)
+    run = Run()
+    with PlannerClient(server.start()) as client:
+        agent = client.create_agent(**body(run.env))["agent_id"]
+    acknowledged = [0]
+
+    def stepping() -> None:
+        with PlannerClient(server.url) as client:
+            while True:
+                try:
+                    step(client, agent, run)
+                except (httpx.TransportError, PlannerError):  # refused: the server is going
+                    return
+                acknowledged[0] += 1
+
+    thread = threading.Thread(target=stepping)
+    thread.start()
+    while acknowledged[0] < 60:
+        thread.join(0.01)
+    os.kill(server._process.pid, signal.SIGTERM)
+    assert server._process.wait(timeout=60) == 0
+    thread.join(30)
+    stored = AgentStore(tmp_path).agent(agent)
+    assert stored.log == [] and stored.sequence == acknowledged[0]  # none half-applied
+
+
 def test_sigterm_snapshots_every_agent_and_exits_0(tmp_path):
     server = LocalServer(env={"WORLDPLAN_DATA": str(tmp_path)})
     run = Run()

@@ -134,3 +134,13 @@ def test_a_folder_that_cannot_be_made_is_refused_by_name(tmp_path):
     blocked.write_text("")
     with pytest.raises(StoreError, match=f"store {blocked / FILE_NAME}"):
         AgentStore(blocked)
+
+
+def test_a_truncated_file_is_refused_by_name(tmp_path):
+    first = registry(tmp_path)
+    drive(first.create(build(REQUEST), REQUEST), 200)
+    first.close()
+    path = tmp_path / FILE_NAME
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(StoreError, match=f"store {path}: "):
+        registry(tmp_path)
