@@ -144,3 +144,21 @@ def test_a_truncated_file_is_refused_by_name(tmp_path):
     path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     with pytest.raises(StoreError, match=f"store {path}: "):
         registry(tmp_path)
+
+
+def test_an_imported_model_is_snapshotted_at_once(tmp_path):
+    from service.schemas import ModelWeights
+    from service.weights import export_weights, import_weights
+
+    first = registry(tmp_path)
+    agent = first.create(build(REQUEST), REQUEST)
+    drive(agent, 30)
+    with agent.lock:
+        weights = export_weights(agent).model_dump()
+        weights["theta"] = [0.5 * w for w in weights["theta"]]
+        import_weights(agent, ModelWeights(**weights))
+        agent.saved()
+    stored = first.store.agent(agent.id)
+    assert stored.log == [] and stored.sequence == 30
+    agent.journal = None  # the process "dies"; what it imported was not logged, but stored
+    assert registry(tmp_path).get(agent.id).model.theta.tolist() == agent.model.theta.tolist()
