@@ -109,6 +109,7 @@ class Agent:
         """Told, under the lock, of every request that changed the agent, once it has (the
         durable registry logs them; `apply` replays them)."""
         self._replayed_fit: ValueFunction | None = None
+        self._resume_refit = False
 
     # ---- what the routes call ---------------------------------------------------------
 
@@ -223,11 +224,14 @@ class Agent:
 
     def finish_replay(self) -> None:
         """After the log: a re-fit that was still running when the process ended installs
-        what it would have (the fit of the swap's replay)."""
+        what it would have (the fit of the swap's replay); one running when the snapshot
+        was taken starts again."""
         if self._replayed_fit is not None and self.value.refitting:
             self._install(self._replayed_fit)
             self._logged("refit", {})
-        self._replayed_fit = None
+        elif self._resume_refit and self._replayed_fit is None:
+            self._start_refit()  # snapshotted mid re-fit (at a shutdown, say): fit again
+        self._replayed_fit, self._resume_refit = None, False
 
     def saved(self) -> None:
         """Tell the journal to snapshot the agent now (after `PUT .../model`, which is not
@@ -343,6 +347,8 @@ class Agent:
         state = prefixed("model.", self.model.state_dict())
         if self.value is not None:
             state.update(prefixed("value.", self.value.state_dict()))
+            # a re-fit in progress is not in the numbers: the agent restarts it when loaded
+            state["value_refitting"] = np.array(self.value.refitting)
         if self.experience is not None:
             state.update(prefixed("experience.", self.experience.state_dict()))
         if self.controller.next_plan is not None:
@@ -360,6 +366,8 @@ class Agent:
         self.model.load_state_dict(section(state, "model."))
         if self.value is not None:
             self.value.load_state_dict(section(state, "value."))
+            self._resume_refit = bool(state["value_refitting"])
+            self.value.refitting = self._resume_refit  # the chain alone until it is back
         if self.experience is not None:
             self.experience.load_state_dict(section(state, "experience."))
         self.controller.next_plan = state.get("next_plan")

@@ -69,6 +69,7 @@ class MemoryRegistry(AgentRegistry):
             agent = Agent(uuid.uuid4().hex[:16], config, request)  # outside the lock: slow
             if state is not None:
                 load_checked(agent, state)  # refused whole: no agent is added
+                agent.finish_replay()
             with self._lock:
                 self._agents[agent.id] = agent
         finally:

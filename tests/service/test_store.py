@@ -162,3 +162,16 @@ def test_an_imported_model_is_snapshotted_at_once(tmp_path):
     assert stored.log == [] and stored.sequence == 30
     agent.journal = None  # the process "dies"; what it imported was not logged, but stored
     assert registry(tmp_path).get(agent.id).model.theta.tolist() == agent.model.theta.tolist()
+
+
+def test_a_snapshot_taken_during_a_refit_fits_again_when_loaded(tmp_path):
+    first = registry(tmp_path)
+    agent = first.create(build(REQUEST), REQUEST)
+    drive(agent, 60)
+    with agent.lock:
+        agent.set_objective(Objective(reinforcement_target=0.9))
+        assert agent.value.refitting
+        agent.journal.snapshot()  # as a shutdown does, mid re-fit
+    again = registry(tmp_path).get(agent.id)
+    assert again.value.refitting and again.wait_refit(120)
+    assert not again.value.refitting and again.request["objective"] == agent.request["objective"]
