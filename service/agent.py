@@ -218,7 +218,12 @@ class Agent:
                 fitted.refit(*inputs, cancelled=lambda: False)
                 self._replayed_fit = fitted
         elif kind == "refit":
-            self._install(self._replayed_fit)
+            fitted = self._replayed_fit
+            if fitted is None:  # swapped before the snapshot, which marked it as re-fitting
+                fitted, inputs = self._refit_inputs()
+                fitted.refit(*inputs, cancelled=lambda: False)
+            self._install(fitted)
+            self._replayed_fit, self._resume_refit = None, False
         else:
             raise ValueError(f"kind={kind!r}: not a logged request")
 

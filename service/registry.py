@@ -127,7 +127,12 @@ class DurableRegistry(MemoryRegistry):
         """Open the store and rebuild every stored agent: its snapshot, then its log."""
         self.store = self.open_store()
         for stored in self.store.agents():
-            agent = self._rebuilt(stored)
+            try:
+                agent = self._rebuilt(stored)
+            except (ValueError, KeyError, TypeError) as exc:  # settings this version refuses
+                raise StoreError(
+                    f"store {self.store.path}: agent {stored.id} cannot be rebuilt ({exc})"
+                ) from None
             with self._lock:
                 self._agents[agent.id] = agent
 

@@ -175,3 +175,27 @@ def test_a_snapshot_taken_during_a_refit_fits_again_when_loaded(tmp_path):
     again = registry(tmp_path).get(agent.id)
     assert again.value.refitting and again.wait_refit(120)
     assert not again.value.refitting and again.request["objective"] == agent.request["objective"]
+
+
+def test_a_refit_logged_after_a_snapshot_taken_during_it_is_installed(tmp_path):
+    first = registry(tmp_path)
+    agent = first.create(build(REQUEST), REQUEST)
+    drive(agent, 60)
+    with agent.lock:
+        agent.set_objective(Objective(reinforcement_target=0.9))
+        agent.journal.snapshot()
+    assert agent.wait_refit(120)  # the original installs its fit and logs it
+    assert [kind for _, kind, _ in first.store.agent(agent.id).log] == ["refit"]
+    agent.journal = None
+    again = registry(tmp_path).get(agent.id)
+    assert not again.value.refitting
+
+
+def test_stored_settings_this_version_refuses_are_named(tmp_path):
+    first = registry(tmp_path)
+    agent = first.create(build(REQUEST), REQUEST)
+    first.store._db.execute(
+        "UPDATE snapshots SET request = ? WHERE agent_id = ?", ('{"state_dim": 0}', agent.id)
+    )
+    with pytest.raises(StoreError, match=f"agent {agent.id} cannot be rebuilt"):
+        registry(tmp_path)
