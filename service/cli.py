@@ -195,7 +195,7 @@ def serve(args: argparse.Namespace) -> None:
 
     from models.kernel import remove_stale_partials
     from service.settings import Settings
-    from service.store import FILE_NAME, MEMORY, AgentStore, StoreError
+    from service.store import FILE_NAME, MEMORY, StoreError
 
     remove_stale_partials()  # libraries half-written by a compiler killed with its server
     # uvicorn shuts down gracefully on SIGTERM, then raises the signal again under the
@@ -221,13 +221,14 @@ def serve(args: argparse.Namespace) -> None:
             f"worldplan serve: --workers {settings.workers}: agents live in one process, so "
             "a second worker would serve none of the first one's agents; run one worker"
         )
-    if settings.data != MEMORY:  # a store that cannot be opened fails here, in one line
-        try:
-            AgentStore(Path(settings.data), settings.synchronous).close()
-        except StoreError as exc:
-            raise SystemExit(f"worldplan serve: {exc}") from None
-    for key, value in overrides.items():  # the app, maybe in worker processes, reads these
+    for key, value in overrides.items():  # the app uvicorn imports reads these
         os.environ[f"WORLDPLAN_{key.upper()}"] = str(value)
+    from service.main import app  # the very app uvicorn serves (one process, one import)
+
+    try:  # stored agents come back here, so that a bad store ends in one line
+        app.state.registry.open()
+    except StoreError as exc:
+        raise SystemExit(f"worldplan serve: {exc}") from None
     url = f"http://{settings.host}:{settings.port}"
     where = "in memory" if settings.data == MEMORY else f"in {Path(settings.data) / FILE_NAME}"
     print(

@@ -124,7 +124,10 @@ class DurableRegistry(MemoryRegistry):
         self.store: AgentStore | None = None
 
     def open(self) -> None:
-        """Open the store and rebuild every stored agent: its snapshot, then its log."""
+        """Open the store and rebuild every stored agent: its snapshot, then its log (once:
+        a second call does nothing)."""
+        if self.store is not None:
+            return
         self.store = self.open_store()
         for stored in self.store.agents():
             try:

@@ -165,3 +165,20 @@ def test_more_than_one_worker_is_refused(tmp_path, workers):
     server = LocalServer(env={"WORLDPLAN_WORKERS": workers, "WORLDPLAN_DATA": str(tmp_path)})
     with pytest.raises(RuntimeError, match="exited with 1"):
         server.start()
+
+
+def test_a_bad_store_stops_serve_with_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    (tmp_path / "agents.sqlite3").write_bytes(b"garbage" * 100)
+    done = subprocess.run(
+        [sys.executable, "-m", "service.cli", "serve", "--data", str(tmp_path), "--port", "0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 1
+    assert done.stderr.strip() == (
+        f"worldplan serve: store {tmp_path / 'agents.sqlite3'}: file is not a database"
+    )
