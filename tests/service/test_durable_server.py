@@ -90,29 +90,35 @@ def test_sigkill_at_random_moments_loses_nothing(tmp_path):
             server.stop()
 
 
-def test_a_kill_during_steps_keeps_every_acknowledged_step(tmp_path):
-    env = {"WORLDPLAN_DATA": str(tmp_path)}
-    server = LocalServer(env=env)
-    run = Run()
-    with PlannerClient(server.start()) as client:
+def stepping(server: LocalServer, run: Run, steps: int = 60) -> tuple[str, threading.Thread, list]:
+    """An agent on `server`, stepped by a thread until a request fails; returns once it has
+    `steps` acknowledged steps (the count goes on: `[acknowledged]`)."""
+    with PlannerClient(server.url) as client:
         agent = client.create_agent(**body(run.env))["agent_id"]
-    acknowledged, stop = [0], threading.Event()
+    acknowledged = [0]
 
-    def stepping() -> None:
+    def loop() -> None:
         with PlannerClient(server.url) as client:
-            while not stop.is_set():
+            while True:
                 try:
                     step(client, agent, run)
-                except (httpx.TransportError, PlannerError):
+                except (httpx.TransportError, PlannerError):  # the server went, or refused
                     return
                 acknowledged[0] += 1
 
-    thread = threading.Thread(target=stepping)
+    thread = threading.Thread(target=loop)
     thread.start()
-    while acknowledged[0] < 60:
+    while acknowledged[0] < steps:
         thread.join(0.01)
+    return agent, thread, acknowledged
+
+
+def test_a_kill_during_steps_keeps_every_acknowledged_step(tmp_path):
+    env = {"WORLDPLAN_DATA": str(tmp_path)}
+    server = LocalServer(env=env)
+    server.start()
+    agent, thread, acknowledged = stepping(server, Run())
     server.kill()  # in the middle of whatever request is in flight
-    stop.set()
     thread.join(30)
     with LocalServer(port=server.port, env=env) as url, PlannerClient(url) as client:
         steps = client.get_agent(agent)["statistics"]["steps"]
@@ -120,26 +126,9 @@ def test_a_kill_during_steps_keeps_every_acknowledged_step(tmp_path):
 
 
 def test_sigterm_during_steps_answers_every_request_it_took(tmp_path):
-    env = {"WORLDPLAN_DATA": str(tmp_path)}
-    server = LocalServer(env=env)
-    run = Run()
-    with PlannerClient(server.start()) as client:
-        agent = client.create_agent(**body(run.env))["agent_id"]
-    acknowledged = [0]
-
-    def stepping() -> None:
-        with PlannerClient(server.url) as client:
-            while True:
-                try:
-                    step(client, agent, run)
-                except (httpx.TransportError, PlannerError):  # refused: the server is going
-                    return
-                acknowledged[0] += 1
-
-    thread = threading.Thread(target=stepping)
-    thread.start()
-    while acknowledged[0] < 60:
-        thread.join(0.01)
+    server = LocalServer(env={"WORLDPLAN_DATA": str(tmp_path)})
+    server.start()
+    agent, thread, acknowledged = stepping(server, Run())
     os.kill(server._process.pid, signal.SIGTERM)
     assert server._process.wait(timeout=60) == 0
     thread.join(30)

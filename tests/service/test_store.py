@@ -164,26 +164,28 @@ def test_an_imported_model_is_snapshotted_at_once(tmp_path):
     assert registry(tmp_path).get(agent.id).model.theta.tolist() == agent.model.theta.tolist()
 
 
-def test_a_snapshot_taken_during_a_refit_fits_again_when_loaded(tmp_path):
+def snapshot_mid_refit(tmp_path):
+    """An agent snapshotted (as a shutdown does) while its cost-to-go re-fits."""
     first = registry(tmp_path)
     agent = first.create(build(REQUEST), REQUEST)
     drive(agent, 60)
     with agent.lock:
         agent.set_objective(Objective(reinforcement_target=0.9))
         assert agent.value.refitting
-        agent.journal.snapshot()  # as a shutdown does, mid re-fit
+        agent.journal.snapshot()
+    return first, agent
+
+
+def test_a_snapshot_taken_during_a_refit_fits_again_when_loaded(tmp_path):
+    _, agent = snapshot_mid_refit(tmp_path)
+    agent.journal = None  # the process "dies" before its re-fit lands
     again = registry(tmp_path).get(agent.id)
     assert again.value.refitting and again.wait_refit(120)
     assert not again.value.refitting and again.request["objective"] == agent.request["objective"]
 
 
 def test_a_refit_logged_after_a_snapshot_taken_during_it_is_installed(tmp_path):
-    first = registry(tmp_path)
-    agent = first.create(build(REQUEST), REQUEST)
-    drive(agent, 60)
-    with agent.lock:
-        agent.set_objective(Objective(reinforcement_target=0.9))
-        agent.journal.snapshot()
+    first, agent = snapshot_mid_refit(tmp_path)
     assert agent.wait_refit(120)  # the original installs its fit and logs it
     assert [kind for _, kind, _ in first.store.agent(agent.id).log] == ["refit"]
     agent.journal = None
