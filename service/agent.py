@@ -163,13 +163,15 @@ class Agent:
         return result
 
     def plan(self, state: list[float], initial_plan: list[list[float]] | None) -> PlanResult:
-        """Plan from `state` with the current context; nothing is recorded or learned."""
+        """Plan from `state` with the current context; nothing is recorded or learned (but
+        the plan is counted, and a sampling solver's generator moves on, so it is logged)."""
         self._alive()
         self.train_pending()
         arch = self.model.graph.arch
         context = self.model.context if arch.context_dim else None
         result = self.planner.plan(state, context, initial_plan)
         self._count_plan(result)
+        self._logged("plan", {"state": list(state), "initial_plan": initial_plan})
         return result
 
     def add_transitions(self, batch: dict[str, NDArray]) -> int:
@@ -207,6 +209,8 @@ class Agent:
         and is installed where the log says it was."""
         if kind == "step":
             self.step(**body)
+        elif kind == "plan":
+            self.plan(**body)
         elif kind == "transitions":
             self.add_transitions({k: np.asarray(v) for k, v in body.items()})
         elif kind == "objective":

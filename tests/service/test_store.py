@@ -61,6 +61,7 @@ def test_an_agent_rebuilt_from_the_store_is_the_same_agent(tmp_path, every):
     agent = first.create(build(REQUEST), REQUEST)
     drive(agent, 150)
     with agent.lock:
+        agent.plan([0.3, -0.2], None)  # counted, and logged
         agent.set_objective(Objective(terms=(StateTerm((0.0, 1.0), 0.0, 0.1),)))
     assert agent.wait_refit(60)
     drive(agent, 30, start=1)
@@ -71,6 +72,7 @@ def test_an_agent_rebuilt_from_the_store_is_the_same_agent(tmp_path, every):
     same(agent, again)
     assert again.request == agent.request
     assert again.stats.steps == agent.stats.steps == 180
+    assert again.stats.plans == agent.stats.plans and again.stats.episodes == agent.stats.episodes
     assert drive(again, 100, start=2) == drive(agent, 100, start=2)  # the next 100 actions
 
 
