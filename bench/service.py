@@ -61,11 +61,7 @@ def _in_process(states: list[list[float]]) -> dict[str, list[float]]:
 
     agent = Agent("bench", AgentCreate(**AGENT).to_core(jit=True), AGENT)
     agent.step(states[0], None, False)
-    kernels = [*agent.planner.kernels, *agent.model.kernels]
-    if agent.value is not None:
-        kernels += agent.value.kernels
-    for kernel in kernels:
-        kernel.wait_compiled()
+    agent.wait_compiled()
     hot, idle, plans = [], [], []
     for k in range(WARMUP + ROUNDS * PER_ROUND):
         start = time.perf_counter()

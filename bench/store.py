@@ -42,14 +42,6 @@ def _registry(folder: Path, every: int) -> DurableRegistry:
     return registry
 
 
-def _settled(agent) -> None:
-    kernels = [*agent.planner.kernels, *agent.model.kernels]
-    if agent.value is not None:
-        kernels += agent.value.kernels
-    for kernel in kernels:
-        kernel.wait_compiled()
-
-
 def _drive(agent, steps: int, on_step=None) -> None:
     rng = np.random.default_rng(0)
     state = rng.normal(size=5)
@@ -79,7 +71,7 @@ def main(output: Path) -> dict:
         folder = Path(tmp) / "default"
         registry = _registry(folder, every=SNAPSHOT_EVERY)
         agent = registry.create(_build(request), request)
-        _settled(agent)
+        agent.wait_compiled()
         growth, started = [], time.perf_counter()
 
         def checkpoint(t: int) -> None:
@@ -115,7 +107,7 @@ def main(output: Path) -> dict:
         full = Path(tmp) / "full-log"
         registry = _registry(full, every=10**9)
         unsnapshotted = registry.create(_build(request), request)
-        _settled(unsnapshotted)
+        unsnapshotted.wait_compiled()
         _drive(unsnapshotted, FULL_LOG)
         start = time.perf_counter()
         _registry(full, every=10**9).get(unsnapshotted.id)

@@ -272,16 +272,27 @@ class Agent:
         return self.planner.jit_pending or self.model.jit_pending or value
 
     @property
-    def warnings(self) -> list[str]:
-        """What runs slower than it should, for GET .../agent: kernels whose compilation
-        failed (the server's log says why) run the interpreted graph."""
+    def kernels(self) -> list:
+        """Every compiled kernel the agent runs: planner, world model, cost-to-go."""
         kernels = [*self.planner.kernels, *self.model.kernels]
         if self.value is not None:
             kernels += self.value.kernels
+        return kernels
+
+    def wait_compiled(self) -> None:
+        """Block until every kernel is compiled (or known not to be): the same numbers from
+        here on, whenever the compiler finishes."""
+        for kernel in self.kernels:
+            kernel.wait_compiled()
+
+    @property
+    def warnings(self) -> list[str]:
+        """What runs slower than it should, for GET .../agent: kernels whose compilation
+        failed (the server's log says why) run the interpreted graph."""
         return [
             f"compiling {kernel.function.name()} failed (see the server log); "
             "it runs the interpreted graph"
-            for kernel in kernels
+            for kernel in self.kernels
             if kernel.failed
         ]
 
