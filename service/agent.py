@@ -74,6 +74,8 @@ class Agent:
         self.lock = threading.Lock()
         self.deleted = False
         """Set by the registry on delete: open streams close instead of stepping on."""
+        self.replaced = False
+        """Set with `deleted` when a durable registry replaced the agent by its stored self."""
         self.on_delete: list[Callable[[], None]] = []
         """Called once the agent is deleted (open streams close themselves)."""
         self.model = WorldModel(config.model)

@@ -176,6 +176,7 @@ class DurableRegistry(MemoryRegistry):
         fresh = self._rebuilt(self.store.agent(agent.id))
         with self._lock:
             self._agents[agent.id] = fresh
+        agent.replaced = True
         agent.retire(locked=True)
         for notify in list(agent.on_delete):
             notify()

@@ -4,7 +4,8 @@ Every text message is a step request and gets one answer: a plan response, or a 
 message (`{"type", "title", "status", "detail"}` as over HTTP). Binary frames, malformed
 JSON and messages over the body cap get a problem message and the connection stays open.
 Close codes: 4404 when the agent does not exist or is deleted while the stream is open
-(at once, even while the stream is idle);
+(at once, even while the stream is idle); 1012 when a failed store write replaced the agent
+by its stored self (reconnect);
 1009 from the server (uvicorn's `ws_max_size`) for a frame far over the cap.
 """
 
@@ -19,6 +20,7 @@ from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from models.errors import InvalidArgument, NotFound
+from service.agent import Agent
 from service.problems import problem_body, validation_detail
 from service.schemas import StepRequest
 from service.stepping import take_step
@@ -28,6 +30,8 @@ router = APIRouter(tags=["agents"])
 log = logging.getLogger(__name__)
 GONE = 4404
 """Close code: the agent does not exist, or was deleted while the stream was open."""
+RELOADED = 1012
+"""Close code (RFC 6455's "service restart"): the agent was replaced by its stored self."""
 
 
 @router.websocket("/v1/agents/{agent_id}/stream")
@@ -53,7 +57,7 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
         loop.call_soon_threadsafe(deleted.set)
 
     agent.on_delete.append(on_delete)
-    closer = asyncio.ensure_future(_close_when(deleted, websocket, agent_id))
+    closer = asyncio.ensure_future(_close_when(deleted, websocket, agent))
     learning = None  # learn_after_reply: gradient steps running while the simulator moves
     try:
         while True:
@@ -99,10 +103,15 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
             await learning
 
 
-async def _close_when(deleted: asyncio.Event, websocket: WebSocket, agent_id: str) -> None:
-    """Close the stream with GONE once its agent is deleted, even while it waits idle."""
+async def _close_when(deleted: asyncio.Event, websocket: WebSocket, agent: Agent) -> None:
+    """Close the stream once its agent is deleted, even while it waits idle: GONE, or
+    RELOADED when the agent was replaced by what the store holds of it."""
     await deleted.wait()
-    await websocket.close(code=GONE, reason=f"agent {agent_id!r} was deleted")
+    if agent.replaced:
+        reason = f"agent {agent.id!r} was reloaded from the store after a failed write; reconnect"
+        await websocket.close(code=RELOADED, reason=reason)
+    else:
+        await websocket.close(code=GONE, reason=f"agent {agent.id!r} was deleted")
 
 
 class _Refused(Exception):

@@ -203,3 +203,26 @@ def test_stored_settings_this_version_refuses_are_named(tmp_path):
     )
     with pytest.raises(StoreError, match=f"agent {agent.id} cannot be rebuilt"):
         registry(tmp_path)
+
+
+def test_a_stream_of_a_reloaded_agent_closes_with_1012(tmp_path):
+    from fastapi.testclient import TestClient
+    from starlette.websockets import WebSocketDisconnect
+
+    from service.app import create_app
+    from service.settings import Settings
+
+    app = create_app(Settings(jit=False, data=str(tmp_path)))
+    with TestClient(app) as client:
+        agent_id = client.post("/v1/agents", json=REQUEST).json()["agent_id"]
+        with client.websocket_connect(f"/v1/agents/{agent_id}/stream") as stream:
+            stream.send_json({"state": [0.1, 0.2], "reinforcement": None})
+            assert stream.receive_json()["action"] is not None
+            registry = app.state.registry
+            agent = registry.get(agent_id)
+            with agent.lock:
+                registry.reload(agent)  # as after a failed write
+            with pytest.raises(WebSocketDisconnect) as closed:
+                stream.receive_json()
+        assert closed.value.code == 1012 and "reloaded from the store" in closed.value.reason
+        assert client.get(f"/v1/agents/{agent_id}").json()["statistics"]["steps"] == 1
