@@ -98,9 +98,8 @@ def main(output: Path) -> dict:
             "log_entries_after_snapshot": len(stored.log),
         }
         start = time.perf_counter()
-        again = _registry(folder, every=SNAPSHOT_EVERY).get(
-            agent.id
-        )  # no close(): as after a crash
+        # no close(): the registry is opened again as after a crash
+        again = _registry(folder, every=SNAPSHOT_EVERY).get(agent.id)
         default_recovery = time.perf_counter() - start
         assert again.stats.steps == agent.stats.steps
 

@@ -53,7 +53,9 @@ def read_snapshot(data: bytes) -> tuple[dict, dict[str, NDArray]]:
         ) from None
     if kind != FORMAT or schema != SCHEMA_VERSION:
         raise InvalidArgument(
-            "snapshot", f"{kind} schema {schema}", f"this worldplan reads {FORMAT} schema 1"
+            "snapshot",
+            f"{kind} schema {schema}",
+            f"this worldplan reads {FORMAT} schema {SCHEMA_VERSION}",
         )
     if not isinstance(request, dict):
         raise InvalidArgument("snapshot.request", type(request).__name__, "must be an object")

@@ -21,6 +21,8 @@ import json
 import sqlite3
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -118,16 +120,22 @@ class AgentStore:
     def _transaction(self) -> Any:
         return _Transaction(self._db)
 
-    def _write(self, statements: list[tuple[str, tuple]]) -> None:
-        """Run `statements` as one committed transaction."""
+    @contextmanager
+    def _guarded(self) -> Iterator[None]:
+        """Under the lock; an SQLite error becomes a StoreError naming the file (507 when
+        the database or disk is full, else 503)."""
         with self._lock:
             try:
-                with self._transaction():
-                    for sql, parameters in statements:
-                        self._db.execute(sql, parameters)
+                yield
             except sqlite3.Error as exc:
                 full = getattr(exc, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL
                 raise StoreError(f"store {self.path}: {exc}", 507 if full else 503) from None
+
+    def _write(self, statements: list[tuple[str, tuple]]) -> None:
+        """Run `statements` as one committed transaction."""
+        with self._guarded(), self._transaction():
+            for sql, parameters in statements:
+                self._db.execute(sql, parameters)
 
     # ---- what the registry and the journals call ---------------------------------------
 
@@ -175,20 +183,14 @@ class AgentStore:
 
     def agent(self, agent_id: str) -> StoredAgent:
         """One stored agent (it must exist)."""
-        with self._lock:
-            try:
-                return self._stored(agent_id)
-            except sqlite3.Error as exc:
-                raise StoreError(f"store {self.path}: {exc}") from None
+        with self._guarded():
+            return self._stored(agent_id)
 
     def agents(self) -> list[StoredAgent]:
         """Every stored agent, oldest first."""
-        with self._lock:
-            try:
-                rows = self._db.execute("SELECT id FROM agents ORDER BY created, id").fetchall()
-                return [self._stored(agent_id) for (agent_id,) in rows]
-            except sqlite3.Error as exc:
-                raise StoreError(f"store {self.path}: {exc}") from None
+        with self._guarded():
+            rows = self._db.execute("SELECT id FROM agents ORDER BY created, id").fetchall()
+            return [self._stored(agent_id) for (agent_id,) in rows]
 
     def _stored(self, agent_id: str) -> StoredAgent:
         sequence, settings, state = self._db.execute(

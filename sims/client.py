@@ -69,13 +69,7 @@ class PlannerClient:
         self.close()
 
     def _call(self, method: str, path: str, body: Any = None) -> Any:
-        response = self._http.request(method, path, json=body)
-        if response.status_code >= 400:
-            try:
-                problem = response.json()
-            except ValueError:
-                problem = {"detail": response.text}
-            raise PlannerError(response.status_code, problem)
+        response = _checked(self._http.request(method, path, json=body))
         if response.status_code == 204:
             return None
         if response.headers.get("content-type", "").startswith("text/plain"):
@@ -165,19 +159,12 @@ class PlannerClient:
 
     def export_agent(self, agent_id: str) -> bytes:
         """GET /v1/agents/{agent_id}/snapshot: the whole agent as a portable file."""
-        response = self._http.get(f"/v1/agents/{agent_id}/snapshot")
-        if response.status_code >= 400:
-            raise PlannerError(response.status_code, response.json())
-        return response.content
+        return _checked(self._http.get(f"/v1/agents/{agent_id}/snapshot")).content
 
     def import_agent(self, snapshot: bytes) -> dict[str, Any]:
         """POST /v1/agents with a snapshot file: the agent it holds, under a new id."""
-        response = self._http.post(
-            "/v1/agents", content=snapshot, headers={"content-type": SNAPSHOT_TYPE}
-        )
-        if response.status_code >= 400:
-            raise PlannerError(response.status_code, response.json())
-        return response.json()
+        headers = {"content-type": SNAPSHOT_TYPE}
+        return _checked(self._http.post("/v1/agents", content=snapshot, headers=headers)).json()
 
     def stream(self, agent_id: str) -> StepStream:
         """Open the agent's WebSocket step stream."""
@@ -224,6 +211,17 @@ class StepStream:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _checked(response: httpx.Response) -> httpx.Response:
+    """The response, or PlannerError with its problem body (or its text, if not JSON)."""
+    if response.status_code >= 400:
+        try:
+            problem = response.json()
+        except ValueError:
+            problem = {"detail": response.text}
+        raise PlannerError(response.status_code, problem)
+    return response
 
 
 def _floats(value: float | Vector | None) -> float | list[float] | None:
