@@ -8,6 +8,8 @@ interleaved rounds so that drift of the shared machine hits them all alike. In t
 rounds it times the framework's floor (`bench/floor_app.py`, a second child process): step
 routes that parse the same body and answer a real step's bytes without doing anything, and
 the same agent in two more servers that store it (SQLite, synchronous NORMAL and FULL).
+Batched steps of K = 16 environments (`/steps` and over the WebSocket) are timed in the same
+rounds, against single stepping, with the ceiling that the in-process work of a step sets.
 """
 
 from __future__ import annotations
@@ -52,6 +54,10 @@ AGENT = {
     "planner": {"horizon": 4, "iterations": 10},
 }
 ROUNDS, PER_ROUND, WARMUP = 10, 300, 200
+K = 16
+"""Environments per batched step."""
+BATCH_SPEEDUP = 4.0
+"""The target: environment steps per second batched at least this times single stepping."""
 
 
 def _in_process(states: list[list[float]]) -> dict[str, list[float]]:
@@ -77,7 +83,13 @@ def _in_process(states: list[list[float]]) -> dict[str, list[float]]:
         start = time.perf_counter()
         agent.plan(states[k % 64], None)
         plans.append(time.perf_counter() - start)
+    batched = []
+    for k in range(ROUNDS * PER_ROUND // K):
+        start = time.perf_counter()
+        agent.step_batch(states[k % 4 * K : k % 4 * K + K], [[0.5]] * K, [False] * K, [False] * K)
+        batched.append((time.perf_counter() - start) / K)
     return {
+        f"in-process steps, {K} environments, per environment": batched,
         "in-process step, back to back": hot,
         "in-process step, after 1 ms idle": idle,
         "in-process plan, back to back": plans,
@@ -107,6 +119,33 @@ def latency_rule(rows: list[dict]) -> list[dict]:
                 "in_process_us": p50[work],
                 "bound_us": bound,
                 "met": p50[route] <= bound,
+            }
+        )
+    return checks
+
+
+def batching(rows: list[dict]) -> list[dict]:
+    """Environment steps per second of the batched routes against single stepping, and the
+    ceiling: a batch can save the transport per step, not a step's own work (learning on
+    each transition and planning for each environment: the in-process batched step per
+    environment)."""
+    p50 = {row["endpoint"]: row["p50_us"] for row in rows}
+    checks = []
+    for route, single in (
+        (f"/steps, {K} environments", "/step"),
+        (f"ws steps, {K} environments", "ws step"),
+    ):
+        speedup = K * p50[single] / p50[route]
+        checks.append(
+            {
+                "route": route,
+                "p50_us": p50[route],
+                "per_environment_us": p50[route] / K,
+                "single_us": p50[single],
+                "speedup": speedup,
+                "ceiling": p50[single]
+                / p50[f"in-process steps, {K} environments, per environment"],
+                "met": speedup >= BATCH_SPEEDUP,
             }
         )
     return checks
@@ -144,7 +183,7 @@ def main(output: Path) -> dict:
         # One agent per step route and learning order: (HTTP, WebSocket) x (default, after).
         agents = [
             client.create_agent(**AGENT, learn_after_reply=after)["agent_id"]
-            for after in (False, True, False, True)
+            for after in (False, True, False, True, False, False)
         ]
         for agent in agents:
             client.step(agent, states[0])
@@ -152,6 +191,8 @@ def main(output: Path) -> dict:
         with ExitStack() as stack:
             stream = stack.enter_context(client.stream(agents[2]))
             stream_after = stack.enter_context(client.stream(agents[3]))
+            batched, stream_batched = agents[4], stack.enter_context(client.stream(agents[5]))
+            batch = [states[k : k + K] for k in range(0, 64, K)]
             agent, after = agents[:2]
             step_reply = httpx.post(  # a real answer's bytes, for the floor to send back
                 f"{url}/v1/agents/{agent}/step", json={"state": states[0], "reinforcement": 0.5}
@@ -184,6 +225,12 @@ def main(output: Path) -> dict:
                 },
                 "ws step": lambda k: stream.step(states[k % 64], 0.5),
                 "ws step, learn_after_reply": lambda k: stream_after.step(states[k % 64], 0.5),
+                f"/steps, {K} environments": lambda k: client.steps(
+                    batched, batch[k % 4], [0.5] * K
+                ),
+                f"ws steps, {K} environments": lambda k: stream_batched.steps(
+                    batch[k % 4], [0.5] * K
+                ),
                 "floor: /healthz": lambda k: bare.healthz(),
                 "floor: sync step route, no work": lambda k: bare.step("sync", states[k % 64], 0.5),
                 "floor: async step route, no work": lambda k: bare.step(
@@ -191,13 +238,16 @@ def main(output: Path) -> dict:
                 ),
                 "floor: ws echo, one threadpool hop": lambda k: echo.step(states[k % 64], 0.5),
             }
-            for call in calls.values():
-                for k in range(WARMUP):
+            count = {
+                name: PER_ROUND // K if "environments" in name else PER_ROUND for name in calls
+            }
+            for name, call in calls.items():
+                for k in range(WARMUP * count[name] // PER_ROUND):
                     call(k)
             times: dict[str, list[float]] = {name: [] for name in calls}
             for _ in tqdm(range(ROUNDS), desc="service rounds", leave=False):
                 for name, call in calls.items():
-                    for k in range(PER_ROUND):
+                    for k in range(count[name]):
                         start = time.perf_counter()
                         call(k)
                         times[name].append(time.perf_counter() - start)
@@ -224,12 +274,20 @@ def main(output: Path) -> dict:
         store,
         ["route", "p50_us", "in_memory_us", "ratio", "met"],
     )
+    batches = batching(rows)
+    print_table(
+        f"Batched steps: environment steps per second against single stepping (target: at "
+        f"least {BATCH_SPEEDUP:g}x at K = {K}; ceiling: single step / in-process step)",
+        batches,
+        ["route", "p50_us", "per_environment_us", "single_us", "speedup", "ceiling", "met"],
+    )
     result = {
         "compiled": compiled,
         "agent": AGENT,
         "latency": rows,
         "latency_rule": rule,
         "durability": store,
+        "batching": batches,
     }
     write_json(output, result)
     print(f"wrote {output}")

@@ -294,26 +294,44 @@ class WorldModel:
         `truncated` marks episode ends by a time limit: they end the episode like
         `terminals`, but the state reached is not absorbing (a cost-to-go bootstraps there)."""
         arch = self.graph.arch
-        s = check.rows("states", states, arch.state_dim)
+        s, a, s1, r, updated = self._validated(states, actions, next_states, reinforcements)
         n = s.shape[0]
-        a = self._rows_of("actions", actions, arch.action_dim, n)
-        s1 = self._rows_of("next_states", next_states, arch.state_dim, n)
-        r = self._rows_of("reinforcements", reinforcements, arch.reinforcement_dim, n)
         done = np.zeros(n, dtype=bool) if terminals is None else np.asarray(terminals, dtype=bool)
         if done.shape != (n,):
             raise InvalidArgument("terminals", terminals, f"must have shape ({n},)")
         cut = np.zeros(n, dtype=bool) if truncated is None else np.asarray(truncated, dtype=bool)
         if cut.shape != (n,):
             raise InvalidArgument("truncated", truncated, f"must have shape ({n},)")
-        if self.config.binary_reinforcement and not np.all((r >= 0) & (r <= 1)):
-            raise InvalidArgument("reinforcements", r.tolist(), "must lie in [0, 1] when binary")
-        updated = self._observed(s, a, s1, r)  # refused here, before anything is stored
         for k in range(n):  # errors first, with the statistics the model had before
             self._record(s[k], a[k], s1[k], r[k], bool(done[k] or cut[k]), bool(done[k]))
         self.normalizers = updated
         self._norm = None
         newest = self.replay.newest_starts(n, arch.window)
         return np.repeat(newest, self.config.updates_per_transition)
+
+    def validate(
+        self,
+        states: ArrayLike,
+        actions: ArrayLike,
+        next_states: ArrayLike,
+        reinforcements: ArrayLike,
+    ) -> None:
+        """Raise the InvalidArgument that `record` would raise for these transitions, and
+        change nothing."""
+        self._validated(states, actions, next_states, reinforcements)
+
+    def _validated(self, states, actions, next_states, reinforcements):
+        """The transitions as arrays and the normalisers with them folded in; refused here,
+        before anything is stored."""
+        arch = self.graph.arch
+        s = check.rows("states", states, arch.state_dim)
+        n = s.shape[0]
+        a = self._rows_of("actions", actions, arch.action_dim, n)
+        s1 = self._rows_of("next_states", next_states, arch.state_dim, n)
+        r = self._rows_of("reinforcements", reinforcements, arch.reinforcement_dim, n)
+        if self.config.binary_reinforcement and not np.all((r >= 0) & (r <= 1)):
+            raise InvalidArgument("reinforcements", r.tolist(), "must lie in [0, 1] when binary")
+        return s, a, s1, r, self._observed(s, a, s1, r)
 
     def train(self, starts: NDArray[np.int64]) -> None:
         """The second half of `update`: one gradient step per replay position in `starts`."""

@@ -28,9 +28,13 @@ from models import (
     WorldModel,
 )
 from models import validation as check
-from models.errors import NotFound
+from models.errors import InvalidArgument, NotFound
 from models.persistence import prefixed, section
+from models.replay import NONE
 from models.value import ValueConfig, ValueFunction
+
+MAX_STREAMS = 64
+"""Environments one batched step may carry."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,6 +65,20 @@ class Statistics:
     plans: int = 0
     last_plan_ms: float | None = None
     created: float = field(default_factory=time.time)
+
+
+@dataclass(slots=True)
+class Stream:
+    """What one environment of a batched step keeps between its steps."""
+
+    previous: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+    """The state it was in and the action it was sent (None at an episode's start)."""
+    next_plan: NDArray[np.float64] | None = None
+    """Its previous plan, shifted: the warm start of its next one."""
+    context: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    """The recurrent model's running context."""
+    cursor: tuple[int, int] = (NONE, NONE)
+    """Its place in the replay (`ReplayBuffer.cursor`)."""
 
 
 class Agent:
@@ -112,6 +130,13 @@ class Agent:
         durable registry logs them; `apply` replays them)."""
         self._replayed_fit: ValueFunction | None = None
         self._resume_refit = False
+        self._active = 0
+        """The stream whose state is in `previous`, the controller, the model's context and
+        the replay's cursor: 0 between requests."""
+        self._parked: dict[int, Stream] = {}
+        """The other streams of batched steps."""
+        self.step_cost = None
+        """The service's predicted cost of one step of these settings, once asked for."""
 
     # ---- what the routes call ---------------------------------------------------------
 
@@ -132,27 +157,9 @@ class Agent:
         """
         self._alive()
         self.train_pending()
-        arch = self.model.graph.arch
-        s = check.array("state", state, (arch.state_dim,))
-        r = (
-            None
-            if reinforcement is None
-            else check.array("reinforcement", reinforcement, (arch.reinforcement_dim,))
-        )
-        if self.previous is not None and r is None:
-            self._end_episode()  # a new episode began without a terminal step
-        if self.previous is not None and r is not None:
-            self._record(s, r, terminal, truncated)
-        self.stats.steps += 1
-        if terminal or truncated:
-            self._end_episode()
-            result = None
-        else:
-            context = self.model.context if arch.context_dim else None
-            action, result = self.controller.act(s, context)
-            self.previous = (s, action)
-            self._count_plan(result)
-            result.actions[0] = action  # the executed action, exploration noise included
+        s, r = self._checked(state, reinforcement, "state", "reinforcement")
+        self._learn_or_wait(self._observe(s, r, terminal, truncated))
+        result = self._act(s, terminal or truncated)
         self._logged(
             "step",
             {
@@ -163,6 +170,68 @@ class Agent:
             },
         )
         return result
+
+    def step_batch(
+        self,
+        states: list[list[float]],
+        reinforcements: list[list[float] | None],
+        terminals: list[bool],
+        truncated: list[bool],
+    ) -> list[PlanResult | None]:
+        """One step of K environments at once (a vectorised simulator): environment k is the
+        agent's stream k, with its own previous step, shifted plan and recurrent context
+        (stream 0 is also the one `step` drives). All K transitions are recorded and
+        learned from, with the same gradient steps per transition as `step`, then all K
+        plan. A bad entry refuses the whole batch before anything changes."""
+        self._alive()
+        self.train_pending()
+        if not 1 <= len(states) <= MAX_STREAMS:
+            raise InvalidArgument("states", f"{len(states)} states", f"1 to {MAX_STREAMS}")
+        for name, values in (
+            ("reinforcements", reinforcements),
+            ("terminals", terminals),
+            ("truncated", truncated),
+        ):
+            if len(values) != len(states):
+                raise InvalidArgument(
+                    name, f"{len(values)} entries", f"one per state ({len(states)})"
+                )
+        rows = [
+            self._checked(s, r, f"states.{k}", f"reinforcements.{k}")
+            for k, (s, r) in enumerate(zip(states, reinforcements, strict=True))
+        ]
+        self._validate(
+            [
+                (*self._stream(k).previous, s, r)
+                for k, (s, r) in enumerate(rows)
+                if self._stream(k).previous is not None and r is not None
+            ]
+        )
+        starts = []
+        try:
+            for k, (s, r) in enumerate(rows):
+                self._switch(k)
+                found = self._observe(s, r, bool(terminals[k]), bool(truncated[k]))
+                if found is not None:
+                    starts.append(found)
+            if starts:
+                self._learn_or_wait(np.concatenate(starts))
+            results = []
+            for k, (s, _) in enumerate(rows):
+                self._switch(k)
+                results.append(self._act(s, bool(terminals[k] or truncated[k])))
+        finally:
+            self._switch(0)
+        self._logged(
+            "steps",
+            {
+                "states": [s.tolist() for s, _ in rows],
+                "reinforcements": [None if r is None else r.tolist() for _, r in rows],
+                "terminals": [bool(t) for t in terminals],
+                "truncated": [bool(t) for t in truncated],
+            },
+        )
+        return results
 
     def plan(self, state: list[float], initial_plan: list[list[float]] | None) -> PlanResult:
         """Plan from `state` with the current context; nothing is recorded or learned (but
@@ -211,6 +280,8 @@ class Agent:
         and is installed where the log says it was."""
         if kind == "step":
             self.step(**body)
+        elif kind == "steps":
+            self.step_batch(**body)
         elif kind == "plan":
             self.plan(**body)
         elif kind == "transitions":
@@ -377,6 +448,8 @@ class Agent:
             state["next_plan"] = self.controller.next_plan
         if self.previous is not None:
             state["previous_state"], state["previous_action"] = self.previous
+        for k, stream in sorted(self._parked.items()):
+            state.update(prefixed(f"streams.{k}.", _stream_state(stream)))
         state["controller_rng"] = np.array(json.dumps(self.controller.rng.bit_generator.state))
         if hasattr(self.planner.solver, "state_dict"):  # a sampling solver's generator
             state["solver"] = np.array(json.dumps(self.planner.solver.state_dict()))
@@ -398,6 +471,13 @@ class Agent:
             if "previous_state" in state
             else None
         )
+        self._parked = {}
+        for name in state:
+            if name.startswith("streams.") and name.endswith(".cursor"):
+                k = int(name.split(".")[1])
+                if not 0 < k < MAX_STREAMS:
+                    raise ValueError(f"streams.{k}: streams are 1 to {MAX_STREAMS - 1}")
+                self._parked[k] = _stream_from(section(state, f"streams.{k}."))
         self.controller.rng.bit_generator.state = json.loads(str(state["controller_rng"]))
         if "solver" in state:
             self.planner.solver.load_state_dict(json.loads(str(state["solver"])))
@@ -416,24 +496,95 @@ class Agent:
 
     # ---- internals ----------------------------------------------------------------------
 
+    def _checked(self, state, reinforcement, state_name: str, reinforcement_name: str):
+        arch = self.model.graph.arch
+        s = check.array(state_name, state, (arch.state_dim,))
+        r = (
+            None
+            if reinforcement is None
+            else check.array(reinforcement_name, reinforcement, (arch.reinforcement_dim,))
+        )
+        return s, r
+
+    def _validate(self, transitions: list[tuple[NDArray, ...]]) -> None:
+        """Refuse, before anything is recorded, what the model would refuse to record of
+        these (state, action, next state, reinforcement) transitions."""
+        if transitions and self.config.learning:
+            self.model.validate(*(np.stack(x) for x in zip(*transitions, strict=True)))
+
+    def _observe(
+        self, state: NDArray, reinforcement: NDArray | None, terminal: bool, truncated: bool
+    ) -> NDArray[np.int64] | None:
+        """Record the active stream's transition into `state` (if it had a previous step)
+        and end its episode if this step did; the replay positions to learn on, if any."""
+        starts = None
+        if self.previous is not None and reinforcement is None:
+            self._end_episode()  # a new episode began without a terminal step
+        if self.previous is not None and reinforcement is not None:
+            starts = self._record(state, reinforcement, terminal, truncated)
+        self.stats.steps += 1
+        if terminal or truncated:
+            self._end_episode()
+        return starts
+
+    def _act(self, state: NDArray, ended: bool) -> PlanResult | None:
+        """Plan for the active stream from `state` (None if its episode just ended)."""
+        if ended:
+            return None
+        arch = self.model.graph.arch
+        context = self.model.context if arch.context_dim else None
+        action, result = self.controller.act(state, context)
+        self.previous = (state, action)
+        self._count_plan(result)
+        result.actions[0] = action  # the executed action, exploration noise included
+        return result
+
+    def _learn_or_wait(self, starts: NDArray[np.int64] | None) -> None:
+        if starts is None:
+            return
+        if self.config.learn_after_reply:
+            self.untrained = starts
+        else:
+            self._learn(starts)
+
     def _record(
         self, state: NDArray, reinforcement: NDArray, terminal: bool, truncated: bool
-    ) -> None:
+    ) -> NDArray[np.int64] | None:
         previous_state, previous_action = self.previous
+        starts = None
         if self.config.learning:
-            model = self.model
-            starts = model.record(
+            starts = self.model.record(
                 previous_state, previous_action, state, reinforcement, [terminal], [truncated]
             )
-            if self.config.learn_after_reply:
-                self.untrained = starts
-            else:
-                self._learn(starts)
         elif terminal or truncated:
             self.model.reset_context()
         else:
             self.model.advance_context(previous_state, previous_action)
         self.stats.transitions += 1
+        return starts
+
+    def _stream(self, k: int) -> Stream:
+        """Stream k as it is parked (the active one as it stands)."""
+        if k == self._active:
+            return Stream(
+                self.previous,
+                self.controller.next_plan,
+                self.model.context,
+                self.model.replay.cursor,
+            )
+        return self._parked.get(k) or Stream(context=np.zeros(self.model.graph.arch.context_dim))
+
+    def _switch(self, k: int) -> None:
+        """Make stream k the active one: its previous step, plan, context and replay cursor
+        in the fields that `step` uses; the active one parked."""
+        if k == self._active:
+            return
+        self._parked[self._active] = self._stream(self._active)
+        stream = self._stream(k)
+        self._parked.pop(k, None)
+        self.previous, self.controller.next_plan = stream.previous, stream.next_plan
+        self.model.context, self.model.replay.cursor = stream.context, stream.cursor
+        self._active = k
 
     def _end_episode(self) -> None:
         self.previous = None
@@ -444,3 +595,20 @@ class Agent:
     def _count_plan(self, result: PlanResult) -> None:
         self.stats.plans += 1
         self.stats.last_plan_ms = result.solve_time * 1e3
+
+
+def _stream_state(stream: Stream) -> dict[str, NDArray]:
+    state = {"context": stream.context, "cursor": np.array(stream.cursor, dtype=np.int64)}
+    if stream.next_plan is not None:
+        state["next_plan"] = stream.next_plan
+    if stream.previous is not None:
+        state["previous_state"], state["previous_action"] = stream.previous
+    return state
+
+
+def _stream_from(state: dict[str, NDArray]) -> Stream:
+    previous = (
+        (state["previous_state"], state["previous_action"]) if "previous_state" in state else None
+    )
+    cursor = tuple(int(v) for v in state["cursor"])
+    return Stream(previous, state.get("next_plan"), np.asarray(state["context"]), cursor)

@@ -23,7 +23,7 @@ from models.errors import InvalidArgument
 from models.planner import SAMPLING_DEFAULTS
 from models.validation import MAX_VALUE, MAX_WEIGHT
 from models.value import ValueConfig
-from service.agent import AgentConfig
+from service.agent import MAX_STREAMS, AgentConfig
 from service.costs import MAX_STEP_SECONDS, StepCost, mlp_weights, step_cost
 
 MAX_DIM = 64
@@ -477,6 +477,50 @@ class StepRequest(Body):
     )
 
 
+class BatchStepRequest(Body):
+    """One step of K environments at once (a vectorised simulator): entry k of each list
+    belongs to environment k, which is the agent's stream k, with its own previous step,
+    shifted plan and recurrent context (`/step` drives stream 0)."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {"states": [[0.0, 1.0, 0.0, 0.2, -0.1], [0.1, 1.0, 0.0, 0.0, 0.3]]},
+                {
+                    "states": [[0.0, 1.0, 0.0, 0.2, -0.1], [0.1, 1.0, 0.0, 0.0, 0.3]],
+                    "reinforcements": [0.8, 0.6],
+                    "terminals": [False, True],
+                },
+            ]
+        }
+    )
+
+    states: Annotated[list[Vector], Field(min_length=1, max_length=MAX_STREAMS)]
+    reinforcements: (
+        Annotated[list[Number | Vector | None], Field(max_length=MAX_STREAMS)] | None
+    ) = Field(None, description="One per state (null: each environment starts an episode)")
+    terminals: Annotated[list[bool], Field(max_length=MAX_STREAMS)] | None = Field(
+        None, description="One per state (null: none ended)"
+    )
+    truncated: Annotated[list[bool], Field(max_length=MAX_STREAMS)] | None = Field(
+        None, description="One per state (null: none was cut by a time limit)"
+    )
+
+    def columns(self) -> dict[str, list]:
+        """The keyword arguments of `Agent.step_batch`, every list one per state."""
+        k = len(self.states)
+        return {
+            "states": self.states,
+            "reinforcements": (
+                [as_vector(r) for r in self.reinforcements]
+                if self.reinforcements is not None
+                else [None] * k
+            ),
+            "terminals": self.terminals if self.terminals is not None else [False] * k,
+            "truncated": self.truncated if self.truncated is not None else [False] * k,
+        }
+
+
 class PlanRequest(Body):
     """Plan from `state` without recording or learning anything."""
 
@@ -534,6 +578,12 @@ class PlanResponse(BaseModel):
             solve_ms=result.solve_time * 1e3,
             cost_to_go=result.cost_to_go,
         )
+
+
+class BatchStepResponse(BaseModel):
+    """The answer to a batched step: what `/step` answers, once per environment."""
+
+    steps: list[PlanResponse]
 
 
 class Transition(Body):

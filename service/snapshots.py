@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from models.errors import InvalidArgument
 from models.persistence import prefixed, section
 from models.validation import MAX_VALUE
-from service.agent import Agent
+from service.agent import MAX_STREAMS, Agent
 from service.limits import SNAPSHOT_TYPE
 from service.store import SCHEMA_VERSION, decode_state, encode_state
 
@@ -74,7 +74,11 @@ def load_checked(agent: Agent, state: dict[str, NDArray]) -> None:
     optional = {"next_plan", "previous_state", "previous_action"}
     if "previous_state" in state or "previous_action" in state:
         optional -= {"previous_state", "previous_action"}  # both or neither
+    links = {f"model.replay.{name}" for name in ("successor", "predecessor", "last")}
+    if not links & set(state):
+        optional |= links  # a snapshot from before the streams: the links are rebuilt
     template = {k: v for k, v in template.items() if k in state or k not in optional}
+    template.update(_stream_template(agent, template, state))
     if set(state) != set(template):
         extra, missing = sorted(set(state) - set(template)), sorted(set(template) - set(state))
         raise InvalidArgument(
@@ -108,3 +112,27 @@ def load_checked(agent: Agent, state: dict[str, NDArray]) -> None:
         agent.load_state_dict(state)
     except (ValueError, KeyError, TypeError, IndexError) as exc:
         raise InvalidArgument("snapshot", "its contents", f"cannot be loaded ({exc})") from None
+
+
+def _stream_template(agent: Agent, template: dict, state: dict) -> dict[str, NDArray]:
+    """What each parked stream of batched steps in `state` must hold (`Agent.state_dict`)."""
+    streams = {name.split(".")[1] for name in state if name.startswith("streams.")}
+    context = agent.model.context
+    expected = {}
+    for k in sorted(streams):
+        if not (k.isdigit() and 0 < int(k) < MAX_STREAMS):
+            raise InvalidArgument("snapshot", f"streams.{k}", f"streams are 1 to {MAX_STREAMS - 1}")
+        prefix = f"streams.{k}."
+        expected[prefix + "context"] = context
+        expected[prefix + "cursor"] = np.zeros(2, dtype=np.int64)
+        for name in ("next_plan", "previous_state", "previous_action"):
+            if prefix + name in state:
+                expected[prefix + name] = template.get(name, _OPTIONAL[name](agent))
+    return expected
+
+
+_OPTIONAL = {
+    "next_plan": lambda a: np.zeros((a.config.planner.horizon, a.model.graph.arch.action_dim)),
+    "previous_state": lambda a: np.zeros(a.model.graph.arch.state_dim),
+    "previous_action": lambda a: np.zeros(a.model.graph.arch.action_dim),
+}

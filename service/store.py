@@ -50,7 +50,7 @@ CREATE TABLE snapshots (
 CREATE TABLE log (
     agent_id TEXT NOT NULL REFERENCES agents (id) ON DELETE CASCADE,
     sequence INTEGER NOT NULL,
-    kind TEXT NOT NULL,              -- step, transitions, objective, refit
+    kind TEXT NOT NULL,              -- step, steps, plan, transitions, objective, refit
     body TEXT NOT NULL,              -- its arguments (JSON; floats round-trip exactly)
     PRIMARY KEY (agent_id, sequence)
 ) WITHOUT ROWID;

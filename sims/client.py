@@ -130,6 +130,20 @@ class PlannerClient:
         }
         return StepReply.from_json(self._call("POST", f"/v1/agents/{agent_id}/step", body))
 
+    def steps(
+        self,
+        agent_id: str,
+        states: Sequence[Vector],
+        reinforcements: Sequence[float | Vector | None] | None = None,
+        terminals: Sequence[bool] | None = None,
+        truncated: Sequence[bool] | None = None,
+    ) -> list[StepReply]:
+        """POST /v1/agents/{agent_id}/steps: one step of K environments (a vectorised
+        simulator), environment k on the agent's stream k; one reply per environment."""
+        body = _batch(states, reinforcements, terminals, truncated)
+        data = self._call("POST", f"/v1/agents/{agent_id}/steps", body)
+        return [StepReply.from_json(step) for step in data["steps"]]
+
     def plan(
         self, agent_id: str, state: Vector, initial_plan: Sequence[Vector] | None = None
     ) -> StepReply:
@@ -187,20 +201,31 @@ class StepStream:
         truncated: bool = False,
     ) -> StepReply:
         """Send one step, wait for its answer."""
-        self._connection.send(
-            json.dumps(
-                {
-                    "state": list(map(float, state)),
-                    "reinforcement": _floats(reinforcement),
-                    "terminal": terminal,
-                    "truncated": truncated,
-                }
-            )
-        )
+        body = {
+            "state": list(map(float, state)),
+            "reinforcement": _floats(reinforcement),
+            "terminal": terminal,
+            "truncated": truncated,
+        }
+        return StepReply.from_json(self._exchange(body))
+
+    def steps(
+        self,
+        states: Sequence[Vector],
+        reinforcements: Sequence[float | Vector | None] | None = None,
+        terminals: Sequence[bool] | None = None,
+        truncated: Sequence[bool] | None = None,
+    ) -> list[StepReply]:
+        """Send one step of K environments, wait for the K answers."""
+        data = self._exchange(_batch(states, reinforcements, terminals, truncated))
+        return [StepReply.from_json(step) for step in data["steps"]]
+
+    def _exchange(self, body: dict[str, Any]) -> dict[str, Any]:
+        self._connection.send(json.dumps(body))
         data = json.loads(self._connection.recv())
         if "detail" in data and "status" in data and isinstance(data["status"], int):
             raise PlannerError(data["status"], data)
-        return StepReply.from_json(data)
+        return data
 
     def close(self) -> None:
         """Close the connection."""
@@ -228,3 +253,14 @@ def _floats(value: float | Vector | None) -> float | list[float] | None:
     if value is None or isinstance(value, int | float):
         return None if value is None else float(value)
     return [float(v) for v in value]
+
+
+def _batch(states, reinforcements, terminals, truncated) -> dict[str, Any]:
+    body: dict[str, Any] = {"states": [list(map(float, state)) for state in states]}
+    if reinforcements is not None:
+        body["reinforcements"] = [_floats(r) for r in reinforcements]
+    if terminals is not None:
+        body["terminals"] = [bool(t) for t in terminals]
+    if truncated is not None:
+        body["truncated"] = [bool(t) for t in truncated]
+    return body

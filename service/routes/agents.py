@@ -9,15 +9,15 @@ from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from models import validation as check
-from models.errors import InvalidArgument
 from service.agent import Agent
-from service.costs import MAX_BATCH_SECONDS
 from service.deps import AgentDep, MetricsDep, RegistryDep, SettingsDep
 from service.schemas import (
     AgentCreate,
     AgentInfo,
     AgentList,
     AgentStatistics,
+    BatchStepRequest,
+    BatchStepResponse,
     ModelWeights,
     ObjectiveSchema,
     PlanRequest,
@@ -28,7 +28,7 @@ from service.schemas import (
     as_vector,
 )
 from service.snapshots import MEDIA_TYPE, export_snapshot, read_snapshot
-from service.stepping import take_step
+from service.stepping import check_cost, take_step, take_steps
 from service.weights import export_weights, import_weights
 
 PROBLEMS = {
@@ -163,6 +163,20 @@ def step(
     return Response(reply, media_type="application/json")
 
 
+@router.post("/{agent_id}/steps", response_model=BatchStepResponse)
+def steps(
+    body: BatchStepRequest, agent: AgentDep, metrics: MetricsDep, after: BackgroundTasks
+) -> Response:
+    """One step of K environments (a vectorised simulator): each is the agent's stream k,
+    with its own plan and context; all K transitions are learned from, then all K plan.
+    A batch whose steps would take over MAX_BATCH_SECONDS is refused (422) with the size
+    that fits."""
+    reply, untrained = take_steps(agent, body, metrics)
+    if untrained:
+        after.add_task(agent.learn)
+    return Response(reply, media_type="application/json")
+
+
 @router.post("/{agent_id}/plan", response_model=PlanResponse)
 def plan(body: PlanRequest, agent: AgentDep, metrics: MetricsDep) -> Response:
     """Plan from a given state without recording or learning anything."""
@@ -178,7 +192,9 @@ def add_transitions(body: TransitionBatch, agent: AgentDep) -> TransitionsAccept
     """Learn from a batch of recorded (offline or replayed) transitions; a batch that would
     take over MAX_BATCH_SECONDS to learn from is refused (422) with the size that fits."""
     arch = agent.model.graph.arch
-    _check_batch_cost(agent, len(body.transitions))
+    check_cost(
+        agent, "transitions", len(body.transitions), "learn from", lambda c: c.per_transition
+    )
     batch = {
         "states": [t.state for t in body.transitions],
         "actions": [t.action for t in body.transitions],
@@ -200,21 +216,6 @@ def add_transitions(body: TransitionBatch, agent: AgentDep) -> TransitionsAccept
         accepted = agent.add_transitions(batch)
         return TransitionsAccepted(
             accepted=accepted, transitions=agent.stats.transitions, model_error=agent.model.error
-        )
-
-
-def _check_batch_cost(agent: Agent, size: int) -> None:
-    request = AgentCreate.model_validate(agent.request)
-    core = request.to_core(jit=False)
-    each = request.step_cost(core.model.architecture, core.planner).per_transition
-    if size * each > MAX_BATCH_SECONDS:
-        fits = max(int(MAX_BATCH_SECONDS / each), 1)
-        raise InvalidArgument(
-            "transitions",
-            f"{size} transitions",
-            f"would take about {size * each:.2g} s to learn from ({each:.2g} s each on the "
-            f"slowest path), over the {MAX_BATCH_SECONDS:g} s cap: send at most {fits} per "
-            "request",
         )
 
 

@@ -1,8 +1,10 @@
 """WebSocket /v1/agents/{agent_id}/stream: step messages over one connection.
 
 Every text message is a step request and gets one answer: a plan response, or a problem
-message (`{"type", "title", "status", "detail"}` as over HTTP). Binary frames, malformed
-JSON and messages over the body cap get a problem message and the connection stays open.
+message (`{"type", "title", "status", "detail"}` as over HTTP). A message with a `states`
+field is a batched step of K environments, answered as `POST .../steps` answers. Binary
+frames, malformed JSON and messages over the body cap get a problem message and the
+connection stays open.
 Close codes: 4404 when the agent does not exist or is deleted while the stream is open
 (at once, even while the stream is idle); 1012 when a failed store write replaced the agent
 by its stored self (reconnect);
@@ -22,8 +24,8 @@ from starlette.concurrency import run_in_threadpool
 from models.errors import InvalidArgument, NotFound
 from service.agent import Agent
 from service.problems import problem_body, validation_detail
-from service.schemas import StepRequest
-from service.stepping import take_step
+from service.schemas import BatchStepRequest, StepRequest
+from service.stepping import take_step, take_steps
 from service.store import StoreError
 
 router = APIRouter(tags=["agents"])
@@ -48,7 +50,9 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
     metrics = websocket.app.state.metrics
 
     def step(message: str) -> tuple[str, bool]:
-        """Parse and take one step, both off the event loop."""
+        """Parse and take one step (or a batched one), both off the event loop."""
+        if '"states"' in message:
+            return take_steps(agent, BatchStepRequest.model_validate_json(message), metrics)
         return take_step(agent, StepRequest.model_validate_json(message), metrics)
 
     loop, deleted = asyncio.get_running_loop(), asyncio.Event()

@@ -22,4 +22,4 @@ def test_truncated_transitions_end_the_episode_but_do_not_absorb():
     rows = model.replay.transitions(np.arange(3))
     np.testing.assert_array_equal(rows["terminals"].ravel(), [0.0, 1.0, 0.0])
     assert model.replay.episode_start[2] == 2  # the terminal ended the first episode
-    assert model.replay._current_start == 3  # and the truncation the second
+    assert model.replay.cursor == (-1, -1)  # and the truncation the second

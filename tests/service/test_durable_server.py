@@ -29,8 +29,8 @@ def body(env) -> dict:
 class Run:
     """A cartpole stepped through one agent, one step per call."""
 
-    def __init__(self) -> None:
-        self.env = suite.load("cartpole", "balance", task_kwargs={"random": 4})
+    def __init__(self, seed: int = 4) -> None:
+        self.env = suite.load("cartpole", "balance", task_kwargs={"random": seed})
         self.time_step = self.env.reset()
         self.reward: float | None = None
 
@@ -85,6 +85,41 @@ def test_sigkill_at_random_moments_loses_nothing(tmp_path):
                 assert step(durable, agent, durable_run) == step(
                     reference, reference_agent, reference_run
                 )
+        finally:
+            durable.close()
+            server.stop()
+
+
+def steps(client: PlannerClient, agent: str, runs: list[Run]) -> list:
+    """One batched step of every run (each its own stream of the agent)."""
+    states, rewards, lasts = zip(*(run.request() for run in runs), strict=True)
+    replies = client.steps(agent, states, rewards, truncated=lasts)
+    for run, reply in zip(runs, replies, strict=True):
+        run.apply(reply.action)
+    return [reply.action for reply in replies]
+
+
+def test_batched_steps_survive_a_kill_with_every_environment_s_stream(tmp_path):
+    """Three cartpoles stepped together: streams parked in snapshots and in the log come
+    back after SIGKILL, and every environment's actions go on as without the kill."""
+    env = {"WORLDPLAN_DATA": str(tmp_path), "WORLDPLAN_SNAPSHOT_EVERY": "40"}
+    reference_runs, durable_runs = [Run(k) for k in range(3)], [Run(k) for k in range(3)]
+    with LocalServer() as reference_url, PlannerClient(reference_url) as reference:
+        reference_agent = reference.create_agent(**body(reference_runs[0].env))["agent_id"]
+        server = LocalServer(env=env)
+        durable = PlannerClient(server.start())
+        agent = durable.create_agent(**body(durable_runs[0].env))["agent_id"]
+        try:
+            for t in range(150):
+                if t in (70, 125):
+                    server.kill()
+                    durable.close()
+                    server = LocalServer(port=server.port, env=env)
+                    durable = PlannerClient(server.start())
+                assert steps(durable, agent, durable_runs) == steps(
+                    reference, reference_agent, reference_runs
+                )
+            assert learned(durable, agent) == learned(reference, reference_agent)
         finally:
             durable.close()
             server.stop()
