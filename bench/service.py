@@ -25,8 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bench.report import percentiles, print_table, write_json
-from sims.client import PlannerClient
-from sims.server import LocalServer
+from client import LocalServer, PlannerClient
 
 
 class FloorServer(LocalServer):
@@ -40,7 +39,7 @@ class FloorServer(LocalServer):
 
 _FLOOR = """
 import sys, uvicorn
-from service.cli import uvicorn_options
+from service.serve import uvicorn_options
 uvicorn.run("bench.floor_app:app", host="127.0.0.1", port=int(sys.argv[1]),
             log_level="warning", **uvicorn_options())
 """

@@ -1,1 +1,2 @@
-"""Simulators and their client: they reach the planner only over HTTP and WebSocket."""
+"""Simulators: the arm-ball domain, the Gymnasium adapter, and the loop that steps a task
+through the service (`worldplan run`). They reach the planner only through `client`."""

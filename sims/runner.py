@@ -30,9 +30,12 @@ os.environ.setdefault("MUJOCO_GL", "disable")  # no rendering: no OpenGL context
 from dm_control import suite  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from sims.client import PlannerClient  # noqa: E402
+from client import (
+    LocalServer,  # noqa: E402
+    PlannerClient,  # noqa: E402
+)
+from sims.figures import pyplot, save_figure  # noqa: E402
 from sims.gym_env import PREFIX, GymEnvironment  # noqa: E402
-from sims.server import LocalServer  # noqa: E402
 
 RANDOM_EPISODES = 5
 """Episodes of random actions behind the baseline of a run's results and plot."""
@@ -275,23 +278,6 @@ def _episode(env, planner, agent, args, total, trace, progress, episode) -> dict
                 plan_ms=f"{reply.solve_ms:.2f}",
             )
     return {"episode": episode, "return": episode_return, "steps": steps, "end_step": total + steps}
-
-
-def pyplot() -> Any:
-    """matplotlib's pyplot on its file-only Agg backend, imported when a run first plots."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def save_figure(figure: Any, path: Path) -> None:
-    """Lay the figure out, write it as the runs' PNG (110 dpi) and free it."""
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    pyplot().close(figure)
 
 
 def _plot(

@@ -8,9 +8,8 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
+from client import LocalServer, PlannerClient
 from models import ModelConfig, WorldModel
-from sims.client import PlannerClient
-from sims.server import LocalServer
 
 # Unit tests run the interpreted graphs; tests of the compiled kernels switch this back on.
 os.environ.setdefault("WORLDPLAN_JIT", "0")

@@ -10,7 +10,7 @@ import sys
 
 import httpx
 
-WORLDPLAN = [sys.executable, "-m", "service.cli"]
+WORLDPLAN = [sys.executable, "-m", "cli"]
 
 
 def _worldplan(*args: str) -> subprocess.CompletedProcess:

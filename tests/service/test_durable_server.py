@@ -13,10 +13,9 @@ import numpy as np
 import pytest
 from dm_control import suite
 
+from client import LocalServer, PlannerClient, PlannerError
 from service.store import AgentStore
-from sims.client import PlannerClient, PlannerError
 from sims.runner import agent_body, flatten
-from sims.server import LocalServer
 
 STEPS = 2000
 KILLS = 5
@@ -197,7 +196,7 @@ def test_a_bad_store_stops_serve_with_one_line(tmp_path):
 
     (tmp_path / "agents.sqlite3").write_bytes(b"garbage" * 100)
     done = subprocess.run(
-        [sys.executable, "-m", "service.cli", "serve", "--data", str(tmp_path), "--port", "0"],
+        [sys.executable, "-m", "cli", "serve", "--data", str(tmp_path), "--port", "0"],
         capture_output=True,
         text=True,
         timeout=60,

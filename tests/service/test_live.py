@@ -7,9 +7,9 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
+from client import PlannerClient, PlannerError
 from service.agent import Agent
 from service.schemas import AgentCreate, as_vector
-from sims.client import PlannerClient, PlannerError
 from tests.service.conftest import SMALL
 
 

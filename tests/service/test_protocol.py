@@ -8,7 +8,7 @@ import time
 
 import httpx
 
-from sims.server import LocalServer
+from client import LocalServer
 from tests.service.conftest import SMALL
 
 

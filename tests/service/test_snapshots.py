@@ -9,10 +9,9 @@ import httpx
 import numpy as np
 import pytest
 
-from service.cli import main
+from cli.main import main
+from client import LocalServer, PlannerClient, PlannerError
 from service.snapshots import MEDIA_TYPE
-from sims.client import PlannerClient, PlannerError
-from sims.server import LocalServer
 from tests.service.test_durable_server import Run, body, step
 
 

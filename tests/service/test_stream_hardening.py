@@ -12,11 +12,11 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from client import LocalServer
 from models.errors import NotFound
 from service.registry import MemoryRegistry, RegistryFull
 from service.routes.stream import GONE
 from service.schemas import AgentCreate
-from sims.server import LocalServer
 from tests.service.conftest import SMALL
 
 CAP = 1 << 20  # the service's default body cap

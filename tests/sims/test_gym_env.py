@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from service.cli import main
+from cli.main import main
 from sims.gym_env import GymEnvironment
 from sims.runner import Args, run
 

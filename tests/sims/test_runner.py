@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.cli import main
+from cli.main import main
 from sims.runner import Args, flatten, merged, run
 
 

@@ -6,7 +6,6 @@ import argparse
 import importlib.util
 import json
 import os
-import signal
 from pathlib import Path
 
 
@@ -177,83 +176,18 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def uvicorn_options() -> dict:
-    """How `worldplan serve` runs uvicorn (the service benchmark's floor app runs the same):
-    uvloop, and httptools with problem+json 400s and caps on header size and time."""
-    from service.protocol import HardenedHttpTools
-
-    return {"loop": "uvloop", "http": HardenedHttpTools, "access_log": False, "env_file": None}
-
-
-def _exit_cleanly(signum: int, frame: object) -> None:
-    raise SystemExit(0)
-
-
 def serve(args: argparse.Namespace) -> None:
-    """Start uvicorn on `create_app(settings)`, settings from flags over WORLDPLAN_*."""
-    import uvicorn
+    """`worldplan serve`: the service's own start-up, settings from flags over WORLDPLAN_*."""
+    from service.serve import serve as start
 
-    from models.kernel import remove_stale_partials
-    from service.settings import Settings
-    from service.store import FILE_NAME, MEMORY, StoreError
-
-    remove_stale_partials()  # libraries half-written by a compiler killed with its server
-    # uvicorn shuts down gracefully on SIGTERM, then raises the signal again under the
-    # handler it found: this one makes that a clean exit (status 0) rather than death by
-    # signal (-15).
-    signal.signal(signal.SIGTERM, _exit_cleanly)
-
-    overrides = {
-        k: v
-        for k, v in {
-            "host": args.host,
-            "port": args.port,
-            "workers": args.workers,
-            "log_level": args.log_level,
-            "data": args.data,
-            "synchronous": args.synchronous,
-        }.items()
-        if v is not None
-    }
-    settings = Settings(**overrides)
-    if settings.workers > 1:
-        raise SystemExit(
-            f"worldplan serve: --workers {settings.workers}: agents live in one process, so "
-            "a second worker would serve none of the first one's agents; run one worker"
-        )
-    for key, value in overrides.items():  # the app uvicorn imports reads these
-        os.environ[f"WORLDPLAN_{key.upper()}"] = str(value)
-    from service.main import app  # the very app uvicorn serves (one process, one import)
-
-    try:  # stored agents come back here, so that a bad store ends in one line
-        app.state.registry.open()
-    except StoreError as exc:
-        raise SystemExit(f"worldplan serve: {exc}") from None
-    url = f"http://{settings.host}:{settings.port}"
-    where = "in memory" if settings.data == MEMORY else f"in {Path(settings.data) / FILE_NAME}"
-    print(
-        f"worldplan {_version()} serving on {url} (docs: {url}/docs), agents kept {where}; "
-        "Ctrl-C stops it",
-        flush=True,
-    )
-    uvicorn.run(
-        "service.main:app",
-        host=settings.host,
-        port=settings.port,
-        workers=settings.workers,
-        log_level=settings.log_level,
-        ws_max_size=2 * settings.max_body_bytes,  # over the cap: a 413 message; far over: 1009
-        timeout_keep_alive=5,  # an idle keep-alive connection closes after 5 s
-        limit_concurrency=512,  # connections and tasks past it get a 503 at once
-        timeout_graceful_shutdown=30,  # in-flight requests finish, then agents snapshot
-        **uvicorn_options(),
-    )
+    names = ("host", "port", "workers", "log_level", "data", "synchronous")
+    start({name: getattr(args, name) for name in names}, _version())
 
 
 def transfer(args: argparse.Namespace) -> None:
     """`worldplan agent export ID` writes the agent's snapshot file; `worldplan agent import
     FILE` makes the agent it holds on the service and prints its new id."""
-    from sims.client import PlannerClient
+    from client import PlannerClient
 
     with PlannerClient(args.url) as client:
         if args.action == "export":
@@ -291,10 +225,10 @@ def experiment(args: argparse.Namespace) -> None:
 
     if args.video:  # MuJoCo reads this when dm_control is first imported
         os.environ.setdefault("MUJOCO_GL", "egl")
-    from sims import arm_ball_experiment, cartpole_curves, pole_balancing
-    from sims import suite as suite_experiment
+    from client import LocalServer
+    from experiments import arm_ball_experiment, cartpole_curves, pole_balancing
+    from experiments import suite as suite_experiment
     from sims.runner import merged
-    from sims.server import LocalServer
 
     if args.agent and args.name == "cartpole":
         raise SystemExit("--agent: the cartpole experiment's configurations set their own agents")
@@ -353,7 +287,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     import httpx
 
-    from sims.client import PlannerError
+    from client import PlannerError
 
     if args.command == "run":
         _check_task(parser, args)

@@ -47,7 +47,7 @@ class LocalServer:
         return [
             sys.executable,
             "-m",
-            "service.cli",
+            "cli.main",
             "serve",
             "--host",
             "127.0.0.1",

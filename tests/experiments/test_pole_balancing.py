@@ -7,9 +7,9 @@ import math
 
 import pytest
 
-from service.cli import main
-from sims.client import PlannerClient
-from sims.pole_balancing import Args, environment, failed, run, summary
+from cli.main import main
+from client import PlannerClient
+from experiments.pole_balancing import Args, environment, failed, run, summary
 
 
 @pytest.mark.parametrize(

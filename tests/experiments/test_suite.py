@@ -7,7 +7,8 @@ import json
 
 import pytest
 
-from sims import runner, suite
+from experiments import suite
+from sims import runner
 
 
 def test_a_short_suite_writes_its_results_and_resumes(tmp_path, live_url, monkeypatch):

@@ -6,7 +6,7 @@ the cart-pole then restarts near upright. No time limit, control step 0.01 s, lo
 N = 4, the world model learned online from scratch with a weight-decayed smoothed twin
 supplying the plan gradients. After learning, 10 evaluation runs with learning frozen; and
 a baseline that moves the cart at random. The results also hold the linear case of the
-look-ahead (`sims/pole_horizon.py`): which N could hold the cart at all.
+look-ahead (`experiments/pole_horizon.py`): which N could hold the cart at all.
 """
 
 from __future__ import annotations
@@ -26,9 +26,10 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 from dm_control import suite  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from sims import pole_horizon  # noqa: E402
-from sims.client import PlannerClient  # noqa: E402
-from sims.runner import flatten, pyplot, save_figure  # noqa: E402
+from client import PlannerClient  # noqa: E402
+from experiments import pole_horizon  # noqa: E402
+from sims.figures import pyplot, save_figure  # noqa: E402
+from sims.runner import flatten  # noqa: E402
 
 FAILURE_ANGLE = math.radians(12.0)
 """The pole has fallen beyond this angle from upright."""

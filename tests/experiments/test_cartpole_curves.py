@@ -1,6 +1,6 @@
 """`worldplan experiment cartpole` on a tiny budget: every field, the targets judged, a plot."""
 
-from sims.cartpole_curves import Args, run, summary
+from experiments.cartpole_curves import Args, run, summary
 
 
 def test_a_tiny_curve_run_writes_its_table_and_plot(tmp_path, live_url):

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 from dm_control import suite
 
+from client import PlannerClient
 from sims import runner
-from sims.client import PlannerClient
 
 TDMPC2_100K: dict[str, float] = {
     "cartpole-balance": 997.8,

@@ -11,7 +11,7 @@ copies of what it learned are compared on the same seeded episodes:
   ball": an objective whose minimum is the hand hovering over the ball, then, once the hand
   is over it, one whose minimum is the ball itself with the hand kept over it.
 Each episode is also measured against the fewest steps any controller could take in it
-(`sims/arm_ball_bound.py`). Writes `runs/arm-ball/results.json` and PNG figures.
+(`experiments/arm_ball_bound.py`). Writes `runs/arm-ball/results.json` and PNG figures.
 """
 
 from __future__ import annotations
@@ -27,10 +27,11 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from client import PlannerClient
+from experiments.arm_ball_bound import min_steps
 from sims.arm_ball import load
-from sims.arm_ball_bound import min_steps
-from sims.client import PlannerClient
-from sims.runner import agent_body, flatten, pyplot, save_figure
+from sims.figures import pyplot, save_figure
+from sims.runner import agent_body, flatten
 
 BALL_HEIGHT = 0.04
 """Height of the ball's centre above the table."""

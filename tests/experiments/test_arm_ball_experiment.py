@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from sims.arm_ball import load
-from sims.arm_ball_experiment import (
+from client import PlannerClient
+from experiments.arm_ball_experiment import (
     Args,
     _ratio_where,
     default_agent,
@@ -18,7 +18,7 @@ from sims.arm_ball_experiment import (
     run,
     summary,
 )
-from sims.client import PlannerClient
+from sims.arm_ball import load
 from sims.runner import agent_body, flatten
 
 
@@ -101,7 +101,7 @@ import sys
 from pathlib import Path
 from PIL import Image
 from sims.arm_ball import load
-from sims.arm_ball_experiment import _video
+from experiments.arm_ball_experiment import _video
 env = load(3)
 env.reset()
 start = env.physics.data.qpos.copy()

@@ -1,0 +1,1 @@
+"""The `worldplan` command line, on top of every other layer."""

@@ -1,0 +1,48 @@
+"""The folders are the layers, and each imports only the layers below it."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+BELOW = {
+    "models": set(),  # the core: CasADi graphs, the planner, the solvers
+    "service": {"models"},  # the FastAPI service around the core
+    "client": set(),  # the light client: httpx and websockets only
+    "sims": {"client"},  # simulators, which reach the planner through the client
+    "experiments": {"models", "service", "client", "sims"},  # experiments and yardsticks
+    "bench": {"models", "service", "client", "sims", "experiments"},  # benchmarks
+    "cli": {"models", "service", "client", "sims", "experiments", "bench"},  # on top
+}
+LIGHT = {"httpx", "websockets"}
+"""What the client may import beyond the standard library."""
+
+
+def _imports(path: Path) -> set[str]:
+    """Top-level names of every module `path` imports, at any depth of the file."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names |= {alias.name.split(".")[0] for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+@pytest.mark.parametrize("layer", sorted(BELOW))
+def test_each_layer_imports_only_the_layers_below_it(layer):
+    for path in sorted((ROOT / layer).rglob("*.py")):
+        found = _imports(path) & set(BELOW)
+        wrong = found - BELOW[layer] - {layer}
+        assert not wrong, f"{path.relative_to(ROOT)} imports {sorted(wrong)}"
+
+
+def test_the_client_needs_only_httpx_and_websockets():
+    import sys
+
+    for path in sorted((ROOT / "client").rglob("*.py")):
+        third_party = _imports(path) - set(sys.stdlib_module_names) - {"client", "__future__"}
+        assert third_party <= LIGHT, f"{path.relative_to(ROOT)} imports {sorted(third_party)}"
