@@ -5,13 +5,22 @@ Calling a Function the ordinary way costs several microseconds of argument conve
 copy of the inputs that changed plus `trigger()`. With `jit=True` the Function is also
 generated as C, compiled with gcc into a cache folder and swapped in when ready: planning
 never waits for the compiler, and a second process finds the library already built.
+
+The cache is keyed by the generated source, the compiler flags and the CPU (the flags say
+`-march=native`), so a folder shared by machines of different kinds never hands one a
+library built for another. Builds take a lock on the folder, so that two processes never
+build the same library twice, and when the libraries pass `cache_max_bytes` the least
+recently used go.
 """
 
 from __future__ import annotations
 
+import fcntl
+import functools
 import hashlib
 import logging
 import os
+import platform
 import shutil
 import subprocess
 import sys
@@ -53,6 +62,44 @@ def cache_dir() -> Path:
     """Folder of compiled kernels: $WORLDPLAN_CACHE_DIR, else ~/.cache/worldplan/jit."""
     default = Path.home() / ".cache" / "worldplan" / "jit"
     return Path(os.environ.get("WORLDPLAN_CACHE_DIR", default))
+
+
+def cache_max_bytes() -> int:
+    """Size the cached libraries may take before the least recently used are deleted:
+    $WORLDPLAN_CACHE_MAX_MB, default 2048."""
+    return int(os.environ.get("WORLDPLAN_CACHE_MAX_MB", "2048")) * 2**20
+
+
+@functools.cache
+def cpu_identity() -> str:
+    """What `-march=native` compiles for: the machine, and the CPU's model and flags."""
+    lines = [platform.machine()]
+    try:
+        with open("/proc/cpuinfo") as info:
+            for line in info:
+                if line.startswith(("model name", "flags", "Features", "CPU part")):
+                    lines.append(line.strip())
+                elif not line.strip() and len(lines) > 1:
+                    break  # the first processor is enough
+    except OSError:
+        lines.append(platform.processor())
+    return "\n".join(lines)
+
+
+def evict(keep: Path | None = None) -> int:
+    """Delete the least recently used libraries until they fit in `cache_max_bytes` (never
+    `keep`); returns how many went. A process that has one loaded keeps its mapping."""
+    libraries = sorted(cache_dir().glob("*.so"), key=lambda path: path.stat().st_mtime)
+    total, removed = sum(path.stat().st_size for path in libraries), 0
+    for library in libraries:
+        if total <= cache_max_bytes():
+            break
+        if library == keep:
+            continue
+        total -= library.stat().st_size
+        library.unlink(missing_ok=True)
+        removed += 1
+    return removed
 
 
 def jit_available() -> bool:
@@ -126,19 +173,30 @@ def _compile(function: ca.Function) -> ca.Function | None:
         generated = Path(scratch, f"{name}.c")
         source = C_PRELUDE.encode() + generated.read_bytes()
         generated.write_bytes(source)
-        digest = hashlib.sha256(source + " ".join(COMPILER_FLAGS).encode()).hexdigest()[:20]
-        library = cache_dir() / f"{name}-{digest}.so"
-        if not library.exists():
-            library.parent.mkdir(parents=True, exist_ok=True)
-            partial = library.with_suffix(f".{os.getpid()}.tmp")
-            command = ["gcc", *COMPILER_FLAGS, str(generated), "-o", str(partial)]
-            done = subprocess.run(_limited(command), capture_output=True, text=True, check=False)
-            if done.returncode != 0:
-                partial.unlink(missing_ok=True)
-                log.warning("JIT of %s failed: %s", name, done.stderr[-2000:])
+        key = source + " ".join(COMPILER_FLAGS).encode() + cpu_identity().encode()
+        library = cache_dir() / f"{name}-{hashlib.sha256(key).hexdigest()[:20]}.so"
+        library.parent.mkdir(parents=True, exist_ok=True)
+        with open(cache_dir() / ".lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # one build at a time in the folder
+            if library.exists():
+                library.touch()  # recently used
+            elif not _build(name, generated, library):
                 return None
-            partial.replace(library)
-    return ca.external(name, str(library))
+            evict(keep=library)
+            return ca.external(name, str(library))
+
+
+def _build(name: str, source: Path, library: Path) -> bool:
+    """gcc `source` into `library`, through a partial file that only a rename completes."""
+    partial = library.with_suffix(f".{os.getpid()}.tmp")
+    command = ["gcc", *COMPILER_FLAGS, str(source), "-o", str(partial)]
+    done = subprocess.run(_limited(command), capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        partial.unlink(missing_ok=True)
+        log.warning("JIT of %s failed: %s", name, done.stderr[-2000:])
+        return False
+    partial.replace(library)
+    return True
 
 
 def compile_async(function: ca.Function) -> Future[ca.Function | None]:

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import shutil
+import subprocess
+import sys
 
 import casadi as ca
 import numpy as np
 import pytest
 
 from models import ModelConfig, Planner, PlannerConfig, WorldModel
+from models import kernel as kernel_module
 from models.kernel import Kernel
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
@@ -75,3 +78,55 @@ def test_stale_partial_libraries_are_removed_and_live_ones_kept(monkeypatch, tmp
         path.write_bytes(b"")
     assert remove_stale_partials() == 1
     assert not dead.exists() and live.exists() and built.exists()
+
+
+def _tiny(name: str) -> ca.Function:
+    x = ca.SX.sym("x", 2)
+    return ca.Function(name, [x], [ca.tanh(x) * 2])
+
+
+def test_the_cache_keeps_its_size_by_dropping_the_least_recently_used(monkeypatch, tmp_path):
+    monkeypatch.setenv("WORLDPLAN_JIT", "1")
+    monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
+    first = Kernel(_tiny("first"), jit=True)
+    assert first.wait_compiled()
+    (library,) = tmp_path.glob("first-*.so")
+    monkeypatch.setenv("WORLDPLAN_CACHE_MAX_MB", "0")  # room for the newest library only
+    second = Kernel(_tiny("second"), jit=True)
+    assert second.wait_compiled()
+    assert not library.exists() and len(list(tmp_path.glob("second-*.so"))) == 1
+    np.testing.assert_allclose(first([0.5, -1.0])[0].ravel(), 2 * np.tanh([0.5, -1.0]))
+
+
+def test_the_cache_key_holds_the_cpu(monkeypatch, tmp_path):
+    """-march=native builds for this CPU: another CPU must not find the library."""
+    monkeypatch.setenv("WORLDPLAN_JIT", "1")
+    monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
+    assert Kernel(_tiny("cpu"), jit=True).wait_compiled()
+    monkeypatch.setattr(kernel_module, "cpu_identity", lambda: "another CPU")
+    assert Kernel(_tiny("cpu"), jit=True).wait_compiled()
+    assert len(list(tmp_path.glob("cpu-*.so"))) == 2
+
+
+def test_two_processes_build_a_library_once(monkeypatch, tmp_path):
+    """Both wait on the folder's lock; the second finds the first's build and reuses it."""
+    monkeypatch.setenv("WORLDPLAN_JIT", "1")
+    monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
+    script = (
+        "import time\n"
+        "import casadi as ca\n"
+        "import models.kernel as m\n"
+        "builds, build = [], m._build\n"  # a slow build: the other process arrives meanwhile
+        "m._build = lambda *args: builds.append(1) or time.sleep(2) or build(*args)\n"
+        "x = ca.SX.sym('x', 2)\n"
+        "assert m.Kernel(ca.Function('shared', [x], [ca.tanh(x) * 2]), jit=True).wait_compiled()\n"
+        "print(len(builds))\n"
+    )
+    children = [
+        subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
+    builds = [int(child.communicate(timeout=300)[0]) for child in children]
+    assert sorted(builds) == [0, 1]
+    assert len(list(tmp_path.glob("shared-*.so"))) == 1
+    assert not list(tmp_path.glob("*.tmp"))
