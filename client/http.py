@@ -51,6 +51,30 @@ class StepReply:
         return cls(**{name: data[name] for name in cls.__slots__})
 
 
+@dataclass(frozen=True, slots=True)
+class Transition:
+    """One recorded transition, as `POST .../transitions` takes it."""
+
+    state: Vector
+    action: Vector
+    next_state: Vector
+    reinforcement: float | Vector
+    terminal: bool = False
+    truncated: bool = False
+    """The episode ended here by a time limit (not an absorbing state)."""
+
+    def to_json(self) -> dict[str, Any]:
+        """The request's JSON object."""
+        return {
+            "state": list(map(float, self.state)),
+            "action": list(map(float, self.action)),
+            "next_state": list(map(float, self.next_state)),
+            "reinforcement": _floats(self.reinforcement),
+            "terminal": bool(self.terminal),
+            "truncated": bool(self.truncated),
+        }
+
+
 class PlannerClient:
     """Talks to one worldplan service over a keep-alive HTTP connection."""
 
@@ -153,11 +177,12 @@ class PlannerClient:
             body["initial_plan"] = [list(map(float, row)) for row in initial_plan]
         return StepReply.from_json(self._call("POST", f"/v1/agents/{agent_id}/plan", body))
 
-    def add_transitions(self, agent_id: str, transitions: list[dict[str, Any]]) -> dict[str, Any]:
-        """POST /v1/agents/{agent_id}/transitions."""
-        return self._call(
-            "POST", f"/v1/agents/{agent_id}/transitions", {"transitions": transitions}
-        )
+    def add_transitions(
+        self, agent_id: str, transitions: Sequence[Transition | dict[str, Any]]
+    ) -> dict[str, Any]:
+        """POST /v1/agents/{agent_id}/transitions: learn from recorded transitions."""
+        rows = [t.to_json() if isinstance(t, Transition) else t for t in transitions]
+        return self._call("POST", f"/v1/agents/{agent_id}/transitions", {"transitions": rows})
 
     def set_objective(self, agent_id: str, **objective: Any) -> dict[str, Any]:
         """PUT /v1/agents/{agent_id}/objective."""

@@ -1,0 +1,45 @@
+"""The light client: its wire types are the contract's, and importing it loads no more than
+httpx and websockets."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from client import StepReply, Transition
+
+CONTRACT = json.loads((Path(__file__).parents[2] / "openapi" / "openapi.json").read_text())
+
+
+@pytest.mark.parametrize(
+    ("type_", "schema"), [(StepReply, "PlanResponse"), (Transition, "Transition")]
+)
+def test_the_client_types_have_the_contract_s_fields(type_, schema):
+    component = CONTRACT["components"]["schemas"][schema]
+    fields = {field.name: field for field in dataclasses.fields(type_)}
+    assert set(fields) == set(component["properties"]), schema
+    required = {name for name, f in fields.items() if f.default is dataclasses.MISSING}
+    if type_ is Transition:  # a request: what the client must send is what the server needs
+        assert required == set(component["required"])
+    else:  # a reply: every field the server may leave out has a default here, and no other
+        assert required <= set(component["properties"])
+        assert set(component["required"]) <= required
+
+
+def test_importing_the_client_loads_none_of_the_heavy_packages():
+    heavy = ["casadi", "numpy", "mujoco", "dm_control", "matplotlib", "fastapi", "pydantic"]
+    script = (
+        "import sys\n"
+        "import client\n"
+        f"loaded = [name for name in {heavy!r} if name in sys.modules]\n"
+        "print(','.join(loaded))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True
+    )
+    assert done.stdout.strip() == ""
