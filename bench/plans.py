@@ -52,9 +52,13 @@ class Task:
     action_dim: int
 
 
+MODEL = {"hidden_sizes": (32,), "updates_per_transition": 1}
+"""32 tanh units, one gradient step per transition."""
+
+
 def record(domain: str, task: str, seed: int = 0) -> Task:
-    """Random-action transitions of the task, a world model trained on them (the service's
-    defaults), and every (steps / STATES)-th state."""
+    """Random-action transitions of the task, a world model trained on them (MODEL: the
+    model every run of this benchmark has used), and every (steps / STATES)-th state."""
     from dm_control import suite
 
     env = suite.load(domain, task, task_kwargs={"random": seed})
@@ -62,7 +66,9 @@ def record(domain: str, task: str, seed: int = 0) -> Task:
     rng = np.random.default_rng(seed)
     time_step = env.reset()
     observation = _flat(time_step.observation)
-    model = WorldModel(ModelConfig(state_dim=observation.size, action_dim=spec.shape[0], seed=seed))
+    model = WorldModel(
+        ModelConfig(state_dim=observation.size, action_dim=spec.shape[0], seed=seed, **MODEL)
+    )
     states = []
     for step in range(TRAINING_STEPS):
         action = rng.uniform(spec.minimum, spec.maximum)

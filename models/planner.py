@@ -98,7 +98,7 @@ class PlannerConfig:
     """Seed of the sampling solvers' generator."""
     ipopt_max_wall_time: float = 1.0
     """IPOPT's wall-time limit in seconds."""
-    time_limit: float = 10.0
+    time_limit: float = 2.0
     """Seconds a plan may take: past them the stepwise descent and the samplers stop with
     the best plan so far and status "time_limit" (the fused descent, one compiled call, is
     bounded by its iterations)."""

@@ -44,8 +44,9 @@ class ModelConfig:
     """Number of reinforcement signals."""
     kind: str = "mlp"
     """"mlp" (feed-forward) or "elman" (recurrent, context units fed back)."""
-    hidden_sizes: tuple[int, ...] = (32,)
-    """Units per hidden layer."""
+    hidden_sizes: tuple[int, ...] = (64,)
+    """Units per hidden layer (64: the suite scored higher than with 32 on six of eight
+    tasks, EXPERIMENTS.md; the paper's rows use 32)."""
     activation: str = "tanh"
     """Hidden-unit nonlinearity: tanh, logistic, softplus or linear (a linear model)."""
     predict_delta: bool = True
@@ -58,10 +59,12 @@ class ModelConfig:
     """Step size of the online weight updates."""
     batch_size: int = 32
     """Windows per gradient step: the newest transition plus a replay sample."""
-    updates_per_transition: int = 1
-    """Gradient steps taken for each new transition."""
-    window: int = 1
-    """Transitions per training window; the Elman network trains by truncated BPTT over it."""
+    updates_per_transition: int = 4
+    """Gradient steps taken for each new transition (4: with 64 units, the only change that
+    raised cartpole balance on five seeds, EXPERIMENTS.md; the paper's rows use 1)."""
+    window: int | None = None
+    """Transitions per training window; the Elman network trains by truncated BPTT over it
+    (None: 8 for "elman", 1 for "mlp")."""
     replay_capacity: int = 100_000
     """Transitions kept for replay: a whole 100,000-step run, so that a model that has learned
     to stay near its goal still sees where it failed (with 20,000, cartpole balance fell from
@@ -87,6 +90,8 @@ class ModelConfig:
     velocity from positions poorly: it is a small difference of two nearly equal inputs."""
 
     def __post_init__(self) -> None:
+        if self.window is None:
+            object.__setattr__(self, "window", 8 if self.kind == "elman" else 1)
         check.positive_int("state_dim", self.state_dim, maximum=MAX_DIM)
         check.positive_int("action_dim", self.action_dim, maximum=MAX_DIM)
         check.positive_int("reinforcement_dim", self.reinforcement_dim, maximum=MAX_DIM)

@@ -6,8 +6,9 @@ Pydantic lives only in `service/`; `to_core` methods convert to the core's datac
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -57,6 +58,16 @@ Hidden = Annotated[
 ]
 
 
+def core(config: type, name: str) -> Any:
+    """The default of the core config's field `name`: the one source of every default the
+    schema shows (tuples as the lists JSON has)."""
+    field = next(f for f in dataclasses.fields(config) if f.name == name)
+    value = field.default
+    if value is dataclasses.MISSING:
+        value = field.default_factory()
+    return list(value) if isinstance(value, tuple) else value
+
+
 def as_vector(value: float | list[float] | None) -> list[float] | None:
     """A reinforcement given as one number or as a list, as a list (None stays None)."""
     return [value] if isinstance(value, float | int) else value
@@ -69,27 +80,36 @@ def _tuple(value: float | list[float]) -> float | tuple[float, ...]:
 class ModelSettings(Body):
     """The world model (section 2.1)."""
 
-    kind: Literal["mlp", "elman"] = "mlp"
+    kind: Literal["mlp", "elman"] = core(ModelConfig, "kind")
     hidden_sizes: Hidden = Field(
-        [64], description="64 units learn more of the suite than 32 in 20,000 steps"
+        core(ModelConfig, "hidden_sizes"),
+        description="64 units learn more of the suite than 32 in 20,000 steps",
     )
-    activation: Literal["tanh", "logistic", "softplus", "linear"] = "tanh"
-    predict_delta: bool = True
-    binary_reinforcement: bool = False
-    reinforcement_from_state: bool = False
+    activation: Literal["tanh", "logistic", "softplus", "linear"] = core(ModelConfig, "activation")
+    predict_delta: bool = core(ModelConfig, "predict_delta")
+    binary_reinforcement: bool = core(ModelConfig, "binary_reinforcement")
+    reinforcement_from_state: bool = core(ModelConfig, "reinforcement_from_state")
     observe_change: bool = Field(
-        False, description="Also feed the network the state's change since the previous step"
+        core(ModelConfig, "observe_change"),
+        description="Also feed the network the state's change since the previous step",
     )
-    optimizer: Literal["adam", "momentum"] = "adam"
-    learning_rate: float = Field(1e-3, gt=0, le=10)
-    batch_size: int = Field(32, ge=1, le=512)
-    updates_per_transition: int = Field(4, ge=1, le=20)
-    window: int | None = Field(None, ge=1, le=32, description="Default 1 (mlp), 8 (elman)")
+    optimizer: Literal["adam", "momentum"] = core(ModelConfig, "optimizer")
+    learning_rate: float = Field(core(ModelConfig, "learning_rate"), gt=0, le=10)
+    batch_size: int = Field(core(ModelConfig, "batch_size"), ge=1, le=512)
+    updates_per_transition: int = Field(core(ModelConfig, "updates_per_transition"), ge=1, le=20)
+    window: int | None = Field(
+        core(ModelConfig, "window"), ge=1, le=32, description="Default 1 (mlp), 8 (elman)"
+    )
     replay_capacity: int = Field(
-        100_000, ge=1, le=MAX_REPLAY, description="Transitions kept: a whole 100k-step run"
+        core(ModelConfig, "replay_capacity"),
+        ge=1,
+        le=MAX_REPLAY,
+        description="Transitions kept: a whole 100k-step run",
     )
-    smoothing_weight_decay: float = Field(0.0, ge=0, le=1e3, description="0: no twin")
-    error_rate: float = Field(0.05, ge=1e-6, le=1)
+    smoothing_weight_decay: float = Field(
+        core(ModelConfig, "smoothing_weight_decay"), ge=0, le=1e3, description="0: no twin"
+    )
+    error_rate: float = Field(core(ModelConfig, "error_rate"), ge=1e-6, le=1)
 
     @model_validator(mode="after")
     def _default_window(self) -> ModelSettings:
@@ -101,47 +121,65 @@ class ModelSettings(Body):
 class PlannerSettings(Body):
     """Plan optimisation (section 2.2)."""
 
-    horizon: int = Field(4, ge=1, le=MAX_HORIZON)
-    iterations: int = Field(10, ge=0, le=MAX_ITERATIONS)
+    horizon: int = Field(core(PlannerConfig, "horizon"), ge=1, le=MAX_HORIZON)
+    iterations: int = Field(core(PlannerConfig, "iterations"), ge=0, le=MAX_ITERATIONS)
     step_rule: Literal["adam", "fixed"] = Field(
-        "adam",
+        core(PlannerConfig, "step_rule"),
         description=(
             "adam: normalised steps in units of half the action range (no task needs its own "
             "step size); fixed: the paper's U <- U - eta(tau) dE/dU"
         ),
     )
     step_size: float | None = Field(
-        None, ge=0, le=1e6, description="eta0; default 0.2 (adam, half ranges), 0.05 (fixed)"
+        core(PlannerConfig, "step_size"),
+        ge=0,
+        le=1e6,
+        description="eta0; default 0.2 (adam, half ranges), 0.05 (fixed)",
     )
-    step_decay: float = Field(1.0, ge=0, le=10)
-    gradient: Literal["reverse", "forward"] = "reverse"
-    solver: Literal["gradient", "ipopt", "cem", "mppi", "cem+gradient"] = "gradient"
+    step_decay: float = Field(core(PlannerConfig, "step_decay"), ge=0, le=10)
+    gradient: Literal["reverse", "forward"] = core(PlannerConfig, "gradient")
+    solver: Literal["gradient", "ipopt", "cem", "mppi", "cem+gradient"] = core(
+        PlannerConfig, "solver"
+    )
     samples: int | None = Field(
-        None,
+        core(PlannerConfig, "samples"),
         ge=1,
         le=MAX_SAMPLES,
         description="Plans sampled per iteration (cem, mppi: 500; cem+gradient: 64)",
     )
     sampling_iterations: int | None = Field(
-        None, ge=1, le=100, description="Sampling iterations per plan (5; cem+gradient: 2)"
+        core(PlannerConfig, "sampling_iterations"),
+        ge=1,
+        le=100,
+        description="Sampling iterations per plan (5; cem+gradient: 2)",
     )
     elites: int | None = Field(
-        None, ge=1, le=MAX_SAMPLES, description="CEM's elites (50; cem+gradient: 8)"
+        core(PlannerConfig, "elites"),
+        ge=1,
+        le=MAX_SAMPLES,
+        description="CEM's elites (50; cem+gradient: 8)",
     )
-    initial_std: float = Field(0.5, ge=0, le=100, description="In half action ranges")
-    momentum: float = Field(0.1, ge=0, lt=1, description="CEM's smoothing of mean and std")
+    initial_std: float = Field(
+        core(PlannerConfig, "initial_std"), ge=0, le=100, description="In half action ranges"
+    )
+    momentum: float = Field(
+        core(PlannerConfig, "momentum"), ge=0, lt=1, description="CEM's smoothing of mean and std"
+    )
     temperature: float = Field(
-        1.0, ge=1e-6, le=1e6, description="MPPI's lambda, in stds of the population's energies"
+        core(PlannerConfig, "temperature"),
+        ge=1e-6,
+        le=1e6,
+        description="MPPI's lambda, in stds of the population's energies",
     )
-    variable_horizon: bool = False
+    variable_horizon: bool = core(PlannerConfig, "variable_horizon")
     exploration_noise: float = Field(0.0, ge=0, le=1e3)
-    tolerance: float = Field(0.0, ge=0, le=1)
-    min_improvement: float = Field(0.0, ge=0, le=MAX_VALUE)
-    max_objective_terms: int = Field(8, ge=0, le=MAX_TERMS)
-    smoothed_gradients: bool = True
-    ipopt_max_wall_time: float = Field(1.0, ge=1e-3, le=10)
+    tolerance: float = Field(core(PlannerConfig, "tolerance"), ge=0, le=1)
+    min_improvement: float = Field(core(PlannerConfig, "min_improvement"), ge=0, le=MAX_VALUE)
+    max_objective_terms: int = Field(core(PlannerConfig, "max_objective_terms"), ge=0, le=MAX_TERMS)
+    smoothed_gradients: bool = core(PlannerConfig, "smoothed_gradients")
+    ipopt_max_wall_time: float = Field(core(PlannerConfig, "ipopt_max_wall_time"), ge=1e-3, le=10)
     time_limit: float = Field(
-        2.0,
+        core(PlannerConfig, "time_limit"),
         ge=1e-3,
         le=60,
         description="Seconds a plan may take: past them a stepwise descent or a sampler "
@@ -153,9 +191,9 @@ class StateTermSchema(Body):
     """weight * base^tau * (coefficients . s(tau) - target)^2."""
 
     coefficients: Vector
-    target: Number = 0.0
-    weight: float = Field(1.0, ge=0, le=MAX_VALUE)
-    stage_weight_base: float = Field(1.0, ge=0, le=100)
+    target: Number = core(StateTerm, "target")
+    weight: float = Field(core(StateTerm, "weight"), ge=0, le=MAX_VALUE)
+    stage_weight_base: float = Field(core(StateTerm, "stage_weight_base"), ge=0, le=100)
 
 
 class ObjectiveSchema(Body):
@@ -174,9 +212,9 @@ class ObjectiveSchema(Body):
         }
     )
 
-    reinforcement_target: Bound = 1.0
-    reinforcement_weight: Bound = 1.0
-    stage_weight_base: float = Field(1.0, ge=0, le=100)
+    reinforcement_target: Bound = core(Objective, "reinforcement_target")
+    reinforcement_weight: Bound = core(Objective, "reinforcement_weight")
+    stage_weight_base: float = Field(core(Objective, "stage_weight_base"), ge=0, le=100)
     terms: Annotated[list[StateTermSchema], Field(max_length=MAX_TERMS)] = []
 
     def to_core(self) -> Objective:
@@ -196,11 +234,11 @@ class ExperienceSettings(Body):
     """The experience network (section 2.3)."""
 
     enabled: bool = False
-    hidden_sizes: Hidden = [32]
-    learning_rate: float = Field(3e-3, gt=0, le=10)
-    batch_size: int = Field(32, ge=1, le=512)
-    min_samples: int = Field(32, ge=0, le=MAX_REPLAY)
-    replay_capacity: int = Field(5000, ge=1, le=MAX_REPLAY)
+    hidden_sizes: Hidden = core(ExperienceConfig, "hidden_sizes")
+    learning_rate: float = Field(core(ExperienceConfig, "learning_rate"), gt=0, le=10)
+    batch_size: int = Field(core(ExperienceConfig, "batch_size"), ge=1, le=512)
+    min_samples: int = Field(core(ExperienceConfig, "min_samples"), ge=0, le=MAX_REPLAY)
+    replay_capacity: int = Field(core(ExperienceConfig, "replay_capacity"), ge=1, le=MAX_REPLAY)
 
 
 class ValueSettings(Body):
@@ -209,29 +247,49 @@ class ValueSettings(Body):
     enabled: bool = Field(
         True, description="Close the chain with a learned cost-to-go (false: the paper's energy)"
     )
-    hidden_sizes: Hidden = [64]
+    hidden_sizes: Hidden = core(ValueConfig, "hidden_sizes")
     activation: Literal["tanh", "logistic", "softplus", "square"] = Field(
-        "tanh", description="square: holds a quadratic cost-to-go exactly (with nonnegative off)"
+        core(ValueConfig, "activation"),
+        description="square: holds a quadratic cost-to-go exactly (with nonnegative off)",
     )
-    nonnegative: bool = Field(True, description="Softplus on J's output: J >= 0, as costs are")
-    discount: float = Field(0.95, ge=0, le=0.9999, description="gamma of the cost-to-go")
+    nonnegative: bool = Field(
+        core(ValueConfig, "nonnegative"), description="Softplus on J's output: J >= 0, as costs are"
+    )
+    discount: float = Field(
+        core(ValueConfig, "discount"), ge=0, le=0.9999, description="gamma of the cost-to-go"
+    )
     weight: float = Field(
-        1.0, ge=0, le=1e6, description="value_weight: energy + value_weight gamma^N J(s_N)"
+        core(ValueConfig, "weight"),
+        ge=0,
+        le=1e6,
+        description="value_weight: energy + value_weight gamma^N J(s_N)",
     )
-    learning_rate: float = Field(3e-3, gt=0, le=10)
-    batch_size: int = Field(64, ge=1, le=1024)
-    updates_per_transition: int = Field(4, ge=1, le=20)
+    learning_rate: float = Field(core(ValueConfig, "learning_rate"), gt=0, le=10)
+    batch_size: int = Field(core(ValueConfig, "batch_size"), ge=1, le=1024)
+    updates_per_transition: int = Field(core(ValueConfig, "updates_per_transition"), ge=1, le=20)
     target_rate: float = Field(
-        0.01, ge=1e-6, le=1, description="Polyak rate of the target copy behind the TD targets"
+        core(ValueConfig, "target_rate"),
+        ge=1e-6,
+        le=1,
+        description="Polyak rate of the target copy behind the TD targets",
     )
     n_step: int = Field(
-        5, ge=1, le=64, description="Transitions summed before the target copy bootstraps"
+        core(ValueConfig, "n_step"),
+        ge=1,
+        le=64,
+        description="Transitions summed before the target copy bootstraps",
     )
     min_transitions: int = Field(
-        256, ge=0, le=MAX_REPLAY, description="TD steps before the planner uses J"
+        core(ValueConfig, "min_transitions"),
+        ge=0,
+        le=MAX_REPLAY,
+        description="TD steps before the planner uses J",
     )
     refit_steps: int = Field(
-        5000, ge=1, le=100_000, description="TD steps re-fitting J when the objective changes"
+        core(ValueConfig, "refit_steps"),
+        ge=1,
+        le=100_000,
+        description="TD steps re-fitting J when the objective changes",
     )
 
     def to_core(self, seed: int, jit: bool) -> ValueConfig | None:

@@ -7,6 +7,10 @@ import pytest
 
 from models import ModelConfig, Planner, PlannerConfig, WorldModel
 
+PAPER = {"hidden_sizes": (32,), "updates_per_transition": 1}
+"""The model these tests were calibrated with (the core's defaults before 64 units and 4
+updates per transition)."""
+
 
 def _pendulum_stream(steps: int, seed: int = 0):
     """A damped pendulum pushed by random torques; reinforcement is the cosine of its angle."""
@@ -63,7 +67,7 @@ def _learn_hidden_velocity(models: tuple[WorldModel, ...], episodes: int) -> Non
 
 
 def test_elman_context_carries_what_the_state_does_not_show():
-    config = {"state_dim": 1, "action_dim": 1, "learning_rate": 1e-2, "seed": 2}
+    config = {"state_dim": 1, "action_dim": 1, "learning_rate": 1e-2, "seed": 2, **PAPER}
     mlp = WorldModel(ModelConfig(**config))
     elman = WorldModel(ModelConfig(kind="elman", window=4, **config))
     _learn_hidden_velocity((mlp, elman), 120)
@@ -76,7 +80,7 @@ def test_elman_context_carries_what_the_state_does_not_show():
 def test_the_observed_change_shows_the_hidden_velocity(kind):
     """With the change since the previous state in its context, a model knows the velocity
     from the second step of an episode on; without, it cannot (mlp)."""
-    config = {"state_dim": 1, "action_dim": 1, "learning_rate": 1e-2, "seed": 2}
+    config = {"state_dim": 1, "action_dim": 1, "learning_rate": 1e-2, "seed": 2, **PAPER}
     blind = WorldModel(ModelConfig(**config))
     seeing = WorldModel(ModelConfig(kind=kind, observe_change=True, **config))
     _learn_hidden_velocity((blind, seeing), 60)

@@ -1,0 +1,65 @@
+"""One source for every default: the service's settings show the core's defaults, and its
+caps lie within the core's own."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from models import ExperienceConfig, ModelConfig, Objective, PlannerConfig, StateTerm
+from models import planner as core_planner
+from models import world_model as core_model
+from models.value import ValueConfig
+from service import schemas
+
+PAIRS = [
+    (schemas.ModelSettings, ModelConfig),
+    (schemas.PlannerSettings, PlannerConfig),
+    (schemas.ExperienceSettings, ExperienceConfig),
+    (schemas.ValueSettings, ValueConfig),
+    (schemas.ObjectiveSchema, Objective),
+    (schemas.StateTermSchema, StateTerm),
+]
+
+
+@pytest.mark.parametrize(("settings", "config"), PAIRS, ids=lambda c: c.__name__)
+def test_every_setting_defaults_to_the_core_s_default(settings, config):
+    fields = {f.name for f in dataclasses.fields(config)}
+    shared = [name for name in settings.model_fields if name in fields]
+    assert shared, "the settings mirror the config"
+    for name in shared:
+        field = settings.model_fields[name]
+        if field.is_required():  # required in both (StateTerm's coefficients)
+            continue
+        assert field.default == schemas.core(config, name), f"{settings.__name__}.{name}"
+
+
+def test_a_body_with_no_settings_builds_the_core_s_default_configs():
+    request = schemas.AgentCreate(state_dim=3, action_dim=2)
+    built = request.to_core(jit=False)
+    expected = ModelConfig(state_dim=3, action_dim=2, jit=False)
+    for field in dataclasses.fields(ModelConfig):
+        if field.name not in ("seed", "jit"):
+            assert getattr(built.model, field.name) == getattr(expected, field.name), field.name
+    planner = PlannerConfig(jit=False)
+    for field in dataclasses.fields(PlannerConfig):
+        if field.name not in ("jit", "action_low", "action_high", "record_plans"):
+            assert getattr(built.planner, field.name) == getattr(planner, field.name), field.name
+
+
+@pytest.mark.parametrize(
+    ("service_cap", "core_cap"),
+    [
+        (schemas.MAX_DIM, core_model.MAX_DIM),
+        (schemas.MAX_HIDDEN_UNITS, core_model.MAX_HIDDEN_UNITS),
+        (schemas.MAX_HIDDEN_LAYERS, core_model.MAX_HIDDEN_LAYERS),
+        (schemas.MAX_HORIZON, core_planner.MAX_HORIZON),
+        (schemas.MAX_ITERATIONS, core_planner.MAX_ITERATIONS),
+        (schemas.MAX_SAMPLES, core_planner.MAX_SAMPLES),
+        (schemas.MAX_TERMS, core_planner.MAX_OBJECTIVE_TERMS),
+    ],
+)
+def test_the_service_caps_lie_within_the_core_s(service_cap, core_cap):
+    """The service bounds the work a request may ask for more tightly than the library."""
+    assert service_cap <= core_cap
