@@ -8,6 +8,7 @@ every model of the same shape shares them.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -108,6 +109,18 @@ class Architecture:
         return 2 * (2 * self.state_dim + self.action_dim + self.reinforcement_dim)
 
 
+class Copy(NamedTuple):
+    """One model copy's symbolic outputs."""
+
+    next_state: Any
+    reinforcement: Any
+    next_context: Any
+    output: Any
+    """The network's raw output (the training loss compares it with the normalised target)."""
+    tangents: tuple[Any, Any, Any] | None = None
+    """(Xs', Xr, Xc'): d(next state, reinforcement, next context)/d(plan), when asked for."""
+
+
 class ModelGraph:
     """Symbolic world model: `step`, `tangent_step(width)` and `training_loss`."""
 
@@ -118,7 +131,7 @@ class ModelGraph:
         self.n_weights = arch.n_weights
         s, a, c = ca.SX.sym("s", ns), ca.SX.sym("a", na), ca.SX.sym("c", nc)
         theta, norm = ca.SX.sym("theta", self.n_weights), ca.SX.sym("norm", arch.norm_dim)
-        s_next, r, c_next, _ = self.expressions(s, a, c, theta, norm)
+        s_next, r, c_next, _, _ = self.expressions(s, a, c, theta, norm)
         self.step = ca.Function(
             "step",
             [s, a, c, theta, norm],
@@ -138,12 +151,12 @@ class ModelGraph:
             offsets.append(offsets[-1] + size)
         return [norm[offsets[k] : offsets[k + 1]] for k in range(len(sizes))]
 
-    def expressions(self, s, a, c, theta, norm, tangents=None, observed_next=None):
+    def expressions(self, s, a, c, theta, norm, tangents=None, observed_next=None) -> Copy:
         """Next state, reinforcement, next context and network output for one model copy.
 
         With `tangents` = (Xs, Xa, Xc), the gradients of the inputs with respect to the plan,
-        also returns (Xs', Xr, Xc'): the forward recursion of eq. (2) through normalisation,
-        network and output transform.
+        also carries them to (Xs', Xr, Xc'): the forward recursion of eq. (2) through
+        normalisation, network and output transform.
         """
         arch, ns = self.arch, self.arch.state_dim
         s_mean, s_std, a_mean, a_std, y_mean, y_std, r_mean, r_std = self.split_norm(norm)
@@ -173,10 +186,9 @@ class ModelGraph:
             head_in = (basis - s_mean) / s_std
             head_tangent = None
             if tans is not None:
-                width = tans[-1].shape[1]
-                xy0 = ca.repmat(y_std, 1, width) * tans[-1][:ns, :]
-                xs_pred = xs + xy0 if arch.predict_delta else xy0
-                head_tangent = xs_pred / ca.repmat(s_std, 1, width)
+                head_tangent = self._next_state_tangent(xs, tans[-1], y_std) / ca.repmat(
+                    s_std, 1, tans[-1].shape[1]
+                )
             head_acts, head_tans = self.head.forward(theta[n_dyn:], head_in, head_tangent)
             r_net = head_acts[-1]
             out = ca.vertcat(out, r_net)
@@ -187,17 +199,22 @@ class ModelGraph:
         if arch.observe_change:
             c_next = ca.vertcat(c_next, s, 1)
         if tans is None:
-            return s_next, r, c_next, out
+            return Copy(s_next, r, c_next, out)
         width = tans[-1].shape[1]
-        xy = ca.repmat(y_std, 1, width) * tans[-1][:ns, :]
-        xs_next = xs + xy if arch.predict_delta else xy
+        xs_next = self._next_state_tangent(xs, tans[-1], y_std)
         r_slope = r * (1 - r) if arch.binary_reinforcement else r_std
         r_tangent = head_tans[-1] if head_tans is not None else tans[-1][ns:, :]
         xr = ca.repmat(r_slope, 1, width) * r_tangent
         xc_next = tans[1] if arch.recurrent else ca.SX(0, width)
         if arch.observe_change:
             xc_next = ca.vertcat(xc_next, xs, ca.SX(1, width))
-        return s_next, r, c_next, out, (xs_next, xr, xc_next)
+        return Copy(s_next, r, c_next, out, (xs_next, xr, xc_next))
+
+    def _next_state_tangent(self, xs, output_tangent, y_std):
+        """d(s')/d(plan) from the network output's tangent: through y = out * y_std (+ s)."""
+        ns = self.arch.state_dim
+        xy = ca.repmat(y_std, 1, output_tangent.shape[1]) * output_tangent[:ns, :]
+        return xs + xy if self.arch.predict_delta else xy
 
     def tangent_step(self, width: int) -> ca.Function:
         """One model copy that carries d(inputs)/d(plan), `width` columns, to its outputs."""
@@ -215,7 +232,7 @@ class ModelGraph:
         _, _, _, _, y_mean, y_std, r_mean, r_std = self.split_norm(norm)
         total, context = 0, c0
         for k in range(length):  # truncated BPTT: the window is unrolled, c0 held fixed
-            _, _, context, out = self.expressions(
+            _, _, context, out, _ = self.expressions(
                 S[:, k], A[:, k], context, theta, norm, observed_next=S1[:, k]
             )
             target = S1[:, k] - S[:, k] if arch.predict_delta else S1[:, k]
