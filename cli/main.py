@@ -133,7 +133,11 @@ def _parser() -> argparse.ArgumentParser:
     experiment.add_argument("name", choices=["pole-balancing", "arm-ball", "cartpole", "suite"])
     experiment.add_argument("--seed", type=int, default=0, help="seeds the task and the agent")
     experiment.add_argument(
-        "--seeds", type=_seeds, default=(0, 1, 2), help="suite: seeds, e.g. 0-2 or 0,3 (0-2)"
+        "--seeds",
+        type=_seeds,
+        default=None,
+        help="suite: seeds, e.g. 0-2 or 0,3 (default 0-2); arm-ball: run these seeds for "
+        "each row of settings and write one table",
     )
     experiment.add_argument(
         "--tasks",
@@ -226,7 +230,7 @@ def experiment(args: argparse.Namespace) -> None:
     if args.video:  # MuJoCo reads this when dm_control is first imported
         os.environ.setdefault("MUJOCO_GL", "egl")
     from client import LocalServer
-    from experiments import arm_ball_experiment, cartpole_curves, pole_balancing
+    from experiments import arm_ball_experiment, arm_ball_seeds, cartpole_curves, pole_balancing
     from experiments import suite as suite_experiment
     from sims.runner import merged
 
@@ -261,7 +265,7 @@ def experiment(args: argparse.Namespace) -> None:
         suite_experiment,
         suite_experiment.Args(
             tasks=args.tasks or tuple(suite_experiment.TDMPC2_100K),
-            seeds=args.seeds,
+            seeds=args.seeds or suite_experiment.Args().seeds,
             steps=args.steps,
             action_repeat=args.action_repeat,
             agent=args.agent,
@@ -269,6 +273,10 @@ def experiment(args: argparse.Namespace) -> None:
         ),
     )
     with LocalServer() if args.url is None else nullcontext(args.url) as url:
+        if args.name == "arm-ball" and args.seeds is not None:
+            table = arm_ball_seeds.run_seeds(settings, args.seeds, url, args.agent)
+            print(arm_ball_seeds.summary(table))
+            return
         print(module.summary(module.run(settings, url)))
 
 

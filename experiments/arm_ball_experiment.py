@@ -12,6 +12,10 @@ copies of what it learned are compared on the same seeded episodes:
   is over it, one whose minimum is the ball itself with the hand kept over it.
 Each episode is also measured against the fewest steps any controller could take in it
 (`experiments/arm_ball_bound.py`). Writes `runs/arm-ball/results.json` and PNG figures.
+
+`run_seeds` (`--seeds 0-4`) repeats it for several seeds and for each row of ROWS (the
+paper's settings, and the project's present defaults), and writes one table: per seed and
+the mean over seeds with a 95 % interval, against the targets of TARGETS.
 """
 
 from __future__ import annotations
@@ -36,7 +40,8 @@ from sims.runner import agent_body, flatten
 BALL_HEIGHT = 0.04
 """Height of the ball's centre above the table."""
 EVALUATION_SEED = 10_000
-"""Evaluation episodes use seeds from here on; learning uses seeds from `Args.seed`."""
+"""Evaluation episodes of seed S use seeds from EVALUATION_SEED + 100 S on; learning uses
+seeds from S (`Args.seed`)."""
 MOVING = 0.003
 """A ball that moved more than this (m) in a step still rolls."""
 
@@ -147,6 +152,8 @@ class Args:
     above_steps: int = 3
     """The hand must be above the ball over this many steps before contact."""
     runs_dir: Path = Path("runs")
+    name: str = "arm-ball"
+    """The folder under `runs_dir` the results and figures go to."""
     video: bool = False
     """Also render the episode of `approaches.png`, for each strategy, as `approaches.gif`
     (MuJoCo offscreen rendering: needs $MUJOCO_GL=egl or osmesa before dm_control loads)."""
@@ -218,7 +225,7 @@ def from_above(result: dict[str, Any], tolerance: float, steps: int) -> bool:
 def run(args: Args, url: str) -> dict[str, Any]:
     """Learn, compare greedy and planning, switch the objective; write results and plots."""
     body = agent_body(load(args.seed), args.seed, args.agent)
-    seeds = [EVALUATION_SEED + k for k in range(args.eval_episodes)]
+    seeds = [EVALUATION_SEED + 100 * args.seed + k for k in range(args.eval_episodes)]
     with PlannerClient(url) as planner:
         learner = planner.create_agent(**body)["agent_id"]
         created = [learner]
@@ -234,7 +241,8 @@ def run(args: Args, url: str) -> dict[str, Any]:
         def frozen(horizon: int, iterations: int, step_scale: float = 1.0) -> str:
             settings = copy.deepcopy(body)
             settings["planner"].update(horizon=horizon, iterations=iterations)
-            settings["planner"]["step_size"] *= step_scale
+            if settings["planner"].get("step_size") is not None:  # Adam's steps: as they are
+                settings["planner"]["step_size"] *= step_scale
             settings["planner"]["exploration_noise"] = 0.0
             agent = planner.create_agent(**settings, learning=False)["agent_id"]
             created.append(agent)
@@ -306,7 +314,7 @@ def run(args: Args, url: str) -> dict[str, Any]:
         "eval_seeds": seeds,
         "args": {**asdict(args), "runs_dir": str(args.runs_dir)},
     }
-    folder = args.runs_dir / "arm-ball"
+    folder = args.runs_dir / args.name
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "results.json").write_text(
         json.dumps(
@@ -339,7 +347,7 @@ def summary(results: dict[str, Any]) -> str:
         f"{results['faster_fraction_bound']:.0%}); hand above the ball "
         f"before contact: {results['from_above_fraction']:.0%} from above, "
         f"{results['default_above_fraction']:.0%} with the default objective; "
-        f"results and figures in {Path(results['args']['runs_dir']) / 'arm-ball'}"
+        f"results and figures in {Path(results['args']['runs_dir']) / results['args']['name']}"
     )
 
 

@@ -1,0 +1,196 @@
+"""`worldplan experiment arm-ball --seeds 0-4`: the arm-ball experiment over several seeds,
+for each row of settings, judged against the fewest steps any controller could take.
+
+Each (row, seed) is one run of `arm_ball_experiment.run` (its own learning episodes, agent
+seed and evaluation episodes, its figures under `arm-ball/ROW/seedS/`). The table gives, per
+seed and as the mean over seeds with a 95 % interval (Student's t): greedy's and planning's
+mean steps, the bound's, each one's excess over the bound, episodes at the bound, stalls
+(episodes over 1.5x the bound) and the from-above fractions. `arm-ball/results.json` keeps,
+per row, one entry per seed with the per-episode lists.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+from typing import Any
+
+import numpy as np
+
+from experiments import arm_ball_experiment
+from sims.runner import merged
+
+ROWS = {
+    "paper": arm_ball_experiment.default_agent(),
+    "defaults": {
+        "model": {"kind": "elman", "observe_change": True, "reinforcement_from_state": True},
+        "experience": {"enabled": True},
+    },
+}
+"""The paper's settings (N = 4, 9 fixed steps, g = 1.3^tau, eta = 0.05 * 0.9^tau), and the
+service's present defaults (64 units, 4 updates per transition, Adam steps, the cost-to-go)
+with only what the domain needs: an Elman model that sees the observed change and predicts
+the reinforcement from the state, and the experience network."""
+STALL = 1.5
+"""An episode over this times its bound is a stall."""
+TARGETS = {
+    "planning's excess over the bound at most half of greedy's": lambda m: (
+        m["planning_excess"] <= 0.5 * m["greedy_excess"]
+    ),
+    "at most 1 planning stall in 30 episodes on every seed": lambda m: (
+        m["max_planning_stalls"] <= 1
+    ),
+    "from above at least 80 %": lambda m: m["from_above"] >= 0.8,
+    "from above at least 70 % on every seed": lambda m: m["min_from_above"] >= 0.7,
+    "default objective from above at most 20 %": lambda m: m["default_above"] <= 0.2,
+}
+"""On the mean over seeds; they must hold for at least one row."""
+T_975 = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306}
+"""Student's t at 97.5 % by number of seeds (n - 1 degrees of freedom); 1.96 past 9."""
+
+
+def entry(seed: int, results: dict[str, Any]) -> dict[str, Any]:
+    """What results.json keeps of one seed, and the measures of the table."""
+    bound = results["min_steps"]
+    reach = [k for k, b in enumerate(bound) if b is not None]
+
+    def excess(steps: list[int]) -> float:
+        return float(np.mean([steps[k] - bound[k] for k in reach])) if reach else math.nan
+
+    def count(steps: list[int], test) -> int:
+        return sum(1 for k in reach if test(steps[k], bound[k]))
+
+    greedy, planning = results["greedy_steps"], results["planning_steps"]
+    return {
+        "seed": seed,
+        "greedy_steps": greedy,
+        "planning_steps": planning,
+        "min_steps": bound,
+        "from_above_fraction": results["from_above_fraction"],
+        "default_above_fraction": results["default_above_fraction"],
+        "greedy_mean": float(np.mean(greedy)),
+        "planning_mean": float(np.mean(planning)),
+        "bound_mean": float(np.mean([bound[k] for k in reach])) if reach else math.nan,
+        "greedy_excess": excess(greedy),
+        "planning_excess": excess(planning),
+        "greedy_at_bound": count(greedy, lambda s, b: s == b),
+        "planning_at_bound": count(planning, lambda s, b: s == b),
+        "greedy_stalls": count(greedy, lambda s, b: s > STALL * b),
+        "planning_stalls": count(planning, lambda s, b: s > STALL * b),
+    }
+
+
+MEASURES = (
+    "greedy_mean",
+    "planning_mean",
+    "bound_mean",
+    "greedy_excess",
+    "planning_excess",
+    "greedy_at_bound",
+    "planning_at_bound",
+    "greedy_stalls",
+    "planning_stalls",
+    "from_above_fraction",
+    "default_above_fraction",
+)
+
+
+def over_seeds(entries: list[dict[str, Any]]) -> dict[str, Any]:
+    """Each measure's mean over seeds and the half-width of its 95 % interval."""
+    n = len(entries)
+    t = T_975.get(n, 1.96)
+    mean, interval = {}, {}
+    for name in MEASURES:
+        values = np.array([e[name] for e in entries], dtype=float)
+        mean[name] = float(values.mean())
+        interval[name] = float(t * values.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan
+    return {"mean": mean, "interval": interval}
+
+
+def judged(entries: list[dict[str, Any]], mean: dict[str, float]) -> dict[str, bool]:
+    """Each target of TARGETS, on this row."""
+    measures = {
+        "planning_excess": mean["planning_excess"],
+        "greedy_excess": mean["greedy_excess"],
+        "max_planning_stalls": max(e["planning_stalls"] for e in entries),
+        "from_above": mean["from_above_fraction"],
+        "min_from_above": min(e["from_above_fraction"] for e in entries),
+        "default_above": mean["default_above_fraction"],
+    }
+    return {name: bool(test(measures)) for name, test in TARGETS.items()}
+
+
+def run_seeds(
+    args: arm_ball_experiment.Args,
+    seeds: tuple[int, ...],
+    url: str,
+    overrides: dict[str, Any] | None = None,
+    rows: dict[str, dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """Every row for every seed; `overrides` (--agent) go over every row's settings."""
+    table: dict[str, Any] = {"rows": {}, "seeds": list(seeds)}
+    for name, settings in (rows or ROWS).items():
+        entries = []
+        for seed in seeds:
+            single = dataclasses.replace(
+                args,
+                seed=seed,
+                name=f"arm-ball/{name}/seed{seed}",
+                agent=merged(copy.deepcopy(settings), overrides or {}),
+                video=False,
+            )
+            entries.append(entry(seed, arm_ball_experiment.run(single, url)))
+        stats = over_seeds(entries)
+        table["rows"][name] = {
+            "agent": merged(copy.deepcopy(settings), overrides or {}),
+            "seeds": entries,
+            **stats,
+            "targets": judged(entries, stats["mean"]),
+        }
+    table["targets_met_by"] = [
+        name for name, row in table["rows"].items() if all(row["targets"].values())
+    ]
+    folder = args.runs_dir / "arm-ball"
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "results.json").write_text(json.dumps(table, indent=1) + "\n")
+    (folder / "seeds.md").write_text(summary(table) + "\n")
+    return table
+
+
+def summary(table: dict[str, Any]) -> str:
+    """The table: per row, one line per seed and the mean with its 95 % interval; then the
+    targets."""
+    head = (
+        "| row | seed | greedy | planning | bound | greedy excess | planning excess | "
+        "at bound (greedy, planning) | stalls (greedy, planning) | from above | default above |"
+    )
+    lines = [head, "|" + "---|" * 11]
+    for name, row in table["rows"].items():
+        for e in row["seeds"]:
+            lines.append(_line(name, str(e["seed"]), e, None))
+        lines.append(_line(name, "mean ± 95 %", row["mean"], row["interval"]))
+    for name, row in table["rows"].items():
+        for target, met in row["targets"].items():
+            lines.append(f"{name}: {target}: {'met' if met else 'not met'}")
+    met = table["targets_met_by"]
+    lines.append(f"all targets met by: {', '.join(met) if met else 'no row'}")
+    return "\n".join(lines)
+
+
+def _line(row: str, seed: str, values: dict, interval: dict | None) -> str:
+    def cell(name: str, digits: int = 1, percent: bool = False) -> str:
+        scale = 100 if percent else 1
+        text = f"{values[name] * scale:.{digits}f}"
+        if interval is not None and not math.isnan(interval[name]):
+            text += f" ± {interval[name] * scale:.{digits}f}"
+        return text + (" %" if percent else "")
+
+    return (
+        f"| {row} | {seed} | {cell('greedy_mean')} | {cell('planning_mean')} | "
+        f"{cell('bound_mean')} | {cell('greedy_excess')} | {cell('planning_excess')} | "
+        f"{cell('greedy_at_bound')}, {cell('planning_at_bound')} | "
+        f"{cell('greedy_stalls')}, {cell('planning_stalls')} | "
+        f"{cell('from_above_fraction', 0, True)} | {cell('default_above_fraction', 0, True)} |"
+    )

@@ -1,0 +1,64 @@
+"""Five seeds in one command: per-seed rows, the mean with its interval, the targets."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from experiments import arm_ball_seeds
+from experiments.arm_ball_experiment import Args
+
+
+def _results(greedy, planning, bound, above=0.9, default=0.0) -> dict:
+    return {
+        "greedy_steps": greedy,
+        "planning_steps": planning,
+        "min_steps": bound,
+        "from_above_fraction": above,
+        "default_above_fraction": default,
+    }
+
+
+def test_an_entry_measures_each_strategy_against_the_bound():
+    e = arm_ball_seeds.entry(3, _results([10, 20, 30, 9], [10, 14, 31, 9], [10, 12, 20, None]))
+    assert e["seed"] == 3 and e["bound_mean"] == pytest.approx(14.0)  # the reachable three
+    assert e["greedy_excess"] == pytest.approx((0 + 8 + 10) / 3)
+    assert e["planning_excess"] == pytest.approx((0 + 2 + 11) / 3)
+    assert (e["greedy_at_bound"], e["planning_at_bound"]) == (1, 1)
+    assert (e["greedy_stalls"], e["planning_stalls"]) == (1, 1)  # 30 > 1.5 x 20, 31 too
+
+
+def test_the_mean_over_seeds_has_student_s_interval_and_the_targets_are_judged():
+    entries = [
+        arm_ball_seeds.entry(s, _results([20] * 4, [12 + s] * 4, [10] * 4, 0.8 + 0.05 * s))
+        for s in range(3)
+    ]
+    stats = arm_ball_seeds.over_seeds(entries)
+    assert stats["mean"]["planning_excess"] == pytest.approx(3.0)
+    assert stats["interval"]["planning_excess"] == pytest.approx(4.303 * 1.0 / math.sqrt(3))
+    targets = arm_ball_seeds.judged(entries, stats["mean"])
+    assert targets["planning's excess over the bound at most half of greedy's"]  # 3 <= 5
+    assert targets["from above at least 70 % on every seed"]
+    assert targets["at most 1 planning stall in 30 episodes on every seed"]
+
+
+def test_a_short_run_of_two_seeds_writes_one_table(tmp_path, live_url):
+    rows = {"paper": arm_ball_seeds.ROWS["paper"]}
+    args = Args(learn_episodes=1, eval_episodes=2, runs_dir=tmp_path)
+    table = arm_ball_seeds.run_seeds(args, (0, 1), live_url, rows=rows)
+    stored = json.loads((tmp_path / "arm-ball" / "results.json").read_text())
+    assert stored["rows"]["paper"]["seeds"][1]["seed"] == 1
+    for e in stored["rows"]["paper"]["seeds"]:
+        assert len(e["greedy_steps"]) == len(e["planning_steps"]) == len(e["min_steps"]) == 2
+        assert 0 <= e["from_above_fraction"] <= 1 and 0 <= e["default_above_fraction"] <= 1
+    first, second = stored["rows"]["paper"]["seeds"]
+    assert (
+        first["min_steps"] != second["min_steps"] or first["greedy_steps"] != second["greedy_steps"]
+    )  # each seed its own evaluation episodes
+    assert np.isfinite(table["rows"]["paper"]["interval"]["greedy_mean"])
+    text = (tmp_path / "arm-ball" / "seeds.md").read_text()
+    assert "| paper | mean ± 95 % |" in text and "all targets met by" in text
+    assert (tmp_path / "arm-ball" / "paper" / "seed1" / "results.json").exists()
