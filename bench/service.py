@@ -95,6 +95,11 @@ def _in_process(states: list[list[float]]) -> dict[str, list[float]]:
     }
 
 
+SERVED = "/plan: the plan inside the server (its solve_ms)"
+"""The same plan code as the in-process plan row, timed by the planner inside the server
+between requests: what a cold cache and a shared machine make of it."""
+
+
 LATENCY_RULE = (  # (route, its floor, the in-process work it wraps)
     ("/step", "floor: sync step route, no work", "in-process step, back to back"),
     ("/plan", "floor: sync step route, no work", "in-process plan, back to back"),
@@ -244,12 +249,16 @@ def main(output: Path) -> dict:
                 for k in range(WARMUP * count[name] // PER_ROUND):
                     call(k)
             times: dict[str, list[float]] = {name: [] for name in calls}
+            served: list[float] = []  # the plan's own time inside the server, as it reports
             for _ in tqdm(range(ROUNDS), desc="service rounds", leave=False):
                 for name, call in calls.items():
                     for k in range(count[name]):
                         start = time.perf_counter()
-                        call(k)
+                        reply = call(k)
                         times[name].append(time.perf_counter() - start)
+                        if name == "/plan":
+                            served.append(reply.solve_ms * 1e-3)
+    times[SERVED] = served
     times.update(_in_process(states))
     rows = [{"endpoint": name, **percentiles(values)} for name, values in times.items()]
     health = rows[0]["p50_us"]

@@ -42,3 +42,21 @@ def test_the_latency_rule_compares_each_route_with_its_floor_plus_its_own_work()
     checks = {check["route"]: check for check in latency_rule(rows)}
     assert checks["/step"]["bound_us"] == 220.0 and not checks["/step"]["met"]
     assert checks["/plan"]["met"] and checks["ws step"]["met"]
+
+
+def test_batching_compares_environment_steps_per_second_with_single_steps():
+    from bench.service import K, batching
+
+    p50 = {
+        "/step": 3000.0,
+        "ws step": 2000.0,
+        f"/steps, {K} environments": 12000.0,  # 750 per environment: 4x
+        f"ws steps, {K} environments": 16000.0,  # 1000 per environment: 2x
+        f"in-process steps, {K} environments, per environment": 1000.0,
+    }
+    checks = {
+        c["route"]: c for c in batching([{"endpoint": k, "p50_us": v} for k, v in p50.items()])
+    }
+    http, ws = checks[f"/steps, {K} environments"], checks[f"ws steps, {K} environments"]
+    assert http["speedup"] == 4.0 and http["met"] and http["ceiling"] == 3.0
+    assert ws["speedup"] == 2.0 and not ws["met"] and ws["per_environment_us"] == 1000.0
