@@ -110,10 +110,14 @@ class ReplayBuffer:
 
     @cursor.setter
     def cursor(self, value: tuple[int, int]) -> None:
+        self._current_start, self._last = self.checked_cursor(value)
+
+    def checked_cursor(self, value: tuple[int, int]) -> tuple[int, int]:
+        """`value` as a cursor, or a ValueError if no stream of this buffer can be there."""
         current, last = (int(v) for v in value)
         if not _writing(current, last, self.total):
             raise ValueError(f"replay cursor {value}: not a stream of {self.total} transitions")
-        self._current_start, self._last = current, last
+        return current, last
 
     def newest_starts(self, count: int, length: int) -> NDArray[np.int64]:
         """Starts of the windows that end at each of the `count` newest transitions."""

@@ -477,7 +477,9 @@ class Agent:
                 k = int(name.split(".")[1])
                 if not 0 < k < MAX_STREAMS:
                     raise ValueError(f"streams.{k}: streams are 1 to {MAX_STREAMS - 1}")
-                self._parked[k] = _stream_from(section(state, f"streams.{k}."))
+                stream = _stream_from(section(state, f"streams.{k}."))
+                self.model.replay.checked_cursor(stream.cursor)
+                self._parked[k] = stream
         self.controller.rng.bit_generator.state = json.loads(str(state["controller_rng"]))
         if "solver" in state:
             self.planner.solver.load_state_dict(json.loads(str(state["solver"])))

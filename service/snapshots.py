@@ -84,14 +84,13 @@ def load_checked(agent: Agent, state: dict[str, NDArray]) -> None:
         raise InvalidArgument(
             "snapshot", f"extra {extra[:3]}, missing {missing[:3]}", "does not fit"
         )
-    capacity = agent.config.model.replay_capacity
     for name, expected in template.items():
         value = state[name]
         field = f"snapshot.{name}"
         if value.dtype.kind != expected.dtype.kind:
             raise InvalidArgument(field, str(value.dtype), f"must be {expected.dtype}")
-        limit = agent.config.planner.horizon if name == "next_plan" else capacity
-        rows = expected.ndim >= 1 and (name.startswith("model.replay.") or name == "next_plan")
+        limit = _row_limit(agent, name)
+        rows = expected.ndim >= 1 and limit is not None
         if rows and (
             value.ndim != expected.ndim
             or value.shape[1:] != expected.shape[1:]
@@ -112,6 +111,18 @@ def load_checked(agent: Agent, state: dict[str, NDArray]) -> None:
         agent.load_state_dict(state)
     except (ValueError, KeyError, TypeError, IndexError) as exc:
         raise InvalidArgument("snapshot", "its contents", f"cannot be loaded ({exc})") from None
+
+
+def _row_limit(agent: Agent, name: str) -> int | None:
+    """How many rows an array of variable length may have (None: its shape is fixed): the
+    replays' up to their capacities, a plan up to the horizon."""
+    if name.startswith("model.replay."):
+        return agent.config.model.replay_capacity
+    if name in ("experience.inputs", "experience.targets"):
+        return agent.config.experience.replay_capacity
+    if name == "next_plan" or name.endswith(".next_plan"):
+        return agent.config.planner.horizon
+    return None
 
 
 def _stream_template(agent: Agent, template: dict, state: dict) -> dict[str, NDArray]:

@@ -179,3 +179,34 @@ def test_a_batch_over_the_work_cap_is_refused_with_the_size_that_fits(client):
     response = client.post(f"/v1/agents/{agent}/steps", json={"states": [[0.0, 0.0]] * MAX_STREAMS})
     assert response.status_code == 422
     assert "send at most" in response.json()["detail"]
+
+
+def test_a_snapshot_with_a_parked_stream_that_cannot_be_is_refused():
+    from service.snapshots import load_checked
+
+    original = _agent()
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        original.step_batch(_states(rng, 2), [[0.5]] * 2, [False] * 2, [False] * 2)
+    state = original.state_dict()
+    state["streams.1.cursor"] = np.array([7, 10**6], dtype=np.int64)  # past every transition
+    with pytest.raises(ValueError, match="cursor"):
+        load_checked(_agent(), state)
+
+
+def test_a_snapshot_of_an_agent_with_experience_samples_and_streams_is_admitted():
+    """Its experience network's samples and its parked streams are rows of their own sizes."""
+    from service.snapshots import load_checked
+
+    original = _agent()
+    rng = np.random.default_rng(6)
+    for _ in range(4):
+        original.step_batch(_states(rng, 3), [[0.5]] * 3, [False] * 3, [False] * 3)
+    assert len(original.state_dict()["experience.inputs"]) > 0
+    restored = _agent()
+    load_checked(restored, original.state_dict())
+    states = _states(rng, 3)
+    a = original.step_batch(states, [[0.3]] * 3, [False] * 3, [False] * 3)
+    b = restored.step_batch(states, [[0.3]] * 3, [False] * 3, [False] * 3)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x.actions, y.actions)
