@@ -23,41 +23,17 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "disable")
 
-from dm_control import suite  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from client import PlannerClient  # noqa: E402
 from experiments import pole_horizon  # noqa: E402
 from sims.figures import pyplot, save_figure  # noqa: E402
+from sims.pole import failure  # noqa: E402
+from sims.pole import load as environment  # noqa: E402
 from sims.runner import flatten  # noqa: E402
 
-FAILURE_ANGLE = math.radians(12.0)
-"""The pole has fallen beyond this angle from upright."""
-RAIL_END = 1.75
-"""|cart position| at which the cart has reached the end of its rail (joint limit 1.8)."""
 TRACE_STEPS = 2000
 """Steps of the first evaluation run recorded in the results (lean, cart position)."""
-
-
-def failure(physics: Any) -> str | None:
-    """The paper's failure signal: "rail" with the cart at the end of its rail, "lean" with
-    the pole beyond 12 degrees from upright, None while neither."""
-    if abs(float(physics.cart_position())) >= RAIL_END:
-        return "rail"
-    cosine = float(np.clip(physics.pole_angle_cosine()[0], -1.0, 1.0))
-    return "lean" if math.acos(cosine) > FAILURE_ANGLE else None
-
-
-def failed(physics: Any) -> bool:
-    """Whether the trial has failed (either way)."""
-    return failure(physics) is not None
-
-
-def environment(seed: int) -> Any:
-    """Cartpole balance with no step limit (the long-time-limit variant)."""
-    return suite.load(
-        "cartpole", "balance", task_kwargs={"random": seed, "time_limit": float("inf")}
-    )
 
 
 @dataclass
@@ -104,11 +80,11 @@ def trial(env: Any, act, limit: int) -> int:
     action = act(flatten(time_step.observation), None, False)
     for step in range(1, limit + 1):
         time_step = env.step(np.asarray(action))
-        if failed(env.physics):
-            act(flatten(time_step.observation), 0.0, True)
+        if time_step.last():  # the task's failure signal (no time limit)
+            act(flatten(time_step.observation), time_step.reward, True)
             return step - 1
-        action = act(flatten(time_step.observation), 1.0, False)
-    act(flatten(time_step.observation), 1.0, True)
+        action = act(flatten(time_step.observation), time_step.reward, False)
+    act(flatten(time_step.observation), time_step.reward, True)
     return limit
 
 

@@ -1,44 +1,14 @@
-"""The pole-balancing experiment's failure signal and result file."""
+"""The pole-balancing experiment's result file and what it learns."""
 
 from __future__ import annotations
 
 import json
-import math
 
 import pytest
 
 from cli.main import main
 from client import PlannerClient
-from experiments.pole_balancing import Args, environment, failed, run, summary
-
-
-@pytest.mark.parametrize(
-    ("slider", "degrees", "expected"),
-    [
-        (0.0, 11.9, False),
-        (0.0, 12.1, True),
-        (0.0, -12.1, True),
-        (1.74, 0.0, False),
-        (1.76, 0.0, True),
-        (-1.76, 5.0, True),
-    ],
-    ids=[
-        "inside-angle",
-        "past-angle",
-        "past-angle-left",
-        "inside-rail",
-        "rail-end",
-        "rail-end-left",
-    ],
-)
-def test_failure_at_the_paper_thresholds(slider, degrees, expected):
-    env = environment(0)
-    env.reset()
-    physics = env.physics
-    physics.named.data.qpos["slider"] = slider
-    physics.named.data.qpos["hinge_1"] = math.radians(degrees)
-    physics.forward()
-    assert failed(physics) is expected
+from experiments.pole_balancing import Args, run, summary
 
 
 def test_short_experiment_writes_every_field(tmp_path, live_url):
