@@ -181,122 +181,125 @@ def durability(rows: list[dict]) -> list[dict]:
 
 def main(output: Path) -> dict:
     """Run the benchmark, print the table, write JSON to `output`."""
-    rng = np.random.default_rng(0)
-    states = rng.normal(size=(64, 5)).tolist()
-    with LocalServer() as url, PlannerClient(url) as client:
-        # One agent per step route and learning order: (HTTP, WebSocket) x (default, after).
-        agents = [
-            client.create_agent(**AGENT, learn_after_reply=after)["agent_id"]
-            for after in (False, True, False, True, False, False)
-        ]
-        for agent in agents:
-            client.step(agent, states[0])
-        compiled = all(client.wait_settled(a)["compiled"] for a in agents)
-        with ExitStack() as stack:
-            stream = stack.enter_context(client.stream(agents[2]))
-            stream_after = stack.enter_context(client.stream(agents[3]))
-            batched, stream_batched = agents[4], stack.enter_context(client.stream(agents[5]))
-            batch = [states[k : k + K] for k in range(0, 64, K)]
-            agent, after = agents[:2]
-            step_reply = httpx.post(  # a real answer's bytes, for the floor to send back
-                f"{url}/v1/agents/{agent}/step", json={"state": states[0], "reinforcement": 0.5}
-            ).text
-            durable = {}  # the same agent in servers that store it, side by side
-            for synchronous in ("NORMAL", "FULL"):
-                folder = stack.enter_context(tempfile.TemporaryDirectory())
-                env = {"WORLDPLAN_DATA": folder, "WORLDPLAN_SYNCHRONOUS": synchronous}
-                stored = stack.enter_context(
-                    PlannerClient(stack.enter_context(LocalServer(env=env)))
-                )
-                stored_agent = stored.create_agent(**AGENT)["agent_id"]
-                stored.step(stored_agent, states[0])
-                stored.wait_settled(stored_agent)
-                durable[synchronous] = (stored, stored_agent)
-            floor = stack.enter_context(FloorServer(env={"WORLDPLAN_FLOOR_REPLY": step_reply}))
-            bare = stack.enter_context(PlannerClient(floor))
-            echo = stack.enter_context(bare.stream("echo"))
-            calls = {
-                "/healthz": lambda k: client.healthz(),
-                "GET agent (sync, no planning)": lambda k: client.get_agent(agent),
-                "/plan": lambda k: client.plan(agent, states[k % 64]),
-                "/step": lambda k: client.step(agent, states[k % 64], 0.5),
-                "/step, learn_after_reply": lambda k: client.step(after, states[k % 64], 0.5),
-                **{
-                    f"/step, durable (synchronous={mode})": (
-                        lambda k, c=c, a=a: c.step(a, states[k % 64], 0.5)
-                    )
-                    for mode, (c, a) in durable.items()
-                },
-                "ws step": lambda k: stream.step(states[k % 64], 0.5),
-                "ws step, learn_after_reply": lambda k: stream_after.step(states[k % 64], 0.5),
-                f"/steps, {K} environments": lambda k: client.steps(
-                    batched, batch[k % 4], [0.5] * K
-                ),
-                f"ws steps, {K} environments": lambda k: stream_batched.steps(
-                    batch[k % 4], [0.5] * K
-                ),
-                "floor: /healthz": lambda k: bare.healthz(),
-                "floor: sync step route, no work": lambda k: bare.step("sync", states[k % 64], 0.5),
-                "floor: async step route, no work": lambda k: bare.step(
-                    "async", states[k % 64], 0.5
-                ),
-                "floor: ws echo, one threadpool hop": lambda k: echo.step(states[k % 64], 0.5),
-            }
-            count = {
-                name: PER_ROUND // K if "environments" in name else PER_ROUND for name in calls
-            }
-            for name, call in calls.items():
-                for k in range(WARMUP * count[name] // PER_ROUND):
-                    call(k)
-            times: dict[str, list[float]] = {name: [] for name in calls}
-            served: list[float] = []  # the plan's own time inside the server, as it reports
-            for _ in tqdm(range(ROUNDS), desc="service rounds", leave=False):
-                for name, call in calls.items():
-                    for k in range(count[name]):
-                        start = time.perf_counter()
-                        reply = call(k)
-                        times[name].append(time.perf_counter() - start)
-                        if name == "/plan":
-                            served.append(reply.solve_ms * 1e-3)
-    times[SERVED] = served
+    states = np.random.default_rng(0).normal(size=(64, 5)).tolist()
+    with LocalServer() as url, PlannerClient(url) as client, ExitStack() as stack:
+        calls, compiled = _calls(client, url, states, stack)
+        times = _rounds(calls)
     times.update(_in_process(states))
     rows = [{"endpoint": name, **percentiles(values)} for name, values in times.items()]
     health = rows[0]["p50_us"]
     for row in rows:
         row["ratio_to_healthz_p50"] = row["p50_us"] / health
-    print_table(
-        "Service latency on loopback (microseconds; one keep-alive client)",
-        rows,
-        ["endpoint", "p50_us", "p99_us", "ratio_to_healthz_p50", "samples"],
-    )
-    rule = latency_rule(rows)
-    print_table(
-        "What our code adds: p50 at most the floor's p50 + 1.2x the in-process p50",
-        rule,
-        ["route", "p50_us", "floor_us", "in_process_us", "bound_us", "met"],
-    )
-    store = durability(rows)
-    print_table(
-        "Durability: /step with the agent stored, against in memory (target: at most 1.15x "
-        "at p50 with the default NORMAL)",
-        store,
-        ["route", "p50_us", "in_memory_us", "ratio", "met"],
-    )
-    batches = batching(rows)
-    print_table(
-        f"Batched steps: environment steps per second against single stepping (target: at "
-        f"least {BATCH_SPEEDUP:g}x at K = {K}; ceiling: single step / in-process step)",
-        batches,
-        ["route", "p50_us", "per_environment_us", "single_us", "speedup", "ceiling", "met"],
-    )
     result = {
         "compiled": compiled,
         "agent": AGENT,
         "latency": rows,
-        "latency_rule": rule,
-        "durability": store,
-        "batching": batches,
+        "latency_rule": latency_rule(rows),
+        "durability": durability(rows),
+        "batching": batching(rows),
     }
+    _report(result)
     write_json(output, result)
     print(f"wrote {output}")
     return result
+
+
+def _calls(client: PlannerClient, url: str, states: list, stack: ExitStack) -> tuple[dict, bool]:
+    """Every timed call by name, on agents whose kernels are compiled, and the servers they
+    need (entered on `stack`); and whether every agent runs compiled kernels."""
+    # One agent per step route and learning order: (HTTP, WebSocket) x (default, after),
+    # and two for the batched routes.
+    agents = [
+        client.create_agent(**AGENT, learn_after_reply=after)["agent_id"]
+        for after in (False, True, False, True, False, False)
+    ]
+    for agent in agents:
+        client.step(agent, states[0])
+    compiled = all(client.wait_settled(a)["compiled"] for a in agents)
+    stream = stack.enter_context(client.stream(agents[2]))
+    stream_after = stack.enter_context(client.stream(agents[3]))
+    batched, stream_batched = agents[4], stack.enter_context(client.stream(agents[5]))
+    batch = [states[k : k + K] for k in range(0, 64, K)]
+    agent, after = agents[:2]
+    step_reply = httpx.post(  # a real answer's bytes, for the floor to send back
+        f"{url}/v1/agents/{agent}/step", json={"state": states[0], "reinforcement": 0.5}
+    ).text
+    durable = {}  # the same agent in servers that store it, side by side
+    for synchronous in ("NORMAL", "FULL"):
+        folder = stack.enter_context(tempfile.TemporaryDirectory())
+        env = {"WORLDPLAN_DATA": folder, "WORLDPLAN_SYNCHRONOUS": synchronous}
+        stored = stack.enter_context(PlannerClient(stack.enter_context(LocalServer(env=env))))
+        stored_agent = stored.create_agent(**AGENT)["agent_id"]
+        stored.step(stored_agent, states[0])
+        stored.wait_settled(stored_agent)
+        durable[synchronous] = (stored, stored_agent)
+    floor = stack.enter_context(FloorServer(env={"WORLDPLAN_FLOOR_REPLY": step_reply}))
+    bare = stack.enter_context(PlannerClient(floor))
+    echo = stack.enter_context(bare.stream("echo"))
+    calls = {
+        "/healthz": lambda k: client.healthz(),
+        "GET agent (sync, no planning)": lambda k: client.get_agent(agent),
+        "/plan": lambda k: client.plan(agent, states[k % 64]),
+        "/step": lambda k: client.step(agent, states[k % 64], 0.5),
+        "/step, learn_after_reply": lambda k: client.step(after, states[k % 64], 0.5),
+        **{
+            f"/step, durable (synchronous={mode})": (
+                lambda k, c=c, a=a: c.step(a, states[k % 64], 0.5)
+            )
+            for mode, (c, a) in durable.items()
+        },
+        "ws step": lambda k: stream.step(states[k % 64], 0.5),
+        "ws step, learn_after_reply": lambda k: stream_after.step(states[k % 64], 0.5),
+        f"/steps, {K} environments": lambda k: client.steps(batched, batch[k % 4], [0.5] * K),
+        f"ws steps, {K} environments": lambda k: stream_batched.steps(batch[k % 4], [0.5] * K),
+        "floor: /healthz": lambda k: bare.healthz(),
+        "floor: sync step route, no work": lambda k: bare.step("sync", states[k % 64], 0.5),
+        "floor: async step route, no work": lambda k: bare.step("async", states[k % 64], 0.5),
+        "floor: ws echo, one threadpool hop": lambda k: echo.step(states[k % 64], 0.5),
+    }
+    return calls, compiled
+
+
+def _rounds(calls: dict) -> dict[str, list[float]]:
+    """Warm every call up, then time them in interleaved rounds (a batched call K times
+    less often); the plan's own time inside the server is read from /plan's replies."""
+    count = {name: PER_ROUND // K if "environments" in name else PER_ROUND for name in calls}
+    for name, call in calls.items():
+        for k in range(WARMUP * count[name] // PER_ROUND):
+            call(k)
+    times: dict[str, list[float]] = {name: [] for name in calls}
+    times[SERVED] = []
+    for _ in tqdm(range(ROUNDS), desc="service rounds", leave=False):
+        for name, call in calls.items():
+            for k in range(count[name]):
+                start = time.perf_counter()
+                reply = call(k)
+                times[name].append(time.perf_counter() - start)
+                if name == "/plan":
+                    times[SERVED].append(reply.solve_ms * 1e-3)
+    return times
+
+
+def _report(result: dict) -> None:
+    print_table(
+        "Service latency on loopback (microseconds; one keep-alive client)",
+        result["latency"],
+        ["endpoint", "p50_us", "p99_us", "ratio_to_healthz_p50", "samples"],
+    )
+    print_table(
+        "What our code adds: p50 at most the floor's p50 + 1.2x the in-process p50",
+        result["latency_rule"],
+        ["route", "p50_us", "floor_us", "in_process_us", "bound_us", "met"],
+    )
+    print_table(
+        "Durability: /step with the agent stored, against in memory (target: at most 1.15x "
+        "at p50 with the default NORMAL)",
+        result["durability"],
+        ["route", "p50_us", "in_memory_us", "ratio", "met"],
+    )
+    print_table(
+        f"Batched steps: environment steps per second against single stepping (target: at "
+        f"least {BATCH_SPEEDUP:g}x at K = {K}; ceiling: single step / in-process step)",
+        result["batching"],
+        ["route", "p50_us", "per_environment_us", "single_us", "speedup", "ceiling", "met"],
+    )
