@@ -227,66 +227,106 @@ def run(args: Args, url: str) -> dict[str, Any]:
     body = agent_body(load(args.seed), args.seed, args.agent)
     seeds = [EVALUATION_SEED + 100 * args.seed + k for k in range(args.eval_episodes)]
     with PlannerClient(url) as planner:
-        learner = planner.create_agent(**body)["agent_id"]
-        created = [learner]
-        planner.wait_settled(learner)  # reproducible: no kernel swaps in mid-run
-        env = load(args.seed)
-        with planner.stream(learner) as stream:
-            learning = [
-                episode(env, stream)
-                for _ in tqdm(range(args.learn_episodes), desc="learning", unit="episode")
-            ]
-        weights = planner.get_model(learner)
-
-        def frozen(horizon: int, iterations: int, step_scale: float = 1.0) -> str:
-            settings = copy.deepcopy(body)
-            settings["planner"].update(horizon=horizon, iterations=iterations)
-            if settings["planner"].get("step_size") is not None:  # Adam's steps: as they are
-                settings["planner"]["step_size"] *= step_scale
-            settings["planner"]["exploration_noise"] = 0.0
-            agent = planner.create_agent(**settings, learning=False)["agent_id"]
-            created.append(agent)
-            planner.wait_settled(agent)
-            planner.put_model(agent, weights)
-            return agent
-
-        def evaluate(agent: str, name: str, objective: FromAbove | None = None) -> list:
-            with planner.stream(agent) as stream:
-                return [
-                    episode(load(seed), stream, trace=True, objective=objective)
-                    for seed in tqdm(seeds, desc=name, unit="episode")
-                ]
-
-        iterations = body["planner"]["iterations"]
-        greedy = evaluate(frozen(1, iterations), "greedy")
-        planning = evaluate(frozen(body["planner"]["horizon"], iterations), "planning")
-        # Greedy again, its step size scaled by the planning energy's total stage weight over
-        # its own, so that both move the hand about as far per iteration: what is left of
-        # the difference is prediction.
-        base = body["objective"]["stage_weight_base"]
-        scale = sum(base**tau for tau in range(1, body["planner"]["horizon"] + 1)) / base
-        greedy_matched = evaluate(frozen(1, iterations, scale), "greedy, matched step")
-        switched = frozen(body["planner"]["horizon"], 2 * iterations)
-        default_doubled = evaluate(switched, "default objective, doubled iterations")
-        approach = FromAbove(
-            planner, switched, args.hover_height, args.switch_offset, args.above_tolerance
+        runs = _strategies(planner, body, args, seeds)
+    results = _measured(args, seeds, runs)
+    folder = args.runs_dir / args.name
+    folder.mkdir(parents=True, exist_ok=True)
+    greedy, planning, above = runs["greedy"], runs["planning"], runs["from above"]
+    (folder / "results.json").write_text(
+        json.dumps(
+            {
+                **results,
+                "refinement": runs["refinement"],
+                "trajectories": _trajectories(greedy, planning, above),
+            }
         )
-        above = evaluate(switched, "from above", approach)
-        untouched = planner.get_model(switched) == weights
-        refinement = plan_refinement(body, weights, seeds[0])
-        for agent in created:  # leave a shared service as it was found
-            planner.delete_agent(agent)
+        + "\n"
+    )
+    _plot(folder, results, greedy, planning, above, runs["refinement"])
+    if args.video:
+        _video(folder / "approaches.gif", _shown_episode(results), seeds, greedy, planning, above)
+    return results
+
+
+def _strategies(
+    planner: PlannerClient, body: dict[str, Any], args: Args, seeds: list[int]
+) -> dict[str, Any]:
+    """Learn online, then run each strategy on frozen copies over the evaluation `seeds`;
+    every agent made is deleted again (a shared service is left as it was found)."""
+    learner = planner.create_agent(**body)["agent_id"]
+    created = [learner]
+    planner.wait_settled(learner)  # reproducible: no kernel swaps in mid-run
+    body = planner.get_agent(learner)["config"]  # every setting, the defaults filled in
+    env = load(args.seed)
+    with planner.stream(learner) as stream:
+        learning = [
+            episode(env, stream)
+            for _ in tqdm(range(args.learn_episodes), desc="learning", unit="episode")
+        ]
+    weights = planner.get_model(learner)
+
+    def frozen(horizon: int, iterations: int, step_scale: float = 1.0) -> str:
+        settings = copy.deepcopy(body)
+        settings["planner"].update(horizon=horizon, iterations=iterations)
+        if settings["planner"].get("step_size") is not None:  # Adam's steps: as they are
+            settings["planner"]["step_size"] *= step_scale
+        settings["planner"]["exploration_noise"] = 0.0
+        settings["learning"] = False
+        agent = planner.create_agent(**settings)["agent_id"]
+        created.append(agent)
+        planner.wait_settled(agent)
+        planner.put_model(agent, weights)
+        return agent
+
+    def evaluate(agent: str, name: str, objective: FromAbove | None = None) -> list:
+        with planner.stream(agent) as stream:
+            return [
+                episode(load(seed), stream, trace=True, objective=objective)
+                for seed in tqdm(seeds, desc=name, unit="episode")
+            ]
+
+    iterations, horizon = body["planner"]["iterations"], body["planner"]["horizon"]
+    # Greedy again, its step size scaled by the planning energy's total stage weight over
+    # its own, so that both move the hand about as far per iteration: what is left of the
+    # difference is prediction.
+    base = body["objective"]["stage_weight_base"]
+    scale = sum(base**tau for tau in range(1, horizon + 1)) / base
+    runs: dict[str, Any] = {
+        "learning": learning,
+        "scale": scale,
+        "greedy": evaluate(frozen(1, iterations), "greedy"),
+        "planning": evaluate(frozen(horizon, iterations), "planning"),
+        "greedy, matched step": evaluate(frozen(1, iterations, scale), "greedy, matched step"),
+    }
+    switched = frozen(horizon, 2 * iterations)
+    runs["default objective"] = evaluate(switched, "default objective, doubled iterations")
+    approach = FromAbove(
+        planner, switched, args.hover_height, args.switch_offset, args.above_tolerance
+    )
+    runs["from above"] = evaluate(switched, "from above", approach)
+    runs["untouched"] = planner.get_model(switched) == weights
+    runs["refinement"] = plan_refinement(body, weights, seeds[0])
+    runs["agent"] = body
+    for agent in created:
+        planner.delete_agent(agent)
+    return runs
+
+
+def _measured(args: Args, seeds: list[int], runs: dict[str, Any]) -> dict[str, Any]:
+    """The numbers of results.json: steps of each strategy, the bound, the from-above
+    fractions."""
 
     def fraction(results: list[dict[str, Any]]) -> float:
         hits = [from_above(r, args.above_tolerance, args.above_steps) for r in results]
         return float(np.mean(hits))
 
+    greedy, planning, matched = runs["greedy"], runs["planning"], runs["greedy, matched step"]
     greedy_steps = [r["steps"] for r in greedy]
     planning_steps = [r["steps"] for r in planning]
     bound = [min_steps(seed) for seed in seeds]  # None: not within the time limit
     fewest = [math.inf if b is None else b for b in bound]
     reachable = [b for b in bound if b is not None]
-    results = {
+    return {
         "greedy_steps": greedy_steps,
         "planning_steps": planning_steps,
         "greedy_reached": [r["reached"] for r in greedy],
@@ -302,34 +342,18 @@ def run(args: Args, url: str) -> dict[str, Any]:
         # no controller can take fewer steps than the bound: beating greedy is possible only
         # where greedy took more
         "faster_fraction_bound": float(np.mean(np.greater(greedy_steps, fewest))),
-        "greedy_matched_step_scale": scale,
-        "greedy_matched_steps": [r["steps"] for r in greedy_matched],
-        "greedy_matched_mean_steps": float(np.mean([r["steps"] for r in greedy_matched])),
-        "from_above_fraction": fraction(above),
-        "default_above_fraction": fraction(default_doubled),
-        "from_above_steps": [r["steps"] for r in above],
-        "default_doubled_steps": [r["steps"] for r in default_doubled],
-        "models_untouched_by_the_switch": untouched,
-        "learning": learning,
+        "greedy_matched_step_scale": runs["scale"],
+        "greedy_matched_steps": [r["steps"] for r in matched],
+        "greedy_matched_mean_steps": float(np.mean([r["steps"] for r in matched])),
+        "from_above_fraction": fraction(runs["from above"]),
+        "default_above_fraction": fraction(runs["default objective"]),
+        "from_above_steps": [r["steps"] for r in runs["from above"]],
+        "default_doubled_steps": [r["steps"] for r in runs["default objective"]],
+        "models_untouched_by_the_switch": runs["untouched"],
+        "learning": runs["learning"],
         "eval_seeds": seeds,
         "args": {**asdict(args), "runs_dir": str(args.runs_dir)},
     }
-    folder = args.runs_dir / args.name
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "results.json").write_text(
-        json.dumps(
-            {
-                **results,
-                "refinement": refinement,
-                "trajectories": _trajectories(greedy, planning, above),
-            }
-        )
-        + "\n"
-    )
-    _plot(folder, results, greedy, planning, above, refinement)
-    if args.video:
-        _video(folder / "approaches.gif", _shown_episode(results), seeds, greedy, planning, above)
-    return results
 
 
 def summary(results: dict[str, Any]) -> str:

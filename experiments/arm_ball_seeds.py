@@ -2,7 +2,8 @@
 for each row of settings, judged against the fewest steps any controller could take.
 
 Each (row, seed) is one run of `arm_ball_experiment.run` (its own learning episodes, agent
-seed and evaluation episodes, its figures under `arm-ball/ROW/seedS/`). The table gives, per
+seed and evaluation episodes, its figures under `arm-ball/ROW/seedS/`); a run already there
+with the same settings is read back, so a long invocation can be resumed. The table gives, per
 seed and as the mean over seeds with a 95 % interval (Student's t): greedy's and planning's
 mean steps, the bound's, each one's excess over the bound, episodes at the bound, stalls
 (episodes over 1.5x the bound) and the from-above fractions. `arm-ball/results.json` keeps,
@@ -141,7 +142,7 @@ def run_seeds(
                 agent=merged(copy.deepcopy(settings), overrides or {}),
                 video=False,
             )
-            entries.append(entry(seed, arm_ball_experiment.run(single, url)))
+            entries.append(entry(seed, _finished(single) or arm_ball_experiment.run(single, url)))
         stats = over_seeds(entries)
         table["rows"][name] = {
             "agent": merged(copy.deepcopy(settings), overrides or {}),
@@ -157,6 +158,17 @@ def run_seeds(
     (folder / "results.json").write_text(json.dumps(table, indent=1) + "\n")
     (folder / "seeds.md").write_text(summary(table) + "\n")
     return table
+
+
+def _finished(args: arm_ball_experiment.Args) -> dict[str, Any] | None:
+    """The results of this (row, seed) if an earlier invocation ran it with the same settings
+    (so that a long run can be resumed), else None."""
+    path = args.runs_dir / args.name / "results.json"
+    if not path.exists():
+        return None
+    results = json.loads(path.read_text())
+    same = {**dataclasses.asdict(args), "runs_dir": str(args.runs_dir)} == results["args"]
+    return results if same else None
 
 
 def summary(table: dict[str, Any]) -> str:

@@ -62,3 +62,14 @@ def test_a_short_run_of_two_seeds_writes_one_table(tmp_path, live_url):
     text = (tmp_path / "arm-ball" / "seeds.md").read_text()
     assert "| paper | mean ± 95 % |" in text and "all targets met by" in text
     assert (tmp_path / "arm-ball" / "paper" / "seed1" / "results.json").exists()
+
+
+def test_the_defaults_row_runs_and_a_second_invocation_reads_it_back(tmp_path, live_url):
+    rows = {"defaults": arm_ball_seeds.ROWS["defaults"]}
+    args = Args(learn_episodes=1, eval_episodes=2, runs_dir=tmp_path)
+    first = arm_ball_seeds.run_seeds(args, (0,), live_url, rows=rows)
+    stored = tmp_path / "arm-ball" / "defaults" / "seed0" / "results.json"
+    stamp = stored.stat().st_mtime_ns
+    again = arm_ball_seeds.run_seeds(args, (0,), live_url, rows=rows)
+    assert stored.stat().st_mtime_ns == stamp  # read back, not run again
+    assert again["rows"]["defaults"]["seeds"] == first["rows"]["defaults"]["seeds"]
