@@ -293,7 +293,8 @@ class ValueFunction:
         for _ in range(steps):
             drawn = self.rng.integers(replay.oldest, replay.total, config.batch_size)
             self._evaluate(kernel, replay, drawn)
-            loss, gradient, _ = kernel.outputs
+            out = kernel.index_out
+            loss, gradient = kernel.outputs[out["loss"]], kernel.outputs[out["grad"]]
             if not (np.isfinite(loss[0, 0]) and self.optimizer.step(self.phi, gradient.ravel())):
                 self.skipped += 1  # an overflowing cost must not leave NaN in J
                 continue
@@ -312,7 +313,7 @@ class ValueFunction:
         """net(s) minus its n-step TD target, in net units, for `batch_size` replay starts."""
         kernel = self._prepared(replay, norm_s, stage)
         self._evaluate(kernel, replay, starts)
-        return kernel.outputs[2].ravel().copy()
+        return kernel.outputs[kernel.index_out["errors"]].ravel().copy()
 
     def _prepared(self, replay, norm_s, stage) -> Kernel:
         """The TD kernel with what stays fixed over a call bound: the state statistics, the

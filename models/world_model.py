@@ -396,22 +396,26 @@ class WorldModel:
         starts = self.replay.random_starts(self.rng, arch.batch_size)
         starts[0] = newest
         batch = self.replay.windows(starts, arch.window)
-        data = [
-            columns(x)
-            for x in (batch.states, batch.actions, batch.next_states, batch.reinforcements)
-        ]
         loss = self._loss
         loss.refresh()
-        for index, value in enumerate(
-            [self.norm_vector(), *data, batch.contexts.T, batch.mask.reshape(1, -1)], start=1
-        ):
-            loss.set(index, value)  # the batch, shared by the model and its twin
+        inputs = {
+            "norm": self.norm_vector(),
+            "S": columns(batch.states),
+            "A": columns(batch.actions),
+            "S1": columns(batch.next_states),
+            "R": columns(batch.reinforcements),
+            "c0": batch.contexts.T,
+            "mask": batch.mask.reshape(1, -1),
+        }
+        for name, value in inputs.items():  # the batch, shared by the model and its twin
+            loss.set(loss.index[name], value)
+        theta_in, grad_out = loss.index["theta"], loss.index_out["grad"]
         thetas = [self.theta] if self.twin_theta is None else [self.theta, self.twin_theta]
         decays = (0.0, self.config.smoothing_weight_decay)
         for theta, optimizer, decay in zip(thetas, self.optimizers, decays, strict=False):
-            loss.set(0, theta)
+            loss.set(theta_in, theta)
             loss.trigger()
-            gradient = loss.outputs[1].ravel()
+            gradient = loss.outputs[grad_out].ravel()
             # The twin minimises loss + decay/2 |theta|^2 (section 4). The decay enters the
             # gradient: decoupled from it, Adam would scale the tiny gradients of
             # well-fitted binary patterns back up and the twin would stay as sharp.

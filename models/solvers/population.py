@@ -44,7 +44,7 @@ class SamplingSolver(Solver):
         kernel = self.single
         kernel.bind(problem, plan)
         kernel.trigger()
-        energy = float(kernel.outputs[0][0, 0])
+        energy = float(kernel.outputs[kernel.index_out["E"]][0, 0])
         return energy if np.isfinite(energy) else np.inf
 
     def energies(self, plans: NDArray[np.float64], problem: Problem) -> NDArray[np.float64]:
@@ -52,7 +52,7 @@ class SamplingSolver(Solver):
         kernel = self.population
         kernel.bind(problem, np.concatenate(plans, axis=1))  # na x N*samples
         kernel.trigger()
-        energies = kernel.outputs[0].ravel().copy()
+        energies = kernel.outputs[kernel.index_out["E"]].ravel().copy()
         energies[~np.isfinite(energies)] = np.inf  # NaN never wins
         return energies
 
