@@ -167,7 +167,8 @@ def _finished(args: arm_ball_experiment.Args) -> dict[str, Any] | None:
     if not path.exists():
         return None
     results = json.loads(path.read_text())
-    same = {**dataclasses.asdict(args), "runs_dir": str(args.runs_dir)} == results["args"]
+    ran = {k: v for k, v in results["args"].items() if k != "runs_dir"}  # moved: the same run
+    same = {k: v for k, v in dataclasses.asdict(args).items() if k != "runs_dir"} == ran
     return results if same else None
 
 
