@@ -200,10 +200,11 @@ def _line(row: str, seed: str, values: dict, interval: dict | None) -> str:
             text += f" ± {interval[name] * scale:.{digits}f}"
         return text + (" %" if percent else "")
 
+    count = 0 if interval is None else 1  # episodes: whole numbers per seed
     return (
         f"| {row} | {seed} | {cell('greedy_mean')} | {cell('planning_mean')} | "
         f"{cell('bound_mean')} | {cell('greedy_excess')} | {cell('planning_excess')} | "
-        f"{cell('greedy_at_bound')}, {cell('planning_at_bound')} | "
-        f"{cell('greedy_stalls')}, {cell('planning_stalls')} | "
+        f"{cell('greedy_at_bound', count)}, {cell('planning_at_bound', count)} | "
+        f"{cell('greedy_stalls', count)}, {cell('planning_stalls', count)} | "
         f"{cell('from_above_fraction', 0, True)} | {cell('default_above_fraction', 0, True)} |"
     )
