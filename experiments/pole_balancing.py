@@ -90,49 +90,11 @@ def trial(env: Any, act, limit: int) -> int:
 
 def run(args: Args, url: str) -> dict[str, Any]:
     """Learn, evaluate and compare with the random baseline; write results.json."""
-    env = environment(args.seed)
     body = {"state_dim": 5, "action_dim": 1, "seed": args.seed, **args.agent}
     with PlannerClient(url) as planner:
-        learner = planner.create_agent(**body)["agent_id"]
-        planner.wait_settled(learner)  # reproducible: no kernel swaps in mid-run
-        failures, learn_steps, lengths = 0, 0, []
-        with planner.stream(learner) as stream, tqdm(desc="learning", unit="trial") as bar:
-
-            def act(state, reinforcement, terminal):
-                return stream.step(state, reinforcement, terminal).action
-
-            while failures < args.max_failures:
-                steps = trial(env, act, args.balance_steps)
-                learn_steps += steps
-                lengths.append(steps)
-                bar.update()
-                bar.set_postfix(failures=failures, last=steps)
-                if steps >= args.balance_steps:
-                    break
-                failures += 1
-        # Exploration noise is for learning; the frozen agent plays its plans as they are.
-        greedy = {**body.get("planner", {}), "exploration_noise": 0.0}
-        frozen = planner.create_agent(**{**body, "planner": greedy, "learning": False})
-        frozen = frozen["agent_id"]
-        planner.wait_settled(frozen)
-        planner.put_model(frozen, planner.get_model(learner))
-        evaluation, trace = [], {"cart_position": [], "cart_velocity": [], "lean": []}
-        with planner.stream(frozen) as stream:
-
-            def act(state, reinforcement, terminal):
-                if not evaluation and len(trace["lean"]) < TRACE_STEPS:  # the first run
-                    trace["cart_position"].append(state[0])
-                    trace["cart_velocity"].append(state[3])
-                    trace["lean"].append(math.atan2(state[2], state[1]))
-                return stream.step(state, reinforcement, terminal).action
-
-            causes = []
-            for k in tqdm(range(args.evaluation_runs), desc="evaluation", unit="run"):
-                env = environment(args.seed + 1000 + k)
-                evaluation.append(trial(env, act, args.balance_steps))
-                causes.append(failure(env.physics))
-        for agent in (learner, frozen):  # leave a shared service as it was found
-            planner.delete_agent(agent)
+        learner, failures, learn_steps, lengths = _learn(planner, body, args)
+        evaluation, causes, trace = _evaluate(planner, body, learner, args)
+        planner.delete_agent(learner)  # leave a shared service as it was found
     rng = np.random.default_rng(args.seed)
     baseline = [
         trial(
@@ -161,6 +123,57 @@ def run(args: Args, url: str) -> dict[str, Any]:
     (folder / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     _plot(folder / "trials.png", results, args.balance_steps)
     return results
+
+
+def _learn(planner: PlannerClient, body: dict[str, Any], args: Args) -> tuple:
+    """Trials until one balances or `max_failures` failed: the learner, the failures, the
+    steps learned from and each trial's length."""
+    env = environment(args.seed)
+    learner = planner.create_agent(**body)["agent_id"]
+    planner.wait_settled(learner)  # reproducible: no kernel swaps in mid-run
+    failures, learn_steps, lengths = 0, 0, []
+    with planner.stream(learner) as stream, tqdm(desc="learning", unit="trial") as bar:
+
+        def act(state, reinforcement, terminal):
+            return stream.step(state, reinforcement, terminal).action
+
+        while failures < args.max_failures:
+            steps = trial(env, act, args.balance_steps)
+            learn_steps += steps
+            lengths.append(steps)
+            bar.update()
+            bar.set_postfix(failures=failures, last=steps)
+            if steps >= args.balance_steps:
+                break
+            failures += 1
+    return learner, failures, learn_steps, lengths
+
+
+def _evaluate(planner: PlannerClient, body: dict[str, Any], learner: str, args: Args) -> tuple:
+    """`evaluation_runs` trials of a frozen copy of the learner: their lengths, how each
+    failed, and the first run's trace."""
+    # Exploration noise is for learning; the frozen agent plays its plans as they are.
+    greedy = {**body.get("planner", {}), "exploration_noise": 0.0}
+    frozen = planner.create_agent(**{**body, "planner": greedy, "learning": False})["agent_id"]
+    planner.wait_settled(frozen)
+    planner.put_model(frozen, planner.get_model(learner))
+    evaluation, causes = [], []
+    trace: dict[str, list[float]] = {"cart_position": [], "cart_velocity": [], "lean": []}
+    with planner.stream(frozen) as stream:
+
+        def act(state, reinforcement, terminal):
+            if not evaluation and len(trace["lean"]) < TRACE_STEPS:  # the first run
+                trace["cart_position"].append(state[0])
+                trace["cart_velocity"].append(state[3])
+                trace["lean"].append(math.atan2(state[2], state[1]))
+            return stream.step(state, reinforcement, terminal).action
+
+        for k in tqdm(range(args.evaluation_runs), desc="evaluation", unit="run"):
+            env = environment(args.seed + 1000 + k)
+            evaluation.append(trial(env, act, args.balance_steps))
+            causes.append(failure(env.physics))
+    planner.delete_agent(frozen)
+    return evaluation, causes, trace
 
 
 def summary(results: dict[str, Any]) -> str:
