@@ -5,6 +5,7 @@ from models.experience import ExperienceConfig, ExperienceNetwork
 from models.objective import Objective, StateTerm
 from models.planner import Planner, PlannerConfig, PlanResult
 from models.receding import RecedingHorizon
+from models.replay import Transitions
 from models.value import ValueConfig, ValueFunction
 from models.world_model import ModelConfig, Prediction, WorldModel
 
@@ -21,6 +22,7 @@ __all__ = [
     "Prediction",
     "RecedingHorizon",
     "StateTerm",
+    "Transitions",
     "ValueConfig",
     "ValueFunction",
     "WorldModel",

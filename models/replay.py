@@ -9,12 +9,36 @@ one environment's stream whatever came between. The buffer writes one stream at 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 FIELDS = ("states", "actions", "next_states", "reinforcements", "contexts", "terminals")
 """What each stored transition holds; `terminals` is 1 where the transition ended its episode."""
+
+
+class Transitions(NamedTuple):
+    """A batch of observed transitions, one row each, in `WorldModel.record`'s order (so
+    `model.record(*batch)`); the service's batches and its log use it too."""
+
+    states: ArrayLike
+    actions: ArrayLike
+    next_states: ArrayLike
+    reinforcements: ArrayLike
+    terminals: ArrayLike | None = None
+    """1 where the transition ended its episode in an absorbing state."""
+    truncated: ArrayLike | None = None
+    """1 where the episode was cut by a time limit (not absorbing)."""
+
+    def to_json(self) -> dict[str, list | None]:
+        """Plain lists, as the service logs a batch."""
+        return {k: None if v is None else np.asarray(v).tolist() for k, v in self._asdict().items()}
+
+    @classmethod
+    def from_json(cls, data: dict[str, list | None]) -> Transitions:
+        """Inverse of `to_json`."""
+        return cls(**{k: None if v is None else np.asarray(v) for k, v in data.items()})
 
 
 def columns(x: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -25,6 +25,7 @@ from models import (
     PlannerConfig,
     PlanResult,
     RecedingHorizon,
+    Transitions,
     WorldModel,
 )
 from models import validation as check
@@ -245,22 +246,15 @@ class Agent:
         self._logged("plan", {"state": list(state), "initial_plan": initial_plan})
         return result
 
-    def add_transitions(self, batch: dict[str, NDArray]) -> int:
+    def add_transitions(self, batch: Transitions) -> int:
         """Learn from a batch of recorded transitions; returns how many were accepted."""
         self._alive()
         self.train_pending()
-        starts = self.model.record(
-            batch["states"],
-            batch["actions"],
-            batch["next_states"],
-            batch["reinforcements"],
-            batch["terminals"],
-            batch.get("truncated"),
-        )
+        starts = self.model.record(*batch)
         self._learn(starts)
-        accepted = len(batch["states"])
+        accepted = len(batch.states)
         self.stats.transitions += accepted
-        self._logged("transitions", {k: np.asarray(v).tolist() for k, v in batch.items()})
+        self._logged("transitions", batch.to_json())
         return accepted
 
     def set_objective(self, objective: Objective) -> None:
@@ -285,7 +279,7 @@ class Agent:
         elif kind == "plan":
             self.plan(**body)
         elif kind == "transitions":
-            self.add_transitions({k: np.asarray(v) for k, v in body.items()})
+            self.add_transitions(Transitions.from_json(body))
         elif kind == "objective":
             objective = Objective.from_dict(body)
             self.planner.objective = objective

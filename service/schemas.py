@@ -19,6 +19,7 @@ from models import (
     PlannerConfig,
     PlanResult,
     StateTerm,
+    Transitions,
 )
 from models.errors import InvalidArgument
 from models.planner import SAMPLING_DEFAULTS
@@ -676,6 +677,18 @@ class TransitionBatch(Body):
     )
 
     transitions: Annotated[list[Transition], Field(min_length=1, max_length=MAX_BATCH)]
+
+    def to_core(self) -> Transitions:
+        """The core's batch: one list per field, the rows as sent (checked by the model)."""
+        rows = self.transitions
+        return Transitions(
+            states=[t.state for t in rows],
+            actions=[t.action for t in rows],
+            next_states=[t.next_state for t in rows],
+            reinforcements=[as_vector(t.reinforcement) for t in rows],
+            terminals=[t.terminal for t in rows],
+            truncated=[t.truncated for t in rows],
+        )
 
 
 class TransitionsAccepted(BaseModel):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 from fastapi import APIRouter, BackgroundTasks, Request, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
@@ -25,7 +24,6 @@ from service.schemas import (
     StepRequest,
     TransitionBatch,
     TransitionsAccepted,
-    as_vector,
 )
 from service.snapshots import MEDIA_TYPE, export_snapshot, read_snapshot
 from service.stepping import check_cost, take_step, take_steps
@@ -195,21 +193,14 @@ def add_transitions(body: TransitionBatch, agent: AgentDep) -> TransitionsAccept
     check_cost(
         agent, "transitions", len(body.transitions), "learn from", lambda c: c.per_transition
     )
-    batch = {
-        "states": [t.state for t in body.transitions],
-        "actions": [t.action for t in body.transitions],
-        "next_states": [t.next_state for t in body.transitions],
-        "reinforcements": [as_vector(t.reinforcement) for t in body.transitions],
-        "terminals": np.array([t.terminal for t in body.transitions]),
-        "truncated": np.array([t.truncated for t in body.transitions]),
-    }
+    batch = body.to_core()
     for name, width in (
         ("states", arch.state_dim),
         ("actions", arch.action_dim),
         ("next_states", arch.state_dim),
         ("reinforcements", arch.reinforcement_dim),
     ):
-        for k, row in enumerate(batch[name]):
+        for k, row in enumerate(getattr(batch, name)):
             if len(row) != width:
                 check.array(f"transitions.{k}.{name[:-1]}", row, (width,))
     with agent.lock:

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from models import Objective, StateTerm
+from models import Objective, StateTerm, Transitions
 from models.value import ValueFunction
 from service.agent import Agent
 from service.schemas import AgentCreate
@@ -29,19 +29,19 @@ VALUE = {
 }
 
 
-def _lqr_batch(count: int, seed: int) -> dict[str, np.ndarray]:
+def _lqr_batch(count: int, seed: int) -> Transitions:
     _, K = _riccati()
     rng = np.random.default_rng(seed)
     states = rng.normal(size=(count, 2))
     actions = -states @ K.T
-    return {
-        "states": states,
-        "actions": actions,
-        "next_states": states @ A.T + actions @ B.T,
-        "reinforcements": actions,
-        "terminals": np.zeros(count, dtype=bool),
-        "truncated": np.ones(count, dtype=bool),  # independent draws: each its own episode
-    }
+    return Transitions(
+        states=states,
+        actions=actions,
+        next_states=states @ A.T + actions @ B.T,
+        reinforcements=actions,
+        terminals=np.zeros(count, dtype=bool),
+        truncated=np.ones(count, dtype=bool),  # independent draws: each its own episode
+    )
 
 
 def _objective(weight_second: float) -> Objective:
