@@ -8,6 +8,8 @@ import json
 import os
 from pathlib import Path
 
+from client import version
+
 
 def _json_object(text: str) -> dict:
     """An --agent value: a JSON object."""
@@ -31,22 +33,13 @@ class _Help(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action) or ""
 
 
-def _version() -> str:
-    from importlib import metadata
-
-    try:
-        return metadata.version("worldplan")
-    except metadata.PackageNotFoundError:
-        return "unknown"
-
-
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="worldplan",
         description=__doc__,
         formatter_class=_Help,
     )
-    parser.add_argument("--version", action="version", version=f"worldplan {_version()}")
+    parser.add_argument("--version", action="version", version=f"worldplan {version()}")
     commands = parser.add_subparsers(dest="command", required=True)
 
     serve = commands.add_parser(
@@ -185,7 +178,7 @@ def serve(args: argparse.Namespace) -> None:
     from service.serve import serve as start
 
     names = ("host", "port", "workers", "log_level", "data", "synchronous")
-    start({name: getattr(args, name) for name in names}, _version())
+    start({name: getattr(args, name) for name in names}, version())
 
 
 def transfer(args: argparse.Namespace) -> None:

@@ -19,7 +19,6 @@ import time
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -30,10 +29,7 @@ os.environ.setdefault("MUJOCO_GL", "disable")  # no rendering: no OpenGL context
 from dm_control import suite  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from client import (
-    LocalServer,  # noqa: E402
-    PlannerClient,  # noqa: E402
-)
+from client import LocalServer, PlannerClient, version  # noqa: E402
 from sims.figures import pyplot, save_figure  # noqa: E402
 from sims.gym_env import PREFIX, GymEnvironment  # noqa: E402
 
@@ -179,7 +175,7 @@ def run(args: Args) -> dict[str, Any]:
     results = {
         "args": {**asdict(args), "runs_dir": str(args.runs_dir)},
         "agent_config": created["config"],
-        "version": _version(),
+        "version": version(),
         "commit": _commit(),
         "finished": datetime.now(UTC).isoformat(timespec="seconds"),
         "episodes": episodes,
@@ -217,13 +213,6 @@ def random_returns(
         returns.append(total)
     env.close()
     return returns
-
-
-def _version() -> str:
-    try:
-        return metadata.version("worldplan")
-    except metadata.PackageNotFoundError:
-        return "unknown"
 
 
 def _commit() -> str | None:
