@@ -95,9 +95,26 @@ def _in_process(states: list[list[float]]) -> dict[str, list[float]]:
     }
 
 
-SERVED = "/plan: the plan inside the server (its solve_ms)"
-"""The same plan code as the in-process plan row, timed by the planner inside the server
-between requests: what a cold cache and a shared machine make of it."""
+SERVED = {route: f"{route}: the agent's work inside the server" for route in ("/plan", "/step")}
+"""The same work as the in-process rows, timed inside the server between requests (its
+Server-Timing header): what a cold cache and a shared machine make of it."""
+
+
+def overhead(rows: list[dict]) -> list[dict]:
+    """What the framework and our code add to a route beyond its floor and the agent's work
+    as the server timed it: p50 - floor p50 - served work p50."""
+    p50 = {row["endpoint"]: row["p50_us"] for row in rows}
+    floor = p50["floor: sync step route, no work"]
+    return [
+        {
+            "route": route,
+            "p50_us": p50[route],
+            "floor_us": floor,
+            "served_work_us": p50[served],
+            "added_us": p50[route] - floor - p50[served],
+        }
+        for route, served in SERVED.items()
+    ]
 
 
 LATENCY_RULE = (  # (route, its floor, the in-process work it wraps)
@@ -184,7 +201,7 @@ def main(output: Path) -> dict:
     states = np.random.default_rng(0).normal(size=(64, 5)).tolist()
     with LocalServer() as url, PlannerClient(url) as client, ExitStack() as stack:
         calls, compiled = _calls(client, url, states, stack)
-        times = _rounds(calls)
+        times = _rounds(calls, client)
     times.update(_in_process(states))
     rows = [{"endpoint": name, **percentiles(values)} for name, values in times.items()]
     health = rows[0]["p50_us"]
@@ -195,6 +212,7 @@ def main(output: Path) -> dict:
         "agent": AGENT,
         "latency": rows,
         "latency_rule": latency_rule(rows),
+        "overhead": overhead(rows),
         "durability": durability(rows),
         "batching": batching(rows),
     }
@@ -260,23 +278,23 @@ def _calls(client: PlannerClient, url: str, states: list, stack: ExitStack) -> t
     return calls, compiled
 
 
-def _rounds(calls: dict) -> dict[str, list[float]]:
+def _rounds(calls: dict, client: PlannerClient) -> dict[str, list[float]]:
     """Warm every call up, then time them in interleaved rounds (a batched call K times
-    less often); the plan's own time inside the server is read from /plan's replies."""
+    less often); the agent's work on /plan and /step is read from their Server-Timing."""
     count = {name: PER_ROUND // K if "environments" in name else PER_ROUND for name in calls}
     for name, call in calls.items():
         for k in range(WARMUP * count[name] // PER_ROUND):
             call(k)
     times: dict[str, list[float]] = {name: [] for name in calls}
-    times[SERVED] = []
+    times.update({served: [] for served in SERVED.values()})
     for _ in tqdm(range(ROUNDS), desc="service rounds", leave=False):
         for name, call in calls.items():
             for k in range(count[name]):
                 start = time.perf_counter()
-                reply = call(k)
+                call(k)
                 times[name].append(time.perf_counter() - start)
-                if name == "/plan":
-                    times[SERVED].append(reply.solve_ms * 1e-3)
+                if name in SERVED:
+                    times[SERVED[name]].append(client.server_timing["work"] * 1e-3)
     return times
 
 
@@ -290,6 +308,11 @@ def _report(result: dict) -> None:
         "What our code adds: p50 at most the floor's p50 + 1.2x the in-process p50",
         result["latency_rule"],
         ["route", "p50_us", "floor_us", "in_process_us", "bound_us", "met"],
+    )
+    print_table(
+        "Beyond the floor and the agent's work as the server timed it (Server-Timing)",
+        result["overhead"],
+        ["route", "p50_us", "floor_us", "served_work_us", "added_us"],
     )
     print_table(
         "Durability: /step with the agent stored, against in memory (target: at most 1.15x "

@@ -81,6 +81,9 @@ class PlannerClient:
     def __init__(self, base_url: str, timeout: float = 30.0) -> None:
         self.base_url = base_url.rstrip("/")
         self._http = httpx.Client(base_url=self.base_url, timeout=timeout)
+        self.server_timing: dict[str, float] = {}
+        """The last reply's Server-Timing, ms by name: `work` is the agent's own time on a
+        step or plan, so the rest of the round trip is transport and framework."""
 
     def close(self) -> None:
         """Close the connection pool."""
@@ -94,6 +97,7 @@ class PlannerClient:
 
     def _call(self, method: str, path: str, body: Any = None) -> Any:
         response = _checked(self._http.request(method, path, json=body))
+        self.server_timing = _timings(response.headers.get("server-timing", ""))
         if response.status_code == 204:
             return None
         if response.headers.get("content-type", "").startswith("text/plain"):
@@ -272,6 +276,21 @@ def _checked(response: httpx.Response) -> httpx.Response:
             problem = {"detail": response.text}
         raise PlannerError(response.status_code, problem)
     return response
+
+
+def _timings(header: str) -> dict[str, float]:
+    """`work;dur=1.234, db;dur=0.5` as {"work": 1.234, "db": 0.5}."""
+    timings = {}
+    for metric in filter(None, (part.strip() for part in header.split(","))):
+        name, *params = (p.strip() for p in metric.split(";"))
+        for param in params:
+            key, _, value = param.partition("=")
+            if key == "dur":
+                try:
+                    timings[name] = float(value)
+                except ValueError:
+                    pass
+    return timings
 
 
 def _floats(value: float | Vector | None) -> float | list[float] | None:

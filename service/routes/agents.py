@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 from fastapi import APIRouter, BackgroundTasks, Request, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
@@ -26,7 +28,7 @@ from service.schemas import (
     TransitionsAccepted,
 )
 from service.snapshots import MEDIA_TYPE, export_snapshot, read_snapshot
-from service.stepping import check_cost, take_step, take_steps
+from service.stepping import check_cost, server_timing, take_step, take_steps
 from service.weights import export_weights, import_weights
 
 PROBLEMS = {
@@ -144,21 +146,15 @@ def delete_agent(agent_id: str, registry: RegistryDep, metrics: MetricsDep) -> R
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
-def _json(response: PlanResponse) -> Response:
-    """Serialise once, here: FastAPI would validate and encode the model again, in a second
-    threadpool hop, on the hottest route of the service."""
-    return Response(response.model_dump_json(), media_type="application/json")
-
-
 @router.post("/{agent_id}/step", response_model=PlanResponse)
 def step(
     body: StepRequest, agent: AgentDep, metrics: MetricsDep, after: BackgroundTasks
 ) -> Response:
     """One simulator step: record the transition, learn, plan, answer the next action."""
-    reply, untrained = take_step(agent, body, metrics)
+    reply, untrained, work = take_step(agent, body, metrics)
     if untrained:  # learn_after_reply: once the answer is out
         after.add_task(agent.learn)
-    return Response(reply, media_type="application/json")
+    return Response(reply, media_type="application/json", headers=server_timing(work))
 
 
 @router.post("/{agent_id}/steps", response_model=BatchStepResponse)
@@ -169,20 +165,23 @@ def steps(
     with its own plan and context; all K transitions are learned from, then all K plan.
     A batch whose steps would take over MAX_BATCH_SECONDS is refused (422) with the size
     that fits."""
-    reply, untrained = take_steps(agent, body, metrics)
+    reply, untrained, work = take_steps(agent, body, metrics)
     if untrained:
         after.add_task(agent.learn)
-    return Response(reply, media_type="application/json")
+    return Response(reply, media_type="application/json", headers=server_timing(work))
 
 
 @router.post("/{agent_id}/plan", response_model=PlanResponse)
 def plan(body: PlanRequest, agent: AgentDep, metrics: MetricsDep) -> Response:
     """Plan from a given state without recording or learning anything."""
     with agent.lock:
+        start = time.perf_counter()
         result = agent.plan(body.state, body.initial_plan)
+        work = time.perf_counter() - start
         error = agent.model.error
     metrics.plan.observe(result.solve_time)
-    return _json(PlanResponse.from_result(result, error))
+    reply = PlanResponse.from_result(result, error).model_dump_json()  # serialised once
+    return Response(reply, media_type="application/json", headers=server_timing(work))
 
 
 @router.post("/{agent_id}/transitions")

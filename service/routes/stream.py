@@ -52,8 +52,13 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
     def step(message: str) -> tuple[str, bool]:
         """Parse and take one step (or a batched one), both off the event loop."""
         if '"states"' in message:
-            return take_steps(agent, BatchStepRequest.model_validate_json(message), metrics)
-        return take_step(agent, StepRequest.model_validate_json(message), metrics)
+            body = BatchStepRequest.model_validate_json(message)
+            reply, untrained, _ = take_steps(agent, body, metrics)
+        else:
+            reply, untrained, _ = take_step(
+                agent, StepRequest.model_validate_json(message), metrics
+            )
+        return reply, untrained
 
     loop, deleted = asyncio.get_running_loop(), asyncio.Event()
 

@@ -43,3 +43,13 @@ def test_importing_the_client_loads_none_of_the_heavy_packages():
         [sys.executable, "-c", script], capture_output=True, text=True, check=True
     )
     assert done.stdout.strip() == ""
+
+
+def test_server_timing_is_read_by_name():
+    from client.http import _timings
+
+    assert _timings("work;dur=1.25, db;desc=x;dur=0.5, cache, bad;dur=x") == {
+        "work": 1.25,
+        "db": 0.5,
+    }
+    assert _timings("") == {}

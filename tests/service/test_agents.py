@@ -143,3 +143,15 @@ def test_health_and_metrics(client, agent_id):
     assert f'worldplan_requests_total{{method="POST",{route},status="200"}} 3.0' in text
     assert "worldplan_plan_seconds_count 3.0" in text
     assert f'worldplan_model_error{{agent_id="{agent_id}"}}' in text
+
+
+def test_step_and_plan_say_how_long_the_agent_worked(client, agent_id):
+    """Server-Timing: the agent's own time, so that a client can tell it from the transport."""
+    from client.http import _timings
+
+    for path, body in (("step", {"state": [0.1, 0.2]}), ("plan", {"state": [0.1, 0.2]})):
+        response = client.post(f"/v1/agents/{agent_id}/{path}", json=body)
+        work = _timings(response.headers["server-timing"])["work"]
+        assert 0 < work < 60_000
+    batched = client.post(f"/v1/agents/{agent_id}/steps", json={"states": [[0.1, 0.2]] * 2})
+    assert _timings(batched.headers["server-timing"])["work"] > 0
