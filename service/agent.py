@@ -201,11 +201,12 @@ class Agent:
             self._checked(s, r, f"states.{k}", f"reinforcements.{k}")
             for k, (s, r) in enumerate(zip(states, reinforcements, strict=True))
         ]
+        previous = [self._stream(k).previous for k in range(len(rows))]
         self._validate(
             [
-                (*self._stream(k).previous, s, r)
-                for k, (s, r) in enumerate(rows)
-                if self._stream(k).previous is not None and r is not None
+                (*p, s, r)
+                for p, (s, r) in zip(previous, rows, strict=True)
+                if p is not None and r is not None
             ]
         )
         starts = []
