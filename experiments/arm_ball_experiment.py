@@ -445,8 +445,14 @@ def _plot(folder: Path, results, greedy, planning, above, refinement) -> None:
     """learning.png, refinement.png (Fig. 3b), steps.png (per episode, against the bound)
     and approaches.png (Figs. 4-6)."""
     plt = pyplot()
+    _plot_learning(plt, folder, results["learning"])
+    _plot_refinement(plt, folder, refinement)
+    _plot_steps(plt, folder, results)
+    _plot_approaches(plt, folder, results, (greedy, planning, above))
 
-    learning = results["learning"]
+
+def _plot_learning(plt, folder: Path, learning: list[dict]) -> None:
+    """learning.png: steps to the ball and the ball's relative prediction error per episode."""
     figure, axes = plt.subplots(1, 2, figsize=(10, 3.4))
     axes[0].plot([r["steps"] for r in learning], "o-", ms=3)
     axes[0].set(xlabel="learning episode", ylabel="steps to reach the ball", title="Learning")
@@ -461,6 +467,9 @@ def _plot(folder: Path, results, greedy, planning, above, refinement) -> None:
     axes[1].legend(fontsize=8)
     save_figure(figure, folder / "learning.png")
 
+
+def _plot_refinement(plt, folder: Path, refinement: dict) -> None:
+    """refinement.png (Fig. 3b): the predicted hand path of each intermediate plan."""
     figure, axis = plt.subplots(figsize=(5, 4))
     colours = plt.cm.viridis(np.linspace(0, 1, len(refinement["paths"])))
     for k, (path, colour) in enumerate(zip(refinement["paths"], colours, strict=True)):
@@ -482,6 +491,9 @@ def _plot(folder: Path, results, greedy, planning, above, refinement) -> None:
     axis.legend(fontsize=8)
     save_figure(figure, folder / "refinement.png")
 
+
+def _plot_steps(plt, folder: Path, results: dict) -> None:
+    """steps.png: greedy's and planning's steps per evaluation episode, against the bound."""
     figure, axis = plt.subplots(figsize=(10, 3.4))
     bound = np.array([np.nan if b is None else b for b in results["min_steps"]])
     order = np.argsort(bound)
@@ -506,12 +518,15 @@ def _plot(folder: Path, results, greedy, planning, above, refinement) -> None:
     axis.legend(fontsize=8)
     save_figure(figure, folder / "steps.png")
 
+
+def _plot_approaches(plt, folder: Path, results: dict, strategies: tuple) -> None:
+    """approaches.png (Figs. 4-6): one evaluation episode under each strategy, from the top."""
     episode = _shown_episode(results)
     figure, axes = plt.subplots(1, 3, figsize=(14, 4.2))
     for axis, name, runs in zip(
         axes,
         ("greedy, N = 1", "planning, N = 4", "from above"),
-        (greedy, planning, above),
+        strategies,
         strict=True,
     ):
         hand, ball = np.asarray(runs[episode]["hand"]), np.asarray(runs[episode]["ball"])
