@@ -6,13 +6,16 @@ from client.local_server import LocalServer, free_port
 
 
 def version() -> str:
-    """The installed worldplan's version ("unknown" when run from a bare checkout)."""
+    """The installed worldplan's version, or the client's when installed alone (`pip install
+    ./client`); "unknown" when run from a bare checkout."""
     from importlib import metadata
 
-    try:
-        return metadata.version("worldplan")
-    except metadata.PackageNotFoundError:
-        return "unknown"
+    for distribution in ("worldplan", "worldplan-client"):
+        try:
+            return metadata.version(distribution)
+        except metadata.PackageNotFoundError:
+            pass
+    return "unknown"
 
 
 __all__ = [

@@ -53,3 +53,39 @@ def test_server_timing_is_read_by_name():
         "db": 0.5,
     }
     assert _timings("") == {}
+
+
+def test_the_client_builds_alone_with_only_httpx_and_websockets(tmp_path):
+    """`pip install ./client` installs the client without the planner's dependencies."""
+    import zipfile
+
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q"]
+        + ["-w", str(tmp_path), str(Path(__file__).parents[2] / "client")],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = tmp_path.glob("worldplan_client-*.whl")
+    with zipfile.ZipFile(wheel) as archive:
+        names = archive.namelist()
+        metadata = archive.read(next(n for n in names if n.endswith("/METADATA"))).decode()
+        archive.extractall(tmp_path / "site")
+    modules = sorted(n for n in names if not n.split("/")[0].endswith(".dist-info"))
+    assert modules == ["client/__init__.py", "client/http.py", "client/local_server.py"]
+    requires = sorted(
+        line.split(": ")[1] for line in metadata.splitlines() if "Requires-Dist" in line
+    )
+    assert requires == ["httpx>=0.27", "websockets>=12"]
+    script = "import client, sys; print(client.__file__); print(client.PlannerClient.__name__)"
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        cwd=tmp_path,
+        env={"PYTHONPATH": str(tmp_path / "site")},
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert done.stdout.split() == [
+        str(tmp_path / "site" / "client" / "__init__.py"),
+        "PlannerClient",
+    ]
