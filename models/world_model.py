@@ -60,8 +60,9 @@ class ModelConfig:
     batch_size: int = 32
     """Windows per gradient step: the newest transition plus a replay sample."""
     updates_per_transition: int = 4
-    """Gradient steps taken for each new transition (4: with 64 units, the only change that
-    raised cartpole balance on five seeds, EXPERIMENTS.md; the paper's rows use 1)."""
+    """Gradient steps taken for each new transition (4, with 64 units: the suite scored higher
+    than with one step of 32 units on six of eight tasks, EXPERIMENTS.md; the paper's rows
+    use 1)."""
     window: int | None = None
     """Transitions per training window; the Elman network trains by truncated BPTT over it
     (None: 8 for "elman", 1 for "mlp")."""
