@@ -8,13 +8,15 @@ never waits for the compiler, and a second process finds the library already bui
 
 The cache is keyed by the generated source, the compiler flags and the CPU (the flags say
 `-march=native`), so a folder shared by machines of different kinds never hands one a
-library built for another. Builds take a lock on the folder, so that two processes never
-build the same library twice, and when the libraries pass `cache_max_bytes` the least
-recently used go.
+library built for another. A build takes one of 16 locks by its key, so that two processes
+never build the same library twice while different libraries build side by side; loading
+and eviction take the folder's lock, and when the libraries pass `cache_max_bytes` the
+least recently used go.
 """
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import functools
 import hashlib
@@ -27,6 +29,7 @@ import sys
 import tempfile
 import threading
 import weakref
+from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -174,16 +177,32 @@ def _compile(function: ca.Function) -> ca.Function | None:
         source = C_PRELUDE.encode() + generated.read_bytes()
         generated.write_bytes(source)
         key = source + " ".join(COMPILER_FLAGS).encode() + cpu_identity().encode()
-        library = cache_dir() / f"{name}-{hashlib.sha256(key).hexdigest()[:20]}.so"
+        digest = hashlib.sha256(key).hexdigest()
+        library = cache_dir() / f"{name}-{digest[:20]}.so"
         library.parent.mkdir(parents=True, exist_ok=True)
-        with open(cache_dir() / ".lock", "a") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)  # one build at a time in the folder
-            if library.exists():
-                library.touch()  # recently used
-            elif not _build(name, generated, library):
-                return None
-            evict(keep=library)
-            return ca.external(name, str(library))
+        with _locked(_build_lock(digest)):  # this library is built once, others meanwhile
+            for _ in range(2):  # once more if an eviction took it between build and load
+                if not library.exists() and not _build(name, generated, library):
+                    return None
+                with _locked(cache_dir() / ".lock"):  # loading and eviction never interleave
+                    if library.exists():
+                        library.touch()  # recently used
+                        evict(keep=library)
+                        return ca.external(name, str(library))
+        return None
+
+
+def _build_lock(digest: str) -> Path:
+    """The lock file of a build: one of 16, by the key's first hex digit."""
+    return cache_dir() / f".build-{digest[0]}.lock"
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """An exclusive `flock` on `path` (created if missing) for the block."""
+    with open(path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        yield
 
 
 def _build(name: str, source: Path, library: Path) -> bool:

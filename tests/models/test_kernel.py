@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+import time
 
 import casadi as ca
 import numpy as np
@@ -109,7 +110,8 @@ def test_the_cache_key_holds_the_cpu(monkeypatch, tmp_path):
 
 
 def test_two_processes_build_a_library_once(monkeypatch, tmp_path):
-    """Both wait on the folder's lock; the second finds the first's build and reuses it."""
+    """Both wait on the library's build lock; the second finds the first's build and reuses
+    it."""
     monkeypatch.setenv("WORLDPLAN_JIT", "1")
     monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
     script = (
@@ -130,3 +132,52 @@ def test_two_processes_build_a_library_once(monkeypatch, tmp_path):
     assert sorted(builds) == [0, 1]
     assert len(list(tmp_path.glob("shared-*.so"))) == 1
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_a_long_build_does_not_hold_up_another_library(monkeypatch, tmp_path):
+    """Different libraries build side by side: while one process is still inside its build,
+    another builds and loads a different kernel."""
+    monkeypatch.setenv("WORLDPLAN_JIT", "1")
+    monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
+    go, building = tmp_path / "go", tmp_path / "building"
+    script = (
+        "import sys, time\n"
+        "from pathlib import Path\n"
+        "import casadi as ca\n"
+        "import models.kernel as m\n"
+        "stripe, hold = sys.argv[1], sys.argv[2] == 'hold'\n"
+        "m._build_lock = lambda digest: m.cache_dir() / f'.build-{stripe}.lock'\n"
+        "build = m._build\n"
+        "def held(*args):\n"
+        f"    Path({str(building)!r}).touch()\n"
+        "    for _ in range(600):\n"  # at most 60 s
+        f"        if not hold or Path({str(go)!r}).exists():\n"
+        "            break\n"
+        "        time.sleep(0.1)\n"
+        "    return build(*args)\n"
+        "m._build = held\n"
+        "x = ca.SX.sym('x', 2)\n"
+        "f = ca.Function('k' + stripe, [x], [ca.tanh(x) * 3])\n"
+        "print(m.Kernel(f, jit=True).wait_compiled())\n"
+    )
+    slow = subprocess.Popen(
+        [sys.executable, "-c", script, "a", "hold"], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        for _ in range(1200):  # the slow one is inside its build (at most 120 s)
+            if building.exists():
+                break
+            time.sleep(0.1)
+        assert building.exists()
+        fast = subprocess.run(
+            [sys.executable, "-c", script, "b", "free"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert fast.stdout.strip() == "True"
+        assert slow.poll() is None  # still building when the other was done
+    finally:
+        go.touch()
+        assert slow.communicate(timeout=120)[0].strip() == "True"
+    assert len(list(tmp_path.glob("k*.so"))) == 2
