@@ -25,12 +25,17 @@ from models.errors import InvalidArgument
 from models.planner import SAMPLING_DEFAULTS
 from models.validation import MAX_VALUE, MAX_WEIGHT
 from models.value import ValueConfig
+from models.world_model import MAX_HIDDEN_LAYERS as MAX_CORE_LAYERS
 from service.agent import MAX_STREAMS, AgentConfig
 from service.costs import MAX_STEP_SECONDS, StepCost, mlp_weights, step_cost
 
+# What one HTTP request may ask for. Each lies within the core's cap of the same name
+# (tests/service/test_defaults.py); where it is tighter, it bounds what the core's caps do
+# not: the seconds and memory it takes to build a requested agent, before the step-cost
+# and replay-memory caps bound its steps.
 MAX_DIM = 64
 MAX_HIDDEN_UNITS = 256
-MAX_HIDDEN_LAYERS = 4
+MAX_HIDDEN_LAYERS = MAX_CORE_LAYERS
 MAX_HORIZON = 128
 MAX_ITERATIONS = 1000
 MAX_BATCH = 5000
