@@ -23,17 +23,21 @@ import numpy as np
 from experiments import arm_ball_experiment
 from sims.runner import merged
 
+TARGET_2 = {"objective": {"reinforcement_target": 2.0}}
+"""The reinforcement target 2 instead of 1: the energy (2 - r)^2 keeps its slope as the
+reinforcement reaches 1 at contact, where (1 - r)^2, the squared distance, flattens and the
+plan stalls a few centimetres short of the ball."""
+ADAM = {"planner": {"step_rule": "adam", "step_size": None, "step_decay": 1.0}}
+"""The service's default step rule (Adam, 0.2 half ranges), in place of the paper's fixed
+eta(tau) = 0.05 * 0.9^tau."""
 ROWS = {
     "paper": arm_ball_experiment.default_agent(),
-    "defaults": {
-        "model": {"kind": "elman", "observe_change": True, "reinforcement_from_state": True},
-        "experience": {"enabled": True},
-    },
+    "target-2": merged(arm_ball_experiment.default_agent(), TARGET_2),
+    "target-2-adam": merged(merged(arm_ball_experiment.default_agent(), TARGET_2), ADAM),
 }
-"""The paper's settings (N = 4, 9 fixed steps, g = 1.3^tau, eta = 0.05 * 0.9^tau), and the
-service's present defaults (64 units, 4 updates per transition, Adam steps, the cost-to-go)
-with only what the domain needs: an Elman model that sees the observed change and predicts
-the reinforcement from the state, and the experience network."""
+"""The paper's settings (N = 4, 9 fixed steps, g = 1.3^tau, eta = 0.05 * 0.9^tau); the same
+with the reinforcement target 2; and that with Adam steps as well. The model and its
+learning settings are the paper row's in all three."""
 STALL = 1.5
 """An episode over this times its bound is a stall."""
 TARGETS = {
