@@ -36,9 +36,14 @@ class LocalServer:
     ) -> None:
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        self.env = {"WORLDPLAN_DATA": ":memory:", **(env or {})}
+        self.env = {
+            "WORLDPLAN_DATA": ":memory:",
+            "WORLDPLAN_PARENT_PID": str(os.getpid()),
+            **(env or {}),
+        }
         """The server's environment over this one's; its agents live in memory unless
-        `env` names a WORLDPLAN_DATA folder (a launched server serves one run)."""
+        `env` names a WORLDPLAN_DATA folder (a launched server serves one run), and it
+        shuts down when this process is gone, however it ended."""
         self.startup_timeout = startup_timeout
         self._process: subprocess.Popen | None = None
 

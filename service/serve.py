@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +31,18 @@ def _exit_cleanly(signum: int, frame: object) -> None:
     raise SystemExit(0)
 
 
+def _exit_with(parent: int) -> None:
+    """Send this process SIGTERM (a graceful shutdown) once `parent` is no longer its
+    parent: the launcher died, even by SIGKILL, and the server was handed to init."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 def serve(flags: dict[str, Any], version: str) -> None:
     """Open the store, bring every stored agent back, then run uvicorn on the app; `flags`
     (None: not given) go over the WORLDPLAN_* settings."""
@@ -46,6 +60,8 @@ def serve(flags: dict[str, Any], version: str) -> None:
             f"worldplan serve: --workers {settings.workers}: agents live in one process, so "
             "a second worker would serve none of the first one's agents; run one worker"
         )
+    if settings.parent_pid is not None:
+        _exit_with(settings.parent_pid)
     for key, value in overrides.items():  # the app uvicorn imports reads these
         os.environ[f"WORLDPLAN_{key.upper()}"] = str(value)
     from service.main import app  # the very app uvicorn serves (one process, one import)

@@ -43,3 +43,9 @@ class Settings(BaseSettings):
     )
     snapshot_every: int = Field(1000, ge=1, description="Logged requests between snapshots")
     snapshot_seconds: float = Field(300.0, gt=0, description="Most seconds between snapshots")
+    parent_pid: int | None = Field(
+        None,
+        ge=1,
+        description="Shut down (as on SIGTERM) once this process is gone: a launcher's own "
+        "PID, so that a server it started does not outlive it when it is killed",
+    )

@@ -89,3 +89,51 @@ def test_the_client_builds_alone_with_only_httpx_and_websockets(tmp_path):
         str(tmp_path / "site" / "client" / "__init__.py"),
         "PlannerClient",
     ]
+
+
+def test_a_launched_server_does_not_outlive_its_launcher_even_when_it_is_killed():
+    """SIGKILL the process that started a `LocalServer`: the server notices it was orphaned
+    and shuts down by itself (as on SIGTERM), freeing its port and memory."""
+    import os
+    import signal
+    import time
+
+    launcher = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import time\n"
+            "from client import LocalServer\n"
+            "server = LocalServer()\n"
+            "server.start()\n"
+            "print('PID', server._process.pid, flush=True)\n"
+            "time.sleep(300)\n",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=Path(__file__).parents[2],
+    )
+    try:
+        line = ""
+        while not line.startswith("PID "):  # the server's own banner shares the pipe
+            line = launcher.stdout.readline()
+            assert line, "the launcher ended before it started the server"
+        server = int(line.split()[1])
+    finally:
+        launcher.kill()
+        launcher.wait()
+
+    def running(pid: int) -> bool:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            return False
+        return state != "Z"  # a zombie has exited; whoever adopted it reaps it
+
+    for _ in range(300):  # at most 30 s
+        if not running(server):
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(server, signal.SIGKILL)
+        raise AssertionError("the orphaned server was still running after 30 s")
