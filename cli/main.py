@@ -265,11 +265,11 @@ def experiment(args: argparse.Namespace) -> None:
             runs_dir=args.runs_dir,
         ),
     )
+    if args.name == "arm-ball" and args.seeds is not None:  # its workers start their servers
+        table = arm_ball_seeds.run_seeds(settings, args.seeds, args.url, args.agent)
+        print(arm_ball_seeds.summary(table))
+        return
     with LocalServer() if args.url is None else nullcontext(args.url) as url:
-        if args.name == "arm-ball" and args.seeds is not None:
-            table = arm_ball_seeds.run_seeds(settings, args.seeds, url, args.agent)
-            print(arm_ball_seeds.summary(table))
-            return
         print(module.summary(module.run(settings, url)))
 
 

@@ -12,14 +12,20 @@ per row, one entry per seed with the per-episode lists.
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import copy
 import dataclasses
 import json
 import math
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
 
+from client import LocalServer
 from experiments import arm_ball_experiment
 from sims.runner import merged
 
@@ -127,29 +133,39 @@ def judged(entries: list[dict[str, Any]], mean: dict[str, float]) -> dict[str, b
     return {name: bool(test(measures)) for name, test in TARGETS.items()}
 
 
+WORKERS = min(2, os.cpu_count() or 1)
+"""(row, seed) runs at once by default: one per core, each with its own server."""
+
+
 def run_seeds(
     args: arm_ball_experiment.Args,
     seeds: tuple[int, ...],
-    url: str,
+    url: str | None = None,
     overrides: dict[str, Any] | None = None,
     rows: dict[str, dict[str, Any]] | None = None,
+    workers: int = WORKERS,
 ) -> dict[str, Any]:
-    """Every row for every seed; `overrides` (--agent) go over every row's settings."""
+    """Every row for every seed; `overrides` (--agent) go over every row's settings. The
+    runs are independent (each its own agent, learning and evaluation episodes), so up to
+    `workers` go at once, each in a process of its own with its own server (or on `url`,
+    if given); the results are the same as one after the other."""
     table: dict[str, Any] = {"rows": {}, "seeds": list(seeds)}
-    for name, settings in (rows or ROWS).items():
-        entries = []
-        for seed in seeds:
-            single = dataclasses.replace(
-                args,
-                seed=seed,
-                name=f"arm-ball/{name}/seed{seed}",
-                agent=merged(copy.deepcopy(settings), overrides or {}),
-                video=False,
-            )
-            entries.append(entry(seed, _finished(single) or arm_ball_experiment.run(single, url)))
+    settings = {
+        name: merged(copy.deepcopy(s), overrides or {}) for name, s in (rows or ROWS).items()
+    }
+    runs = [
+        dataclasses.replace(
+            args, seed=seed, name=f"arm-ball/{name}/seed{seed}", agent=agent, video=False
+        )
+        for name, agent in settings.items()
+        for seed in seeds
+    ]
+    results = _run_all(runs, url, workers)
+    for name, agent in settings.items():
+        entries = [entry(seed, results.pop(0)) for seed in seeds]
         stats = over_seeds(entries)
         table["rows"][name] = {
-            "agent": merged(copy.deepcopy(settings), overrides or {}),
+            "agent": agent,
             "seeds": entries,
             **stats,
             "targets": judged(entries, stats["mean"]),
@@ -162,6 +178,44 @@ def run_seeds(
     (folder / "results.json").write_text(json.dumps(table, indent=1) + "\n")
     (folder / "seeds.md").write_text(summary(table) + "\n")
     return table
+
+
+def _run_all(
+    runs: list[arm_ball_experiment.Args], url: str | None, workers: int
+) -> list[dict[str, Any]]:
+    """The results of `runs`, in order: finished ones read back, the rest run by up to
+    `workers` processes."""
+    results: list[dict[str, Any] | None] = [_finished(run) for run in runs]
+    todo = [k for k, done in enumerate(results) if done is None]
+    if todo and workers > 1:
+        context = multiprocessing.get_context("spawn")  # no fork of a threaded process
+        with ProcessPoolExecutor(min(workers, len(todo)), context, _start_worker, (url,)) as pool:
+            for k, done in zip(todo, pool.map(_run_one, [runs[k] for k in todo]), strict=True):
+                results[k] = done
+    elif todo:
+        with LocalServer() if url is None else contextlib.nullcontext(url) as here:
+            for k in todo:
+                results[k] = arm_ball_experiment.run(runs[k], here)
+    return results
+
+
+_worker_url: str | None = None
+"""In a worker process: the server its runs use (its own, or the one given)."""
+
+
+def _start_worker(url: str | None) -> None:
+    """A worker process's start: point it at `url`, or start a server of its own that stops
+    when the worker exits (and on its own should the worker be killed)."""
+    global _worker_url
+    if url is None:
+        server = LocalServer()
+        url = server.start()
+        atexit.register(server.stop)
+    _worker_url = url
+
+
+def _run_one(run: arm_ball_experiment.Args) -> dict[str, Any]:
+    return arm_ball_experiment.run(run, _worker_url)
 
 
 def _finished(args: arm_ball_experiment.Args) -> dict[str, Any] | None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -74,3 +75,14 @@ def test_the_second_row_runs_and_a_second_invocation_reads_it_back(tmp_path, liv
     assert stored.stat().st_mtime_ns == stamp  # read back, not run again
     assert again["rows"]["target-2"]["seeds"] == first["rows"]["target-2"]["seeds"]
     assert first["rows"]["target-2"]["agent"]["objective"]["reinforcement_target"] == 2
+
+
+def test_seeds_run_side_by_side_give_what_one_after_the_other_gives(tmp_path):
+    """Two worker processes, each with its own server, give the runs of one process."""
+    rows = {"paper": arm_ball_seeds.ROWS["paper"]}
+    args = Args(learn_episodes=1, eval_episodes=2, runs_dir=tmp_path / "one")
+    one = arm_ball_seeds.run_seeds(args, (0, 1), None, rows=rows, workers=1)
+    args = dataclasses.replace(args, runs_dir=tmp_path / "two")
+    two = arm_ball_seeds.run_seeds(args, (0, 1), None, rows=rows, workers=2)
+    assert two["rows"]["paper"]["seeds"] == one["rows"]["paper"]["seeds"]
+    assert (tmp_path / "two" / "arm-ball" / "paper" / "seed1" / "results.json").exists()
