@@ -53,9 +53,11 @@ class ValueConfig:
     """Hidden-unit nonlinearity ("square" holds a quadratic form exactly)."""
     nonnegative: bool = True
     """Softplus on J's output: J >= 0, as every stage energy is."""
-    discount: float = 0.95
-    """gamma: weight of the stage energy k steps ahead is gamma^k (0.95: about 20 steps;
-    0.99 learned too slowly from 10,000 transitions on cartpole, EXPERIMENTS.md)."""
+    discount: float = 0.99
+    """gamma: weight of the stage energy k steps ahead is gamma^k (0.99: about 100 steps, 1-2 s
+    of the suite's tasks; against 0.95 the suite at 20,000 steps scored higher on six of its
+    eight tasks, three seeds each, where a flat reward needs a cost-to-go that sees the goal
+    from afar; lower on cartpole balance; EXPERIMENTS.md)."""
     weight: float = 1.0
     """value_weight: the chain's energy gains value_weight * gamma^N * J(s_N); 0 switches
     the cost-to-go off (the paper's planner)."""
