@@ -17,13 +17,20 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/worldplan experiment pole-balancing
 
-# Headless Chromium (Debian's package) renders /docs and /redoc offline in the tests; without
-# root or apt the install is skipped, and so are those two tests, saying why.
+# Debian's packages the tests use: headless Chromium renders /docs and /redoc offline, and a
+# PostgreSQL server (initdb and pg_ctl, started by the tests in a temporary folder on
+# loopback) backs the PostgreSQL store's tests. Without root or apt the install is skipped,
+# and so are those tests, saying why.
 test: $(STAMP)
-	command -v chromium >/dev/null 2>&1 || \
+	@missing=""; \
+	command -v chromium >/dev/null 2>&1 || missing="$$missing chromium"; \
+	command -v initdb >/dev/null 2>&1 || ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 \
+		|| missing="$$missing postgresql"; \
+	if [ -n "$$missing" ]; then \
 		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
-			--no-install-recommends chromium >/dev/null) || \
-		echo "chromium not installed: the offline docs tests will be skipped"
+			--no-install-recommends $$missing >/dev/null) \
+		|| echo "not installed:$$missing; the tests that need it will be skipped"; \
+	fi
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -22,7 +22,7 @@ from bench.report import print_table, write_json
 from bench.service import AGENT
 from service.registry import DurableRegistry
 from service.schemas import AgentCreate
-from service.store import FILE_NAME, AgentStore
+from service.store import FILE_NAME, SqliteStore
 
 STEPS = int(os.environ.get("WORLDPLAN_BENCH_STORE_STEPS", 100_000))
 CHECKPOINTS = tuple(sorted({STEPS // 10, STEPS // 2, STEPS}))
@@ -37,7 +37,7 @@ def _build(request: dict):
 
 
 def _registry(folder: Path, every: int) -> DurableRegistry:
-    registry = DurableRegistry(4, lambda: AgentStore(folder), _build, snapshot_every=every)
+    registry = DurableRegistry(4, lambda: SqliteStore(folder), _build, snapshot_every=every)
     registry.open()
     return registry
 

@@ -51,7 +51,7 @@ def _parser() -> argparse.ArgumentParser:
         "--workers",
         type=int,
         default=None,
-        help="uvicorn worker processes: 1, as agents live in one process",
+        help="uvicorn worker processes: 1, as agents live in one process, unless --ray",
     )
     serve.add_argument("--log-level", default=None, help="uvicorn log level")
     serve.add_argument(
@@ -59,6 +59,22 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="folder of the agents' SQLite store, or :memory: (default "
         "$WORLDPLAN_DATA, else ~/.local/share/worldplan)",
+    )
+    serve.add_argument(
+        "--database",
+        default=None,
+        help="store the agents in this PostgreSQL database (postgresql://user@host:port/name) "
+        "instead of the SQLite file in --data: one that every node of a cluster reaches",
+    )
+    serve.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help="run each agent in a Ray actor of its own (a process with its own GIL, placed by "
+        "Ray); alone, start a Ray instance here; with HOST:PORT of a head (or auto), join that "
+        "cluster",
     )
     serve.add_argument(
         "--synchronous",
@@ -177,7 +193,7 @@ def serve(args: argparse.Namespace) -> None:
     """`worldplan serve`: the service's own start-up, settings from flags over WORLDPLAN_*."""
     from service.serve import serve as start
 
-    names = ("host", "port", "workers", "log_level", "data", "synchronous")
+    names = ("host", "port", "workers", "log_level", "data", "database", "ray", "synchronous")
     start({name: getattr(args, name) for name in names}, version())
 
 

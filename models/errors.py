@@ -14,6 +14,9 @@ class InvalidArgument(WorldplanError, ValueError):
         self.reason = reason
         super().__init__(f"{field}={_short(value)!s}: {reason}")
 
+    def __reduce__(self):  # pickled whole: errors cross into the service from agent processes
+        return type(self), (self.field, self.value, self.reason)
+
 
 class NotFound(WorldplanError, KeyError):
     """A named thing (an agent, say) does not exist."""
@@ -24,6 +27,9 @@ class NotFound(WorldplanError, KeyError):
 
     def __str__(self) -> str:
         return str(self.args[0])
+
+    def __reduce__(self):
+        return type(self), (self.kind, self.name)
 
 
 def _short(value: object, limit: int = 80) -> str:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
@@ -12,14 +11,12 @@ from fastapi_offline import FastAPIOffline
 from starlette.concurrency import run_in_threadpool
 
 from service import problems
-from service.agent import AgentConfig
+from service.hosts import AgentHost, InProcess, RayHost, registry_for
 from service.limits import RequestLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
-from service.registry import AgentRegistry, DurableRegistry, MemoryRegistry
 from service.routes import agents, health, stream
-from service.schemas import AgentCreate, Problem
+from service.schemas import Problem
 from service.settings import Settings
-from service.store import MEMORY, AgentStore
 
 DESCRIPTION = """Trajectory optimisation with a world model learned while it controls
 (Thrun, Möller and Linden, *Planning with an Adaptive World Model*, NIPS 1990).
@@ -29,21 +26,26 @@ the transition, plans N actions by gradient descent through a chain of N model c
 answers the first. Errors are `application/problem+json` bodies naming the field and value."""
 
 
-def create_app(settings: Settings | None = None, registry: AgentRegistry | None = None) -> FastAPI:
-    """Build the planning service."""
+def create_app(settings: Settings | None = None, host: AgentHost | None = None) -> FastAPI:
+    """Build the planning service: its agents in this process, or in Ray actors (`ray`)."""
     settings = settings or Settings()
     # /docs and /redoc load their scripts from the app itself (fastapi-offline's copies),
     # not from a CDN: simulators and robots often run offline. No redirect of a trailing
     # slash: it would send the client to whatever Host it gave.
-    registry = registry or _registry(settings)
+    if host is None:
+        host = (
+            RayHost(settings)
+            if settings.ray is not None
+            else InProcess(registry_for(settings), settings.jit)
+        )
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         # Stored agents are back before the server answers anything, /healthz included;
         # at a graceful stop, after the last request, every agent is snapshotted.
-        await run_in_threadpool(registry.open)
+        await run_in_threadpool(host.open)
         yield
-        await run_in_threadpool(registry.close)
+        await run_in_threadpool(host.close)
 
     app = FastAPIOffline(
         title="worldplan",
@@ -53,7 +55,7 @@ def create_app(settings: Settings | None = None, registry: AgentRegistry | None 
         lifespan=lifespan,
     )
     app.state.settings = settings
-    app.state.registry = registry
+    app.state.agents = host
     app.state.metrics = Metrics()
     problems.install(app)
     app.include_router(health.router)
@@ -67,23 +69,6 @@ def create_app(settings: Settings | None = None, registry: AgentRegistry | None 
     app.add_middleware(MetricsMiddleware, metrics=app.state.metrics)
     app.openapi = lambda: _openapi_with_problems(app)
     return app
-
-
-def _registry(settings: Settings) -> AgentRegistry:
-    """In memory for `data` ":memory:", else backed by the SQLite store in that folder."""
-    if settings.data == MEMORY:
-        return MemoryRegistry(settings.max_agents)
-
-    def build(request: dict) -> AgentConfig:
-        return AgentCreate.model_validate(request).to_core(jit=settings.jit)
-
-    return DurableRegistry(
-        settings.max_agents,
-        lambda: AgentStore(Path(settings.data), settings.synchronous),
-        build,
-        settings.snapshot_every,
-        settings.snapshot_seconds,
-    )
 
 
 def _openapi_with_problems(app: FastAPI) -> dict:

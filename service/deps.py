@@ -10,15 +10,14 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 
-from service.agent import Agent
+from service.hosts import AgentHost
 from service.metrics import Metrics
-from service.registry import AgentRegistry
 from service.settings import Settings
 
 
-async def get_registry(request: Request) -> AgentRegistry:
-    """The app's agent registry."""
-    return request.app.state.registry
+async def get_host(request: Request) -> AgentHost:
+    """Where the app's agents run."""
+    return request.app.state.agents
 
 
 async def get_settings(request: Request) -> Settings:
@@ -31,14 +30,6 @@ async def get_metrics(request: Request) -> Metrics:
     return request.app.state.metrics
 
 
-RegistryDep = Annotated[AgentRegistry, Depends(get_registry)]
+HostDep = Annotated[AgentHost, Depends(get_host)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]
-
-
-async def get_agent(agent_id: str, registry: RegistryDep) -> Agent:
-    """The agent named in the path, or 404."""
-    return registry.get(agent_id)
-
-
-AgentDep = Annotated[Agent, Depends(get_agent)]

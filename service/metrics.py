@@ -47,15 +47,16 @@ class Metrics:
             registry=self.registry,
         )
 
-    def record_step(self, agent_id: str, result, model_error, value) -> None:
-        """Note one step, over HTTP or the WebSocket: its plan time (if it planned), and the
-        agent's model error and TD error."""
-        if result is not None:
-            self.plan.observe(result.solve_time)
-        if model_error is not None:
-            self.model_error.labels(agent_id).set(model_error)
-        if value is not None and value.td_error is not None:
-            self.value_td_error.labels(agent_id).set(value.td_error)
+    def record(self, agent_id: str, notes) -> None:
+        """Note steps or a plan (`operations.Note`s), over HTTP or the WebSocket: each one's
+        plan time (if it planned), and the agent's model error and TD error."""
+        for note in notes:
+            if note.solve_time is not None:
+                self.plan.observe(note.solve_time)
+            if note.model_error is not None:
+                self.model_error.labels(agent_id).set(note.model_error)
+            if note.td_error is not None:
+                self.value_td_error.labels(agent_id).set(note.td_error)
 
     def forget(self, agent_id: str) -> None:
         """Drop a deleted agent's series."""

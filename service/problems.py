@@ -110,7 +110,10 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(WorldplanError)
     async def _worldplan_error(request: Request, exc: WorldplanError) -> JSONResponse:
-        return problem(409, "Cannot do that", str(exc), request.url.path)
+        # 409 unless the error says otherwise (`status` and `title`, as AgentUnavailable)
+        status = getattr(exc, "status", 409)
+        title = getattr(exc, "title", "Cannot do that")
+        return problem(status, title, str(exc), request.url.path)
 
     @app.exception_handler(HTTPException)
     async def _http(request: Request, exc: HTTPException) -> JSONResponse:

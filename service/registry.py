@@ -22,13 +22,25 @@ class RegistryFull(WorldplanError):
     """No room for another agent."""
 
 
+def new_id() -> str:
+    """A new agent's id: 16 hex digits."""
+    return uuid.uuid4().hex[:16]
+
+
 class AgentRegistry(ABC):
     """Creates, finds and deletes agents."""
 
     @abstractmethod
-    def create(self, config: AgentConfig, request: dict, state: dict | None = None) -> Agent:
+    def create(
+        self,
+        config: AgentConfig,
+        request: dict,
+        state: dict | None = None,
+        agent_id: str | None = None,
+    ) -> Agent:
         """Build and store a new agent; `request` is its creation body with defaults, and
-        `state` what a snapshot holds of it (`service/snapshots.py`), if it comes from one."""
+        `state` what a snapshot holds of it (`service/snapshots.py`), if it comes from one;
+        its id is `agent_id` (chosen by whoever hosts it) or a new one."""
 
     @abstractmethod
     def get(self, agent_id: str) -> Agent:
@@ -60,13 +72,19 @@ class MemoryRegistry(AgentRegistry):
         self._building = 0
         self._lock = threading.Lock()
 
-    def create(self, config: AgentConfig, request: dict, state: dict | None = None) -> Agent:
+    def create(
+        self,
+        config: AgentConfig,
+        request: dict,
+        state: dict | None = None,
+        agent_id: str | None = None,
+    ) -> Agent:
         with self._lock:  # a slot is reserved before the build, so concurrent creates count
             if len(self._agents) + self._building >= self.max_agents:
                 raise RegistryFull(f"at most {self.max_agents} agents; delete one first")
             self._building += 1
         try:
-            agent = Agent(uuid.uuid4().hex[:16], config, request)  # outside the lock: slow
+            agent = Agent(agent_id or new_id(), config, request)  # outside the lock: slow
             if state is not None:
                 load_checked(agent, state)  # refused whole: no agent is added
                 agent.finish_replay()
@@ -122,6 +140,10 @@ class DurableRegistry(MemoryRegistry):
         self.open_store, self.build = open_store, build
         self.snapshot_every, self.snapshot_seconds = snapshot_every, snapshot_seconds
         self.store: AgentStore | None = None
+        self._unloaded: set[str] = set()
+        """Agents whose reload failed too (the store was unreachable): rebuilt from the
+        store on their next request, one at a time (`_rebuilding`)."""
+        self._rebuilding = threading.Lock()
 
     def open(self) -> None:
         """Open the store and rebuild every stored agent: its snapshot, then its log (once:
@@ -130,17 +152,36 @@ class DurableRegistry(MemoryRegistry):
             return
         self.store = self.open_store()
         for stored in self.store.agents():
-            try:
-                agent = self._rebuilt(stored)
-            except (ValueError, KeyError, TypeError) as exc:  # settings this version refuses
-                raise StoreError(
-                    f"store {self.store.path}: agent {stored.id} cannot be rebuilt ({exc})"
-                ) from None
-            with self._lock:
-                self._agents[agent.id] = agent
+            self._adopt(stored)
 
-    def create(self, config: AgentConfig, request: dict, state: dict | None = None) -> Agent:
-        agent = super().create(config, request, state)
+    def restore(self, agent_id: str) -> Agent | None:
+        """Open the store and rebuild the one agent `agent_id` from it, if it holds that
+        agent (an agent's own process, recreated after its death, does this)."""
+        if self.store is None:
+            self.store = self.open_store()
+        if agent_id not in self.store.ids():
+            return None
+        return self._adopt(self.store.agent(agent_id))
+
+    def _adopt(self, stored: StoredAgent) -> Agent:
+        try:
+            agent = self._rebuilt(stored)
+        except (ValueError, KeyError, TypeError) as exc:  # settings this version refuses
+            raise StoreError(
+                f"store {self.store.where}: agent {stored.id} cannot be rebuilt ({exc})"
+            ) from None
+        with self._lock:
+            self._agents[agent.id] = agent
+        return agent
+
+    def create(
+        self,
+        config: AgentConfig,
+        request: dict,
+        state: dict | None = None,
+        agent_id: str | None = None,
+    ) -> Agent:
+        agent = super().create(config, request, state, agent_id)
         try:
             self.store.add_agent(agent.id, agent.request, encode_state(agent.state_dict()))
         except StoreError:
@@ -158,6 +199,23 @@ class DurableRegistry(MemoryRegistry):
                 self._agents[agent_id] = self._rebuilt(self.store.agent(agent_id))
             raise
 
+    def get(self, agent_id: str) -> Agent:
+        """The agent; one unloaded after a failed write is rebuilt from the store first (a
+        StoreError while the store is still unreachable)."""
+        try:
+            return super().get(agent_id)
+        except NotFound:
+            if agent_id not in self._unloaded:
+                raise
+        with self._rebuilding:  # one rebuild, however many requests wait for it
+            if agent_id in self._agents:
+                return self._agents[agent_id]
+            agent = self._rebuilt(self.store.agent(agent_id))
+            with self._lock:
+                self._agents[agent_id] = agent
+                self._unloaded.discard(agent_id)
+            return agent
+
     def close(self) -> None:
         """Snapshot every agent (after the request it is serving), then close the store."""
         for agent in self.all():
@@ -172,10 +230,19 @@ class DurableRegistry(MemoryRegistry):
     def reload(self, agent: Agent) -> None:
         """After a failed write (the caller holds the agent's lock): replace the agent by
         what the store holds of it, which is everything acknowledged (its open streams
-        close; clients reconnect)."""
-        fresh = self._rebuilt(self.store.agent(agent.id))
+        close; clients reconnect). If the store cannot be read either (a database server
+        down), the agent is unloaded and rebuilt on its next request: never is an agent that
+        is ahead of the store served."""
+        try:
+            fresh = self._rebuilt(self.store.agent(agent.id))
+        except StoreError:
+            fresh = None
         with self._lock:
-            self._agents[agent.id] = fresh
+            if fresh is None:
+                self._agents.pop(agent.id, None)
+                self._unloaded.add(agent.id)
+            else:
+                self._agents[agent.id] = fresh
         agent.replaced = True
         agent.retire(locked=True)
         for notify in list(agent.on_delete):

@@ -16,6 +16,7 @@ from typing import Any
 import uvicorn
 
 from models.kernel import remove_stale_partials
+from service.hosts import LOCAL, connect
 from service.protocol import HardenedHttpTools
 from service.settings import Settings
 from service.store import FILE_NAME, MEMORY, StoreError
@@ -43,6 +44,34 @@ def _exit_with(parent: int) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
+def _join_ray(address: str) -> str:
+    """Connect this process to Ray (a new local instance for `local`); the address of the
+    cluster's head, for the worker processes to join."""
+    try:
+        import ray
+    except ImportError:
+        raise SystemExit("worldplan serve: --ray needs Ray: pip install 'worldplan[ray]'") from None
+
+    try:
+        connect(ray, None if address == LOCAL else address)
+    except ConnectionError as exc:
+        raise SystemExit(f"worldplan serve: {exc}") from None
+    return ray.get_runtime_context().gcs_address
+
+
+def _where(settings: Settings) -> str:
+    """Where the agents live and are kept, for the start-up line."""
+    if settings.database is not None:
+        kept = f"kept in {settings.database.rpartition('@')[2]}"
+    elif settings.data == MEMORY:
+        kept = "kept in memory"
+    else:
+        kept = f"kept in {Path(settings.data) / FILE_NAME}"
+    if settings.ray is not None:
+        return f"agents in Ray actors, {kept}"
+    return f"agents {kept}"
+
+
 def serve(flags: dict[str, Any], version: str) -> None:
     """Open the store, bring every stored agent back, then run uvicorn on the app; `flags`
     (None: not given) go over the WORLDPLAN_* settings."""
@@ -55,25 +84,27 @@ def serve(flags: dict[str, Any], version: str) -> None:
 
     overrides = {k: v for k, v in flags.items() if v is not None}
     settings = Settings(**overrides)
-    if settings.workers > 1:
+    if settings.workers > 1 and settings.ray is None:
         raise SystemExit(
             f"worldplan serve: --workers {settings.workers}: agents live in one process, so "
-            "a second worker would serve none of the first one's agents; run one worker"
+            "a second worker would serve none of the first one's agents; run one worker, "
+            "or --ray (each agent in a Ray actor, any worker reaching it)"
         )
     if settings.parent_pid is not None:
         _exit_with(settings.parent_pid)
+    if settings.ray is not None:
+        overrides["ray"] = _join_ray(settings.ray)  # workers join the instance started here
     for key, value in overrides.items():  # the app uvicorn imports reads these
         os.environ[f"WORLDPLAN_{key.upper()}"] = str(value)
     from service.main import app  # the very app uvicorn serves (one process, one import)
 
     try:  # stored agents come back here, so that a bad store ends in one line
-        app.state.registry.open()
+        app.state.agents.open()
     except StoreError as exc:
         raise SystemExit(f"worldplan serve: {exc}") from None
     url = f"http://{settings.host}:{settings.port}"
-    where = "in memory" if settings.data == MEMORY else f"in {Path(settings.data) / FILE_NAME}"
     print(
-        f"worldplan {version} serving on {url} (docs: {url}/docs), agents kept {where}; "
+        f"worldplan {version} serving on {url} (docs: {url}/docs), {_where(settings)}; "
         "Ctrl-C stops it",
         flush=True,
     )

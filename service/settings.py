@@ -24,7 +24,9 @@ class Settings(BaseSettings):
 
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
-    workers: int = Field(1, ge=1, le=64)
+    workers: int = Field(
+        1, ge=1, le=64, description="uvicorn worker processes; more than 1 only with `ray`"
+    )
     log_level: str = "warning"
     max_agents: int = Field(64, ge=1, description="Agents alive at once")
     max_body_bytes: int = Field(1 << 20, ge=1024, description="Largest request body accepted")
@@ -36,6 +38,12 @@ class Settings(BaseSettings):
         default_factory=default_data,
         description="Folder of the agents' SQLite store; :memory: keeps them in memory only",
     )
+    database: str | None = Field(
+        None,
+        pattern=r"^postgres(ql)?://",
+        description="A PostgreSQL database (postgresql://user@host:port/name) to store the "
+        "agents in, instead of the SQLite file in `data`: one that every node reaches",
+    )
     synchronous: Literal["NORMAL", "FULL"] = Field(
         "NORMAL",
         description="SQLite's synchronous setting: NORMAL survives a killed process, FULL "
@@ -43,6 +51,11 @@ class Settings(BaseSettings):
     )
     snapshot_every: int = Field(1000, ge=1, description="Logged requests between snapshots")
     snapshot_seconds: float = Field(300.0, gt=0, description="Most seconds between snapshots")
+    ray: str | None = Field(
+        None,
+        description="Run each agent in a Ray actor of its own: 'local' starts a Ray instance "
+        "on this machine, HOST:PORT (or 'auto') joins the cluster whose head is there",
+    )
     parent_pid: int | None = Field(
         None,
         ge=1,

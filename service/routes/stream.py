@@ -18,14 +18,14 @@ import json
 import logging
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
-from starlette.concurrency import run_in_threadpool
 
 from models.errors import InvalidArgument, NotFound
-from service.agent import Agent
+from service import operations
+from service.hosts import AgentUnavailable
 from service.problems import problem_body, validation_detail
 from service.schemas import BatchStepRequest, StepRequest
-from service.stepping import take_step, take_steps
 from service.store import StoreError
 
 router = APIRouter(tags=["agents"])
@@ -39,34 +39,22 @@ RELOADED = 1012
 @router.websocket("/v1/agents/{agent_id}/stream")
 async def stream(websocket: WebSocket, agent_id: str) -> None:
     """Each text message is a step request; each answer a plan response or a problem."""
-    registry = websocket.app.state.registry
+    host = websocket.app.state.agents
+    loop, deleted, replaced = asyncio.get_running_loop(), asyncio.Event(), []
+
+    def on_delete(was_replaced: bool) -> None:  # from whichever thread deletes
+        replaced.append(was_replaced)
+        loop.call_soon_threadsafe(deleted.set)
+
     try:
-        agent = registry.get(agent_id)
+        unwatch = await host.watch(agent_id, on_delete)
     except NotFound as exc:
         await websocket.close(code=GONE, reason=str(exc))
         return
     await websocket.accept()
     cap = websocket.app.state.settings.max_body_bytes
     metrics = websocket.app.state.metrics
-
-    def step(message: str) -> tuple[str, bool]:
-        """Parse and take one step (or a batched one), both off the event loop."""
-        if '"states"' in message:
-            body = BatchStepRequest.model_validate_json(message)
-            reply, untrained, _ = take_steps(agent, body, metrics)
-        else:
-            reply, untrained, _ = take_step(
-                agent, StepRequest.model_validate_json(message), metrics
-            )
-        return reply, untrained
-
-    loop, deleted = asyncio.get_running_loop(), asyncio.Event()
-
-    def on_delete() -> None:  # called by the registry, from whichever thread deletes
-        loop.call_soon_threadsafe(deleted.set)
-
-    agent.on_delete.append(on_delete)
-    closer = asyncio.ensure_future(_close_when(deleted, websocket, agent))
+    closer = asyncio.ensure_future(_close_when(deleted, websocket, agent_id, replaced))
     learning = None  # learn_after_reply: gradient steps running while the simulator moves
     try:
         while True:
@@ -79,13 +67,18 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
                     raise _Refused(422, "body: binary frames are not accepted; send JSON text")
                 if len(text) > cap:
                     raise _Refused(413, f"message exceeds {cap} bytes")
+                if '"states"' in text:
+                    operation, body = operations.steps, BatchStepRequest.model_validate_json(text)
+                else:
+                    operation, body = operations.step, StepRequest.model_validate_json(text)
                 if learning is not None:
                     await learning  # the previous step's gradient steps land first
                     learning = None
-                reply, untrained = await run_in_threadpool(step, text)
-                await websocket.send_text(reply)
-                if untrained:
-                    learning = asyncio.ensure_future(run_in_threadpool(agent.learn))
+                done = await host.call(agent_id, operation, body)
+                metrics.record(agent_id, done.notes)
+                await websocket.send_text(done.reply)
+                if done.untrained:
+                    learning = asyncio.ensure_future(host.call(agent_id, operations.learn))
             except NotFound as exc:
                 await websocket.close(code=GONE, reason=str(exc))
                 return
@@ -94,10 +87,15 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
             except ValidationError as exc:
                 detail, items = validation_detail(exc.errors())
                 await websocket.send_text(_problem(422, detail, errors=items))
+            except RequestValidationError as exc:  # the same, raised where the agent lives
+                detail, items = validation_detail(list(exc.errors()))
+                await websocket.send_text(_problem(422, detail, errors=items))
             except InvalidArgument as exc:
                 await websocket.send_text(_problem(422, str(exc)))
             except StoreError as exc:  # not acknowledged; the agent is what the store holds
                 await websocket.send_text(_problem(exc.status, str(exc), title="Store error"))
+            except AgentUnavailable as exc:
+                await websocket.send_text(_problem(exc.status, str(exc), title=exc.title))
             except Exception:  # noqa: BLE001 - the connection and the server stay up
                 log.exception("unexpected error on the stream of %s", agent_id)
                 await websocket.send_text(
@@ -106,21 +104,23 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
     except (WebSocketDisconnect, RuntimeError):  # RuntimeError: closed by `closer` meanwhile
         return
     finally:
-        agent.on_delete.remove(on_delete)
+        unwatch()
         closer.cancel()
         if learning is not None:
             await learning
 
 
-async def _close_when(deleted: asyncio.Event, websocket: WebSocket, agent: Agent) -> None:
+async def _close_when(
+    deleted: asyncio.Event, websocket: WebSocket, agent_id: str, replaced: list[bool]
+) -> None:
     """Close the stream once its agent is deleted, even while it waits idle: GONE, or
     RELOADED when the agent was replaced by what the store holds of it."""
     await deleted.wait()
-    if agent.replaced:
-        reason = f"agent {agent.id!r} was reloaded from the store after a failed write; reconnect"
+    if replaced and replaced[0]:
+        reason = f"agent {agent_id!r} was reloaded from the store after a failed write; reconnect"
         await websocket.close(code=RELOADED, reason=reason)
     else:
-        await websocket.close(code=GONE, reason=f"agent {agent.id!r} was deleted")
+        await websocket.close(code=GONE, reason=f"agent {agent_id!r} was deleted")
 
 
 class _Refused(Exception):

@@ -24,3 +24,25 @@ def agent_id(client: TestClient) -> str:
     response = client.post("/v1/agents", json=SMALL)
     assert response.status_code == 201, response.text
     return response.json()["agent_id"]
+
+
+@pytest.fixture(scope="session")
+def postgres_server() -> Iterator:
+    """A PostgreSQL server on loopback for the whole run."""
+    from tests.service.postgres import INSTALL, PostgresServer, binaries
+
+    folder = binaries()
+    if folder is None:
+        pytest.skip(f"PostgreSQL's initdb and pg_ctl are not installed: {INSTALL}")
+    server = PostgresServer(folder)
+    server.start()
+    try:
+        yield server
+    finally:
+        server.remove()
+
+
+@pytest.fixture
+def postgres_url(postgres_server) -> str:
+    """An empty database of its own on that server."""
+    return postgres_server.new_database()

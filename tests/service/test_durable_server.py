@@ -14,7 +14,7 @@ import pytest
 from dm_control import suite
 
 from client import LocalServer, PlannerClient, PlannerError
-from service.store import AgentStore
+from service.store import SqliteStore
 from sims.runner import agent_body, flatten
 
 STEPS = 2000
@@ -166,7 +166,7 @@ def test_sigterm_during_steps_answers_every_request_it_took(tmp_path):
     os.kill(server._process.pid, signal.SIGTERM)
     assert server._process.wait(timeout=60) == 0
     thread.join(30)
-    stored = AgentStore(tmp_path).agent(agent)
+    stored = SqliteStore(tmp_path).agent(agent)
     assert stored.log == [] and stored.sequence == acknowledged[0]  # none half-applied
 
 
@@ -179,7 +179,7 @@ def test_sigterm_snapshots_every_agent_and_exits_0(tmp_path):
             step(client, agent, run)
     os.kill(server._process.pid, signal.SIGTERM)
     assert server._process.wait(timeout=60) == 0
-    stored = AgentStore(tmp_path).agent(agent)
+    stored = SqliteStore(tmp_path).agent(agent)
     assert stored.log == [] and stored.sequence == 40
 
 

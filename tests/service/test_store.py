@@ -1,5 +1,6 @@
-"""The durable registry over a real SQLite file: an agent rebuilt from the store is the agent
-that would have existed without the crash, bit for bit; bad stores are refused by name."""
+"""The durable registry over a real SQLite file and a real PostgreSQL server: an agent rebuilt
+from the store is the agent that would have existed without the crash, bit for bit; bad
+stores are refused by name."""
 
 from __future__ import annotations
 
@@ -11,15 +12,25 @@ import pytest
 from models import Objective, StateTerm
 from service.registry import DurableRegistry
 from service.schemas import AgentCreate
-from service.store import FILE_NAME, AgentStore, StoreError
+from service.store import FILE_NAME, PostgresStore, SqliteStore, StoreError
 
 
 def build(request: dict):
     return AgentCreate.model_validate(request).to_core(jit=False)
 
 
-def registry(folder, every=1000) -> DurableRegistry:
-    durable = DurableRegistry(8, lambda: AgentStore(folder), build, snapshot_every=every)
+@pytest.fixture(params=["sqlite", "postgresql"])
+def where(request, tmp_path):
+    """A store's place: an SQLite folder, or a PostgreSQL database's URL."""
+    return tmp_path if request.param == "sqlite" else request.getfixturevalue("postgres_url")
+
+
+def opened(where):
+    return PostgresStore(where) if isinstance(where, str) else SqliteStore(where)
+
+
+def registry(where, every=1000) -> DurableRegistry:
+    durable = DurableRegistry(8, lambda: opened(where), build, snapshot_every=every)
     durable.open()
     return durable
 
@@ -56,8 +67,8 @@ def same(a, b) -> None:
 
 
 @pytest.mark.parametrize("every", [1000, 37])  # the log alone; snapshots between
-def test_an_agent_rebuilt_from_the_store_is_the_same_agent(tmp_path, every):
-    first = registry(tmp_path, every)
+def test_an_agent_rebuilt_from_the_store_is_the_same_agent(where, every):
+    first = registry(where, every)
     agent = first.create(build(REQUEST), REQUEST)
     drive(agent, 150)
     with agent.lock:
@@ -68,7 +79,7 @@ def test_an_agent_rebuilt_from_the_store_is_the_same_agent(tmp_path, every):
     # no close(): the process "dies" here (and its agent stops writing); a second registry
     # opens the same file
     agent.journal = None
-    again = registry(tmp_path, every).get(agent.id)
+    again = registry(where, every).get(agent.id)
     same(agent, again)
     assert again.request == agent.request
     assert again.stats.steps == agent.stats.steps == 180
@@ -76,29 +87,29 @@ def test_an_agent_rebuilt_from_the_store_is_the_same_agent(tmp_path, every):
     assert drive(again, 100, start=2) == drive(agent, 100, start=2)  # the next 100 actions
 
 
-def test_a_reference_agent_never_stored_matches(tmp_path):
+def test_a_reference_agent_never_stored_matches(where):
     """Storing changes nothing: the stored agent steps as one kept in memory only."""
     from service.agent import Agent
 
-    stored = registry(tmp_path).create(build(REQUEST), REQUEST)
+    stored = registry(where).create(build(REQUEST), REQUEST)
     memory = Agent("reference", build(REQUEST), REQUEST)
     assert drive(stored, 120) == drive(memory, 120)
     same(stored, memory)
 
 
-def test_delete_removes_the_agent_from_the_store(tmp_path):
-    first = registry(tmp_path)
+def test_delete_removes_the_agent_from_the_store(where):
+    first = registry(where)
     kept, gone = (first.create(build(REQUEST), REQUEST) for _ in range(2))
     first.delete(gone.id)
-    assert [a.id for a in registry(tmp_path).all()] == [kept.id]
+    assert [a.id for a in registry(where).all()] == [kept.id]
 
 
-def test_close_snapshots_and_empties_the_log(tmp_path):
-    first = registry(tmp_path)
+def test_close_snapshots_and_empties_the_log(where):
+    first = registry(where)
     agent = first.create(build(REQUEST), REQUEST)
     drive(agent, 50)
     first.close()
-    stored = AgentStore(tmp_path).agent(agent.id)
+    stored = opened(where).agent(agent.id)
     assert stored.log == [] and stored.sequence == 50
 
 
@@ -120,22 +131,22 @@ def test_a_full_store_answers_507_and_keeps_what_was_acknowledged(tmp_path):
 def test_a_file_that_is_not_a_database_is_refused_by_name(tmp_path):
     (tmp_path / FILE_NAME).write_bytes(b"not a database" * 100)
     with pytest.raises(StoreError, match=f"store {tmp_path / FILE_NAME}: file is not a database"):
-        AgentStore(tmp_path)
+        SqliteStore(tmp_path)
 
 
 def test_a_store_of_another_schema_version_is_refused(tmp_path):
-    AgentStore(tmp_path).close()
+    SqliteStore(tmp_path).close()
     with sqlite3.connect(tmp_path / FILE_NAME) as db:
         db.execute("PRAGMA user_version=99")
     with pytest.raises(StoreError, match="schema version 99, this worldplan reads version 1"):
-        AgentStore(tmp_path)
+        SqliteStore(tmp_path)
 
 
 def test_a_folder_that_cannot_be_made_is_refused_by_name(tmp_path):
     blocked = tmp_path / "file"
     blocked.write_text("")
     with pytest.raises(StoreError, match=f"store {blocked / FILE_NAME}"):
-        AgentStore(blocked)
+        SqliteStore(blocked)
 
 
 def test_a_truncated_file_is_refused_by_name(tmp_path):
@@ -148,11 +159,11 @@ def test_a_truncated_file_is_refused_by_name(tmp_path):
         registry(tmp_path)
 
 
-def test_an_imported_model_is_snapshotted_at_once(tmp_path):
+def test_an_imported_model_is_snapshotted_at_once(where):
     from service.schemas import ModelWeights
     from service.weights import export_weights, import_weights
 
-    first = registry(tmp_path)
+    first = registry(where)
     agent = first.create(build(REQUEST), REQUEST)
     drive(agent, 30)
     with agent.lock:
@@ -163,12 +174,12 @@ def test_an_imported_model_is_snapshotted_at_once(tmp_path):
     stored = first.store.agent(agent.id)
     assert stored.log == [] and stored.sequence == 30
     agent.journal = None  # the process "dies"; what it imported was not logged, but stored
-    assert registry(tmp_path).get(agent.id).model.theta.tolist() == agent.model.theta.tolist()
+    assert registry(where).get(agent.id).model.theta.tolist() == agent.model.theta.tolist()
 
 
-def snapshot_mid_refit(tmp_path):
+def snapshot_mid_refit(where):
     """An agent snapshotted (as a shutdown does) while its cost-to-go re-fits."""
-    first = registry(tmp_path)
+    first = registry(where)
     agent = first.create(build(REQUEST), REQUEST)
     drive(agent, 60)
     with agent.lock:
@@ -178,31 +189,31 @@ def snapshot_mid_refit(tmp_path):
     return first, agent
 
 
-def test_a_snapshot_taken_during_a_refit_fits_again_when_loaded(tmp_path):
-    _, agent = snapshot_mid_refit(tmp_path)
+def test_a_snapshot_taken_during_a_refit_fits_again_when_loaded(where):
+    _, agent = snapshot_mid_refit(where)
     agent.journal = None  # the process "dies" before its re-fit lands
-    again = registry(tmp_path).get(agent.id)
+    again = registry(where).get(agent.id)
     assert again.value.refitting and again.wait_refit(120)
     assert not again.value.refitting and again.request["objective"] == agent.request["objective"]
 
 
-def test_a_refit_logged_after_a_snapshot_taken_during_it_is_installed(tmp_path):
-    first, agent = snapshot_mid_refit(tmp_path)
+def test_a_refit_logged_after_a_snapshot_taken_during_it_is_installed(where):
+    first, agent = snapshot_mid_refit(where)
     assert agent.wait_refit(120)  # the original installs its fit and logs it
     assert [kind for _, kind, _ in first.store.agent(agent.id).log] == ["refit"]
     agent.journal = None
-    again = registry(tmp_path).get(agent.id)
+    again = registry(where).get(agent.id)
     assert not again.value.refitting
 
 
-def test_stored_settings_this_version_refuses_are_named(tmp_path):
-    first = registry(tmp_path)
+def test_stored_settings_this_version_refuses_are_named(where):
+    first = registry(where)
     agent = first.create(build(REQUEST), REQUEST)
-    first.store._db.execute(
-        "UPDATE snapshots SET request = ? WHERE agent_id = ?", ('{"state_dim": 0}', agent.id)
+    first.store._write(
+        [("UPDATE snapshots SET request = ? WHERE agent_id = ?", ('{"state_dim": 0}', agent.id))]
     )
     with pytest.raises(StoreError, match=f"agent {agent.id} cannot be rebuilt"):
-        registry(tmp_path)
+        registry(where)
 
 
 def test_a_stream_of_a_reloaded_agent_closes_with_1012(tmp_path):
@@ -218,7 +229,7 @@ def test_a_stream_of_a_reloaded_agent_closes_with_1012(tmp_path):
         with client.websocket_connect(f"/v1/agents/{agent_id}/stream") as stream:
             stream.send_json({"state": [0.1, 0.2], "reinforcement": None})
             assert stream.receive_json()["action"] is not None
-            registry = app.state.registry
+            registry = app.state.agents.registry
             agent = registry.get(agent_id)
             with agent.lock:
                 registry.reload(agent)  # as after a failed write
@@ -226,3 +237,57 @@ def test_a_stream_of_a_reloaded_agent_closes_with_1012(tmp_path):
                 stream.receive_json()
         assert closed.value.code == 1012 and "reloaded from the store" in closed.value.reason
         assert client.get(f"/v1/agents/{agent_id}").json()["statistics"]["steps"] == 1
+
+
+def test_postgres_refuses_a_store_of_another_schema_version(postgres_url):
+    import psycopg
+
+    opened(postgres_url).close()
+    with psycopg.connect(postgres_url, autocommit=True) as db:
+        db.execute("UPDATE worldplan_schema SET version = 99")
+    with pytest.raises(StoreError, match="schema version 99, this worldplan reads version 1"):
+        opened(postgres_url)
+
+
+def test_postgres_unreachable_is_one_line_naming_the_url_but_not_the_password():
+    from client.local_server import free_port
+
+    url = f"postgresql://worldplan:secret@127.0.0.1:{free_port()}/agents"
+    with pytest.raises(StoreError) as refused:
+        PostgresStore(url)
+    message = str(refused.value)
+    assert message.startswith(f"store postgresql://worldplan@127.0.0.1:{url.split(':')[3]}")
+    assert "secret" not in message and "\n" not in message and refused.value.status == 503
+
+
+def test_processes_starting_at_once_make_the_tables_once(postgres_url):
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(4) as pool:
+        stores = list(pool.map(lambda _: opened(postgres_url), range(4)))
+    stores[0].add_agent("a", {}, b"")
+    assert [store.ids() for store in stores] == [["a"]] * 4
+
+
+def test_a_database_server_restart_loses_nothing_acknowledged(postgres_server, postgres_url):
+    """The server stops under a stepping agent: the step in flight is a 503 and not applied
+    (the agent is unloaded, not left ahead of the store); once the server is back, the
+    agent is rebuilt from the store and steps on exactly as one that never saw the outage."""
+    first = registry(postgres_url)
+    agent = first.create(build(REQUEST), REQUEST)
+    reference = registry(postgres_url).get(agent.id)  # a twin, its journal detached
+    reference.journal = None
+    assert drive(agent, 40) == drive(reference, 40)
+    postgres_server.stop()
+    try:
+        with pytest.raises(StoreError) as down:
+            drive(agent, 1, start=1)
+        assert down.value.status == 503 and agent.deleted
+        with pytest.raises(StoreError):
+            first.get(agent.id)  # still down: answered, not served stale
+    finally:
+        postgres_server.start()
+    back = first.get(agent.id)
+    assert back.stats.steps == 40
+    assert drive(back, 30, start=2) == drive(reference, 30, start=2)
+    same(registry(postgres_url).get(back.id), back)

@@ -1,0 +1,352 @@
+"""Where agents run, as the transports see them: every call names an agent by its id and an
+operation of `service/operations.py`.
+
+- `InProcess`: the agents live in the server's own process, in its registry (in memory, or
+  backed by a store). One process, one GIL: about one core's worth of learning and planning.
+- `RayHost` (`worldplan serve --ray [ADDRESS]`): each agent lives in a Ray actor of its own,
+  a process with its own GIL that Ray places on any node of the cluster. The actor is
+  named after the agent, so that any front process finds it; the front keeps no agent and
+  may run several workers. With a store, an actor whose process dies is started again by
+  Ray and rebuilds its agent from the store (everything acknowledged), and an agent the
+  store holds but no actor does (the cluster restarted) gets its actor on the next request.
+  Several nodes need a store that every node reaches: PostgreSQL (`--database`).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+from fastapi.exceptions import RequestValidationError
+from pydantic import ValidationError
+from starlette.concurrency import run_in_threadpool
+
+from models.errors import NotFound, WorldplanError
+from service import operations
+from service.agent import Agent, AgentConfig
+from service.registry import (
+    AgentRegistry,
+    DurableRegistry,
+    MemoryRegistry,
+    RegistryFull,
+    new_id,
+)
+from service.schemas import AgentCreate, AgentInfo
+from service.settings import Settings
+from service.store import MEMORY, open_store
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+NAMESPACE = "worldplan"
+"""The Ray namespace of the agents' actors."""
+LOCAL = "local"
+"""`--ray` without an address: start a Ray instance on this machine."""
+
+
+class AgentUnavailable(WorldplanError):
+    """The agent's process died while it served the request (503): what the store holds of
+    the agent, every acknowledged request, is back, but this request may or may not have
+    been applied before the process died."""
+
+    status, title = 503, "Agent unavailable"
+
+
+def registry_for(settings: Settings, max_agents: int | None = None) -> AgentRegistry:
+    """In memory for `data` ":memory:" (and no `database`), else backed by the PostgreSQL
+    database `database`, or the SQLite store in the folder `data`."""
+    max_agents = max_agents or settings.max_agents
+    if not durable(settings):
+        return MemoryRegistry(max_agents)
+
+    def build(request: dict) -> AgentConfig:
+        return AgentCreate.model_validate(request).to_core(jit=settings.jit)
+
+    return DurableRegistry(
+        max_agents,
+        lambda: open_store(settings.data, settings.database, settings.synchronous),
+        build,
+        settings.snapshot_every,
+        settings.snapshot_seconds,
+    )
+
+
+def durable(settings: Settings) -> bool:
+    """Whether the settings keep agents in a store."""
+    return settings.database is not None or settings.data != MEMORY
+
+
+class AgentHost(ABC):
+    """Creates agents, runs operations on them by id, and deletes them."""
+
+    @abstractmethod
+    async def create(self, request: dict, state: dict | None) -> AgentInfo:
+        """A new agent from its creation body (defaults filled in), or from what a snapshot
+        file holds (`state`)."""
+
+    @abstractmethod
+    async def call(self, agent_id: str, operation: Callable[..., T], *args: Any) -> T:
+        """`operation(agent, *args)` on the agent, wherever it lives; `NotFound` if none."""
+
+    @abstractmethod
+    async def delete(self, agent_id: str) -> None:
+        """Forget the agent (after the request it is serving), or `NotFound`."""
+
+    @abstractmethod
+    async def all(self) -> list[AgentInfo]:
+        """Every agent, as GET /v1/agents shows it."""
+
+    @abstractmethod
+    async def watch(self, agent_id: str, notify: Callable[[bool], None]) -> Callable[[], None]:
+        """Call `notify(replaced)` once the agent is deleted (or replaced by its stored
+        self); `NotFound` if there is no such agent. Returns the function that stops it."""
+
+    @abstractmethod
+    def open(self) -> None:
+        """At start-up: bring back the agents a store holds."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """At shutdown: keep what must outlive the process."""
+
+
+class InProcess(AgentHost):
+    """Agents in this process's `registry`; operations run in the threadpool."""
+
+    def __init__(self, registry: AgentRegistry, jit: bool = True) -> None:
+        self.registry, self.jit = registry, jit
+
+    async def create(self, request: dict, state: dict | None) -> AgentInfo:
+        config = AgentCreate.model_validate(request).to_core(jit=self.jit)
+        return await run_in_threadpool(
+            lambda: operations.info(self.registry.create(config, request, state))
+        )
+
+    async def call(self, agent_id: str, operation: Callable[..., T], *args: Any) -> T:
+        agent = self.registry.get(agent_id)
+        return await run_in_threadpool(operation, agent, *args)
+
+    async def delete(self, agent_id: str) -> None:
+        await run_in_threadpool(self.registry.delete, agent_id)
+
+    async def all(self) -> list[AgentInfo]:
+        return await run_in_threadpool(lambda: [operations.info(a) for a in self.registry.all()])
+
+    async def watch(self, agent_id: str, notify: Callable[[bool], None]) -> Callable[[], None]:
+        agent = self.registry.get(agent_id)
+
+        def fire() -> None:
+            notify(agent.replaced)
+
+        agent.on_delete.append(fire)
+        return lambda: agent.on_delete.remove(fire)
+
+    def open(self) -> None:
+        self.registry.open()
+
+    def close(self) -> None:
+        self.registry.close()
+
+
+class AgentProcess:
+    """One agent in a process of its own: the body of a Ray actor. Its registry holds that
+    one agent, in memory or backed by the store; after the process is started again (Ray
+    restarts a stored agent's actor), it rebuilds the agent from the store."""
+
+    def __init__(self, agent_id: str, settings: dict) -> None:
+        self.agent_id = agent_id
+        self.settings = Settings(**settings)
+        self.registry = registry_for(self.settings, max_agents=1)
+        self.present = False
+        if isinstance(self.registry, DurableRegistry):
+            self.present = self.registry.restore(agent_id) is not None
+
+    def create(self, request: dict, state: dict | None) -> tuple[bool, Any]:
+        """Build the agent (once: after a restart it is already rebuilt); its info."""
+        if not self.present:
+            try:
+                config = AgentCreate.model_validate(request).to_core(jit=self.settings.jit)
+                self.registry.create(config, request, state, self.agent_id)
+            except Exception as exc:  # noqa: BLE001 - answered, as every call's error
+                return _failure(exc)
+            self.present = True
+        return self.call(operations.info)
+
+    def call(self, operation: Callable[..., T], *args: Any) -> tuple[bool, Any]:
+        """`(True, operation(agent, *args))`, or `(False, the error)`: errors travel as
+        values, so that the front raises the very error the agent did."""
+        try:
+            return True, operation(self._agent(), *args)
+        except Exception as exc:  # noqa: BLE001
+            return _failure(exc)
+
+    def delete(self) -> tuple[bool, Any]:
+        """Forget the agent, in the store too."""
+        try:
+            self.registry.delete(self.agent_id)
+            self.present = False
+            return True, None
+        except Exception as exc:  # noqa: BLE001
+            return _failure(exc)
+
+    def close(self) -> None:
+        """Snapshot the agent (the front's graceful shutdown)."""
+        self.registry.close()
+
+    def pid(self) -> int:
+        """This process's id (the fault tests kill it)."""
+        return os.getpid()
+
+    def _agent(self) -> Agent:
+        if not self.present:
+            raise NotFound("agent", self.agent_id)
+        return self.registry.get(self.agent_id)  # a reload after a failed write replaces it
+
+
+def _failure(exc: Exception) -> tuple[bool, Any]:
+    """An error as a value that pickles and means the same on the front."""
+    if isinstance(exc, WorldplanError):
+        return False, exc
+    if isinstance(exc, ValidationError):  # a request body the core's schema refused
+        return False, RequestValidationError(exc.errors(include_url=False, include_context=False))
+    log.exception("unexpected error in an agent's process")
+    return False, None
+
+
+class RayHost(AgentHost):
+    """Each agent in a named Ray actor (`AgentProcess`), in the namespace `worldplan`."""
+
+    def __init__(self, settings: Settings) -> None:
+        import ray  # only `--ray` needs it
+
+        self.ray, self.settings = ray, settings
+        self.address = None if settings.ray in (None, LOCAL) else settings.ray
+        self._options = settings.model_dump(mode="json", exclude={"ray", "parent_pid"})
+        self._watchers: dict[str, list[Callable[[bool], None]]] = {}
+        self._opened = False
+        restarts = -1 if durable(settings) else 0  # in memory, a dead agent is gone
+        self._actor_class = ray.remote(
+            max_restarts=restarts, max_task_retries=0, max_concurrency=1
+        )(AgentProcess)
+
+    def open(self) -> None:
+        """Join the cluster (start one here for `--ray` alone), then give every agent the
+        store holds an actor, if it has none (once: a second call does nothing)."""
+        if self._opened:
+            return
+        self._opened = True
+        if not self.ray.is_initialized():
+            connect(self.ray, self.address)
+        if durable(self.settings):
+            store = open_store(self.settings.data, self.settings.database)
+            try:
+                ids = store.ids()
+            finally:
+                store.close()
+            for agent_id in ids:
+                self._start(agent_id)
+
+    def close(self) -> None:
+        """The actors outlive this front (another may serve them); nothing to do."""
+
+    async def create(self, request: dict, state: dict | None) -> AgentInfo:
+        if len(self.ray.util.list_named_actors()) >= self.settings.max_agents:
+            raise RegistryFull(f"at most {self.settings.max_agents} agents; delete one first")
+        agent_id = new_id()
+        actor = self._start(agent_id)
+        try:
+            return self._value(await actor.create.remote(request, state), agent_id)
+        except Exception:
+            self.ray.kill(actor, no_restart=True)  # refused or failed: no agent is left
+            raise
+
+    async def call(self, agent_id: str, operation: Callable[..., T], *args: Any) -> T:
+        actor = self._actor(agent_id)
+        return self._value(await self._remote(actor.call, agent_id, operation, *args), agent_id)
+
+    async def delete(self, agent_id: str) -> None:
+        actor = self._actor(agent_id)
+        self._value(await self._remote(actor.delete, agent_id), agent_id)
+        self.ray.kill(actor, no_restart=True)
+        for notify in self._watchers.pop(agent_id, []):
+            notify(False)
+
+    async def all(self) -> list[AgentInfo]:
+        infos = []
+        for agent_id in sorted(self.ray.util.list_named_actors()):
+            try:
+                infos.append(await self.call(agent_id, operations.info))
+            except (NotFound, AgentUnavailable):  # deleted or dying meanwhile
+                continue
+        return infos
+
+    async def watch(self, agent_id: str, notify: Callable[[bool], None]) -> Callable[[], None]:
+        """Deletes through this front close its streams at once; a stream whose agent was
+        deleted through another front learns it at its next message (404 / GONE)."""
+        self._actor(agent_id)
+        self._watchers.setdefault(agent_id, []).append(notify)
+        return lambda: self._watchers.get(agent_id, []).remove(notify)
+
+    def _start(self, agent_id: str):
+        """The agent's actor, started if it is not running (it rebuilds from the store)."""
+        return self._actor_class.options(
+            name=agent_id, namespace=NAMESPACE, lifetime="detached", get_if_exists=True
+        ).remote(agent_id, self._options)
+
+    def _actor(self, agent_id: str):
+        try:
+            return self.ray.get_actor(agent_id, namespace=NAMESPACE)
+        except ValueError:  # no such actor: perhaps the cluster restarted since
+            if durable(self.settings) and self._stored(agent_id):
+                return self._start(agent_id)
+            raise NotFound("agent", agent_id) from None
+
+    def _stored(self, agent_id: str) -> bool:
+        store = open_store(self.settings.data, self.settings.database)
+        try:
+            return agent_id in store.ids()
+        finally:
+            store.close()
+
+    async def _remote(self, method, agent_id: str, *args: Any) -> tuple[bool, Any]:
+        try:
+            return await method.remote(*args)
+        except self.ray.exceptions.RayActorError as exc:
+            if not durable(self.settings):
+                raise NotFound("agent", agent_id) from None  # lost with its process
+            raise AgentUnavailable(
+                f"agent {agent_id!r}: its process died during this request and is back as "
+                "the store holds it (every acknowledged request); this one may or may not "
+                "have been applied: GET the agent to see, then send it again if not"
+            ) from exc
+
+    @staticmethod
+    def _value(answer: tuple[bool, Any], agent_id: str) -> Any:
+        ok, value = answer
+        if ok:
+            return value
+        if value is None:
+            raise RuntimeError(f"agent {agent_id!r} failed unexpectedly")
+        raise value
+
+
+def connect(ray, address: str | None) -> None:
+    """`ray.init` in the namespace of the agents: a new local instance for None, else the
+    cluster at `address` (`HOST:PORT` of its head, or `auto`); a head that does not answer
+    is a `ConnectionError` within seconds, not a hang."""
+    if address not in (None, "auto"):
+        host, _, port = address.rpartition(":")
+        try:
+            socket.create_connection((host or "127.0.0.1", int(port)), timeout=5).close()
+        except (OSError, ValueError) as exc:
+            raise ConnectionError(f"ray={address!r}: no Ray head answers there ({exc})") from None
+    ray.init(
+        address=address,
+        namespace=NAMESPACE,
+        include_dashboard=False,
+        log_to_driver=False,
+        configure_logging=False,
+    )

@@ -1,0 +1,209 @@
+"""What each request does to one agent, wherever the agent lives: in the server's process
+(`service/hosts.py: InProcess`) or in a Ray actor of its own (`RayHost`).
+
+Each operation takes the agent first, holds its lock while it works, and returns only
+plain, picklable values: the reply serialised once, where the agent is, and what the
+front's metrics note of it. The transports (the HTTP routes and the WebSocket stream) call
+these through a host and never touch an agent themselves.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from models import validation as check
+from models.errors import InvalidArgument
+from service.agent import Agent
+from service.costs import MAX_BATCH_SECONDS
+from service.schemas import (
+    AgentCreate,
+    AgentInfo,
+    AgentStatistics,
+    BatchStepRequest,
+    BatchStepResponse,
+    ModelWeights,
+    ObjectiveSchema,
+    PlanRequest,
+    PlanResponse,
+    StepRequest,
+    TransitionBatch,
+    TransitionsAccepted,
+    as_vector,
+)
+from service.snapshots import export_snapshot
+from service.weights import export_weights, import_weights
+
+
+@dataclass(frozen=True, slots=True)
+class Note:
+    """What the metrics keep of one step or plan."""
+
+    solve_time: float | None
+    """Seconds the plan took, or None when the step ended an episode without planning."""
+    model_error: float | None
+    td_error: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class Done:
+    """A step's or a plan's answer."""
+
+    reply: str
+    """The response body (JSON)."""
+    work: float
+    """Seconds the agent worked on it, under its lock (the Server-Timing `work`)."""
+    untrained: bool
+    """Gradient steps were left for after the reply (`learn_after_reply`): call `learn`."""
+    notes: tuple[Note, ...]
+
+
+def info(agent: Agent) -> AgentInfo:
+    """An agent as the API shows it (`GET .../{id}`)."""
+    with agent.lock:
+        return _info(agent)
+
+
+def _info(agent: Agent) -> AgentInfo:
+    stats = agent.stats
+    return AgentInfo(
+        agent_id=agent.id,
+        config=AgentCreate.model_validate(agent.request),
+        statistics=AgentStatistics(
+            steps=stats.steps,
+            episodes=stats.episodes,
+            transitions=stats.transitions,
+            plans=stats.plans,
+            model_error=agent.model.error,
+            last_plan_ms=stats.last_plan_ms,
+            compiled=agent.planner.compiled,
+            jit_pending=agent.jit_pending,
+            cost_to_go="off" if agent.value is None else agent.value.status,
+            value_td_error=None if agent.value is None else agent.value.td_error,
+            warnings=agent.warnings,
+        ),
+    )
+
+
+def step(agent: Agent, body: StepRequest) -> Done:
+    """`POST .../step`: record the transition, learn, plan, answer the next action."""
+    with agent.lock:
+        start = time.perf_counter()
+        result = agent.step(
+            body.state, as_vector(body.reinforcement), body.terminal, body.truncated
+        )
+        work = time.perf_counter() - start
+        error = agent.model.error
+        notes = (_note(result, error, agent),)
+        untrained = agent.untrained is not None
+    return Done(PlanResponse.from_result(result, error).model_dump_json(), work, untrained, notes)
+
+
+def steps(agent: Agent, body: BatchStepRequest) -> Done:
+    """`POST .../steps`: `step` for K environments at once (`Agent.step_batch`); a batch
+    whose steps would take over MAX_BATCH_SECONDS is refused with the size that fits."""
+    check_cost(agent, "states", len(body.states), "step", lambda cost: cost.total)
+    with agent.lock:
+        start = time.perf_counter()
+        results = agent.step_batch(**body.columns())
+        work = time.perf_counter() - start
+        error = agent.model.error
+        notes = tuple(_note(result, error, agent) for result in results)
+        untrained = agent.untrained is not None
+    replies = [PlanResponse.from_result(result, error) for result in results]
+    return Done(BatchStepResponse(steps=replies).model_dump_json(), work, untrained, notes)
+
+
+def plan(agent: Agent, body: PlanRequest) -> Done:
+    """`POST .../plan`: plan from a given state without recording or learning anything."""
+    with agent.lock:
+        start = time.perf_counter()
+        result = agent.plan(body.state, body.initial_plan)
+        work = time.perf_counter() - start
+        error = agent.model.error
+    note = Note(result.solve_time, None, None)
+    return Done(PlanResponse.from_result(result, error).model_dump_json(), work, False, (note,))
+
+
+def learn(agent: Agent) -> None:
+    """The gradient steps a step left for after its reply."""
+    agent.learn()
+
+
+def add_transitions(agent: Agent, body: TransitionBatch) -> TransitionsAccepted:
+    """`POST .../transitions`: learn from a batch of recorded transitions; a batch that
+    would take over MAX_BATCH_SECONDS is refused with the size that fits."""
+    arch = agent.model.graph.arch
+    check_cost(
+        agent, "transitions", len(body.transitions), "learn from", lambda c: c.per_transition
+    )
+    batch = body.to_core()
+    for name, width in (
+        ("states", arch.state_dim),
+        ("actions", arch.action_dim),
+        ("next_states", arch.state_dim),
+        ("reinforcements", arch.reinforcement_dim),
+    ):
+        for k, row in enumerate(getattr(batch, name)):
+            if len(row) != width:
+                check.array(f"transitions.{k}.{name[:-1]}", row, (width,))
+    with agent.lock:
+        accepted = agent.add_transitions(batch)
+        return TransitionsAccepted(
+            accepted=accepted, transitions=agent.stats.transitions, model_error=agent.model.error
+        )
+
+
+def set_objective(agent: Agent, body: ObjectiveSchema) -> AgentInfo:
+    """`PUT .../objective`: swap the objective; no model or network is retrained."""
+    objective = body.to_core()
+    with agent.lock:
+        agent.set_objective(objective)
+        return _info(agent)
+
+
+def get_model(agent: Agent) -> ModelWeights:
+    """`GET .../model`: the learned weights and normalisation statistics."""
+    with agent.lock:
+        return export_weights(agent)
+
+
+def put_model(agent: Agent, body: ModelWeights) -> AgentInfo:
+    """`PUT .../model`: replace the learned weights (all checked before any is changed)."""
+    with agent.lock:
+        import_weights(agent, body)
+        agent.saved()  # a durable agent snapshots what it imported
+        return _info(agent)
+
+
+def snapshot(agent: Agent) -> bytes:
+    """`GET .../snapshot`: the whole agent as a portable file."""
+    with agent.lock:
+        return export_snapshot(agent)
+
+
+def check_cost(agent: Agent, field: str, size: int, verb: str, part) -> None:
+    """Refuse a batch whose `part` of the step cost, `size` times, passes MAX_BATCH_SECONDS."""
+    if agent.step_cost is None:  # the cost model of its settings, computed once
+        request = AgentCreate.model_validate(agent.request)
+        core = request.to_core(jit=False)
+        agent.step_cost = request.step_cost(core.model.architecture, core.planner)
+    each = part(agent.step_cost)
+    if size * each > MAX_BATCH_SECONDS:
+        fits = max(int(MAX_BATCH_SECONDS / each), 1)
+        raise InvalidArgument(
+            field,
+            f"{size} {field}",
+            f"would take about {size * each:.2g} s to {verb} ({each:.2g} s each on the "
+            f"slowest path), over the {MAX_BATCH_SECONDS:g} s cap: send at most {fits} per "
+            "request",
+        )
+
+
+def _note(result, model_error: float | None, agent: Agent) -> Note:
+    value = agent.value
+    return Note(
+        None if result is None else result.solve_time,
+        model_error,
+        None if value is None else value.td_error,
+    )
