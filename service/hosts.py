@@ -14,9 +14,11 @@ operation of `service/operations.py`.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import os
 import socket
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -45,6 +47,9 @@ NAMESPACE = "worldplan"
 """The Ray namespace of the agents' actors."""
 LOCAL = "local"
 """`--ray` without an address: start a Ray instance on this machine."""
+RESTART_SECONDS = 120.0
+"""How long a request whose agent's process died waits for Ray to start it again (its
+kernels may compile first) before the 503 that says it is back."""
 
 
 class AgentUnavailable(WorldplanError):
@@ -317,11 +322,25 @@ class RayHost(AgentHost):
         except self.ray.exceptions.RayActorError as exc:
             if not durable(self.settings):
                 raise NotFound("agent", agent_id) from None  # lost with its process
+            await self._restarted(agent_id)
             raise AgentUnavailable(
                 f"agent {agent_id!r}: its process died during this request and is back as "
                 "the store holds it (every acknowledged request); this one may or may not "
                 "have been applied: GET the agent to see, then send it again if not"
             ) from exc
+
+    async def _restarted(self, agent_id: str) -> None:
+        """Wait, at most RESTART_SECONDS, until the agent's actor answers again."""
+        deadline = time.monotonic() + RESTART_SECONDS
+        while time.monotonic() < deadline:
+            try:
+                ping = self._actor(agent_id).pid.remote()
+                await asyncio.wait_for(ping, deadline - time.monotonic())
+                return
+            except (self.ray.exceptions.RayActorError, NotFound):
+                await asyncio.sleep(0.2)
+            except TimeoutError:
+                return
 
     @staticmethod
     def _value(answer: tuple[bool, Any], agent_id: str) -> Any:

@@ -1,0 +1,207 @@
+"""`worldplan serve --ray`: every agent in a Ray actor of its own, through real servers on
+loopback and a real local Ray instance. The agent steps exactly as in process; an actor
+killed by SIGKILL comes back from the store (SQLite and PostgreSQL) with everything
+acknowledged; front workers killed mid-request lose nothing; an unreachable head is a
+clear error at once."""
+
+from __future__ import annotations
+
+import glob
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from client import LocalServer, PlannerClient, PlannerError
+from client.local_server import free_port
+from tests.service.test_durable_server import Run, body, learned, step
+
+pytest.importorskip("ray")
+
+
+def ray_server(**env: str) -> LocalServer:
+    return LocalServer(env={"WORLDPLAN_RAY": "local", **env}, startup_timeout=120)
+
+
+def processes(word: str) -> list[int]:
+    """The PIDs whose command line holds `word` (Ray titles an actor's process with its
+    class: `ray::AgentProcess`)."""
+    found = []
+    for path in glob.glob("/proc/[0-9]*/cmdline"):
+        try:
+            line = open(path, "rb").read().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if word in line:
+            found.append(int(path.split("/")[2]))
+    return found
+
+
+def children(pid: int) -> list[int]:
+    """The processes whose parent is `pid`."""
+    found = []
+    for path in glob.glob("/proc/[0-9]*/stat"):
+        try:
+            if int(open(path).read().rsplit(")", 1)[1].split()[1]) == pid:
+                found.append(int(path.split("/")[2]))
+        except (OSError, IndexError, ValueError):
+            continue
+    return found
+
+
+def step_retrying(client: PlannerClient, agent: str, run: Run, acknowledged: int):
+    """A step as a client of a durable service sends it: on a 503 (the agent's process
+    died during it), GET the agent; the step was not applied (it died between steps), so
+    send it again."""
+    for _ in range(3):
+        try:
+            return step(client, agent, run)
+        except PlannerError as exc:
+            assert exc.status == 503, exc
+            assert client.get_agent(agent)["statistics"]["steps"] == acknowledged
+    raise AssertionError("the agent did not come back")
+
+
+def test_an_agent_in_an_actor_steps_exactly_as_in_process():
+    reference_run, actor_run = Run(), Run()
+    with (
+        LocalServer() as local,
+        PlannerClient(local) as reference,
+        ray_server() as remote,
+        PlannerClient(remote) as actors,
+    ):
+        reference_agent = reference.create_agent(**body(reference_run.env))["agent_id"]
+        agent = actors.create_agent(**body(actor_run.env))["agent_id"]
+        for _ in range(300):
+            assert step(actors, agent, actor_run) == step(reference, reference_agent, reference_run)
+        assert learned(actors, agent) == learned(reference, reference_agent)
+        assert [a["agent_id"] for a in actors.list_agents()] == [agent]
+        with pytest.raises(PlannerError) as bad:  # errors keep their status and message
+            actors.step(agent, [1.0, 2.0], 0.5)
+        assert bad.value.status == 422
+        assert "state=[1.0, 2.0]: must have shape (5,)" in str(bad.value)
+        actors.delete_agent(agent)
+        with pytest.raises(PlannerError) as gone:
+            actors.get_agent(agent)
+        assert gone.value.status == 404
+
+
+@pytest.mark.parametrize("store", ["sqlite", "postgresql"])
+def test_sigkill_of_an_agent_s_process_loses_nothing(tmp_path, store, request):
+    """The durable-agents test through Ray: the actor's process is killed between two
+    acknowledged steps; Ray starts it again, it rebuilds the agent from the store, and
+    every action goes on exactly as on a server that never saw a kill."""
+    where = (
+        {"WORLDPLAN_DATA": str(tmp_path)}
+        if store == "sqlite"
+        else {"WORLDPLAN_DATABASE": request.getfixturevalue("postgres_url")}
+    )
+    env = {**where, "WORLDPLAN_SNAPSHOT_EVERY": "150"}
+    reference_run, actor_run = Run(), Run()
+    with (
+        LocalServer() as local,
+        PlannerClient(local) as reference,
+        ray_server(**env) as remote,
+        PlannerClient(remote) as actors,
+    ):
+        reference_agent = reference.create_agent(**body(reference_run.env))["agent_id"]
+        agent = actors.create_agent(**body(actor_run.env))["agent_id"]
+        killed = []
+        for t in range(500):
+            if t in (120, 310, 311):  # 311: again, right after its restart
+                (pid,) = processes("AgentProcess")
+                os.kill(pid, signal.SIGKILL)
+                killed.append(pid)
+            action = step_retrying(actors, agent, actor_run, acknowledged=t)
+            assert action == step(reference, reference_agent, reference_run)
+        assert learned(actors, agent) == learned(reference, reference_agent)
+        assert len(set(killed)) == 3 and processes("AgentProcess") not in ([], killed)
+
+
+def test_front_workers_killed_mid_request_lose_nothing(tmp_path):
+    """Two front workers; both are killed while a slow request waits on the agent's actor.
+    uvicorn starts them again; every acknowledged step is there, the request in flight
+    was applied whole or not at all, and the agent steps on."""
+    env = {"WORLDPLAN_DATA": str(tmp_path), "WORLDPLAN_WORKERS": "2"}
+    server, run = ray_server(**env), Run()
+    url = server.start()
+    try:
+        client = PlannerClient(url, timeout=60)
+        agent = client.create_agent(**body(run.env))["agent_id"]
+        for _ in range(50):
+            step(client, agent, run)
+        before = client.get_agent(agent)["statistics"]["transitions"]
+        rng = np.random.default_rng(0)
+        batch = [
+            {
+                "state": rng.normal(size=5).tolist(),
+                "action": [0.1],
+                "next_state": rng.normal(size=5).tolist(),
+                "reinforcement": [0.5],
+            }
+            for _ in range(400)
+        ]
+        fronts = [p for p in children(server._process.pid) if p not in processes("ray")]
+        worker_pids = [p for p in fronts if "multiprocessing.spawn" in _cmdline(p)]
+        assert len(worker_pids) == 2
+        sender = subprocess.Popen(  # the slow request, from another process
+            [sys.executable, "-c", _POST.format(url=url, agent=agent, batch=batch)],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        assert sender.stdout.readline() == "sending\n"
+        time.sleep(0.3)
+        for pid in worker_pids:
+            os.kill(pid, signal.SIGKILL)
+        assert sender.communicate(timeout=60)[0] == "dropped\n"  # killed mid-request
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # uvicorn starts new workers
+            try:
+                stats = PlannerClient(url).get_agent(agent)["statistics"]
+                break
+            except Exception:  # noqa: BLE001 - not up yet
+                time.sleep(0.2)
+        assert stats["steps"] == 50
+        assert stats["transitions"] in (before, before + 400)  # the batch: whole or not at all
+        client = PlannerClient(url)
+        for _ in range(20):
+            step(client, agent, run)
+        assert client.get_agent(agent)["statistics"]["steps"] == 70
+    finally:
+        server.stop()
+
+
+_POST = """
+import httpx
+print("sending", flush=True)
+try:
+    httpx.post("{url}/v1/agents/{agent}/transitions", json={{"transitions": {batch}}}, timeout=60)
+    print("answered")
+except httpx.HTTPError:
+    print("dropped")
+"""
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def test_an_unreachable_ray_head_is_a_clear_error_at_once():
+    address = f"127.0.0.1:{free_port()}"
+    start = time.monotonic()
+    done = subprocess.run(
+        [sys.executable, "-m", "cli.main", "serve", "--ray", address, "--data", ":memory:"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode != 0 and time.monotonic() - start < 30
+    assert f"worldplan serve: ray='{address}': no Ray head answers there" in done.stderr
+    assert "Traceback" not in done.stderr
