@@ -346,8 +346,7 @@ class PostgresStore(AgentStore):
             import psycopg  # only a PostgreSQL store needs it
         except ImportError:
             raise StoreError(
-                f"store {self.where}: psycopg is not installed: pip install "
-                "'worldplan[postgresql]'"
+                f"store {self.where}: psycopg is not installed: pip install 'worldplan[postgresql]'"
             ) from None
         self._psycopg, self._db = psycopg, None
         try:
