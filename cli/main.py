@@ -182,10 +182,15 @@ def _parser() -> argparse.ArgumentParser:
     )
     bench.add_argument(
         "target",
-        choices=["engine", "service", "plans", "costs", "store"],
+        choices=["engine", "service", "plans", "costs", "store", "load"],
         help="what to measure",
     )
     bench.add_argument("--output", type=Path, default=None, help="JSON file to write")
+    bench.add_argument("--agents", type=int, default=16, help="load: clients, one agent each")
+    bench.add_argument("--seconds", type=float, default=20.0, help="load: seconds per round")
+    bench.add_argument(
+        "--ray", action="store_true", help="load: also a server with --ray, side by side"
+    )
     return parser
 
 
@@ -383,6 +388,12 @@ def _run(args: argparse.Namespace) -> None:
             from bench import costs as bench_module
         elif args.target == "store":
             from bench import store as bench_module
+        elif args.target == "load":
+            from bench import load
+
+            output = args.output or Path("bench/results/load.json")
+            load.main(output, args.agents, args.seconds, args.ray)
+            return
         else:
             from bench import service as bench_module
         bench_module.main(args.output or Path(f"bench/results/{args.target}.json"))

@@ -231,6 +231,8 @@ class RayHost(AgentHost):
         self.address = None if settings.ray in (None, LOCAL) else settings.ray
         self._options = settings.model_dump(mode="json", exclude={"ray", "parent_pid"})
         self._watchers: dict[str, list[Callable[[bool], None]]] = {}
+        self._handles: dict[str, Any] = {}
+        """Actor handles by agent id: a lookup in Ray's registry costs a round trip."""
         self._opened = False
         restarts = -1 if durable(settings) else 0  # in memory, a dead agent is gone
         self._actor_class = ray.remote(
@@ -275,6 +277,7 @@ class RayHost(AgentHost):
     async def delete(self, agent_id: str) -> None:
         actor = self._actor(agent_id)
         self._value(await self._remote(actor.delete, agent_id), agent_id)
+        self._handles.pop(agent_id, None)
         self.ray.kill(actor, no_restart=True)
         for notify in self._watchers.pop(agent_id, []):
             notify(False)
@@ -302,12 +305,19 @@ class RayHost(AgentHost):
         ).remote(agent_id, self._options)
 
     def _actor(self, agent_id: str):
+        handle = self._handles.get(agent_id)
+        if handle is not None:
+            return handle
         try:
-            return self.ray.get_actor(agent_id, namespace=NAMESPACE)
+            handle = self.ray.get_actor(agent_id, namespace=NAMESPACE)
         except ValueError:  # no such actor: perhaps the cluster restarted since
-            if durable(self.settings) and self._stored(agent_id):
-                return self._start(agent_id)
-            raise NotFound("agent", agent_id) from None
+            if not (durable(self.settings) and self._stored(agent_id)):
+                raise NotFound("agent", agent_id) from None
+            handle = self._start(agent_id)
+        if len(self._handles) >= 4 * self.settings.max_agents:  # deleted through other fronts
+            self._handles.clear()
+        self._handles[agent_id] = handle
+        return handle
 
     def _stored(self, agent_id: str) -> bool:
         store = open_store(self.settings.data, self.settings.database)
@@ -320,8 +330,10 @@ class RayHost(AgentHost):
         try:
             return await method.remote(*args)
         except self.ray.exceptions.RayActorError as exc:
+            self._handles.pop(agent_id, None)  # looked up again: it may be gone for good
             if not durable(self.settings):
                 raise NotFound("agent", agent_id) from None  # lost with its process
+            self._actor(agent_id)  # NotFound if it was deleted (through another front)
             await self._restarted(agent_id)
             raise AgentUnavailable(
                 f"agent {agent_id!r}: its process died during this request and is back as "
@@ -337,7 +349,8 @@ class RayHost(AgentHost):
                 ping = self._actor(agent_id).pid.remote()
                 await asyncio.wait_for(ping, deadline - time.monotonic())
                 return
-            except (self.ray.exceptions.RayActorError, NotFound):
+            except self.ray.exceptions.RayActorError:
+                self._handles.pop(agent_id, None)
                 await asyncio.sleep(0.2)
             except TimeoutError:
                 return
