@@ -40,6 +40,7 @@ bench: $(STAMP)
 	$(BIN)/worldplan bench costs
 	$(BIN)/worldplan bench service
 	$(BIN)/worldplan bench store
+	$(BIN)/worldplan bench load --ray
 
 # The arm-ball episodes rendered headless by MuJoCo through EGL (Mesa's software renderer).
 EGL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0
