@@ -259,8 +259,21 @@ class RayHost(AgentHost):
     def close(self) -> None:
         """The actors outlive this front (another may serve them); nothing to do."""
 
+    def snapshot_all(self, timeout: float = 120.0) -> None:
+        """Snapshot every agent in its actor (the shutdown of a Ray instance started here,
+        which takes the actors with it: their logs are committed, this only shortens the
+        next start)."""
+        refs = [self._actor(agent_id).close.remote() for agent_id in self._names()]
+        try:
+            self.ray.get(refs, timeout=timeout)
+        except (self.ray.exceptions.RayError, NotFound) as exc:
+            log.warning("not every agent was snapshotted at shutdown: %s", exc)
+
+    def _names(self) -> list[str]:
+        return sorted(self.ray.util.list_named_actors())
+
     async def create(self, request: dict, state: dict | None) -> AgentInfo:
-        if len(self.ray.util.list_named_actors()) >= self.settings.max_agents:
+        if len(self._names()) >= self.settings.max_agents:
             raise RegistryFull(f"at most {self.settings.max_agents} agents; delete one first")
         agent_id = new_id()
         actor = self._start(agent_id)
@@ -284,7 +297,7 @@ class RayHost(AgentHost):
 
     async def all(self) -> list[AgentInfo]:
         infos = []
-        for agent_id in sorted(self.ray.util.list_named_actors()):
+        for agent_id in self._names():
             try:
                 infos.append(await self.call(agent_id, operations.info))
             except (NotFound, AgentUnavailable):  # deleted or dying meanwhile

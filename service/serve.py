@@ -56,6 +56,7 @@ def _join_ray(address: str) -> str:
         connect(ray, None if address == LOCAL else address)
     except ConnectionError as exc:
         raise SystemExit(f"worldplan serve: {exc}") from None
+    signal.signal(signal.SIGTERM, _exit_cleanly)  # ray.init put its own (exit status 15)
     return ray.get_runtime_context().gcs_address
 
 
@@ -108,15 +109,19 @@ def serve(flags: dict[str, Any], version: str) -> None:
         "Ctrl-C stops it",
         flush=True,
     )
-    uvicorn.run(
-        "service.main:app",
-        host=settings.host,
-        port=settings.port,
-        workers=settings.workers,
-        log_level=settings.log_level,
-        ws_max_size=2 * settings.max_body_bytes,  # over the cap: a 413 message; far over: 1009
-        timeout_keep_alive=5,  # an idle keep-alive connection closes after 5 s
-        limit_concurrency=512,  # connections and tasks past it get a 503 at once
-        timeout_graceful_shutdown=30,  # in-flight requests finish, then agents snapshot
-        **uvicorn_options(),
-    )
+    try:
+        uvicorn.run(
+            "service.main:app",
+            host=settings.host,
+            port=settings.port,
+            workers=settings.workers,
+            log_level=settings.log_level,
+            ws_max_size=2 * settings.max_body_bytes,  # over the cap: 413 message; far over: 1009
+            timeout_keep_alive=5,  # an idle keep-alive connection closes after 5 s
+            limit_concurrency=512,  # connections and tasks past it get a 503 at once
+            timeout_graceful_shutdown=30,  # in-flight requests finish, then agents snapshot
+            **uvicorn_options(),
+        )
+    finally:  # uvicorn ends by raising the signal it caught: SystemExit from _exit_cleanly
+        if settings.ray == LOCAL:  # the Ray instance started here ends with this process
+            app.state.agents.snapshot_all()

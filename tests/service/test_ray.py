@@ -205,3 +205,30 @@ def test_an_unreachable_ray_head_is_a_clear_error_at_once():
     assert done.returncode != 0 and time.monotonic() - start < 30
     assert f"worldplan serve: ray='{address}': no Ray head answers there" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_a_server_joins_a_running_cluster_and_a_graceful_stop_snapshots(tmp_path):
+    """`--ray HOST:PORT` joins the Ray instance this test starts (as a lab's head would
+    be); SIGTERM on a server that started its own instance snapshots every agent first."""
+    import ray
+
+    from service.store import SqliteStore
+
+    ray.init(include_dashboard=False, log_to_driver=False, num_cpus=2)
+    try:
+        address = ray.get_runtime_context().gcs_address
+        run = Run()
+        with ray_server(WORLDPLAN_RAY=address) as url, PlannerClient(url) as client:
+            agent = client.create_agent(**body(run.env))["agent_id"]
+            step(client, agent, run)
+            assert agent in ray.util.list_named_actors(all_namespaces=True)[0].values()
+    finally:
+        ray.shutdown()
+    server, run = ray_server(WORLDPLAN_DATA=str(tmp_path)), Run()
+    with PlannerClient(server.start()) as client:
+        agent = client.create_agent(**body(run.env))["agent_id"]
+        for _ in range(30):
+            step(client, agent, run)
+    assert server.stop() == 0
+    stored = SqliteStore(tmp_path).agent(agent)
+    assert stored.log == [] and stored.sequence == 30
