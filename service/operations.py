@@ -87,42 +87,49 @@ def _info(agent: Agent) -> AgentInfo:
 
 def step(agent: Agent, body: StepRequest) -> Done:
     """`POST .../step`: record the transition, learn, plan, answer the next action."""
-    with agent.lock:
-        start = time.perf_counter()
-        result = agent.step(
-            body.state, as_vector(body.reinforcement), body.terminal, body.truncated
-        )
-        work = time.perf_counter() - start
-        error = agent.model.error
-        notes = (_note(result, error, agent),)
-        untrained = agent.untrained is not None
-    return Done(PlanResponse.from_result(result, error).model_dump_json(), work, untrained, notes)
+    state, reinforcement = body.state, as_vector(body.reinforcement)
+    (result,), error, done = _timed(
+        agent, lambda: [agent.step(state, reinforcement, body.terminal, body.truncated)]
+    )
+    return done(PlanResponse.from_result(result, error).model_dump_json())
 
 
 def steps(agent: Agent, body: BatchStepRequest) -> Done:
     """`POST .../steps`: `step` for K environments at once (`Agent.step_batch`); a batch
     whose steps would take over MAX_BATCH_SECONDS is refused with the size that fits."""
     check_cost(agent, "states", len(body.states), "step", lambda cost: cost.total)
-    with agent.lock:
-        start = time.perf_counter()
-        results = agent.step_batch(**body.columns())
-        work = time.perf_counter() - start
-        error = agent.model.error
-        notes = tuple(_note(result, error, agent) for result in results)
-        untrained = agent.untrained is not None
+    results, error, done = _timed(agent, lambda: agent.step_batch(**body.columns()))
     replies = [PlanResponse.from_result(result, error) for result in results]
-    return Done(BatchStepResponse(steps=replies).model_dump_json(), work, untrained, notes)
+    return done(BatchStepResponse(steps=replies).model_dump_json())
 
 
 def plan(agent: Agent, body: PlanRequest) -> Done:
     """`POST .../plan`: plan from a given state without recording or learning anything."""
+    (result,), error, done = _timed(
+        agent, lambda: [agent.plan(body.state, body.initial_plan)], learning=False
+    )
+    return done(PlanResponse.from_result(result, error).model_dump_json())
+
+
+def _timed(agent: Agent, act, learning: bool = True):
+    """`act()` (a list of plan results) under the agent's lock, timed: the results, the
+    model error then, and a function that makes the `Done` of a reply. A plan's notes carry
+    its time only (`learning=False`: nothing was learned, so no errors to note)."""
     with agent.lock:
         start = time.perf_counter()
-        result = agent.plan(body.state, body.initial_plan)
+        results = act()
         work = time.perf_counter() - start
         error = agent.model.error
-    note = Note(result.solve_time, None, None)
-    return Done(PlanResponse.from_result(result, error).model_dump_json(), work, False, (note,))
+        if learning:
+            notes = tuple(_note(result, error, agent) for result in results)
+        else:
+            notes = tuple(Note(result.solve_time, None, None) for result in results)
+        untrained = learning and agent.untrained is not None
+
+    def done(reply: str) -> Done:
+        return Done(reply, work, untrained, notes)
+
+    return results, error, done
 
 
 def learn(agent: Agent) -> None:
