@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 import pytest
+from websockets.exceptions import ConnectionClosed
 
 from client import LocalServer, PlannerClient, PlannerError
 from client.local_server import free_port
@@ -53,6 +54,13 @@ def children(pid: int) -> list[int]:
     return found
 
 
+def stream_step(stream, run: Run) -> list[float]:
+    state, reward, last = run.request()
+    reply = stream.step(state, reward, truncated=last)
+    run.apply(reply.action)
+    return reply.action
+
+
 def step_retrying(client: PlannerClient, agent: str, run: Run, acknowledged: int):
     """A step as a client of a durable service sends it: on a 503 (the agent's process
     died during it), GET the agent; the step was not applied (it died between steps), so
@@ -78,13 +86,20 @@ def test_an_agent_in_an_actor_steps_exactly_as_in_process():
         agent = actors.create_agent(**body(actor_run.env))["agent_id"]
         for _ in range(300):
             assert step(actors, agent, actor_run) == step(reference, reference_agent, reference_run)
+        remote, local = actors.stream(agent), reference.stream(reference_agent)  # WebSocket
+        for _ in range(50):
+            assert stream_step(remote, actor_run) == stream_step(local, reference_run)
+        local.close()
         assert learned(actors, agent) == learned(reference, reference_agent)
         assert [a["agent_id"] for a in actors.list_agents()] == [agent]
         with pytest.raises(PlannerError) as bad:  # errors keep their status and message
             actors.step(agent, [1.0, 2.0], 0.5)
         assert bad.value.status == 422
         assert "state=[1.0, 2.0]: must have shape (5,)" in str(bad.value)
-        actors.delete_agent(agent)
+        actors.delete_agent(agent)  # through the front the stream is on: it closes at once
+        with pytest.raises(ConnectionClosed) as closed:
+            stream_step(remote, actor_run)
+        assert closed.value.rcvd.code == 4404
         with pytest.raises(PlannerError) as gone:
             actors.get_agent(agent)
         assert gone.value.status == 404
