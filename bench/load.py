@@ -147,7 +147,7 @@ def _round(
 ) -> dict:
     """One timed round of every client against `server`, `lead` seconds from now (past
     every client's warm-up steps)."""
-    pid = server._process.pid
+    pid = server.pid
     share = [agents[i::CLIENT_PROCESSES] for i in range(CLIENT_PROCESSES)]
     start = time.time() + lead
     cpu = {}
@@ -209,12 +209,12 @@ def measure(k: int, seconds: float, ray: bool, lead: float = 15.0) -> dict:
             for name, server in servers.items():
                 server.start()
                 agents[name] = _agents(server.url, k)
-                memory[name] = {"start_mb": _rss_mb(server._process.pid)}
+                memory[name] = {"start_mb": _rss_mb(server.pid)}
             for _ in range(ROUNDS):
                 for name, server in servers.items():
                     rounds[name].append(_round(server, agents[name], seconds, pool, lead))
             for name, server in servers.items():
-                memory[name]["end_mb"] = _rss_mb(server._process.pid)
+                memory[name]["end_mb"] = _rss_mb(server.pid)
         finally:
             for server in servers.values():
                 server.stop()

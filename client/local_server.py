@@ -87,6 +87,11 @@ class LocalServer:
                 self._process.wait()
         return None if self._process is None else self._process.returncode
 
+    @property
+    def pid(self) -> int | None:
+        """The child's process id, once started."""
+        return None if self._process is None else self._process.pid
+
     def kill(self) -> None:
         """SIGKILL the child, as a crash would, and wait for it."""
         if self._process is not None and self._process.poll() is None:

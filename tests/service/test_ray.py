@@ -31,15 +31,8 @@ def ray_server(**env: str) -> LocalServer:
 def processes(word: str) -> list[int]:
     """The PIDs whose command line holds `word` (Ray titles an actor's process with its
     class: `ray::AgentProcess`)."""
-    found = []
-    for path in glob.glob("/proc/[0-9]*/cmdline"):
-        try:
-            line = open(path, "rb").read().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        if word in line:
-            found.append(int(path.split("/")[2]))
-    return found
+    pids = (int(path.split("/")[2]) for path in glob.glob("/proc/[0-9]*/cmdline"))
+    return [pid for pid in pids if word in _cmdline(pid)]
 
 
 def children(pid: int) -> list[int]:
@@ -160,8 +153,7 @@ def test_front_workers_killed_mid_request_lose_nothing(tmp_path):
             }
             for _ in range(400)
         ]
-        fronts = [p for p in children(server._process.pid) if p not in processes("ray")]
-        worker_pids = [p for p in fronts if "multiprocessing.spawn" in _cmdline(p)]
+        worker_pids = [p for p in children(server.pid) if "multiprocessing.spawn" in _cmdline(p)]
         assert len(worker_pids) == 2
         sender = subprocess.Popen(  # the slow request, from another process
             [sys.executable, "-c", _POST.format(url=url, agent=agent, batch=batch)],
@@ -203,9 +195,10 @@ except httpx.HTTPError:
 
 def _cmdline(pid: int) -> str:
     try:
-        return open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode()
+        line = open(f"/proc/{pid}/cmdline", "rb").read()
     except OSError:
         return ""
+    return line.replace(b"\0", b" ").decode("utf-8", "replace")
 
 
 def test_an_unreachable_ray_head_is_a_clear_error_at_once():
