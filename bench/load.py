@@ -101,7 +101,7 @@ def _client_steps(
     return results
 
 
-def _tree(pid: int) -> list[int]:
+def process_tree(pid: int) -> list[int]:
     """`pid` and every process below it."""
     parents: dict[int, list[int]] = {}
     for path in glob.glob("/proc/[0-9]*/stat"):
@@ -120,7 +120,7 @@ def _tree(pid: int) -> list[int]:
 def _rss_mb(pid: int) -> float:
     """The resident memory of the process tree under `pid`, in MiB."""
     total = 0
-    for member in _tree(pid):
+    for member in process_tree(pid):
         try:
             for line in open(f"/proc/{member}/status"):
                 if line.startswith("VmRSS:"):
@@ -133,7 +133,7 @@ def _rss_mb(pid: int) -> float:
 def _cpu_seconds(pid: int) -> float:
     """User and system CPU time of the process tree under `pid` (live processes)."""
     ticks = 0
-    for member in _tree(pid):
+    for member in process_tree(pid):
         try:
             fields = open(f"/proc/{member}/stat").read().rsplit(")", 1)[1].split()
             ticks += int(fields[11]) + int(fields[12])

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from websockets.exceptions import ConnectionClosed
 
+from bench.load import process_tree
 from client import LocalServer, PlannerClient, PlannerError
 from client.local_server import free_port
 from tests.service.test_durable_server import Run, body, learned, step
@@ -33,18 +34,6 @@ def processes(word: str) -> list[int]:
     class: `ray::AgentProcess`)."""
     pids = (int(path.split("/")[2]) for path in glob.glob("/proc/[0-9]*/cmdline"))
     return [pid for pid in pids if word in _cmdline(pid)]
-
-
-def children(pid: int) -> list[int]:
-    """The processes whose parent is `pid`."""
-    found = []
-    for path in glob.glob("/proc/[0-9]*/stat"):
-        try:
-            if int(open(path).read().rsplit(")", 1)[1].split()[1]) == pid:
-                found.append(int(path.split("/")[2]))
-        except (OSError, IndexError, ValueError):
-            continue
-    return found
 
 
 def stream_step(stream, run: Run) -> list[float]:
@@ -153,7 +142,8 @@ def test_front_workers_killed_mid_request_lose_nothing(tmp_path):
             }
             for _ in range(400)
         ]
-        worker_pids = [p for p in children(server.pid) if "multiprocessing.spawn" in _cmdline(p)]
+        tree = process_tree(server.pid)  # the uvicorn workers, not Ray's processes
+        worker_pids = [p for p in tree if "multiprocessing.spawn" in _cmdline(p)]
         assert len(worker_pids) == 2
         sender = subprocess.Popen(  # the slow request, from another process
             [sys.executable, "-c", _POST.format(url=url, agent=agent, batch=batch)],
