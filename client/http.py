@@ -147,15 +147,13 @@ class PlannerClient:
         reinforcement: float | Vector | None = None,
         terminal: bool = False,
         truncated: bool = False,
+        request_id: str | None = None,
     ) -> StepReply:
         """POST /v1/agents/{agent_id}/step: learn from the transition, plan the next action;
-        `truncated`: the episode ended by a time limit (not an absorbing state)."""
-        body = {
-            "state": list(map(float, state)),
-            "reinforcement": _floats(reinforcement),
-            "terminal": terminal,
-            "truncated": truncated,
-        }
+        `truncated`: the episode ended by a time limit (not an absorbing state). With a
+        `request_id`, sending the same step again (after a timeout, say) gets the same
+        reply and is not applied twice."""
+        body = _step(state, reinforcement, terminal, truncated, request_id)
         return StepReply.from_json(self._call("POST", f"/v1/agents/{agent_id}/step", body))
 
     def steps(
@@ -165,10 +163,12 @@ class PlannerClient:
         reinforcements: Sequence[float | Vector | None] | None = None,
         terminals: Sequence[bool] | None = None,
         truncated: Sequence[bool] | None = None,
+        request_id: str | None = None,
     ) -> list[StepReply]:
         """POST /v1/agents/{agent_id}/steps: one step of K environments (a vectorised
-        simulator), environment k on the agent's stream k; one reply per environment."""
-        body = _batch(states, reinforcements, terminals, truncated)
+        simulator), environment k on the agent's stream k; one reply per environment;
+        `request_id` as in `step`."""
+        body = _batch(states, reinforcements, terminals, truncated, request_id)
         data = self._call("POST", f"/v1/agents/{agent_id}/steps", body)
         return [StepReply.from_json(step) for step in data["steps"]]
 
@@ -228,15 +228,12 @@ class StepStream:
         reinforcement: float | Vector | None = None,
         terminal: bool = False,
         truncated: bool = False,
+        request_id: str | None = None,
     ) -> StepReply:
-        """Send one step, wait for its answer."""
-        body = {
-            "state": list(map(float, state)),
-            "reinforcement": _floats(reinforcement),
-            "terminal": terminal,
-            "truncated": truncated,
-        }
-        return StepReply.from_json(self._exchange(body))
+        """Send one step, wait for its answer (`request_id` as in `PlannerClient.step`)."""
+        return StepReply.from_json(
+            self._exchange(_step(state, reinforcement, terminal, truncated, request_id))
+        )
 
     def steps(
         self,
@@ -244,9 +241,10 @@ class StepStream:
         reinforcements: Sequence[float | Vector | None] | None = None,
         terminals: Sequence[bool] | None = None,
         truncated: Sequence[bool] | None = None,
+        request_id: str | None = None,
     ) -> list[StepReply]:
         """Send one step of K environments, wait for the K answers."""
-        data = self._exchange(_batch(states, reinforcements, terminals, truncated))
+        data = self._exchange(_batch(states, reinforcements, terminals, truncated, request_id))
         return [StepReply.from_json(step) for step in data["steps"]]
 
     def _exchange(self, body: dict[str, Any]) -> dict[str, Any]:
@@ -299,8 +297,22 @@ def _floats(value: float | Vector | None) -> float | list[float] | None:
     return [float(v) for v in value]
 
 
-def _batch(states, reinforcements, terminals, truncated) -> dict[str, Any]:
+def _step(state, reinforcement, terminal, truncated, request_id) -> dict[str, Any]:
+    body: dict[str, Any] = {
+        "state": list(map(float, state)),
+        "reinforcement": _floats(reinforcement),
+        "terminal": terminal,
+        "truncated": truncated,
+    }
+    if request_id is not None:
+        body["request_id"] = request_id
+    return body
+
+
+def _batch(states, reinforcements, terminals, truncated, request_id) -> dict[str, Any]:
     body: dict[str, Any] = {"states": [list(map(float, state)) for state in states]}
+    if request_id is not None:
+        body["request_id"] = request_id
     if reinforcements is not None:
         body["reinforcements"] = [_floats(r) for r in reinforcements]
     if terminals is not None:

@@ -39,6 +39,47 @@ MAX_STREAMS = 64
 
 
 @dataclass(frozen=True, slots=True)
+class Answered:
+    """The agent's last step (or batched step) that came with a client's `request_id`: what
+    it answered, so that the same request sent again gets the same answer and is not
+    applied twice (a retry after a lost reply, a timeout or a crash)."""
+
+    request_id: str
+    results: list[PlanResult | None]
+    model_error: float | None
+
+    def to_json(self) -> str:
+        results = [None if r is None else _result_json(r) for r in self.results]
+        return json.dumps(
+            {"request_id": self.request_id, "results": results, "model_error": self.model_error}
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> Answered:
+        data = json.loads(text)
+        results = [None if r is None else _result_from(r) for r in data["results"]]
+        return cls(str(data["request_id"]), results, data["model_error"])
+
+
+_RESULT_ARRAYS = ("actions", "states", "reinforcements", "contexts", "initial_plan")
+
+
+def _result_json(result: PlanResult) -> dict:
+    data = {name: getattr(result, name) for name in PlanResult.__dataclass_fields__}
+    data.update({name: data[name].tolist() for name in _RESULT_ARRAYS})
+    data["shapes"] = {name: list(getattr(result, name).shape) for name in _RESULT_ARRAYS}
+    data["plans"] = None  # intermediate plans are not part of an answer
+    return data
+
+
+def _result_from(data: dict) -> PlanResult:
+    shapes = data.pop("shapes")
+    for name in _RESULT_ARRAYS:
+        data[name] = np.asarray(data[name], dtype=np.float64).reshape(shapes[name])
+    return PlanResult(**data)
+
+
+@dataclass(frozen=True, slots=True)
 class AgentConfig:
     """Everything an agent is built from."""
 
@@ -138,6 +179,8 @@ class Agent:
         """The other streams of batched steps."""
         self.step_cost = None
         """The service's predicted cost of one step of these settings, once asked for."""
+        self.answered: Answered | None = None
+        """The last step that came with a `request_id`, and what it answered."""
 
     # ---- what the routes call ---------------------------------------------------------
 
@@ -147,9 +190,12 @@ class Agent:
         reinforcement: list[float] | None,
         terminal: bool,
         truncated: bool = False,
+        request_id: str | None = None,
     ) -> PlanResult | None:
         """Record the transition into `state`, learn, and plan from it (None if the episode
-        ended: `terminal`, or `truncated` by a time limit, which is not absorbing).
+        ended: `terminal`, or `truncated` by a time limit, which is not absorbing). A
+        `request_id` equal to the last step's answers what that step answered and changes
+        nothing (`repeated`).
 
         With `learn_after_reply` the gradient steps on this transition wait in `untrained`
         for `learn` (the service calls it once the answer is sent), or for the next call:
@@ -157,19 +203,20 @@ class Agent:
         so runs are the same whatever the timing.
         """
         self._alive()
+        if (seen := self.repeated(request_id)) is not None:
+            return seen.results[0]
         self.train_pending()
         s, r = self._checked(state, reinforcement, "state", "reinforcement")
         self._learn_or_wait(self._observe(s, r, terminal, truncated))
         result = self._act(s, terminal or truncated)
-        self._logged(
-            "step",
-            {
-                "state": s.tolist(),
-                "reinforcement": None if r is None else r.tolist(),
-                "terminal": terminal,
-                "truncated": truncated,
-            },
-        )
+        self._answer(request_id, [result])
+        body = {
+            "state": s.tolist(),
+            "reinforcement": None if r is None else r.tolist(),
+            "terminal": terminal,
+            "truncated": truncated,
+        }
+        self._logged("step", body if request_id is None else {**body, "request_id": request_id})
         return result
 
     def step_batch(
@@ -178,13 +225,17 @@ class Agent:
         reinforcements: list[list[float] | None],
         terminals: list[bool],
         truncated: list[bool],
+        request_id: str | None = None,
     ) -> list[PlanResult | None]:
         """One step of K environments at once (a vectorised simulator): environment k is the
         agent's stream k, with its own previous step, shifted plan and recurrent context
         (stream 0 is also the one `step` drives). All K transitions are recorded and
         learned from, with the same gradient steps per transition as `step`, then all K
-        plan. A bad entry refuses the whole batch before anything changes."""
+        plan. A bad entry refuses the whole batch before anything changes; `request_id` as
+        in `step`."""
         self._alive()
+        if (seen := self.repeated(request_id)) is not None:
+            return list(seen.results)
         self.train_pending()
         if not 1 <= len(states) <= MAX_STREAMS:
             raise InvalidArgument("states", f"{len(states)} states", f"1 to {MAX_STREAMS}")
@@ -224,16 +275,29 @@ class Agent:
                 results.append(self._act(s, bool(terminals[k] or truncated[k])))
         finally:
             self._switch(0)
-        self._logged(
-            "steps",
-            {
-                "states": [s.tolist() for s, _ in rows],
-                "reinforcements": [None if r is None else r.tolist() for _, r in rows],
-                "terminals": [bool(t) for t in terminals],
-                "truncated": [bool(t) for t in truncated],
-            },
-        )
+        self._answer(request_id, results)
+        body = {
+            "states": [s.tolist() for s, _ in rows],
+            "reinforcements": [None if r is None else r.tolist() for _, r in rows],
+            "terminals": [bool(t) for t in terminals],
+            "truncated": [bool(t) for t in truncated],
+        }
+        self._logged("steps", body if request_id is None else {**body, "request_id": request_id})
         return results
+
+    def repeated(self, request_id: str | None) -> Answered | None:
+        """What the last step answered, if it came with this `request_id`."""
+        answered = self.answered
+        if request_id is None or answered is None or answered.request_id != request_id:
+            return None
+        return answered
+
+    def _answer(self, request_id: str | None, results: list[PlanResult | None]) -> None:
+        """Keep the answer of a step with a `request_id` (a step without one forgets the
+        last: only the agent's latest step can be sent again)."""
+        self.answered = (
+            None if request_id is None else Answered(request_id, results, self.model.error)
+        )
 
     def plan(self, state: list[float], initial_plan: list[list[float]] | None) -> PlanResult:
         """Plan from `state` with the current context; nothing is recorded or learned (but
@@ -449,6 +513,8 @@ class Agent:
         if hasattr(self.planner.solver, "state_dict"):  # a sampling solver's generator
             state["solver"] = np.array(json.dumps(self.planner.solver.state_dict()))
         state["stats"] = np.array(json.dumps(asdict(self.stats)))
+        if self.answered is not None:
+            state["answered"] = np.array(self.answered.to_json())
         return state
 
     def load_state_dict(self, state: dict[str, NDArray]) -> None:
@@ -479,6 +545,7 @@ class Agent:
         if "solver" in state:
             self.planner.solver.load_state_dict(json.loads(str(state["solver"])))
         self.stats = Statistics(**json.loads(str(state["stats"])))
+        self.answered = Answered.from_json(str(state["answered"])) if "answered" in state else None
 
     def learn(self) -> None:
         """Take the gradient steps `step` left for after its answer (thread-safe)."""

@@ -87,9 +87,11 @@ def _info(agent: Agent) -> AgentInfo:
 
 def step(agent: Agent, body: StepRequest) -> Done:
     """`POST .../step`: record the transition, learn, plan, answer the next action."""
-    state, reinforcement = body.state, as_vector(body.reinforcement)
+    state, reinforcement, request_id = body.state, as_vector(body.reinforcement), body.request_id
     (result,), error, done = _timed(
-        agent, lambda: [agent.step(state, reinforcement, body.terminal, body.truncated)]
+        agent,
+        lambda: [agent.step(state, reinforcement, body.terminal, body.truncated, request_id)],
+        request_id,
     )
     return done(PlanResponse.from_result(result, error).model_dump_json())
 
@@ -98,7 +100,9 @@ def steps(agent: Agent, body: BatchStepRequest) -> Done:
     """`POST .../steps`: `step` for K environments at once (`Agent.step_batch`); a batch
     whose steps would take over MAX_BATCH_SECONDS is refused with the size that fits."""
     check_cost(agent, "states", len(body.states), "step", lambda cost: cost.total)
-    results, error, done = _timed(agent, lambda: agent.step_batch(**body.columns()))
+    results, error, done = _timed(
+        agent, lambda: agent.step_batch(**body.columns()), body.request_id
+    )
     replies = [PlanResponse.from_result(result, error) for result in results]
     return done(BatchStepResponse(steps=replies).model_dump_json())
 
@@ -111,14 +115,19 @@ def plan(agent: Agent, body: PlanRequest) -> Done:
     return done(PlanResponse.from_result(result, error).model_dump_json())
 
 
-def _timed(agent: Agent, act, learning: bool = True):
+def _timed(agent: Agent, act, request_id: str | None = None, learning: bool = True):
     """`act()` (a list of plan results) under the agent's lock, timed: the results, the
     model error then, and a function that makes the `Done` of a reply. A plan's notes carry
-    its time only (`learning=False`: nothing was learned, so no errors to note)."""
+    its time only (`learning=False`: nothing was learned, so no errors to note). A step
+    sent again (`request_id`, `Agent.repeated`) answers as it did the first time and notes
+    nothing."""
     with agent.lock:
+        seen = agent.repeated(request_id)
         start = time.perf_counter()
         results = act()
         work = time.perf_counter() - start
+        if seen is not None:
+            return results, seen.model_error, lambda reply: Done(reply, work, False, ())
         error = agent.model.error
         if learning:
             notes = tuple(_note(result, error, agent) for result in results)

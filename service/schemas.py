@@ -57,6 +57,12 @@ Number = Annotated[float, Field(ge=-MAX_VALUE, le=MAX_VALUE)]
 """A number that enters learning: finite, and small enough that its squares and sums cannot
 overflow (`models.validation.MAX_VALUE`)."""
 Vector = Annotated[list[Number], Field(min_length=1, max_length=MAX_DIM)]
+RequestId = Annotated[str, Field(pattern=r"^[A-Za-z0-9._:-]{1,64}$")]
+REQUEST_ID = (
+    "The client's id of this step (1-64 letters, digits, . _ : -; a UUID, say): sent again "
+    "with the id of the agent's last step, it gets that step's answer and is not applied "
+    "again, so a step whose reply was lost (a timeout, a crash) can be retried safely"
+)
 Bound = Number | Vector
 Hidden = Annotated[
     list[Annotated[int, Field(ge=1, le=MAX_HIDDEN_UNITS)]],
@@ -539,6 +545,7 @@ class StepRequest(Body):
     truncated: bool = Field(
         False, description="The episode ended by a time limit: `state` is not absorbing"
     )
+    request_id: RequestId | None = Field(None, description=REQUEST_ID)
 
 
 class BatchStepRequest(Body):
@@ -569,6 +576,7 @@ class BatchStepRequest(Body):
     truncated: Annotated[list[bool], Field(max_length=MAX_STREAMS)] | None = Field(
         None, description="One per state (null: none was cut by a time limit)"
     )
+    request_id: RequestId | None = Field(None, description=REQUEST_ID)
 
     def columns(self) -> dict[str, list]:
         """The keyword arguments of `Agent.step_batch`, every list one per state."""
@@ -582,6 +590,7 @@ class BatchStepRequest(Body):
             ),
             "terminals": self.terminals if self.terminals is not None else [False] * k,
             "truncated": self.truncated if self.truncated is not None else [False] * k,
+            "request_id": self.request_id,
         }
 
 

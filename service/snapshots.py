@@ -70,8 +70,9 @@ def load_checked(agent: Agent, state: dict[str, NDArray]) -> None:
         "next_plan": np.zeros((agent.config.planner.horizon, arch.action_dim)),
         "previous_state": np.zeros(arch.state_dim),
         "previous_action": np.zeros(arch.action_dim),
+        "answered": np.array("{}"),
     }
-    optional = {"next_plan", "previous_state", "previous_action"}
+    optional = {"next_plan", "previous_state", "previous_action", "answered"}
     if "previous_state" in state or "previous_action" in state:
         optional -= {"previous_state", "previous_action"}  # both or neither
     links = {f"model.replay.{name}" for name in ("successor", "predecessor", "last")}
