@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -43,16 +44,18 @@ def stream_step(stream, run: Run) -> list[float]:
     return reply.action
 
 
-def step_retrying(client: PlannerClient, agent: str, run: Run, acknowledged: int):
-    """A step as a client of a durable service sends it: on a 503 (the agent's process
-    died during it), GET the agent; the step was not applied (it died between steps), so
-    send it again."""
+def step_retrying(client: PlannerClient, agent: str, run: Run, request_id: str):
+    """A step as a client of a durable service sends it: with a request id, and on a 503
+    (the agent's process died during it) the same step again with the same id, which the
+    agent answers as before if it had applied it, and applies if not."""
+    state, reward, last = run.request()
     for _ in range(3):
         try:
-            return step(client, agent, run)
+            reply = client.step(agent, state, reward, truncated=last, request_id=request_id)
+            run.apply(reply.action)
+            return reply.action
         except PlannerError as exc:
             assert exc.status == 503, exc
-            assert client.get_agent(agent)["statistics"]["steps"] == acknowledged
     raise AssertionError("the agent did not come back")
 
 
@@ -90,8 +93,10 @@ def test_an_agent_in_an_actor_steps_exactly_as_in_process():
 @pytest.mark.parametrize("store", ["sqlite", "postgresql"])
 def test_sigkill_of_an_agent_s_process_loses_nothing(tmp_path, store, request):
     """The durable-agents test through Ray: the actor's process is killed between two
-    acknowledged steps; Ray starts it again, it rebuilds the agent from the store, and
-    every action goes on exactly as on a server that never saw a kill."""
+    acknowledged steps, and 1 ms and 3 ms into a step (in flight, unless it was quicker);
+    Ray starts it again, it rebuilds the
+    agent from the store, the client sends the step it got no answer to again (same request
+    id), and every action goes on exactly as on a server that never saw a kill."""
     where = (
         {"WORLDPLAN_DATA": str(tmp_path)}
         if store == "sqlite"
@@ -109,14 +114,21 @@ def test_sigkill_of_an_agent_s_process_loses_nothing(tmp_path, store, request):
         agent = actors.create_agent(**body(actor_run.env))["agent_id"]
         killed = []
         for t in range(500):
-            if t in (120, 310, 311):  # 311: again, right after its restart
+            kill = None
+            if t in (120, 310, 311, 200, 400):  # 311: again right after its restart
                 (pid,) = processes("AgentProcess")
-                os.kill(pid, signal.SIGKILL)
                 killed.append(pid)
-            action = step_retrying(actors, agent, actor_run, acknowledged=t)
+                delay = {200: 0.001, 400: 0.003}.get(t, 0.0)  # 200, 400: mid-request
+                kill = threading.Timer(delay, os.kill, (pid, signal.SIGKILL))
+                kill.start()
+                if not delay:
+                    kill.join()
+            action = step_retrying(actors, agent, actor_run, request_id=f"step-{t}")
+            if kill is not None:
+                kill.join()
             assert action == step(reference, reference_agent, reference_run)
         assert learned(actors, agent) == learned(reference, reference_agent)
-        assert len(set(killed)) == 3 and processes("AgentProcess") not in ([], killed)
+        assert len(set(killed)) == 5 and processes("AgentProcess") not in ([], killed)
 
 
 def test_front_workers_killed_mid_request_lose_nothing(tmp_path):
