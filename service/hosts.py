@@ -351,7 +351,8 @@ class RayHost(AgentHost):
             raise AgentUnavailable(
                 f"agent {agent_id!r}: its process died during this request and is back as "
                 "the store holds it (every acknowledged request); this one may or may not "
-                "have been applied: GET the agent to see, then send it again if not"
+                "have been applied: send it again with the same request_id, or GET the agent "
+                "to see"
             ) from exc
 
     async def _restarted(self, agent_id: str) -> None:
