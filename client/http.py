@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import time
+import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -78,9 +79,15 @@ class Transition:
 class PlannerClient:
     """Talks to one worldplan service over a keep-alive HTTP connection."""
 
-    def __init__(self, base_url: str, timeout: float = 30.0) -> None:
+    def __init__(
+        self, base_url: str, timeout: float = 30.0, retries: int = 0, retry_seconds: float = 60.0
+    ) -> None:
         self.base_url = base_url.rstrip("/")
         self._http = httpx.Client(base_url=self.base_url, timeout=timeout)
+        self.retries, self.retry_seconds = retries, retry_seconds
+        """Steps (`step`, `steps`) that fail in transport (the server restarting, say) or
+        with 503 are sent again, with the same request id (a new UUID if none was given),
+        up to `retries` times within `retry_seconds`: each is applied exactly once."""
         self.server_timing: dict[str, float] = {}
         """The last reply's Server-Timing, ms by name: `work` is the agent's own time on a
         step or plan, so the rest of the round trip is transport and framework."""
@@ -103,6 +110,25 @@ class PlannerClient:
         if response.headers.get("content-type", "").startswith("text/plain"):
             return response.text
         return response.json()
+
+    def _id(self, request_id: str | None) -> str | None:
+        return uuid.uuid4().hex if request_id is None and self.retries > 0 else request_id
+
+    def _retrying(self, path: str, body: dict[str, Any]) -> Any:
+        """POST `body`; sent again (same body, same request id) after a transport error or
+        a 503, with a doubling pause from 50 ms to 2 s, while `retries` and `retry_seconds`
+        last."""
+        deadline, attempt = time.monotonic() + self.retry_seconds, 0
+        while True:
+            try:
+                return self._call("POST", path, body)
+            except (httpx.TransportError, PlannerError) as exc:
+                again = isinstance(exc, httpx.TransportError) or exc.status == 503
+                pause = min(0.05 * 2**attempt, 2.0)
+                if not again or attempt >= self.retries or time.monotonic() + pause > deadline:
+                    raise
+            time.sleep(pause)
+            attempt += 1
 
     def healthz(self) -> dict[str, str]:
         """GET /healthz."""
@@ -153,8 +179,8 @@ class PlannerClient:
         `truncated`: the episode ended by a time limit (not an absorbing state). With a
         `request_id`, sending the same step again (after a timeout, say) gets the same
         reply and is not applied twice."""
-        body = _step(state, reinforcement, terminal, truncated, request_id)
-        return StepReply.from_json(self._call("POST", f"/v1/agents/{agent_id}/step", body))
+        body = _step(state, reinforcement, terminal, truncated, self._id(request_id))
+        return StepReply.from_json(self._retrying(f"/v1/agents/{agent_id}/step", body))
 
     def steps(
         self,
@@ -168,8 +194,8 @@ class PlannerClient:
         """POST /v1/agents/{agent_id}/steps: one step of K environments (a vectorised
         simulator), environment k on the agent's stream k; one reply per environment;
         `request_id` as in `step`."""
-        body = _batch(states, reinforcements, terminals, truncated, request_id)
-        data = self._call("POST", f"/v1/agents/{agent_id}/steps", body)
+        body = _batch(states, reinforcements, terminals, truncated, self._id(request_id))
+        data = self._retrying(f"/v1/agents/{agent_id}/steps", body)
         return [StepReply.from_json(step) for step in data["steps"]]
 
     def plan(

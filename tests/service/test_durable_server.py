@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import signal
 import threading
+import time
 
 import httpx
 import numpy as np
@@ -205,3 +206,43 @@ def test_a_bad_store_stops_serve_with_one_line(tmp_path):
     assert done.stderr.strip() == (
         f"worldplan serve: store {tmp_path / 'agents.sqlite3'}: file is not a database"
     )
+
+
+def test_a_client_with_retries_steps_through_crashes_mid_request_exactly_once(tmp_path):
+    """`PlannerClient(url, retries=...)`: the server is SIGKILLed 0-4 ms into a step and
+    started again 0.3 s later; the client's step blocks, is sent again with its request id,
+    and every action equals that of a server that never crashed. (A kill that lands
+    between the step's commit and its reply, microseconds apart, is what the request id
+    is for: tests/service/test_request_ids.py crashes an agent exactly there.)"""
+    env = {"WORLDPLAN_DATA": str(tmp_path), "WORLDPLAN_SNAPSHOT_EVERY": "100"}
+    reference_run, durable_run = Run(), Run()
+    servers = [LocalServer(env=env)]
+    port = servers[0].port
+
+    def crash(delay: float) -> None:
+        time.sleep(delay)
+        servers[-1].kill()
+        time.sleep(0.3)
+        servers.append(LocalServer(port=port, env=env))
+        servers[-1].start()
+
+    with LocalServer() as reference_url, PlannerClient(reference_url) as reference:
+        reference_agent = reference.create_agent(**body(reference_run.env))["agent_id"]
+        durable = PlannerClient(servers[0].start(), retries=100, retry_seconds=120)
+        agent = durable.create_agent(**body(durable_run.env))["agent_id"]
+        try:
+            rng = np.random.default_rng(3)
+            for t in range(400):
+                crasher = None
+                if t in (90, 170, 250, 330):
+                    crasher = threading.Thread(target=crash, args=(rng.uniform(0, 0.004),))
+                    crasher.start()
+                assert step(durable, agent, durable_run) == step(
+                    reference, reference_agent, reference_run
+                )
+                if crasher is not None:
+                    crasher.join()
+            assert learned(durable, agent) == learned(reference, reference_agent)
+        finally:
+            durable.close()
+            servers[-1].stop()
