@@ -296,13 +296,17 @@ class RayHost(AgentHost):
             notify(False)
 
     async def all(self) -> list[AgentInfo]:
-        infos = []
-        for agent_id in self._names():
-            try:
-                infos.append(await self.call(agent_id, operations.info))
-            except (NotFound, AgentUnavailable):  # deleted or dying meanwhile
-                continue
-        return infos
+        """Every actor asked at once; one deleted or dying meanwhile is left out."""
+        names = self._names()
+        answers = await asyncio.gather(
+            *(self.call(agent_id, operations.info) for agent_id in names), return_exceptions=True
+        )
+        for answer in answers:
+            if isinstance(answer, BaseException) and not isinstance(
+                answer, NotFound | AgentUnavailable
+            ):
+                raise answer
+        return [answer for answer in answers if isinstance(answer, AgentInfo)]
 
     async def watch(self, agent_id: str, notify: Callable[[bool], None]) -> Callable[[], None]:
         """Deletes through this front close its streams at once; a stream whose agent was

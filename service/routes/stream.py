@@ -59,7 +59,10 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
     try:
         while True:
             message = await websocket.receive()
-            if message["type"] == "websocket.disconnect" or deleted.is_set():
+            if message["type"] == "websocket.disconnect":
+                return
+            if deleted.is_set():  # the closer says why (GONE or RELOADED), not a plain close
+                await closer
                 return
             text = message.get("text")
             try:
