@@ -39,7 +39,7 @@ from service.registry import (
 )
 from service.schemas import AgentCreate, AgentInfo
 from service.settings import Settings
-from service.store import MEMORY, open_store
+from service.store import MEMORY, StoreError, open_store
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -166,8 +166,15 @@ class AgentProcess:
         self.settings = Settings(**settings)
         self.registry = registry_for(self.settings, max_agents=1)
         self.present = False
-        if isinstance(self.registry, DurableRegistry):
-            self.present = self.registry.restore(agent_id) is not None
+        try:
+            self._restore()
+        except StoreError as exc:  # the store is down: tried again on the next call
+            log.warning("agent %s not restored yet: %s", agent_id, exc)
+
+    def _restore(self) -> None:
+        """Rebuild the agent from the store, if the store holds it (a restarted process)."""
+        if isinstance(self.registry, DurableRegistry) and not self.present:
+            self.present = self.registry.restore(self.agent_id) is not None
 
     def create(self, request: dict, state: dict | None) -> tuple[bool, Any]:
         """Build the agent (once: after a restart it is already rebuilt); its info."""
@@ -206,6 +213,7 @@ class AgentProcess:
         return os.getpid()
 
     def _agent(self) -> Agent:
+        self._restore()  # a StoreError (503) while the store is still down
         if not self.present:
             raise NotFound("agent", self.agent_id)
         return self.registry.get(self.agent_id)  # a reload after a failed write replaces it
