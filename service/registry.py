@@ -191,6 +191,7 @@ class DurableRegistry(MemoryRegistry):
         return agent
 
     def delete(self, agent_id: str) -> None:
+        self.get(agent_id)  # an unloaded agent is rebuilt first (a 503 while the store is down)
         super().delete(agent_id)  # retired after the request it is serving: no more logging
         try:
             self.store.delete(agent_id)

@@ -291,3 +291,11 @@ def test_a_database_server_restart_loses_nothing_acknowledged(postgres_server, p
     assert back.stats.steps == 40
     assert drive(back, 30, start=2) == drive(reference, 30, start=2)
     same(registry(postgres_url).get(back.id), back)
+    postgres_server.stop()  # and once more: an unloaded agent can still be deleted after
+    try:
+        with pytest.raises(StoreError):
+            drive(back, 1, start=3)
+    finally:
+        postgres_server.start()
+    first.delete(back.id)
+    assert registry(postgres_url).all() == []
