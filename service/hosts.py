@@ -60,6 +60,11 @@ class AgentUnavailable(WorldplanError):
     status, title = 503, "Agent unavailable"
 
 
+def core_config(request: dict, jit: bool) -> AgentConfig:
+    """The core's settings of an agent from its creation body (defaults filled in)."""
+    return AgentCreate.model_validate(request).to_core(jit=jit)
+
+
 def registry_for(settings: Settings, max_agents: int | None = None) -> AgentRegistry:
     """In memory for `data` ":memory:" (and no `database`), else backed by the PostgreSQL
     database `database`, or the SQLite store in the folder `data`."""
@@ -67,13 +72,10 @@ def registry_for(settings: Settings, max_agents: int | None = None) -> AgentRegi
     if not durable(settings):
         return MemoryRegistry(max_agents)
 
-    def build(request: dict) -> AgentConfig:
-        return AgentCreate.model_validate(request).to_core(jit=settings.jit)
-
     return DurableRegistry(
         max_agents,
         lambda: open_store(settings.data, settings.database, settings.synchronous),
-        build,
+        lambda request: core_config(request, settings.jit),
         settings.snapshot_every,
         settings.snapshot_seconds,
     )
@@ -125,7 +127,7 @@ class InProcess(AgentHost):
         self.registry, self.jit = registry, jit
 
     async def create(self, request: dict, state: dict | None) -> AgentInfo:
-        config = AgentCreate.model_validate(request).to_core(jit=self.jit)
+        config = core_config(request, self.jit)
         return await run_in_threadpool(
             lambda: operations.info(self.registry.create(config, request, state))
         )
@@ -180,7 +182,7 @@ class AgentProcess:
         """Build the agent (once: after a restart it is already rebuilt); its info."""
         if not self.present:
             try:
-                config = AgentCreate.model_validate(request).to_core(jit=self.settings.jit)
+                config = core_config(request, self.settings.jit)
                 self.registry.create(config, request, state, self.agent_id)
             except Exception as exc:  # noqa: BLE001 - answered, as every call's error
                 return _failure(exc)
