@@ -7,6 +7,7 @@ GIL while a Function runs).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import threading
 import time
@@ -47,18 +48,33 @@ class Answered:
     request_id: str
     results: list[PlanResult | None]
     model_error: float | None
+    fingerprint: str | None = None
+    """SHA-256 of the step's body as logged (`fingerprint`); None in snapshots written
+    before it was kept, whose repeats are not compared."""
 
     def to_json(self) -> str:
         results = [None if r is None else _result_json(r) for r in self.results]
         return json.dumps(
-            {"request_id": self.request_id, "results": results, "model_error": self.model_error}
+            {
+                "request_id": self.request_id,
+                "results": results,
+                "model_error": self.model_error,
+                "fingerprint": self.fingerprint,
+            }
         )
 
     @classmethod
     def from_json(cls, text: str) -> Answered:
         data = json.loads(text)
         results = [None if r is None else _result_from(r) for r in data["results"]]
-        return cls(str(data["request_id"]), results, data["model_error"])
+        return cls(str(data["request_id"]), results, data["model_error"], data.get("fingerprint"))
+
+
+def fingerprint(kind: str, body: dict) -> str:
+    """What identifies a step's content: the hash of its kind and its body as logged (the
+    validated values, so that a step replayed from the log hashes as it did when sent)."""
+    text = json.dumps([kind, body], sort_keys=True, allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 _RESULT_ARRAYS = ("actions", "states", "reinforcements", "contexts", "initial_plan")
@@ -203,19 +219,19 @@ class Agent:
         so runs are the same whatever the timing.
         """
         self._alive()
-        if (seen := self.repeated(request_id)) is not None:
-            return seen.results[0]
-        self.train_pending()
         s, r = self._checked(state, reinforcement, "state", "reinforcement")
-        self._learn_or_wait(self._observe(s, r, terminal, truncated))
-        result = self._act(s, terminal or truncated)
-        self._answer(request_id, [result])
         body = {
             "state": s.tolist(),
             "reinforcement": None if r is None else r.tolist(),
-            "terminal": terminal,
-            "truncated": truncated,
+            "terminal": bool(terminal),
+            "truncated": bool(truncated),
         }
+        if (seen := self.repeated(request_id, ("step", body))) is not None:
+            return seen.results[0]
+        self.train_pending()
+        self._learn_or_wait(self._observe(s, r, terminal, truncated))
+        result = self._act(s, terminal or truncated)
+        self._answer(request_id, [result], ("step", body))
         self._logged("step", body if request_id is None else {**body, "request_id": request_id})
         return result
 
@@ -234,9 +250,6 @@ class Agent:
         plan. A bad entry refuses the whole batch before anything changes; `request_id` as
         in `step`."""
         self._alive()
-        if (seen := self.repeated(request_id)) is not None:
-            return list(seen.results)
-        self.train_pending()
         if not 1 <= len(states) <= MAX_STREAMS:
             raise InvalidArgument("states", f"{len(states)} states", f"1 to {MAX_STREAMS}")
         for name, values in (
@@ -252,6 +265,15 @@ class Agent:
             self._checked(s, r, f"states.{k}", f"reinforcements.{k}")
             for k, (s, r) in enumerate(zip(states, reinforcements, strict=True))
         ]
+        body = {
+            "states": [s.tolist() for s, _ in rows],
+            "reinforcements": [None if r is None else r.tolist() for _, r in rows],
+            "terminals": [bool(t) for t in terminals],
+            "truncated": [bool(t) for t in truncated],
+        }
+        if (seen := self.repeated(request_id, ("steps", body))) is not None:
+            return list(seen.results)
+        self.train_pending()
         previous = [self._stream(k).previous for k in range(len(rows))]
         self._validate(
             [
@@ -275,28 +297,37 @@ class Agent:
                 results.append(self._act(s, bool(terminals[k] or truncated[k])))
         finally:
             self._switch(0)
-        self._answer(request_id, results)
-        body = {
-            "states": [s.tolist() for s, _ in rows],
-            "reinforcements": [None if r is None else r.tolist() for _, r in rows],
-            "terminals": [bool(t) for t in terminals],
-            "truncated": [bool(t) for t in truncated],
-        }
+        self._answer(request_id, results, ("steps", body))
         self._logged("steps", body if request_id is None else {**body, "request_id": request_id})
         return results
 
-    def repeated(self, request_id: str | None) -> Answered | None:
-        """What the last step answered, if it came with this `request_id`."""
+    def repeated(
+        self, request_id: str | None, content: tuple[str, dict] | None = None
+    ) -> Answered | None:
+        """What the last step answered, if it came with this `request_id`. Its `content`
+        (kind and body as logged), when given, must be the last step's: an id sent again
+        with another step is refused (as the IETF's Idempotency-Key draft answers 422)."""
         answered = self.answered
         if request_id is None or answered is None or answered.request_id != request_id:
             return None
+        if content is not None and answered.fingerprint not in (None, fingerprint(*content)):
+            raise InvalidArgument(
+                "request_id",
+                request_id,
+                "is the id of the agent's last step, which had another body; "
+                "a new step needs a new id",
+            )
         return answered
 
-    def _answer(self, request_id: str | None, results: list[PlanResult | None]) -> None:
+    def _answer(
+        self, request_id: str | None, results: list[PlanResult | None], content: tuple[str, dict]
+    ) -> None:
         """Keep the answer of a step with a `request_id` (a step without one forgets the
         last: only the agent's latest step can be sent again)."""
         self.answered = (
-            None if request_id is None else Answered(request_id, results, self.model.error)
+            None
+            if request_id is None
+            else Answered(request_id, results, self.model.error, fingerprint(*content))
         )
 
     def plan(self, state: list[float], initial_plan: list[list[float]] | None) -> PlanResult:

@@ -61,7 +61,8 @@ RequestId = Annotated[str, Field(pattern=r"^[A-Za-z0-9._:-]{1,64}$")]
 REQUEST_ID = (
     "The client's id of this step (1-64 letters, digits, . _ : -; a UUID, say): sent again "
     "with the id of the agent's last step, it gets that step's answer and is not applied "
-    "again, so a step whose reply was lost (a timeout, a crash) can be retried safely"
+    "again, so a step whose reply was lost (a timeout, a crash) can be retried safely; "
+    "the last step's id with a different body is refused (422)"
 )
 Bound = Number | Vector
 Hidden = Annotated[
