@@ -36,14 +36,20 @@ plan stalls a few centimetres short of the ball."""
 ADAM = {"planner": {"step_rule": "adam", "step_size": None, "step_decay": 1.0}}
 """The service's default step rule (Adam, 0.2 half ranges), in place of the paper's fixed
 eta(tau) = 0.05 * 0.9^tau."""
+N_8 = {"planner": {"horizon": 8}}
+"""Eight model copies in the chain instead of the paper's four: a look-ahead of 0.4 s (eight
+0.05 s control steps), about a quarter of a typical approach."""
 ROWS = {
     "paper": arm_ball_experiment.default_agent(),
     "target-2": merged(arm_ball_experiment.default_agent(), TARGET_2),
     "target-2-adam": merged(merged(arm_ball_experiment.default_agent(), TARGET_2), ADAM),
+    "target-2-adam-n8": merged(
+        merged(merged(arm_ball_experiment.default_agent(), TARGET_2), ADAM), N_8
+    ),
 }
 """The paper's settings (N = 4, 9 fixed steps, g = 1.3^tau, eta = 0.05 * 0.9^tau); the same
-with the reinforcement target 2; and that with Adam steps as well. The model and its
-learning settings are the paper row's in all three."""
+with the reinforcement target 2; that with Adam steps as well; and that at N = 8. The model
+and its learning settings are the paper row's in all four."""
 STALL = 1.5
 """An episode over this times its bound is a stall."""
 TARGETS = {
