@@ -124,10 +124,14 @@ def run(args: Args, url: str) -> dict[str, Any]:
         entry["settings"] = overrides
         for seed in args.seeds:  # each run also checks the effective configuration
             entry["seeds"][str(seed)] = run_one(args, task, seed, url)
+        entry["seeds"] = dict(sorted(entry["seeds"].items(), key=lambda item: int(item[0])))
         entry["score"] = score(entry["seeds"])
         entry["within_10_percent"] = bool(entry["score"] >= 0.9 * entry["tdmpc2_100k"])
         folder.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(results, indent=2) + "\n")  # after every task: resumable
+    # the table in the suite's own order, whichever invocations ran which parts
+    order = list(TDMPC2_100K)
+    results["tasks"] = dict(sorted(results["tasks"].items(), key=lambda i: order.index(i[0])))
     results["runs_dir"] = str(args.runs_dir)
     path.write_text(json.dumps(results, indent=2) + "\n")
     _plot(folder / "curves.png", results)

@@ -12,12 +12,12 @@ from sims import runner
 
 
 def test_a_short_suite_writes_its_results_and_resumes(tmp_path, live_url, monkeypatch):
-    args = suite.Args(tasks=("cartpole-balance",), seeds=(0, 1), steps=40, runs_dir=tmp_path)
+    args = suite.Args(tasks=("cartpole-balance",), seeds=(1, 0), steps=40, runs_dir=tmp_path)
     results = suite.run(args, live_url)
     saved = json.loads((tmp_path / "suite" / "results.json").read_text())
     entry = saved["tasks"]["cartpole-balance"]
     assert entry["tdmpc2_100k"] == pytest.approx(997.8)
-    assert set(entry["seeds"]) == {"0", "1"}
+    assert list(entry["seeds"]) == ["0", "1"]  # in order, whatever order they ran in
     assert all(len(returns) == 1 and 0 < returns[0] <= 40 for returns in entry["seeds"].values())
     assert entry["score"] == pytest.approx((entry["seeds"]["0"][0] + entry["seeds"]["1"][0]) / 2)
     assert 0 < entry["random"] < 1000
