@@ -4,8 +4,11 @@ Every Function here takes the same leading inputs: the current state x0, the con
 the plan U (action_dim x N, one column per stage), the weights theta and the normalisation
 vector norm; energies also take the objective arrays [reinf', G, C, targets, W] (see
 `Objective.arrays`) and, for a chain closed by a cost-to-go, J's weights phi and the factor
-value_scale on J(s_N) (`models/value.py`). The gradient comes either by reverse mode
-(backpropagation through the chain) or by the forward recursion of eqs. (1), (2) and (4).
+value_scale on J(s_N) (`models/value.py`), and for a chain with the drive towards unvisited
+states, RND's weights psi and chi, the gain 1 / e_bar and the per-stage weights
+novelty_weights of familiarity(s_tau) (`models/novelty.py`). The gradient comes either by
+reverse mode (backpropagation through the chain) or by the forward recursion of eqs. (1),
+(2) and (4).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import casadi as ca
 
 from models import validation as check
 from models.model_graph import ModelGraph, expanded
+from models.novelty import NoveltyGraph
 from models.sharing import owned, shared
 from models.value import ValueGraph
 
@@ -30,9 +34,15 @@ class ModelChain:
     closed by a learned cost-to-go J(s_N) when `value` is given."""
 
     def __init__(
-        self, graph: ModelGraph, horizon: int, max_terms: int, value: ValueGraph | None = None
+        self,
+        graph: ModelGraph,
+        horizon: int,
+        max_terms: int,
+        value: ValueGraph | None = None,
+        novelty: NoveltyGraph | None = None,
     ) -> None:
         self.graph, self.horizon, self.max_terms, self.value = graph, horizon, max_terms, value
+        self.novelty = novelty
         arch = graph.arch
         ns, na, nr, nc = arch.dims
         n = horizon
@@ -53,13 +63,27 @@ class ModelChain:
             [] if value is None else [ca.MX.sym("phi", value.n_weights), ca.MX.sym("value_scale")]
         )
         """J's weights and the factor value_weight * gamma^N / (1 - gamma) on net(s_N)."""
+        novelty_names = ["psi", "chi", "novelty_gain", "novelty_weights"]
+        self.novelty_inputs = (
+            []
+            if novelty is None
+            else [
+                ca.MX.sym("psi", novelty.n_weights),
+                ca.MX.sym("chi", novelty.n_weights),
+                ca.MX.sym("novelty_gain"),
+                ca.MX.sym("novelty_weights", 1, n),
+            ]
+        )
+        """RND's predictor and target weights, 1 / e_bar and each stage's weight of
+        familiarity(s_tau) = exp(-e(s_tau) / e_bar)."""
         self.model_inputs = [self.x0, self.c0, self.U, self.theta, self.norm]
         self.parameters = [self.x0, self.c0, self.theta, self.norm, *self.objective]
-        self.parameters += self.value_inputs
+        self.parameters += self.value_inputs + self.novelty_inputs
         """Every input but the plan U, in the order of `inputs` without U."""
-        self.inputs = self.model_inputs + self.objective + self.value_inputs
+        self.inputs = self.model_inputs + self.objective + self.value_inputs + self.novelty_inputs
         self.input_names = ["x0", "c0", "U", "theta", "norm", "reinf_target", "G", "C"]
         self.input_names += ["targets", "W"] + (["phi", "value_scale"] if value else [])
+        self.input_names += novelty_names if novelty else []
 
         self._S, self._R, self._contexts = self._rollout_expressions()
 
@@ -145,17 +169,23 @@ class ModelChain:
 
     def energy_expression(self, S: ca.MX, R: ca.MX) -> ca.MX:
         """Eq. (3) plus the state terms: 1/2 sum G (reinf' - R)^2 + sum W (C' S - targets)^2,
-        plus the cost-to-go value_scale * net(s_N) when the chain has a value network."""
+        plus the cost-to-go value_scale * net(s_N) when the chain has a value network, plus
+        sum_tau novelty_weights_tau familiarity(s_tau) when it has the novelty drive."""
         target, G, C, targets, W = self.objective
         n = self.horizon
         reinforcement = 0.5 * ca.sum1(ca.sum2(G * (ca.repmat(target, 1, n) - R) ** 2))
         state = ca.sum1(ca.sum2(W * (ca.mtimes(C.T, S) - ca.repmat(targets, 1, n)) ** 2))
-        if self.value is None:
-            return reinforcement + state
-        phi, scale = self.value_inputs
+        energy = reinforcement + state
         s_mean, s_std = self.graph.split_norm(self.norm)[:2]
-        terminal = self.value.expression(S[:, -1], phi, s_mean, s_std)
-        return reinforcement + state + scale * terminal
+        if self.value is not None:
+            phi, scale = self.value_inputs
+            energy += scale * self.value.expression(S[:, -1], phi, s_mean, s_std)
+        if self.novelty is not None:
+            psi, chi, gain, weights = self.novelty_inputs
+            for tau in range(n):
+                error = self.novelty.expression(S[:, tau], psi, chi, s_mean, s_std)
+                energy += weights[tau] * ca.exp(-gain * error)
+        return energy
 
     def _tangent_chain(self, width: int, selection: ca.DM) -> list[ca.MX]:
         """Propagate xi (eq. 1) forward through the chain by the cases of eq. (2).
@@ -232,6 +262,13 @@ class ModelChain:
             last = XS[:, (n - 1) * width : n * width]
             _, tangent = self.value.expression(S[:, -1], phi, s_mean, s_std, last)
             zeta += scale * tangent
+        if self.novelty is not None:  # and through RND's two networks at every stage
+            psi, chi, gain, weights = self.novelty_inputs
+            s_mean, s_std = self.graph.split_norm(self.norm)[:2]
+            for tau in range(n):
+                block = XS[:, tau * width : (tau + 1) * width]
+                error, tangent = self.novelty.expression(S[:, tau], psi, chi, s_mean, s_std, block)
+                zeta -= weights[tau] * gain * ca.exp(-gain * error) * tangent
         return [self.energy_expression(S, R), ca.reshape(zeta, na, n)]
 
     def _first_action_effect(self) -> ca.MX:
@@ -245,7 +282,12 @@ class ModelChain:
 
 @shared
 def model_chain(
-    graph: ModelGraph, horizon: int, max_terms: int, value: ValueGraph | None = None
+    graph: ModelGraph,
+    horizon: int,
+    max_terms: int,
+    value: ValueGraph | None = None,
+    novelty: NoveltyGraph | None = None,
 ) -> ModelChain:
-    """The shared chain for a graph, horizon, number of state terms and value network."""
-    return ModelChain(graph, horizon, max_terms, value)
+    """The shared chain for a graph, horizon, number of state terms, value network and
+    novelty drive."""
+    return ModelChain(graph, horizon, max_terms, value, novelty)

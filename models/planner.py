@@ -231,6 +231,7 @@ class Planner:
             config.horizon,
             config.max_objective_terms,
             None if value is None else value.graph,
+            None if value is None or value.novelty is None else value.novelty.graph,
         )
         self._rollout = Kernel(self.chain.rollout, config.jit)
         self._gradients: dict[str, Kernel] = {}  # built on first use: only tests and tools ask
@@ -378,6 +379,8 @@ class Planner:
         if self.value is not None:
             values["phi"] = self.value.phi
             values["value_scale"] = np.array(self.value.scale(self.config.horizon))
+            if self.value.novelty is not None:
+                values.update(self.value.drive(self.config.horizon))
         return values
 
     @property

@@ -30,6 +30,7 @@ from models import validation as check
 from models.errors import InvalidArgument
 from models.kernel import Kernel
 from models.networks import ACTIVATIONS, Network, logistic
+from models.novelty import Novelty
 from models.optimizers import Adam
 from models.persistence import prefixed, section
 from models.replay import ReplayBuffer, columns
@@ -76,6 +77,12 @@ class ValueConfig:
     """TD steps taken before the planner uses J."""
     refit_steps: int = 5000
     """TD steps of the re-fit from the replay when the objective is swapped."""
+    novelty_weight: float = 0.0
+    """beta of the drive towards unvisited states: every stage energy, the chain's and those
+    of J's TD targets, gains beta * familiarity(s') in [0, beta], from random network
+    distillation (`models/novelty.py`); 0 switches it off."""
+    novelty_learning_rate: float = 1e-3
+    """Adam step size of the RND predictor (one step per TD step, on the TD batch's states)."""
     seed: int = 0
     """Seed of initialisation and sampling."""
     jit: bool = True
@@ -96,6 +103,8 @@ class ValueConfig:
         check.positive_int("n_step", self.n_step, maximum=64)
         check.non_negative_int("min_transitions", self.min_transitions)
         check.positive_int("refit_steps", self.refit_steps, maximum=1_000_000)
+        check.finite_float("novelty_weight", self.novelty_weight, low=0.0, high=1e6)
+        check.finite_float("novelty_learning_rate", self.novelty_learning_rate, low=0.0, high=10.0)
         check.non_negative_int("seed", self.seed)
 
     def to_dict(self) -> dict[str, Any]:
@@ -146,7 +155,8 @@ class ValueGraph:
 
         Inputs: phi, phi_target, s_mean, s_std, S (state_dim x B), S1 (state_dim x n*B: each
         sample's n next states), R (nr x n*B), done and valid (1 x n*B: absorbing, and still
-        in the sample's episode), the stage arrays reinf_target, g (nr), C (ns x M),
+        in the sample's episode), explore (1 x n*B: the novelty drive's cost of each next
+        state, added to its stage energy), the stage arrays reinf_target, g (nr), C (ns x M),
         targets, w (M), and gamma. In net units nu = (1 - gamma) J, the target is
         sum_k gamma^k (1 - gamma) c_k + gamma^m nu_target(s_m), cut at the window's last
         valid transition m; an absorbing transition k ends it with gamma^k c_k.
@@ -156,6 +166,7 @@ class ValueGraph:
         mean, std = ca.SX.sym("s_mean", ns), ca.SX.sym("s_std", ns)
         s, s1, r = ca.SX.sym("s", ns), ca.SX.sym("s1", ns, n), ca.SX.sym("r", nr, n)
         done, valid = ca.SX.sym("done", 1, n), ca.SX.sym("valid", 1, n)
+        explore = ca.SX.sym("explore", 1, n)
         target, g = ca.SX.sym("reinf_target", nr), ca.SX.sym("g", nr)
         C, targets, w = ca.SX.sym("C", ns, m), ca.SX.sym("targets", m), ca.SX.sym("w", m)
         gamma = ca.SX.sym("gamma")
@@ -163,7 +174,7 @@ class ValueGraph:
         bootstrap_weight, bootstrap_state = 0, ca.SX.zeros(ns)
         for k in range(n):
             live = alive * valid[k]
-            cost = stage_energy(s1[:, k], r[:, k], target, g, C, targets, w)
+            cost = stage_energy(s1[:, k], r[:, k], target, g, C, targets, w) + explore[k]
             td_target += live * discount * (done[k] * cost + (1 - done[k]) * (1 - gamma) * cost)
             last = live * (1 - done[k]) * (1 - (valid[k + 1] if k + 1 < n else 0))
             bootstrap_weight += last * discount * gamma
@@ -175,14 +186,15 @@ class ValueGraph:
         half_square = 0.5 * error**2
         one = ca.Function(  # one sample's TD error and the gradient of its half square
             "td_error",
-            [phi, phi_target, mean, std, s, s1, r, done, valid, target, g, C, targets, w, gamma],
+            [phi, phi_target, mean, std, s, s1, r, done, valid, explore]
+            + [target, g, C, targets, w, gamma],
             [error, ca.gradient(half_square, phi)],
         ).expand("td_error", {"cse": True})
-        names = ["S", "S1", "R", "done", "valid"]
-        widths = (b, n * b, n * b, n * b, n * b)
+        names = ["S", "S1", "R", "done", "valid", "explore"]
+        widths = (b, n * b, n * b, n * b, n * b, n * b)
         batch = [
             ca.MX.sym(name, rows, width)
-            for name, rows, width in zip(names, (ns, ns, nr, 1, 1), widths, strict=True)
+            for name, rows, width in zip(names, (ns, ns, nr, 1, 1, 1), widths, strict=True)
         ]
         shared_names = ["phi", "phi_target", "s_mean", "s_std"]
         stage_names = ["reinf_target", "g", "C", "targets", "w", "gamma"]
@@ -246,6 +258,14 @@ class ValueFunction:
         """True while a re-fit for a new objective runs: the planner leaves J out."""
         self._kernels: dict[tuple[int, int], Kernel] = {}
         self._value = Kernel(self.graph.value, config.jit)
+        self.novelty: Novelty | None = None
+        """The drive towards unvisited states (None with novelty_weight 0)."""
+        self._novelty: Kernel | None = None
+        if config.novelty_weight > 0:  # its own generator: J's draws stay what they were
+            rng = np.random.default_rng([config.seed, 1])
+            self.novelty = Novelty(state_dim, config.novelty_learning_rate, rng)
+            batch = self.novelty.graph.batch(config.n_step * config.batch_size, config.batch_size)
+            self._novelty = Kernel(batch, config.jit)
 
     @property
     def ready(self) -> bool:
@@ -274,6 +294,20 @@ class ValueFunction:
         gamma = self.config.discount
         return self.config.weight * gamma**horizon / (1 - gamma)
 
+    def drive(self, horizon: int) -> dict[str, NDArray[np.float64]]:
+        """The chain's inputs of the novelty drive: RND's weights, 1 / e_bar, and stage tau's
+        weight novelty_weight * gamma^tau (discounted like the stage energies J continues);
+        the weights are 0 until J is ready."""
+        novelty, config = self.novelty, self.config
+        on = self.ready and novelty.mean_error is not None
+        weights = config.novelty_weight * config.discount ** np.arange(horizon) if on else None
+        return {
+            "psi": novelty.psi,
+            "chi": novelty.chi,
+            "novelty_gain": np.array(1 / max(novelty.mean_error, 1e-12) if on else 0.0),
+            "novelty_weights": np.zeros((1, horizon)) if weights is None else weights[None, :],
+        }
+
     def __call__(self, state: NDArray[np.float64], norm_s: tuple[NDArray, NDArray]) -> float:
         """J(state) in energy units, with the world model's state statistics."""
         (net,) = self._value(state, self.phi, *norm_s)
@@ -294,7 +328,9 @@ class ValueFunction:
         kernel = self._prepared(replay, norm_s, stage)
         for _ in range(steps):
             drawn = self.rng.integers(replay.oldest, replay.total, config.batch_size)
-            self._evaluate(kernel, replay, drawn)
+            if not self._evaluate(kernel, replay, drawn, norm_s, learn=True):
+                self.skipped += 1
+                continue
             out = kernel.index_out
             loss, gradient = kernel.outputs[out["loss"]], kernel.outputs[out["grad"]]
             if not (np.isfinite(loss[0, 0]) and self.optimizer.step(self.phi, gradient.ravel())):
@@ -314,7 +350,7 @@ class ValueFunction:
     ) -> NDArray[np.float64]:
         """net(s) minus its n-step TD target, in net units, for `batch_size` replay starts."""
         kernel = self._prepared(replay, norm_s, stage)
-        self._evaluate(kernel, replay, starts)
+        self._evaluate(kernel, replay, starts, norm_s, learn=False)
         return kernel.outputs[kernel.index_out["errors"]].ravel().copy()
 
     def _prepared(self, replay, norm_s, stage) -> Kernel:
@@ -326,21 +362,35 @@ class ValueFunction:
         kernel.set_named(dict(zip(("reinf_target", "g", "C", "targets", "w"), stage, strict=True)))
         return kernel
 
-    def _evaluate(self, kernel: Kernel, replay: ReplayBuffer, starts: NDArray[np.int64]) -> None:
-        """Run the prepared TD kernel on the n-step windows from `starts`."""
+    def _evaluate(
+        self, kernel: Kernel, replay: ReplayBuffer, starts: NDArray[np.int64], norm_s, learn: bool
+    ) -> bool:
+        """Run the prepared TD kernel on the n-step windows from `starts`, with the novelty
+        drive's cost of each next state (and, with `learn`, a step of its predictor on the
+        windows' first states); False if the drive's numbers were not finite."""
         rows, valid = replay.sequences(starts, self.config.n_step)
+        states, next_states = rows["states"][:, 0, :].T, columns(rows["next_states"])
+        explore = 0.0
+        if self.novelty is not None:
+            self._novelty.refresh()
+            familiar = self.novelty.familiarity(self._novelty, norm_s, next_states, states, learn)
+            if familiar is None:
+                return False
+            explore = self.config.novelty_weight * familiar
         kernel.set_named(
             {
                 "phi": self.phi,
                 "phi_target": self.phi_target,
-                "S": rows["states"][:, 0, :].T,
-                "S1": columns(rows["next_states"]),
+                "S": states,
+                "S1": next_states,
                 "R": columns(rows["reinforcements"]),
                 "done": columns(rows["terminals"]),
                 "valid": valid.reshape(1, -1),
+                "explore": np.broadcast_to(explore, (1, next_states.shape[1])),
             }
         )
         kernel.trigger()
+        return True
 
     def refit(
         self,
@@ -369,8 +419,9 @@ class ValueFunction:
 
     @property
     def kernels(self) -> tuple[Kernel, ...]:
-        """J's own kernel and the TD kernels built so far."""
-        return (self._value, *self._kernels.values())
+        """J's own kernel, the novelty drive's and the TD kernels built so far."""
+        novelty = () if self._novelty is None else (self._novelty,)
+        return (self._value, *novelty, *self._kernels.values())
 
     def prepare(self, reinforcement_dim: int, max_terms: int) -> None:
         """Build (and start compiling) the TD kernel now, so that a run can wait for it
@@ -399,6 +450,8 @@ class ValueFunction:
             "rng": np.array(json.dumps(self.rng.bit_generator.state)),
         }
         state.update(prefixed("opt.", self.optimizer.state_dict()))
+        if self.novelty is not None:
+            state.update(prefixed("novelty.", self.novelty.state_dict()))
         return state
 
     def load_state_dict(self, state: dict[str, NDArray]) -> None:
@@ -410,3 +463,5 @@ class ValueFunction:
         self.td_error = None if np.isnan(td) else td
         self.rng.bit_generator.state = json.loads(str(state["rng"]))
         self.optimizer.load_state_dict(section(state, "opt."))
+        if self.novelty is not None:
+            self.novelty.load_state_dict(section(state, "novelty."))

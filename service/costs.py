@@ -81,15 +81,21 @@ def step_cost(
     value_batch: int,
     experience_weights: int,
     experience_batch: int,
+    drive_weights: int = 0,
+    value_window: int = 1,
 ) -> StepCost:
     """The cost model: `rollouts` is samples x sampling iterations (0 for the descent);
     `model_updates` is updates per transition x batch x window; a zero weight count means
-    the part is off."""
-    plan = PLAN_SECONDS * horizon * (iterations + 1) * model_weights
-    plan += ROLLOUT_SECONDS * rollouts * horizon * model_weights
+    the part is off. `drive_weights` counts both of the novelty drive's networks: every stage
+    of a plan runs them, and every TD step scores the `value_window` next states of each
+    sample and trains on its first."""
+    per_stage = model_weights + drive_weights
+    plan = PLAN_SECONDS * horizon * (iterations + 1) * per_stage
+    plan += ROLLOUT_SECONDS * rollouts * horizon * per_stage
+    td_weights = value_weights + drive_weights * (value_window + 1)
     return StepCost(
         plan=plan,
         model_training=TRAIN_SECONDS * model_updates * model_weights * (2 if twin else 1),
-        value_training=TD_SECONDS * value_updates * value_batch * value_weights,
+        value_training=TD_SECONDS * value_updates * value_batch * td_weights,
         experience_training=TRAIN_SECONDS * experience_batch * experience_weights,
     )

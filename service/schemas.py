@@ -22,6 +22,7 @@ from models import (
     Transitions,
 )
 from models.errors import InvalidArgument
+from models.novelty import FEATURES, HIDDEN_UNITS
 from models.planner import SAMPLING_DEFAULTS
 from models.validation import MAX_VALUE, MAX_WEIGHT
 from models.value import ValueConfig
@@ -304,6 +305,20 @@ class ValueSettings(Body):
         le=100_000,
         description="TD steps re-fitting J when the objective changes",
     )
+    novelty_weight: float = Field(
+        core(ValueConfig, "novelty_weight"),
+        ge=0,
+        le=1e6,
+        description="beta of the drive towards unvisited states: every stage energy, in the "
+        "plan and in J's TD targets, gains beta * familiarity(s') = beta exp(-e(s')/e_bar), e "
+        "the error of a random network distillation (RND) predictor; 0: off",
+    )
+    novelty_learning_rate: float = Field(
+        core(ValueConfig, "novelty_learning_rate"),
+        gt=0,
+        le=10,
+        description="Adam step size of the RND predictor",
+    )
 
     def to_core(self, seed: int, jit: bool) -> ValueConfig | None:
         """The core's `ValueConfig`, or None when disabled."""
@@ -424,6 +439,10 @@ class AgentCreate(Body):
             else 0,
             value_updates=value.updates_per_transition,
             value_batch=value.batch_size,
+            drive_weights=2 * mlp_weights([self.state_dim, HIDDEN_UNITS, FEATURES])
+            if value.enabled and value.novelty_weight > 0
+            else 0,
+            value_window=value.n_step,
             experience_weights=mlp_weights([input_dim, *experience.hidden_sizes, self.action_dim])
             if experience.enabled
             else 0,

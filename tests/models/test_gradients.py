@@ -123,6 +123,26 @@ def test_the_cost_to_go_term_agrees_in_every_mode(kind, overrides):
     assert not np.allclose(g_rev, g_paper), "the terminal term must reach the plan"
 
 
+@pytest.mark.parametrize(
+    ("kind", "overrides"),
+    [("mlp", {}), ("elman", {"observe_change": True})],
+    ids=["mlp", "elman-observed-change"],
+)
+def test_the_novelty_drive_agrees_in_every_mode(kind, overrides):
+    """familiarity(s_tau) of every stage through RND's two networks: reverse = forward =
+    central differences, and it moves the gradient."""
+    config = ValueConfig(discount=0.95, novelty_weight=3.0, min_transitions=0, jit=False)
+    value = ValueFunction(config, state_dim=3)
+    value.novelty.mean_error = 0.05  # as if trained: the drive is on
+    paper = _planner(kind, overrides)
+    planner = Planner(paper.model, paper.config, paper.objective, value=value)
+    state, context, plan, g_rev = _assert_modes_agree(planner, seed=8)
+    plain = Planner(paper.model, paper.config, paper.objective, value=value)
+    value.novelty.mean_error = None  # off: the weights are 0
+    _, g_plain = plain.energy_and_gradient(state, plan, context=context)
+    assert not np.allclose(g_rev, g_plain), "the drive must reach the plan"
+
+
 @pytest.mark.parametrize(("kind", "overrides"), [CASES[0], CASES[7]], ids=[IDS[0], IDS[7]])
 def test_a_chain_too_large_to_expand_gives_the_same_energy_and_gradients(
     kind, overrides, monkeypatch

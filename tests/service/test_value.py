@@ -110,6 +110,36 @@ def test_the_value_learns_online_and_reports_itself(client):
     assert agent_id not in client.get("/metrics").text
 
 
+def test_the_novelty_drive_learns_online_and_survives_a_restart(tmp_path):
+    """Over HTTP with the drive on: the plan's energy includes it once J is ready, and the
+    RND predictor's weights and e_bar come back with a stored agent."""
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from service.settings import Settings
+
+    body = {**SMALL, "value": {"enabled": True, "hidden_sizes": [8], "min_transitions": 5}}
+    body["value"]["novelty_weight"] = 0.5
+    settings = Settings(jit=False, data=str(tmp_path))
+    rng = np.random.default_rng(0)
+    with TestClient(create_app(settings)) as client:
+        agent_id = client.post("/v1/agents", json=body).json()["agent_id"]
+        for _ in range(12):
+            state = rng.uniform(-1, 1, 2).tolist()
+            reply = client.post(
+                f"/v1/agents/{agent_id}/step", json={"state": state, "reinforcement": 0.0}
+            )
+            assert reply.status_code == 200, reply.text
+        assert reply.json()["cost_to_go"]
+        agent = client.app.state.agents.registry.get(agent_id)
+        psi, mean_error = agent.value.novelty.psi.copy(), agent.value.novelty.mean_error
+        assert mean_error is not None and np.isfinite(psi).all()
+    with TestClient(create_app(settings)) as client:
+        agent = client.app.state.agents.registry.get(agent_id)
+        np.testing.assert_array_equal(agent.value.novelty.psi, psi)
+        assert agent.value.novelty.mean_error == mean_error
+
+
 def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
     body = {**SMALL, "value": {"enabled": True, "hidden_sizes": [8], "min_transitions": 1}}
     agent_id = client.post("/v1/agents", json=body).json()["agent_id"]
@@ -134,6 +164,8 @@ def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
         ({"n_step": 0}, r"value.n_step=0"),
         ({"activation": "relu"}, r"value.activation='relu'"),
         ({"enabled": "yes"}, r"value.enabled='yes'"),
+        ({"novelty_weight": -0.5}, r"value.novelty_weight=-0.5"),
+        ({"novelty_learning_rate": 0.0}, r"value.novelty_learning_rate=0.0"),
     ],
     ids=[
         "discount-1",
@@ -144,6 +176,8 @@ def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
         "n-step-0",
         "relu",
         "str",
+        "negative-drive",
+        "drive-rate-0",
     ],
 )
 def test_bad_value_settings_get_a_problem_naming_them(client, value, match):
