@@ -764,6 +764,15 @@ class ModelWeights(Body):
         description="TD steps J has taken (it is in the energy from min_transitions on); "
         "weights given without it count as trained",
     )
+    novelty_psi: Weights | None = Field(None, description="The novelty drive's RND predictor")
+    novelty_chi: Weights | None = Field(None, description="Its fixed random target network")
+    novelty_mean_error: float | None = Field(
+        None,
+        ge=0,
+        le=1e300,
+        description="e_bar, the running mean of the predictor's error (null: not yet trained, "
+        "the drive is off)",
+    )
 
 
 class Problem(BaseModel):

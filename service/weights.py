@@ -52,7 +52,19 @@ def export_weights(agent: Agent) -> ModelWeights:
         value_phi=None if agent.value is None else agent.value.phi.tolist(),
         value_phi_target=None if agent.value is None else agent.value.phi_target.tolist(),
         value_updates=None if agent.value is None else agent.value.updates,
+        **_novelty_export(agent),
     )
+
+
+def _novelty_export(agent: Agent) -> dict:
+    novelty = None if agent.value is None else agent.value.novelty
+    if novelty is None:
+        return {}
+    return {
+        "novelty_psi": novelty.psi.tolist(),
+        "novelty_chi": novelty.chi.tolist(),
+        "novelty_mean_error": novelty.mean_error,
+    }
 
 
 def import_weights(agent: Agent, body: ModelWeights) -> None:
@@ -88,12 +100,17 @@ def import_weights(agent: Agent, body: ModelWeights) -> None:
             "experience_normalizer", body.experience_normalizer, experience.normalizer.size
         )
     value_arrays = _value_arrays(agent, body)
+    drive = _novelty_arrays(agent, body)
     model.theta[:] = theta
     if value_arrays is not None:
         value = agent.value
         value.phi[:], value.phi_target[:] = value_arrays
         trained = max(value.updates, value.config.min_transitions)  # without a count: trained
         value.updates = trained if body.value_updates is None else body.value_updates
+    if drive is not None:
+        novelty = agent.value.novelty
+        novelty.psi[:], novelty.chi[:] = drive
+        novelty.mean_error = body.novelty_mean_error
     if twin is not None:
         model.twin_theta[:] = twin
     for key, state in stats.items():
@@ -120,4 +137,25 @@ def _value_arrays(agent: Agent, body: ModelWeights) -> tuple[np.ndarray, np.ndar
     return (
         _weights("value_phi", body.value_phi, value.phi.shape),
         _weights("value_phi_target", body.value_phi_target, value.phi_target.shape),
+    )
+
+
+def _novelty_arrays(agent: Agent, body: ModelWeights) -> tuple[np.ndarray, np.ndarray] | None:
+    """The novelty drive's predictor and target weights from `body`, checked (None if not
+    given; e_bar comes with them)."""
+    novelty = None if agent.value is None else agent.value.novelty
+    given = body.novelty_psi is not None or body.novelty_chi is not None
+    if novelty is None:
+        if given or body.novelty_mean_error is not None:
+            raise InvalidArgument("novelty_psi", "given", "this agent has no novelty drive")
+        return None
+    if not given:
+        if body.novelty_mean_error is not None:
+            raise InvalidArgument("novelty_mean_error", "given", "give novelty_psi and novelty_chi")
+        return None
+    if body.novelty_psi is None or body.novelty_chi is None:
+        raise InvalidArgument("novelty_psi", "one of two", "give novelty_psi and novelty_chi")
+    return (
+        _weights("novelty_psi", body.novelty_psi, novelty.psi.shape),
+        _weights("novelty_chi", body.novelty_chi, novelty.chi.shape),
     )

@@ -111,8 +111,9 @@ def test_the_value_learns_online_and_reports_itself(client):
 
 
 def test_the_novelty_drive_learns_online_and_survives_a_restart(tmp_path):
-    """Over HTTP with the drive on: the plan's energy includes it once J is ready, and the
-    RND predictor's weights and e_bar come back with a stored agent."""
+    """Over HTTP with the drive on: it trains with J, its weights and e_bar travel in
+    GET/PUT .../model (refused for an agent without the drive, or given by halves), and they
+    come back with a stored agent."""
     from fastapi.testclient import TestClient
 
     from service.app import create_app
@@ -134,6 +135,23 @@ def test_the_novelty_drive_learns_online_and_survives_a_restart(tmp_path):
         agent = client.app.state.agents.registry.get(agent_id)
         psi, mean_error = agent.value.novelty.psi.copy(), agent.value.novelty.mean_error
         assert mean_error is not None and np.isfinite(psi).all()
+        weights = client.get(f"/v1/agents/{agent_id}/model").json()
+        assert weights["novelty_psi"] == psi.tolist()
+        assert weights["novelty_mean_error"] == mean_error
+        copy = client.post("/v1/agents", json=body).json()["agent_id"]  # a frozen copy, say
+        assert client.put(f"/v1/agents/{copy}/model", json=weights).status_code == 200
+        copied = client.app.state.agents.registry.get(copy).value.novelty
+        np.testing.assert_array_equal(copied.chi, agent.value.novelty.chi)
+        assert copied.mean_error == mean_error
+        plain = client.post("/v1/agents", json=SMALL).json()["agent_id"]
+        own = client.get(f"/v1/agents/{plain}/model").json()
+        refused = client.put(
+            f"/v1/agents/{plain}/model", json={**own, "novelty_psi": weights["novelty_psi"]}
+        )
+        assert refused.status_code == 422 and "novelty_psi" in refused.json()["detail"]
+        half = {**weights, "novelty_chi": None}
+        refused = client.put(f"/v1/agents/{copy}/model", json=half)
+        assert refused.status_code == 422 and "novelty_psi" in refused.json()["detail"]
     with TestClient(create_app(settings)) as client:
         agent = client.app.state.agents.registry.get(agent_id)
         np.testing.assert_array_equal(agent.value.novelty.psi, psi)
