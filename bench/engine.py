@@ -39,6 +39,8 @@ SCALING_HORIZONS = (4, 8, 16, 32, 48, 64)
 ROUNDS = 25
 """Interleaved timing rounds: each variant (or horizon) is timed once per round."""
 SCALING_PLANS_PER_ROUND = 40
+NOVELTY_WEIGHT = 0.1
+"""The drive's weight in the rows that time it (its cost does not depend on it)."""
 
 
 def trained_looking_model(case: Case, seed: int = 0) -> WorldModel:
@@ -78,14 +80,21 @@ def _time(function, states: np.ndarray, repeats: int, warmup: int) -> list[float
     return times
 
 
-def _planner(model: WorldModel, case: Case, value: bool = False, **overrides) -> Planner:
+def _planner(
+    model: WorldModel, case: Case, value: bool = False, novelty: bool = False, **overrides
+) -> Planner:
     """The paper's fixed step, which the numpy reference implements, unless overridden;
-    with `value`, the chain closed by a ready cost-to-go of the service's default size."""
+    with `value`, the chain closed by a ready cost-to-go of the service's default size, and
+    with `novelty` also the drive towards unvisited states at every stage."""
     settings = {"step_rule": "fixed", **overrides}
     config = PlannerConfig(horizon=case.horizon, iterations=case.iterations, **settings)
     cost_to_go = None
     if value:
-        cost_to_go = ValueFunction(ValueConfig(min_transitions=0), case.state_dim)
+        weight = NOVELTY_WEIGHT if novelty else 0.0
+        config_value = ValueConfig(min_transitions=0, novelty_weight=weight)
+        cost_to_go = ValueFunction(config_value, case.state_dim)
+        if novelty:
+            cost_to_go.novelty.mean_error = 1.0  # as if trained: the drive is in the energy
     return Planner(model, config, _objective(case.state_dim), value=cost_to_go)
 
 
@@ -108,6 +117,7 @@ def prepare_case(case: Case, progress: tqdm) -> tuple[dict[str, dict], Timed, Pl
         ("reverse", {"gradient": "reverse"}),
         ("reverse, adam step", {"step_rule": "adam"}),
         ("reverse, cost-to-go", {"value": True}),
+        ("reverse, cost-to-go + novelty", {"value": True, "novelty": True}),
         ("forward", {"gradient": "forward"}),
         ("ipopt", {"solver": "ipopt"}),
     ):
@@ -128,6 +138,10 @@ def prepare_case(case: Case, progress: tqdm) -> tuple[dict[str, dict], Timed, Pl
         "reverse": (reverse.plan, case.repeats),
         "reverse, adam step": (planners["reverse, adam step"].plan, case.repeats),
         "reverse, cost-to-go": (planners["reverse, cost-to-go"].plan, case.repeats),
+        "reverse, cost-to-go + novelty": (
+            planners["reverse, cost-to-go + novelty"].plan,
+            case.repeats,
+        ),
         "forward": (planners["forward"].plan, case.repeats),
         "ipopt": (planners["ipopt"].plan, max(case.repeats // 20, ROUNDS)),
         "numpy": (lambda s: reference.plan(s, zeros), max(case.repeats // 10, 2 * ROUNDS)),
@@ -166,6 +180,7 @@ def prepare_training(progress: tqdm) -> Timed:
     case = Case("training", 5, 1, 32, 4, 10, 0)
     model = trained_looking_model(case)
     value = ValueFunction(ValueConfig(), case.state_dim)
+    driven = ValueFunction(ValueConfig(novelty_weight=NOVELTY_WEIGHT), case.state_dim)
     rng = np.random.default_rng(2)
     states = rng.normal(size=(2001, case.state_dim))
     actions, rewards = rng.uniform(-1, 1, (2000, 1)), rng.uniform(0, 1, (2000, 1))
@@ -173,7 +188,8 @@ def prepare_training(progress: tqdm) -> Timed:
     norm_s = tuple(model.graph.split_norm(model.norm_vector())[:2])
     stage = _objective(case.state_dim).stage_arrays(case.state_dim, 1, 8)
     value.prepare(1, 8)
-    for kernel in (model._loss, *value._kernels.values()):
+    driven.prepare(1, 8)
+    for kernel in (model._loss, *value.kernels, *driven.kernels):
         kernel.wait_compiled()
     progress.update()
     newest = starts[-1:]
@@ -181,6 +197,11 @@ def prepare_training(progress: tqdm) -> Timed:
         ("training", "world model step"): (lambda _: model.train(newest), states[:1], 40),
         ("training", "cost-to-go TD step"): (
             lambda _: value.train(model.replay, norm_s, stage, 1),
+            states[:1],
+            40,
+        ),
+        ("training", "cost-to-go TD step + novelty"): (
+            lambda _: driven.train(model.replay, norm_s, stage, 1),
             states[:1],
             40,
         ),
@@ -220,7 +241,8 @@ def case_table(case: Case, rows: dict[str, dict], times: dict) -> list[dict]:
     jax_p50 = percentiles(times[(case.name, "jax")])["p50_us"] if "jax" in rows else None
     reverse_p50 = percentiles(times[(case.name, "reverse")])["p50_us"]
     variants = ("reverse", "reverse, kernel only", "reverse, adam step", "reverse, cost-to-go")
-    for variant in (*variants, "forward", "ipopt", "jax", "numpy"):
+    variants += ("reverse, cost-to-go + novelty", "forward", "ipopt", "jax", "numpy")
+    for variant in variants:
         if variant in rows:
             row = {"case": case.name, "variant": variant, **rows[variant]}
             row.update(percentiles(times[(case.name, variant)]))
@@ -257,7 +279,7 @@ def scaling_table(planners: dict[int, Planner], times: dict) -> tuple[list[dict]
 def main(output: Path) -> dict:
     """Build and compile everything, time it in interleaved rounds, print tables, write JSON
     to `output`."""
-    total = len(CASES) * 6 + len(SCALING_HORIZONS) + 1 + ROUNDS
+    total = len(CASES) * 7 + len(SCALING_HORIZONS) + 1 + ROUNDS
     with tqdm(total=total, unit="step", leave=False) as progress:
         prepared = [(case, *prepare_case(case, progress)) for case in CASES]
         planners, scaling_timed = prepare_scaling(progress)
@@ -295,7 +317,7 @@ def main(output: Path) -> dict:
     )
     training = [
         {"step": label, **percentiles(times[("training", label)])}
-        for label in ("world model step", "cost-to-go TD step")
+        for label in ("world model step", "cost-to-go TD step", "cost-to-go TD step + novelty")
     ]
     print_table(
         "Learning cost per transition (microseconds)", training, ["step", "p50_us", "p99_us"]
