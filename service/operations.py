@@ -80,9 +80,15 @@ def _info(agent: Agent) -> AgentInfo:
             jit_pending=agent.jit_pending,
             cost_to_go="off" if agent.value is None else agent.value.status,
             value_td_error=None if agent.value is None else agent.value.td_error,
+            novelty_error=_novelty_error(agent),
             warnings=agent.warnings,
         ),
     )
+
+
+def _novelty_error(agent: Agent) -> float | None:
+    novelty = None if agent.value is None else agent.value.novelty
+    return None if novelty is None else novelty.mean_error
 
 
 def step(agent: Agent, body: StepRequest) -> Done:

@@ -525,6 +525,11 @@ class AgentStatistics(BaseModel):
     value_td_error: float | None = Field(
         None, description="Recent root mean squared TD error of the cost-to-go, energy units"
     )
+    novelty_error: float | None = Field(
+        None,
+        description="e_bar, the novelty drive's running mean RND error on the states it "
+        "trained on (null: no drive, or not trained yet)",
+    )
     warnings: list[str] = Field(
         [], description="What runs slower than it should: a compilation that failed, say"
     )

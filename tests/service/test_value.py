@@ -132,7 +132,9 @@ def test_the_novelty_drive_learns_online_and_survives_a_restart(tmp_path):
             )
             assert reply.status_code == 200, reply.text
         assert reply.json()["cost_to_go"]
+        statistics = client.get(f"/v1/agents/{agent_id}").json()["statistics"]
         agent = client.app.state.agents.registry.get(agent_id)
+        assert statistics["novelty_error"] == agent.value.novelty.mean_error
         psi, mean_error = agent.value.novelty.psi.copy(), agent.value.novelty.mean_error
         assert mean_error is not None and np.isfinite(psi).all()
         weights = client.get(f"/v1/agents/{agent_id}/model").json()
