@@ -91,11 +91,13 @@ class ModelChain:
     # for networks of this size CasADi's scalar virtual machine and its generated C beat MX.
 
     def estimated_instructions(self, what: str) -> int:
-        """Rough SX size of "rollout", "reverse" or "forward" for this chain."""
-        graph, n = self.graph, self.horizon
-        if what == "forward":
-            return graph.tangent_step(n * graph.arch.action_dim).n_instructions() * n
-        return graph.step.n_instructions() * n * (3 if what == "reverse" else 1)
+        """Rough SX size of "rollout", "reverse" or "forward" for this chain, the novelty
+        drive's networks at every stage included."""
+        graph, n, width = self.graph, self.horizon, self.horizon * self.graph.arch.action_dim
+        drive = 0 if self.novelty is None else self.novelty.instructions  # per stage
+        if what == "forward":  # the drive's tangents: about one e(s) per plan component
+            return (graph.tangent_step(width).n_instructions() + drive * (1 + width)) * n
+        return (graph.step.n_instructions() + drive) * n * (3 if what == "reverse" else 1)
 
     def finish(self, function: ca.Function, what: str) -> ca.Function:
         """`function` expanded to SX, unless `what` ("rollout", "reverse", "forward") makes

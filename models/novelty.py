@@ -16,6 +16,7 @@ carry it past the horizon.
 from __future__ import annotations
 
 import json
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -54,6 +55,15 @@ class NoveltyGraph:
             return error
         slope = predicted_tangents[-1] - target_tangents[-1]
         return error, 2 / FEATURES * ca.mtimes(difference.T, slope)
+
+    @cached_property
+    def instructions(self) -> int:
+        """SX instructions of one e(s): what the drive adds to each stage of a chain."""
+        ns, n = self.state_dim, self.n_weights
+        args = [ca.SX.sym(k, size) for k, size in (("s", ns), ("psi", n), ("chi", n))]
+        mean, std = ca.SX.sym("s_mean", ns), ca.SX.sym("s_std", ns)
+        error = self.expression(args[0], args[1], args[2], mean, std)
+        return ca.Function("novelty_error", [*args, mean, std], [error]).n_instructions()
 
     @owned
     def batch(self, scored: int, trained: int) -> ca.Function:
