@@ -125,37 +125,35 @@ def import_weights(agent: Agent, body: ModelWeights) -> None:
 def _value_arrays(agent: Agent, body: ModelWeights) -> tuple[np.ndarray, np.ndarray] | None:
     """The cost-to-go's weights and target copy from `body`, checked (None if not given)."""
     value = agent.value
-    given = body.value_phi is not None or body.value_phi_target is not None
-    if value is None:
-        if given:
-            raise InvalidArgument("value_phi", "given", "this agent has no cost-to-go")
-        return None
-    if not given:
-        return None
-    if body.value_phi is None or body.value_phi_target is None:
-        raise InvalidArgument("value_phi", "one of two", "give value_phi and value_phi_target")
-    return (
-        _weights("value_phi", body.value_phi, value.phi.shape),
-        _weights("value_phi_target", body.value_phi_target, value.phi_target.shape),
-    )
+    shapes = None if value is None else (value.phi.shape, value.phi_target.shape)
+    names = ("value_phi", "value_phi_target")
+    return _pair(body, names, shapes, "this agent has no cost-to-go")
 
 
 def _novelty_arrays(agent: Agent, body: ModelWeights) -> tuple[np.ndarray, np.ndarray] | None:
     """The novelty drive's predictor and target weights from `body`, checked (None if not
     given; e_bar comes with them)."""
     novelty = None if agent.value is None else agent.value.novelty
-    given = body.novelty_psi is not None or body.novelty_chi is not None
-    if novelty is None:
-        if given or body.novelty_mean_error is not None:
-            raise InvalidArgument("novelty_psi", "given", "this agent has no novelty drive")
+    shapes = None if novelty is None else (novelty.psi.shape, novelty.chi.shape)
+    drive = _pair(body, ("novelty_psi", "novelty_chi"), shapes, "this agent has no novelty drive")
+    if drive is None and body.novelty_mean_error is not None:
+        name = "novelty_psi" if novelty is None else "novelty_mean_error"
+        reason = "this agent has no novelty drive" if novelty is None else "give novelty_psi too"
+        raise InvalidArgument(name, "given", reason)
+    return drive
+
+
+def _pair(
+    body: ModelWeights, names: tuple[str, str], shapes: tuple | None, missing: str
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Two weight vectors that come together (a network and its twin), checked against
+    `shapes`; refused with `missing` when the agent has no such network (shapes None)."""
+    first, second = (getattr(body, name) for name in names)
+    given = first is not None or second is not None
+    if shapes is None and given:
+        raise InvalidArgument(names[0], "given", missing)
+    if shapes is None or not given:
         return None
-    if not given:
-        if body.novelty_mean_error is not None:
-            raise InvalidArgument("novelty_mean_error", "given", "give novelty_psi and novelty_chi")
-        return None
-    if body.novelty_psi is None or body.novelty_chi is None:
-        raise InvalidArgument("novelty_psi", "one of two", "give novelty_psi and novelty_chi")
-    return (
-        _weights("novelty_psi", body.novelty_psi, novelty.psi.shape),
-        _weights("novelty_chi", body.novelty_chi, novelty.chi.shape),
-    )
+    if first is None or second is None:
+        raise InvalidArgument(names[0], "one of two", f"give {names[0]} and {names[1]}")
+    return _weights(names[0], first, shapes[0]), _weights(names[1], second, shapes[1])
