@@ -5,12 +5,12 @@ on the states in the replay, both MLP CasADi graphs on the state normalised by t
 model's statistics. Their squared difference e(s) is small where the agent has been and
 large where it has not. Every stage energy gains `weight * familiarity(s')`, familiarity =
 exp(-e(s') / e_bar) with e_bar the running mean of e over the states the predictor is
-trained on: near 1 on states seen often, 0 on states never seen. It is bounded, so J stays
->= 0, and where a sparse reward is flat everywhere the energy still has a slope, towards
-where the agent has not been. The drive is a stage cost in both places stage energies are
-summed: the chain's stages of a plan (`models/chain.py`, each predicted s_tau, discounted
-like the objective's terms) and J's TD targets (`models/value.py`, each observed s'), which
-carry it past the horizon.
+trained on: towards 1 on states seen more often than most (e^-1 at the average error), 0 on
+states never seen. It is bounded, so J stays >= 0, and where a sparse reward is flat
+everywhere the energy still has a slope, towards where the agent has not been. The drive is
+a stage cost in both places stage energies are summed: the chain's stages of a plan
+(`models/chain.py`, each predicted s_tau, discounted like the objective's terms) and J's TD
+targets (`models/value.py`, each observed s'), which carry it past the horizon.
 """
 
 from __future__ import annotations
