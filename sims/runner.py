@@ -236,10 +236,13 @@ def _commit() -> str | None:
 
 
 def _episode(env, planner, agent, args, total, trace, progress, episode) -> dict[str, Any]:
-    """One episode: step the task with the service's actions until it ends."""
+    """One episode: step the task with the service's actions until it ends. Besides the
+    return, it keeps the first and the last state and the mean |action| per simulator step
+    (in the action's units): where an episode failed, whether the plan sat still or moved."""
     time_step = env.reset()
-    reply = planner.step(agent, flatten(time_step.observation), None)
-    episode_return, steps = 0.0, 0
+    first = flatten(time_step.observation)
+    reply = planner.step(agent, first, None)
+    episode_return, steps, action_size = 0.0, 0, 0.0
     while not time_step.last() and (args.steps is None or total + steps < args.steps):
         rewards = []
         for _ in range(args.action_repeat):
@@ -249,6 +252,7 @@ def _episode(env, planner, agent, args, total, trace, progress, episode) -> dict
                 break
         steps += len(rewards)
         episode_return += sum(rewards)
+        action_size += float(np.mean(np.abs(reply.action))) * len(rewards)
         reply = planner.step(
             agent,
             flatten(time_step.observation),
@@ -266,7 +270,15 @@ def _episode(env, planner, agent, args, total, trace, progress, episode) -> dict
                 err=f"{trace['model_error'][-1]:.3f}",
                 plan_ms=f"{reply.solve_ms:.2f}",
             )
-    return {"episode": episode, "return": episode_return, "steps": steps, "end_step": total + steps}
+    return {
+        "episode": episode,
+        "return": episode_return,
+        "steps": steps,
+        "end_step": total + steps,
+        "first_state": first,
+        "last_state": flatten(time_step.observation),
+        "mean_abs_action": action_size / max(steps, 1),
+    }
 
 
 def _plot(

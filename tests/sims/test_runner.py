@@ -29,6 +29,9 @@ def test_runner_steps_a_suite_task_through_the_service(tmp_path, live_url):
     assert (folder / "learning.png").stat().st_size > 10_000
     episode = saved["episodes"][0]
     assert episode["steps"] == 150 and 0 < episode["return"] <= 150  # rewards lie in [0, 1]
+    assert len(episode["first_state"]) == len(episode["last_state"]) == 5  # cartpole's state
+    assert episode["first_state"] != episode["last_state"]
+    assert 0 < episode["mean_abs_action"] <= 1  # inside the action bounds, and not all zero
     stats = saved["statistics"]
     assert stats["transitions"] == 150 and stats["steps"] == 151
     assert stats["model_error"] is not None
