@@ -1,11 +1,22 @@
-"""Prometheus metrics: request counts and latencies, plan latency, model error per agent."""
+"""Prometheus metrics: request counts and latencies, plan latency, and per agent the model
+error, the cost-to-go's TD error and state, and the novelty drive's mean error."""
 
 from __future__ import annotations
 
 import time
+from typing import get_args
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client import (
+    CollectorRegistry,
+    Counter,
+    Enum,
+    Gauge,
+    Histogram,
+    generate_latest,
+)
 from starlette.types import ASGIApp, Receive, Scope, Send
+
+from service.schemas import CostToGoState
 
 LATENCY_BUCKETS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 0.1, 0.5, 2.0)
 
@@ -46,10 +57,25 @@ class Metrics:
             ["agent_id"],
             registry=self.registry,
         )
+        self.cost_to_go = Enum(
+            "worldplan_cost_to_go",
+            "State of the learned cost-to-go per agent at its last step, plan or objective "
+            "swap (off: no value term)",
+            ["agent_id"],
+            states=list(get_args(CostToGoState)),
+            registry=self.registry,
+        )
+        self.novelty_error = Gauge(
+            "worldplan_novelty_mean_error",
+            "The novelty drive's running mean prediction error e_bar per agent",
+            ["agent_id"],
+            registry=self.registry,
+        )
 
     def record(self, agent_id: str, notes) -> None:
         """Note steps or a plan (`operations.Note`s), over HTTP or the WebSocket: each one's
-        plan time (if it planned), and the agent's model error and TD error."""
+        plan time (if it planned), and the agent's model error, TD error, cost-to-go state
+        and the drive's e_bar."""
         for note in notes:
             if note.solve_time is not None:
                 self.plan.observe(note.solve_time)
@@ -57,10 +83,14 @@ class Metrics:
                 self.model_error.labels(agent_id).set(note.model_error)
             if note.td_error is not None:
                 self.value_td_error.labels(agent_id).set(note.td_error)
+            if note.cost_to_go is not None:
+                self.cost_to_go.labels(agent_id).state(note.cost_to_go)
+            if note.novelty_error is not None:
+                self.novelty_error.labels(agent_id).set(note.novelty_error)
 
     def forget(self, agent_id: str) -> None:
         """Drop a deleted agent's series."""
-        for gauge in (self.model_error, self.value_td_error):
+        for gauge in (self.model_error, self.value_td_error, self.cost_to_go, self.novelty_error):
             try:
                 gauge.remove(agent_id)
             except KeyError:

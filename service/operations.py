@@ -42,7 +42,10 @@ class Note:
     solve_time: float | None
     """Seconds the plan took, or None when the step ended an episode without planning."""
     model_error: float | None
-    td_error: float | None
+    td_error: float | None = None
+    cost_to_go: str | None = None
+    """The cost-to-go's state (`statistics.cost_to_go`), None where the note does not say."""
+    novelty_error: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,7 +141,7 @@ def _timed(agent: Agent, act, request_id: str | None = None, learning: bool = Tr
         if learning:
             notes = tuple(_note(result, error, agent) for result in results)
         else:
-            notes = tuple(Note(result.solve_time, None, None) for result in results)
+            notes = tuple(Note(result.solve_time, None) for result in results)
         untrained = learning and agent.untrained is not None
 
     def done(reply: str) -> Done:
@@ -228,4 +231,6 @@ def _note(result, model_error: float | None, agent: Agent) -> Note:
         None if result is None else result.solve_time,
         model_error,
         None if value is None else value.td_error,
+        "off" if value is None else value.status,
+        _novelty_error(agent),
     )

@@ -502,6 +502,10 @@ class AgentCreate(Body):
         )
 
 
+CostToGoState = Literal["off", "learning", "refitting", "ready"]
+"""The learned cost-to-go's state, in GET agent and in /metrics."""
+
+
 class AgentStatistics(BaseModel):
     """What an agent has done so far."""
 
@@ -515,7 +519,7 @@ class AgentStatistics(BaseModel):
     jit_pending: bool = Field(
         description="Kernels are still compiling; runs that must be reproducible wait for false"
     )
-    cost_to_go: Literal["off", "learning", "refitting", "ready"] = Field(
+    cost_to_go: CostToGoState = Field(
         "off",
         description=(
             "The learned cost-to-go: off, learning (too few TD steps yet), refitting (to a "

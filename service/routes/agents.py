@@ -9,7 +9,7 @@ from starlette.concurrency import run_in_threadpool
 
 from service import operations
 from service.deps import HostDep, MetricsDep
-from service.operations import Done
+from service.operations import Done, Note
 from service.schemas import (
     AgentCreate,
     AgentInfo,
@@ -169,9 +169,13 @@ async def add_transitions(
 
 
 @router.put("/{agent_id}/objective")
-async def set_objective(agent_id: str, body: ObjectiveSchema, host: HostDep) -> AgentInfo:
+async def set_objective(
+    agent_id: str, body: ObjectiveSchema, host: HostDep, metrics: MetricsDep
+) -> AgentInfo:
     """Replace the objective at run time; no model or network is retrained (section 3)."""
-    return await host.call(agent_id, operations.set_objective, body)
+    info = await host.call(agent_id, operations.set_objective, body)
+    metrics.record(agent_id, (Note(None, None, cost_to_go=info.statistics.cost_to_go),))
+    return info
 
 
 @router.get("/{agent_id}/model")

@@ -91,7 +91,13 @@ def test_the_value_learns_online_and_reports_itself(client):
     statistics = client.get(f"/v1/agents/{agent_id}").json()["statistics"]
     assert statistics["cost_to_go"] == "ready"
     assert statistics["value_td_error"] > 0
-    assert f'worldplan_value_td_error{{agent_id="{agent_id}"}}' in client.get("/metrics").text
+    exposition = client.get("/metrics").text
+    assert f'worldplan_value_td_error{{agent_id="{agent_id}"}}' in exposition
+    ready = f'worldplan_cost_to_go{{agent_id="{agent_id}",worldplan_cost_to_go="ready"}} 1.0'
+    assert ready in exposition
+    assert f'worldplan_cost_to_go{{agent_id="{agent_id}",worldplan_cost_to_go="learning"}} 0.0' in (
+        exposition
+    )
 
     weights = client.get(f"/v1/agents/{agent_id}/model").json()
     assert len(weights["value_phi"]) == len(weights["value_phi_target"]) > 0
@@ -135,6 +141,9 @@ def test_the_novelty_drive_learns_online_and_survives_a_restart(tmp_path):
         statistics = client.get(f"/v1/agents/{agent_id}").json()["statistics"]
         agent = client.app.state.agents.registry.get(agent_id)
         assert statistics["novelty_error"] == agent.value.novelty.mean_error
+        gauge = f'worldplan_novelty_mean_error{{agent_id="{agent_id}"}} '
+        exposition = client.get("/metrics").text
+        assert float(exposition.split(gauge)[1].split()[0]) == statistics["novelty_error"]
         psi, mean_error = agent.value.novelty.psi.copy(), agent.value.novelty.mean_error
         assert mean_error is not None and np.isfinite(psi).all()
         weights = client.get(f"/v1/agents/{agent_id}/model").json()
@@ -166,7 +175,10 @@ def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
     client.post(f"/v1/agents/{agent_id}/step", json={"state": [0.0, 0.0]})
     client.post(f"/v1/agents/{agent_id}/step", json={"state": [0.1, 0.0], "reinforcement": 1.0})
     reply = client.put(f"/v1/agents/{agent_id}/objective", json={"reinforcement_target": 0.5})
-    assert reply.json()["statistics"]["cost_to_go"] in ("refitting", "ready")
+    state = reply.json()["statistics"]["cost_to_go"]
+    assert state in ("refitting", "ready")
+    swapped = f'worldplan_cost_to_go{{agent_id="{agent_id}",worldplan_cost_to_go="{state}"}} 1.0'
+    assert swapped in client.get("/metrics").text
     deadline = time.monotonic() + 60
     while client.get(f"/v1/agents/{agent_id}").json()["statistics"]["cost_to_go"] != "ready":
         assert time.monotonic() < deadline
