@@ -232,16 +232,9 @@ def run(args: Args, url: str) -> dict[str, Any]:
     folder = args.runs_dir / args.name
     folder.mkdir(parents=True, exist_ok=True)
     greedy, planning, above = runs["greedy"], runs["planning"], runs["from above"]
-    (folder / "results.json").write_text(
-        json.dumps(
-            {
-                **results,
-                "refinement": runs["refinement"],
-                "trajectories": _trajectories(greedy, planning, above),
-            }
-        )
-        + "\n"
-    )
+    results["refinement"] = runs["refinement"]
+    results["trajectories"] = _trajectories(greedy, planning, above)
+    (folder / "results.json").write_text(json.dumps(results) + "\n")
     _plot(folder, results, greedy, planning, above, runs["refinement"])
     if args.video:
         _video(folder / "approaches.gif", _shown_episode(results), seeds, greedy, planning, above)

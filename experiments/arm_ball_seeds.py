@@ -6,7 +6,8 @@ seed and evaluation episodes, its figures under `arm-ball/ROW/seedS/`); a run al
 with the same settings is read back, so a long invocation can be resumed. The table gives, per
 seed and as the mean over seeds with a 95 % interval (Student's t): greedy's and planning's
 mean steps, the bound's, each one's excess over the bound, episodes at the bound, stalls
-(episodes over 1.5x the bound) and the from-above fractions. `arm-ball/results.json` keeps,
+(episodes over 1.5x the bound), time-outs (episodes that never reached the ball) and how many
+of those ended with the ball stopped at the table's edge, and the from-above fractions. `arm-ball/results.json` keeps,
 per row, one entry per seed with the per-episode lists.
 """
 
@@ -16,6 +17,7 @@ import atexit
 import contextlib
 import copy
 import dataclasses
+import functools
 import json
 import math
 import multiprocessing
@@ -27,6 +29,7 @@ import numpy as np
 
 from client import LocalServer
 from experiments import arm_ball_experiment
+from sims import arm_ball
 from sims.runner import merged
 
 TARGET_2 = {"objective": {"reinforcement_target": 2.0}}
@@ -52,6 +55,8 @@ with the reinforcement target 2; that with Adam steps as well; and that at N = 8
 and its learning settings are the paper row's in all four."""
 STALL = 1.5
 """An episode over this times its bound is a stall."""
+EDGE = 0.01
+"""A ball that ends within this (m) of its slides' range has stopped at the table's edge."""
 TARGETS = {
     "planning's excess over the bound at most half of greedy's": lambda m: (
         m["planning_excess"] <= 0.5 * m["greedy_excess"]
@@ -80,6 +85,10 @@ def entry(seed: int, results: dict[str, Any]) -> dict[str, Any]:
         return sum(1 for k in reach if test(steps[k], bound[k]))
 
     greedy, planning = results["greedy_steps"], results["planning_steps"]
+    timeouts = {
+        who: [k for k in reach if not results[f"{who}_reached"][k]] for who in ("greedy", "planning")
+    }
+    edge = _at_edge()
     return {
         "seed": seed,
         "greedy_steps": greedy,
@@ -96,7 +105,25 @@ def entry(seed: int, results: dict[str, Any]) -> dict[str, Any]:
         "planning_at_bound": count(planning, lambda s, b: s == b),
         "greedy_stalls": count(greedy, lambda s, b: s > STALL * b),
         "planning_stalls": count(planning, lambda s, b: s > STALL * b),
+        **{f"{who}_timeouts": len(ks) for who, ks in timeouts.items()},
+        **{
+            f"{who}_timeouts_at_edge": sum(
+                edge(results["trajectories"][who][k]["ball"][-1]) for k in ks
+            )
+            for who, ks in timeouts.items()
+        },
     }
+
+
+@functools.cache
+def _at_edge():
+    """Whether a ball position (x, y) lies at the end of its slides' range: the table's edge."""
+    ranges = arm_ball.load(0).physics.named.model.jnt_range[list(arm_ball.BALL_JOINTS)]
+
+    def test(ball: list[float]) -> bool:
+        return bool(np.any(np.minimum(ball - ranges[:, 0], ranges[:, 1] - ball) < EDGE))
+
+    return test
 
 
 MEASURES = (
@@ -109,6 +136,10 @@ MEASURES = (
     "planning_at_bound",
     "greedy_stalls",
     "planning_stalls",
+    "greedy_timeouts",
+    "planning_timeouts",
+    "greedy_timeouts_at_edge",
+    "planning_timeouts_at_edge",
     "from_above_fraction",
     "default_above_fraction",
 )
@@ -241,9 +272,10 @@ def summary(table: dict[str, Any]) -> str:
     targets."""
     head = (
         "| row | seed | greedy | planning | bound | greedy excess | planning excess | "
-        "at bound (greedy, planning) | stalls (greedy, planning) | from above | default above |"
+        "at bound (greedy, planning) | stalls (greedy, planning) | time-outs (greedy, planning) "
+        "| of them, ball at the table's edge | from above | default above |"
     )
-    lines = [head, "|" + "---|" * 11]
+    lines = [head, "|" + "---|" * 13]
     for name, row in table["rows"].items():
         for e in row["seeds"]:
             lines.append(_line(name, str(e["seed"]), e, None))
@@ -270,5 +302,7 @@ def _line(row: str, seed: str, values: dict, interval: dict | None) -> str:
         f"{cell('bound_mean')} | {cell('greedy_excess')} | {cell('planning_excess')} | "
         f"{cell('greedy_at_bound', count)}, {cell('planning_at_bound', count)} | "
         f"{cell('greedy_stalls', count)}, {cell('planning_stalls', count)} | "
+        f"{cell('greedy_timeouts', count)}, {cell('planning_timeouts', count)} | "
+        f"{cell('greedy_timeouts_at_edge', count)}, {cell('planning_timeouts_at_edge', count)} | "
         f"{cell('from_above_fraction', 0, True)} | {cell('default_above_fraction', 0, True)} |"
     )

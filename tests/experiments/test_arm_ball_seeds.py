@@ -13,13 +13,21 @@ from experiments import arm_ball_seeds
 from experiments.arm_ball_experiment import Args
 
 
-def _results(greedy, planning, bound, above=0.9, default=0.0) -> dict:
+def _results(greedy, planning, bound, above=0.9, default=0.0, balls=None) -> dict:
+    """A run's results: the episodes that took 200 steps timed out, each ball ending at
+    `balls[k]` (default: mid-table)."""
+    balls = balls or [[0.5, 0.0]] * len(bound)
     return {
         "greedy_steps": greedy,
         "planning_steps": planning,
+        "greedy_reached": [s < 200 for s in greedy],
+        "planning_reached": [s < 200 for s in planning],
         "min_steps": bound,
         "from_above_fraction": above,
         "default_above_fraction": default,
+        "trajectories": {
+            who: [{"ball": [[0.5, 0.0], ball]} for ball in balls] for who in ("greedy", "planning")
+        },
     }
 
 
@@ -30,6 +38,14 @@ def test_an_entry_measures_each_strategy_against_the_bound():
     assert e["planning_excess"] == pytest.approx((0 + 2 + 11) / 3)
     assert (e["greedy_at_bound"], e["planning_at_bound"]) == (1, 1)
     assert (e["greedy_stalls"], e["planning_stalls"]) == (1, 1)  # 30 > 1.5 x 20, 31 too
+    assert e["greedy_timeouts"] == e["planning_timeouts"] == 0
+
+
+def test_time_outs_are_counted_and_so_are_those_with_the_ball_at_the_table_s_edge():
+    balls = [[0.5, 0.0], [0.6, -0.398], [0.5, 0.1]]  # y's range ends at -0.4: the second
+    e = arm_ball_seeds.entry(0, _results([200, 200, 30], [200, 20, 200], [10, 12, 20], balls=balls))
+    assert (e["greedy_timeouts"], e["planning_timeouts"]) == (2, 2)
+    assert (e["greedy_timeouts_at_edge"], e["planning_timeouts_at_edge"]) == (1, 0)
 
 
 def test_the_mean_over_seeds_has_student_s_interval_and_the_targets_are_judged():
