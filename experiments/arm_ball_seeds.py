@@ -7,8 +7,8 @@ with the same settings is read back, so a long invocation can be resumed. The ta
 seed and as the mean over seeds with a 95 % interval (Student's t): greedy's and planning's
 mean steps, the bound's, each one's excess over the bound, episodes at the bound, stalls
 (episodes over 1.5x the bound), time-outs (episodes that never reached the ball) and how many
-of those ended with the ball stopped at the table's edge, and the from-above fractions. `arm-ball/results.json` keeps,
-per row, one entry per seed with the per-episode lists.
+of those ended with the ball stopped at the table's edge, and the from-above fractions.
+`arm-ball/results.json` keeps, per row, one entry per seed with the per-episode lists.
 """
 
 from __future__ import annotations
@@ -86,7 +86,8 @@ def entry(seed: int, results: dict[str, Any]) -> dict[str, Any]:
 
     greedy, planning = results["greedy_steps"], results["planning_steps"]
     timeouts = {
-        who: [k for k in reach if not results[f"{who}_reached"][k]] for who in ("greedy", "planning")
+        who: [k for k in reach if not results[f"{who}_reached"][k]]
+        for who in ("greedy", "planning")
     }
     edge = _at_edge()
     return {
