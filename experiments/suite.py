@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 from dm_control import suite
+from filelock import FileLock
 
 from client import PlannerClient
 from sims import runner
@@ -109,33 +110,48 @@ def score(returns_by_seed: dict[str, list[float]]) -> float:
 
 
 def run(args: Args, url: str) -> dict[str, Any]:
-    """Run what is missing; write runs/suite/results.json and curves.png."""
+    """Run what is missing; write runs/suite/results.json and curves.png. Invocations may run
+    side by side into one runs folder (other tasks or seeds): each merges what it ran into
+    results.json under a file lock, re-read there, so none overwrites another's seeds."""
     folder = args.runs_dir / "suite"
+    folder.mkdir(parents=True, exist_ok=True)
     path = folder / "results.json"
-    results = json.loads(path.read_text()) if path.exists() else {"tasks": {}}
+    overrides = {"steps": args.steps, "action_repeat": args.action_repeat, "agent": args.agent}
     for task in args.tasks:
-        entry = results["tasks"].setdefault(task, {"seeds": {}})
-        entry["tdmpc2_100k"] = TDMPC2_100K[task]
-        entry.setdefault("random", float(np.mean(runner.random_returns(*_split(task)))))
-        overrides = {"steps": args.steps, "action_repeat": args.action_repeat}
-        overrides["agent"] = args.agent
-        if entry.get("settings") not in (None, overrides):
-            entry["seeds"] = {}  # other settings: these seeds are not comparable
-        entry["settings"] = overrides
-        for seed in args.seeds:  # each run also checks the effective configuration
-            entry["seeds"][str(seed)] = run_one(args, task, seed, url)
-        entry["seeds"] = dict(sorted(entry["seeds"].items(), key=lambda item: int(item[0])))
-        entry["score"] = score(entry["seeds"])
-        entry["within_10_percent"] = bool(entry["score"] >= 0.9 * entry["tdmpc2_100k"])
-        folder.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(results, indent=2) + "\n")  # after every task: resumable
-    # the table in the suite's own order, whichever invocations ran which parts
+        seeds = {str(seed): run_one(args, task, seed, url) for seed in args.seeds}
+        with FileLock(folder / ".results.lock"):
+            results = _read(path)
+            entry = results["tasks"].setdefault(task, {"seeds": {}})
+            if entry.get("settings") not in (None, overrides):
+                entry["seeds"] = {}  # other settings: these seeds are not comparable
+            entry["settings"] = overrides
+            entry["tdmpc2_100k"] = TDMPC2_100K[task]
+            if "random" not in entry:
+                entry["random"] = float(np.mean(runner.random_returns(*_split(task))))
+            merged = {**entry["seeds"], **seeds}
+            entry["seeds"] = dict(sorted(merged.items(), key=lambda item: int(item[0])))
+            entry["score"] = score(entry["seeds"])
+            entry["within_10_percent"] = bool(entry["score"] >= 0.9 * entry["tdmpc2_100k"])
+            _write(path, results, args.runs_dir)  # after every task: resumable
+    with FileLock(folder / ".results.lock"):
+        results = _read(path)
+        _write(path, results, args.runs_dir)
+        _plot(folder / "curves.png", results)
+    return results
+
+
+def _read(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text()) if path.exists() else {"tasks": {}}
+
+
+def _write(path: Path, results: dict[str, Any], runs_dir: Path) -> None:
+    """results.json with the tasks in the suite's own order, whichever invocations ran which."""
     order = list(TDMPC2_100K)
     results["tasks"] = dict(sorted(results["tasks"].items(), key=lambda i: order.index(i[0])))
-    results["runs_dir"] = str(args.runs_dir)
-    path.write_text(json.dumps(results, indent=2) + "\n")
-    _plot(folder / "curves.png", results)
-    return results
+    results["runs_dir"] = str(runs_dir)
+    partial = path.with_suffix(".json.tmp")
+    partial.write_text(json.dumps(results, indent=2) + "\n")
+    partial.replace(path)  # a reader never sees half a file
 
 
 def summary(results: dict[str, Any]) -> str:

@@ -53,3 +53,21 @@ def test_a_changed_agent_setting_is_a_different_run(tmp_path, live_url):
     suite.run(other, live_url)
     after = json.loads(saved.read_text())
     assert after["settings"]["config"]["value"]["enabled"] is False
+
+
+def _invocation(seed: int, runs_dir, url: str) -> None:
+    suite.run(
+        suite.Args(tasks=("cartpole-balance",), seeds=(seed,), steps=20, runs_dir=runs_dir), url
+    )
+
+
+def test_invocations_side_by_side_keep_each_other_s_seeds(tmp_path, live_url):
+    """Two invocations into one runs folder at once, one seed each, in processes of their own
+    (as the suite is spread over the cores): results.json ends with both seeds."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(2, multiprocessing.get_context("spawn")) as pool:
+        list(pool.map(_invocation, (0, 1), (tmp_path, tmp_path), (live_url, live_url)))
+    saved = json.loads((tmp_path / "suite" / "results.json").read_text())
+    assert list(saved["tasks"]["cartpole-balance"]["seeds"]) == ["0", "1"]
