@@ -59,8 +59,8 @@ class Metrics:
         )
         self.cost_to_go = Enum(
             "worldplan_cost_to_go",
-            "State of the learned cost-to-go per agent at its last step, plan or objective "
-            "swap (off: no value term)",
+            "State of the learned cost-to-go per agent at its last step or objective swap "
+            "(off: no value term)",
             ["agent_id"],
             states=list(get_args(CostToGoState)),
             registry=self.registry,
