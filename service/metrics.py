@@ -45,32 +45,33 @@ class Metrics:
             buckets=LATENCY_BUCKETS,
             registry=self.registry,
         )
-        self.model_error = Gauge(
-            "worldplan_model_error",
-            "Current model error per agent",
-            ["agent_id"],
-            registry=self.registry,
+        self._per_agent: list[Gauge | Enum] = []  # the series `forget` drops
+        self.model_error = self._agent_series(
+            Gauge, "worldplan_model_error", "Current model error per agent"
         )
-        self.value_td_error = Gauge(
+        self.value_td_error = self._agent_series(
+            Gauge,
             "worldplan_value_td_error",
             "Recent RMS TD error of the learned cost-to-go per agent",
-            ["agent_id"],
-            registry=self.registry,
         )
-        self.cost_to_go = Enum(
+        self.cost_to_go = self._agent_series(
+            Enum,
             "worldplan_cost_to_go",
             "State of the learned cost-to-go per agent at its last step or objective swap "
             "(off: no value term)",
-            ["agent_id"],
             states=list(get_args(CostToGoState)),
-            registry=self.registry,
         )
-        self.novelty_error = Gauge(
+        self.novelty_error = self._agent_series(
+            Gauge,
             "worldplan_novelty_mean_error",
             "The novelty drive's running mean prediction error e_bar per agent",
-            ["agent_id"],
-            registry=self.registry,
         )
+
+    def _agent_series(self, kind: type, name: str, documentation: str, **options):
+        """A collector labelled by agent_id, registered, and listed for `forget`."""
+        series = kind(name, documentation, ["agent_id"], registry=self.registry, **options)
+        self._per_agent.append(series)
+        return series
 
     def record(self, agent_id: str, notes) -> None:
         """Note steps or a plan (`operations.Note`s), over HTTP or the WebSocket: each one's
@@ -90,9 +91,9 @@ class Metrics:
 
     def forget(self, agent_id: str) -> None:
         """Drop a deleted agent's series."""
-        for gauge in (self.model_error, self.value_td_error, self.cost_to_go, self.novelty_error):
+        for series in self._per_agent:
             try:
-                gauge.remove(agent_id)
+                series.remove(agent_id)
             except KeyError:
                 pass
 
