@@ -33,8 +33,8 @@ class NumpyPlanner:
         self.s_mean, self.s_std, self.a_mean, self.a_std = parts[:4]
         self.y_mean, self.y_std, self.r_mean, self.r_std = parts[4:]
         self.target, self.g, self.c, self.targets, self.w = planner._arrays_for(
-            planner.config.horizon
-        )
+            planner.config.horizon, planner.value_ready
+        ).values()
         self.eta = getattr(planner.solver, "eta", None)  # the descent's eta(tau)
         self.low, self.high = planner.low, planner.high
         self.iterations = planner.config.iterations

@@ -239,7 +239,7 @@ class Planner:
         self.solver = make_solver(self.chain, config)
         resting = np.clip(0.0, self.low, self.high)  # the admissible action nearest zero
         self._resting_plan = np.tile(resting, (config.horizon, 1))
-        self._objective_cache: dict[tuple[int, bool], list[NDArray[np.float64]]] = {}
+        self._objective_cache: dict[tuple[int, bool], dict[str, NDArray[np.float64]]] = {}
         self._objective_version = 0
         self.objective = objective or Objective()
 
@@ -267,18 +267,19 @@ class Planner:
             active,
         )
 
-    def _arrays_for(self, active: int) -> list[NDArray[np.float64]]:
-        """The objective arrays for `active` stages; once the cost-to-go is in the energy,
-        stage tau's weights are discounted by gamma^(tau - 1), so that the energy is the
-        discounted sum that J continues (a short plan closed by the exact J is optimal)."""
-        key = (active, self.value_ready)
+    def _arrays_for(self, active: int, closed: bool) -> dict[str, NDArray[np.float64]]:
+        """The objective arrays for `active` stages, by input name; once the cost-to-go is in
+        the energy (`closed`), stage tau's weights are discounted by gamma^(tau - 1), so that
+        the energy is the discounted sum that J continues (a short plan closed by the exact J
+        is optimal)."""
+        key = (active, closed)
         if key not in self._objective_cache:
             arrays = self._objective_arrays(self._objective, active)
-            if self.value_ready:
+            if closed:
                 stages = np.arange(self.config.horizon)
                 discount = self.value.config.discount**stages
                 arrays[1], arrays[4] = arrays[1] * discount, arrays[4] * discount
-            self._objective_cache[key] = arrays
+            self._objective_cache[key] = dict(zip(OBJECTIVE_NAMES, arrays, strict=True))
         return self._objective_cache[key]
 
     @property
@@ -354,9 +355,9 @@ class Planner:
             self._gradients[mode] = Kernel(self.chain.gradient(mode))
         kernel = self._gradients[mode]
         kernel.refresh()
-        kernel.set_named({**self._values(x0, c0, norm), "U": columns})
-        arrays = self._arrays_for(self.config.horizon)
-        kernel.set_named(dict(zip(OBJECTIVE_NAMES, arrays, strict=True)))
+        scale = self._value_scale()
+        kernel.set_named({**self._values(x0, c0, norm, scale), "U": columns})
+        kernel.set_named(self._arrays_for(self.config.horizon, scale > 0))
         kernel.trigger()
         energy, grad = kernel.outputs
         return float(energy[0, 0]), grad.T.copy()
@@ -373,20 +374,27 @@ class Planner:
         above = np.flatnonzero(effect.ravel() > error)
         return int(above[-1]) + 1 if above.size else 1
 
-    def _values(self, x0: NDArray, c0: NDArray, norm: NDArray) -> dict[str, NDArray]:
-        """The chain inputs that change from plan to plan."""
+    def _values(
+        self, x0: NDArray, c0: NDArray, norm: NDArray, scale: float
+    ) -> dict[str, NDArray | float]:
+        """The chain inputs that change from plan to plan; `scale` is `_value_scale()`."""
         values = {"x0": x0, "c0": c0, "theta": self.gradient_theta, "norm": norm}
         if self.value is not None:
             values["phi"] = self.value.phi
-            values["value_scale"] = np.array(self.value.scale(self.config.horizon))
+            values["value_scale"] = scale
             if self.value.novelty is not None:
                 values.update(self.value.drive(self.config.horizon))
         return values
 
+    def _value_scale(self) -> float:
+        """The chain's factor on J(s_N) for this plan: 0 without a cost-to-go or until it is
+        ready (computed once per plan: every input that depends on it agrees)."""
+        return 0.0 if self.value is None else self.value.scale(self.config.horizon)
+
     @property
     def value_ready(self) -> bool:
         """Whether the cost-to-go is in the energy (False without one, or until it is ready)."""
-        return self.value is not None and self.value.scale(self.config.horizon) > 0
+        return self._value_scale() > 0
 
     def plan(
         self,
@@ -404,10 +412,11 @@ class Planner:
         initial = rows.T  # the chain's (action_dim, N) columns, Fortran-ordered
         norm = self.model.norm_vector()
         horizon = self.horizon_for(x0, c0, initial, norm)
-        closed = self.value_ready
+        scale = self._value_scale()
+        closed = scale > 0
         problem = Problem(
-            values=self._values(x0, c0, norm),
-            fixed=dict(zip(OBJECTIVE_NAMES, self._arrays_for(horizon), strict=True)),
+            values=self._values(x0, c0, norm, scale),
+            fixed=self._arrays_for(horizon, closed),
             low=self.low,
             high=self.high,
             theta_predict=self.model.theta,

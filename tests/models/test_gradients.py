@@ -96,7 +96,7 @@ def test_context_changes_the_gradient_of_an_elman_model():
 def test_gradient_vanishes_for_actions_outside_the_active_stages():
     planner = _planner("mlp", {})
     state, plan = np.ones(3), np.zeros((5, 2))
-    inputs = planner._arrays_for(2)
+    inputs = planner._arrays_for(2, closed=False).values()
     energy, grad = planner.chain.gradient("forward")(
         state, np.zeros(0), plan.T, planner.gradient_theta, planner.model.norm_vector(), *inputs
     )
