@@ -163,6 +163,12 @@ def _parser() -> argparse.ArgumentParser:
     experiment.add_argument("--max-failures", type=int, default=50, help="pole-balancing")
     experiment.add_argument("--episodes", type=int, default=60, help="arm-ball: to learn")
     experiment.add_argument(
+        "--rows",
+        type=lambda text: tuple(text.split(",")),
+        default=None,
+        help="arm-ball --seeds: only these rows of settings, ROW,... (default: every row)",
+    )
+    experiment.add_argument(
         "--video", action="store_true", help="arm-ball: render approaches.gif (EGL, headless)"
     )
     experiment.add_argument(
@@ -286,8 +292,16 @@ def experiment(args: argparse.Namespace) -> None:
             runs_dir=args.runs_dir,
         ),
     )
+    if args.rows is not None and (args.name != "arm-ball" or args.seeds is None):
+        raise SystemExit("--rows: only for arm-ball with --seeds")
     if args.name == "arm-ball" and args.seeds is not None:  # its workers start their servers
-        table = arm_ball_seeds.run_seeds(settings, args.seeds, args.url, args.agent)
+        rows = arm_ball_seeds.ROWS
+        if args.rows is not None:
+            unknown = [name for name in args.rows if name not in rows]
+            if unknown:
+                raise SystemExit(f"--rows: unknown {unknown}; the rows are {list(rows)}")
+            rows = {name: rows[name] for name in args.rows}
+        table = arm_ball_seeds.run_seeds(settings, args.seeds, args.url, args.agent, rows)
         print(arm_ball_seeds.summary(table))
         return
     with LocalServer() if args.url is None else nullcontext(args.url) as url:

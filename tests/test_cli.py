@@ -37,6 +37,15 @@ def test_an_unreachable_service_is_one_line_not_a_traceback():
     assert "Traceback" not in done.stderr
 
 
+def test_arm_ball_rows_must_be_rows_of_the_table():
+    done = _worldplan("experiment", "arm-ball", "--seeds", "0", "--rows", "paper,nope")
+    assert done.returncode == 1
+    assert "--rows: unknown ['nope']; the rows are ['paper'" in done.stderr
+    assert "Traceback" not in done.stderr
+    done = _worldplan("experiment", "suite", "--rows", "paper")
+    assert "--rows: only for arm-ball with --seeds" in done.stderr
+
+
 def test_run_against_a_shared_server_deletes_its_agent_and_says_what_ran(live_url, tmp_path):
     before = httpx.get(live_url + "/v1/agents").json()["agents"]
     done = subprocess.run(
