@@ -15,6 +15,7 @@ from bench import jax_planner
 from bench.numpy_planner import NumpyPlanner
 from bench.report import percentiles, print_table, write_json
 from models import ModelConfig, Objective, Planner, PlannerConfig, StateTerm, WorldModel
+from models.solvers.descent import descent_step
 from models.value import ValueConfig, ValueFunction
 
 
@@ -127,7 +128,11 @@ def prepare_case(case: Case, progress: tqdm) -> tuple[dict[str, dict], Timed, Pl
         planner.plan(states[0])  # the first plan never waits for the compiler
         cold = time.perf_counter() - start
         compiled = planner.wait_compiled() if variant != "ipopt" else False
-        rows[variant] = {"compiled": compiled, "first_plan_ms": cold * 1e3}
+        rows[variant] = {
+            "compiled": compiled,
+            "first_plan_ms": cold * 1e3,
+            "step_instructions": _step_instructions(planner),
+        }
         progress.update()
     reverse = planners["reverse"]
     reference = NumpyPlanner(reverse)
@@ -146,14 +151,29 @@ def prepare_case(case: Case, progress: tqdm) -> tuple[dict[str, dict], Timed, Pl
         "ipopt": (planners["ipopt"].plan, max(case.repeats // 20, ROUNDS)),
         "numpy": (lambda s: reference.plan(s, zeros), max(case.repeats // 10, 2 * ROUNDS)),
     }
-    if reverse.solver.fused:  # the compiled fused descent alone, on the inputs of its last plan
-        trigger = reverse.solver.kernel.trigger
-        timed["reverse, kernel only"] = (lambda _: trigger(), case.repeats)
-        rows["reverse, kernel only"] = {"compiled": rows["reverse"]["compiled"]}
+    for variant in ("reverse", "reverse, cost-to-go"):  # the compiled fused descent alone,
+        solver = planners[variant].solver  # on the inputs of its last plan
+        if solver.fused:
+            timed[f"{variant}, kernel only"] = (_trigger(solver.kernel), case.repeats)
+            rows[f"{variant}, kernel only"] = {"compiled": rows[variant]["compiled"]}
     rows["numpy"] = {"compiled": False}
     progress.update()
     timed = {(case.name, v): (f, states, n // ROUNDS) for v, (f, n) in timed.items()}
     return rows, timed, reverse
+
+
+def _trigger(kernel) -> Callable[[np.ndarray], None]:
+    return lambda _: kernel.trigger()
+
+
+def _step_instructions(planner: Planner) -> int | None:
+    """Instructions of one expanded descent step (energy, gradient and update), the
+    arithmetic a plan repeats per iteration; None for other solvers or unexpanded chains."""
+    if planner.config.solver != "gradient":
+        return None
+    config = planner.config
+    step = descent_step(planner.chain, config.gradient, config.step_rule)
+    return step.n_instructions() if step.is_a("SXFunction") else None
 
 
 def add_jax_peer(case: Case, rows: dict[str, dict], timed: Timed, reverse: Planner) -> None:
@@ -241,7 +261,8 @@ def case_table(case: Case, rows: dict[str, dict], times: dict) -> list[dict]:
     jax_p50 = percentiles(times[(case.name, "jax")])["p50_us"] if "jax" in rows else None
     reverse_p50 = percentiles(times[(case.name, "reverse")])["p50_us"]
     variants = ("reverse", "reverse, kernel only", "reverse, adam step", "reverse, cost-to-go")
-    variants += ("reverse, cost-to-go + novelty", "forward", "ipopt", "jax", "numpy")
+    variants += ("reverse, cost-to-go, kernel only", "reverse, cost-to-go + novelty")
+    variants += ("forward", "ipopt", "jax", "numpy")
     for variant in variants:
         if variant in rows:
             row = {"case": case.name, "variant": variant, **rows[variant]}
@@ -251,6 +272,34 @@ def case_table(case: Case, rows: dict[str, dict], times: dict) -> list[dict]:
             if jax_p50 is not None:
                 row["time_vs_jax_p50"] = row["p50_us"] / jax_p50
             table.append(row)
+    return table
+
+
+def cost_to_go_table(rows: list[dict]) -> list[dict]:
+    """Per case, the plan with the cost-to-go against the plan without it: whole plan and
+    compiled kernel (p50 time), and one descent step's instructions, the arithmetic yardstick
+    the kernel's time ratio follows."""
+    by = {(r["case"], r["variant"]): r for r in rows}
+    table = []
+    for case in dict.fromkeys(r["case"] for r in rows):
+        plain, value = by.get((case, "reverse")), by.get((case, "reverse, cost-to-go"))
+        if plain is None or value is None:
+            continue
+        kernels = (
+            by.get((case, "reverse, kernel only")),
+            by.get((case, "reverse, cost-to-go, kernel only")),
+        )
+        counts = plain.get("step_instructions"), value.get("step_instructions")
+        table.append(
+            {
+                "case": case,
+                "plan_ratio": value["p50_us"] / plain["p50_us"],
+                "kernel_ratio": kernels[1]["p50_us"] / kernels[0]["p50_us"]
+                if None not in kernels
+                else None,
+                "instruction_ratio": counts[1] / counts[0] if None not in counts else None,
+            }
+        )
     return table
 
 
@@ -304,6 +353,7 @@ def main(output: Path) -> dict:
             "time_vs_reverse_p50",
             "time_vs_jax_p50",
             "first_plan_ms",
+            "step_instructions",
         ],
     )
     print_table(
@@ -322,9 +372,17 @@ def main(output: Path) -> dict:
     print_table(
         "Learning cost per transition (microseconds)", training, ["step", "p50_us", "p99_us"]
     )
+    value_cost = cost_to_go_table(rows)
+    print_table(
+        "The cost-to-go's cost: plan, kernel and one descent step's instructions, against the "
+        "same without it (target for the plan: at most 1.2x)",
+        value_cost,
+        ["case", "plan_ratio", "kernel_ratio", "instruction_ratio"],
+    )
     result = {
         "machine": _machine(),
         "latency": rows,
+        "cost_to_go": value_cost,
         "scaling": scaling,
         "scaling_fit": fit,
         "training": training,
