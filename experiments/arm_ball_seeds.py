@@ -49,10 +49,16 @@ ROWS = {
     "target-2-adam-n8": merged(
         merged(merged(arm_ball_experiment.default_agent(), TARGET_2), ADAM), N_8
     ),
+    "target-2-adam-150": merged(merged(arm_ball_experiment.default_agent(), TARGET_2), ADAM),
 }
 """The paper's settings (N = 4, 9 fixed steps, g = 1.3^tau, eta = 0.05 * 0.9^tau); the same
-with the reinforcement target 2; that with Adam steps as well; and that at N = 8. The model
-and its learning settings are the paper row's in all four."""
+with the reinforcement target 2; that with Adam steps as well; that at N = 8; and the third
+row learning from 150 episodes instead of 60 (LEARN_EPISODES). The model and its learning
+settings are the paper row's in all five."""
+LEARN_EPISODES = {"target-2-adam-150": 150}
+"""Rows that learn from more episodes than the experiment's `--episodes`: more of the
+transitions near the workspace's edges (the table, the arm's reach, the ball at a wall),
+where the model's errors made the arm time out or stall."""
 STALL = 1.5
 """An episode over this times its bound is a stall."""
 EDGE = 0.01
@@ -193,7 +199,12 @@ def run_seeds(
     }
     runs = [
         dataclasses.replace(
-            args, seed=seed, name=f"arm-ball/{name}/seed{seed}", agent=agent, video=False
+            args,
+            seed=seed,
+            name=f"arm-ball/{name}/seed{seed}",
+            agent=agent,
+            video=False,
+            learn_episodes=LEARN_EPISODES.get(name, args.learn_episodes),
         )
         for name, agent in settings.items()
         for seed in seeds

@@ -81,11 +81,15 @@ def test_a_short_run_of_two_seeds_writes_one_table(tmp_path, live_url):
     assert (tmp_path / "arm-ball" / "paper" / "seed1" / "results.json").exists()
 
 
-def test_the_second_row_runs_and_a_second_invocation_reads_it_back(tmp_path, live_url):
+def test_the_second_row_runs_and_a_second_invocation_reads_it_back(
+    tmp_path, live_url, monkeypatch
+):
     rows = {"target-2": arm_ball_seeds.ROWS["target-2"]}
     args = Args(learn_episodes=1, eval_episodes=2, runs_dir=tmp_path)
+    monkeypatch.setitem(arm_ball_seeds.LEARN_EPISODES, "target-2", 2)  # a row's own count
     first = arm_ball_seeds.run_seeds(args, (0,), live_url, rows=rows)
     stored = tmp_path / "arm-ball" / "target-2" / "seed0" / "results.json"
+    assert len(json.loads(stored.read_text())["learning"]) == 2
     stamp = stored.stat().st_mtime_ns
     again = arm_ball_seeds.run_seeds(args, (0,), live_url, rows=rows)
     assert stored.stat().st_mtime_ns == stamp  # read back, not run again
