@@ -50,12 +50,15 @@ ROWS = {
         merged(merged(arm_ball_experiment.default_agent(), TARGET_2), ADAM), N_8
     ),
     "target-2-adam-150": merged(merged(arm_ball_experiment.default_agent(), TARGET_2), ADAM),
+    "target-2-adam-n8-150": merged(
+        merged(merged(arm_ball_experiment.default_agent(), TARGET_2), ADAM), N_8
+    ),
 }
 """The paper's settings (N = 4, 9 fixed steps, g = 1.3^tau, eta = 0.05 * 0.9^tau); the same
 with the reinforcement target 2; that with Adam steps as well; that at N = 8; and the third
-row learning from 150 episodes instead of 60 (LEARN_EPISODES). The model and its learning
-settings are the paper row's in all five."""
-LEARN_EPISODES = {"target-2-adam-150": 150}
+and fourth rows learning from 150 episodes instead of 60 (LEARN_EPISODES). The model and its
+learning settings are the paper row's in all six."""
+LEARN_EPISODES = {"target-2-adam-150": 150, "target-2-adam-n8-150": 150}
 """Rows that learn from more episodes than the experiment's `--episodes`: more of the
 transitions near the workspace's edges (the table, the arm's reach, the ball at a wall),
 where the model's errors made the arm time out or stall."""
