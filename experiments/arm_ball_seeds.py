@@ -272,14 +272,20 @@ def _run_one(run: arm_ball_experiment.Args) -> dict[str, Any]:
 
 def _finished(args: arm_ball_experiment.Args) -> dict[str, Any] | None:
     """The results of this (row, seed) if an earlier invocation ran it with the same settings
-    (so that a long run can be resumed), else None."""
+    (so that a long run can be resumed), else None; a ValueError, before anything runs, if
+    its folder holds a run with other settings (an override, other episodes), which running
+    would overwrite."""
     path = args.runs_dir / args.name / "results.json"
     if not path.exists():
         return None
     results = json.loads(path.read_text())
     ran = {k: v for k, v in results["args"].items() if k != "runs_dir"}  # moved: the same run
-    same = {k: v for k, v in dataclasses.asdict(args).items() if k != "runs_dir"} == ran
-    return results if same else None
+    if {k: v for k, v in dataclasses.asdict(args).items() if k != "runs_dir"} != ran:
+        raise ValueError(
+            f"{path.parent} holds a run with other settings; give another --runs-dir, or "
+            "remove that folder to run it again"
+        )
+    return results
 
 
 def summary(table: dict[str, Any]) -> str:

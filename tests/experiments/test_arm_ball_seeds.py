@@ -81,9 +81,7 @@ def test_a_short_run_of_two_seeds_writes_one_table(tmp_path, live_url):
     assert (tmp_path / "arm-ball" / "paper" / "seed1" / "results.json").exists()
 
 
-def test_the_second_row_runs_and_a_second_invocation_reads_it_back(
-    tmp_path, live_url, monkeypatch
-):
+def test_the_second_row_runs_and_a_second_invocation_reads_it_back(tmp_path, live_url, monkeypatch):
     rows = {"target-2": arm_ball_seeds.ROWS["target-2"]}
     args = Args(learn_episodes=1, eval_episodes=2, runs_dir=tmp_path)
     monkeypatch.setitem(arm_ball_seeds.LEARN_EPISODES, "target-2", 2)  # a row's own count
@@ -94,6 +92,10 @@ def test_the_second_row_runs_and_a_second_invocation_reads_it_back(
     again = arm_ball_seeds.run_seeds(args, (0,), live_url, rows=rows)
     assert stored.stat().st_mtime_ns == stamp  # read back, not run again
     assert again["rows"]["target-2"]["seeds"] == first["rows"]["target-2"]["seeds"]
+    other = {"planner": {"iterations": 3}}  # other settings: refused, the run kept
+    with pytest.raises(ValueError, match="holds a run with other settings"):
+        arm_ball_seeds.run_seeds(args, (0,), live_url, overrides=other, rows=rows)
+    assert stored.stat().st_mtime_ns == stamp
     assert first["rows"]["target-2"]["agent"]["objective"]["reinforcement_target"] == 2
 
 
