@@ -42,23 +42,24 @@ eta(tau) = 0.05 * 0.9^tau."""
 N_8 = {"planner": {"horizon": 8}}
 """Eight model copies in the chain instead of the paper's four: a look-ahead of 0.4 s (eight
 0.05 s control steps), about a quarter of a typical approach."""
+_PAPER = arm_ball_experiment.default_agent()
+_TARGET_2_ADAM = merged(merged(_PAPER, TARGET_2), ADAM)
+MORE_EPISODES = 150
+"""Learning episodes of the `-150` rows, instead of the experiment's `--episodes` (60)."""
 ROWS = {
-    "paper": arm_ball_experiment.default_agent(),
-    "target-2": merged(arm_ball_experiment.default_agent(), TARGET_2),
-    "target-2-adam": merged(merged(arm_ball_experiment.default_agent(), TARGET_2), ADAM),
-    "target-2-adam-n8": merged(
-        merged(merged(arm_ball_experiment.default_agent(), TARGET_2), ADAM), N_8
-    ),
-    "target-2-adam-150": merged(merged(arm_ball_experiment.default_agent(), TARGET_2), ADAM),
-    "target-2-adam-n8-150": merged(
-        merged(merged(arm_ball_experiment.default_agent(), TARGET_2), ADAM), N_8
-    ),
+    "paper": _PAPER,
+    "target-2": merged(_PAPER, TARGET_2),
+    "target-2-adam": _TARGET_2_ADAM,
+    "target-2-adam-n8": merged(_TARGET_2_ADAM, N_8),
+    f"target-2-adam-{MORE_EPISODES}": _TARGET_2_ADAM,
+    f"target-2-adam-n8-{MORE_EPISODES}": merged(_TARGET_2_ADAM, N_8),
 }
+ROWS = {name: copy.deepcopy(settings) for name, settings in ROWS.items()}  # none shares a dict
 """The paper's settings (N = 4, 9 fixed steps, g = 1.3^tau, eta = 0.05 * 0.9^tau); the same
 with the reinforcement target 2; that with Adam steps as well; that at N = 8; and the third
-and fourth rows learning from 150 episodes instead of 60 (LEARN_EPISODES). The model and its
-learning settings are the paper row's in all six."""
-LEARN_EPISODES = {"target-2-adam-150": 150, "target-2-adam-n8-150": 150}
+and fourth rows learning from MORE_EPISODES episodes instead of 60 (LEARN_EPISODES). The
+model and its learning settings are the paper row's in all six."""
+LEARN_EPISODES = {name: MORE_EPISODES for name in ROWS if name.endswith(f"-{MORE_EPISODES}")}
 """Rows that learn from more episodes than the experiment's `--episodes`: more of the
 transitions near the workspace's edges (the table, the arm's reach, the ball at a wall),
 where the model's errors made the arm time out or stall."""
