@@ -139,7 +139,9 @@ def _parser() -> argparse.ArgumentParser:
     experiment = commands.add_parser(
         "experiment", help="reproduce an experiment of the paper", formatter_class=_Help
     )
-    experiment.add_argument("name", choices=["pole-balancing", "arm-ball", "cartpole", "suite"])
+    experiment.add_argument(
+        "name", choices=["pole-balancing", "arm-ball", "cartpole", "suite", "probes"]
+    )
     experiment.add_argument("--seed", type=int, default=0, help="seeds the task and the agent")
     experiment.add_argument(
         "--seeds",
@@ -152,7 +154,8 @@ def _parser() -> argparse.ArgumentParser:
         "--tasks",
         type=lambda text: tuple(text.split(",")),
         default=None,
-        help="suite: DOMAIN-TASK,... (default: all eight)",
+        help="suite: DOMAIN-TASK,... (default: all eight); probes: one task (default "
+        "pendulum-swingup)",
     )
     experiment.add_argument(
         "--steps", type=int, default=100_000, help="suite: simulator steps per task and seed"
@@ -161,7 +164,9 @@ def _parser() -> argparse.ArgumentParser:
         "--action-repeat", type=int, default=1, help="suite: simulator steps per action (1)"
     )
     experiment.add_argument("--max-failures", type=int, default=50, help="pole-balancing")
-    experiment.add_argument("--episodes", type=int, default=60, help="arm-ball: to learn")
+    experiment.add_argument(
+        "--episodes", type=int, default=None, help="arm-ball: to learn (60); probes: to run (20)"
+    )
     experiment.add_argument(
         "--rows",
         type=lambda text: tuple(text.split(",")),
@@ -175,7 +180,8 @@ def _parser() -> argparse.ArgumentParser:
         "--agent",
         type=_json_object,
         default={},
-        help="pole-balancing, arm-ball, suite: agent settings laid over the experiment's, "
+        help="pole-balancing, arm-ball, suite, probes: agent settings laid over the "
+        "experiment's, "
         'section by section, e.g. \'{"planner": {"horizon": 100}}\'',
     )
     experiment.add_argument("--url", default=None, help="a running service; default: start one")
@@ -243,6 +249,25 @@ def _seeds(text: str) -> tuple[int, ...]:
     return seeds
 
 
+def _probes_args(args: argparse.Namespace, plan_probes):
+    """`worldplan experiment probes`' settings, or None for the other experiments."""
+    if args.name != "probes":
+        return None
+    if args.tasks is not None and len(args.tasks) != 1:
+        raise SystemExit(f"--tasks: probes runs one task, not {list(args.tasks)}")
+    defaults = plan_probes.Args()
+    try:
+        return plan_probes.Args(
+            task=args.tasks[0] if args.tasks else defaults.task,
+            seeds=args.seeds or defaults.seeds,
+            episodes=args.episodes or defaults.episodes,
+            agent=args.agent,
+            runs_dir=args.runs_dir,
+        )
+    except ValueError as exc:
+        raise SystemExit(f"worldplan experiment probes: {exc}") from None
+
+
 def experiment(args: argparse.Namespace) -> None:
     """Run `worldplan experiment NAME` on the service and print its summary."""
     from contextlib import nullcontext
@@ -250,7 +275,13 @@ def experiment(args: argparse.Namespace) -> None:
     if args.video:  # MuJoCo reads this when dm_control is first imported
         os.environ.setdefault("MUJOCO_GL", "egl")
     from client import LocalServer
-    from experiments import arm_ball_experiment, arm_ball_seeds, cartpole_curves, pole_balancing
+    from experiments import (
+        arm_ball_experiment,
+        arm_ball_seeds,
+        cartpole_curves,
+        plan_probes,
+        pole_balancing,
+    )
     from experiments import suite as suite_experiment
     from sims.runner import merged
 
@@ -271,7 +302,7 @@ def experiment(args: argparse.Namespace) -> None:
             arm_ball_experiment,
             arm_ball_experiment.Args(
                 seed=args.seed,
-                learn_episodes=args.episodes,
+                learn_episodes=args.episodes or 60,
                 video=args.video,
                 runs_dir=args.runs_dir,
                 agent=merged(arm_ball_experiment.default_agent(), args.agent),
@@ -281,6 +312,7 @@ def experiment(args: argparse.Namespace) -> None:
             cartpole_curves,
             cartpole_curves.Args(seed=args.seed, runs_dir=args.runs_dir),
         ),
+        "probes": (plan_probes, _probes_args(args, plan_probes)),
     }.get(args.name) or (
         suite_experiment,
         suite_experiment.Args(

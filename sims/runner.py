@@ -16,6 +16,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
@@ -29,7 +30,7 @@ os.environ.setdefault("MUJOCO_GL", "disable")  # no rendering: no OpenGL context
 from dm_control import suite  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from client import LocalServer, PlannerClient, version  # noqa: E402
+from client import LocalServer, PlannerClient, StepReply, version  # noqa: E402
 from sims.figures import pyplot, save_figure  # noqa: E402
 from sims.gym_env import PREFIX, GymEnvironment  # noqa: E402
 
@@ -133,7 +134,12 @@ def agent_body(env: Any, seed: int, extra: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def run(args: Args) -> dict[str, Any]:
+Observer = Callable[[str, int, int, list[float], StepReply], None]
+"""Told of every reply within an episode: (agent id, episode, its steps so far, the state
+sent, the reply). Experiments probe the agent with it between steps."""
+
+
+def run(args: Args, observe: Observer | None = None) -> dict[str, Any]:
     """Run the episodes; write results.json and plots; return the results."""
     env = load(args.domain, args.task, args.seed)
     name = args.name or args.label
@@ -164,7 +170,9 @@ def run(args: Args) -> dict[str, Any]:
                         break
                     started, result = (
                         time.perf_counter(),
-                        _episode(env, planner, agent, args, total, trace, progress, episode),
+                        _episode(
+                            env, planner, agent, args, total, trace, progress, episode, observe
+                        ),
                     )
                     total += result["steps"]
                     result["wall_s"] = time.perf_counter() - started
@@ -235,7 +243,9 @@ def _commit() -> str | None:
     return commit + ("+dirty" if dirty else "")
 
 
-def _episode(env, planner, agent, args, total, trace, progress, episode) -> dict[str, Any]:
+def _episode(
+    env, planner, agent, args, total, trace, progress, episode, observe=None
+) -> dict[str, Any]:
     """One episode: step the task with the service's actions until it ends. Besides the
     return, it keeps the first and the last state and the mean |action| per simulator step
     (in the action's units): where an episode failed, whether the plan sat still or moved."""
@@ -253,13 +263,16 @@ def _episode(env, planner, agent, args, total, trace, progress, episode) -> dict
         steps += len(rewards)
         episode_return += sum(rewards)
         action_size += float(np.mean(np.abs(reply.action))) * len(rewards)
+        state = flatten(time_step.observation)
         reply = planner.step(
             agent,
-            flatten(time_step.observation),
+            state,
             args.reinforcement(rewards),
             terminal=time_step.last() and time_step.discount == 0,  # the task ended
             truncated=time_step.last() and time_step.discount != 0,  # its time limit
         )
+        if observe is not None and reply.action is not None:
+            observe(agent, episode, steps, state, reply)
         trace["model_error"].append(reply.model_error if reply.model_error is not None else np.nan)
         trace["plan_ms"].append(reply.solve_ms)
         progress.update(len(rewards))

@@ -46,6 +46,15 @@ def test_arm_ball_rows_must_be_rows_of_the_table():
     assert "--rows: only for arm-ball with --seeds" in done.stderr
 
 
+def test_probes_take_one_task_and_name_a_bad_setting():
+    done = _worldplan("experiment", "probes", "--tasks", "pendulum-swingup,reacher-easy")
+    assert done.returncode == 1
+    assert "--tasks: probes runs one task, not ['pendulum-swingup', 'reacher-easy']" in done.stderr
+    done = _worldplan("experiment", "probes", "--tasks", "pendulum", "--episodes", "3")
+    assert "worldplan experiment probes: task='pendulum': give DOMAIN-TASK" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
 def test_run_against_a_shared_server_deletes_its_agent_and_says_what_ran(live_url, tmp_path):
     before = httpx.get(live_url + "/v1/agents").json()["agents"]
     done = subprocess.run(
