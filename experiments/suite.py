@@ -38,6 +38,10 @@ step = 100000). Chosen for variety: sparse rewards (balance_sparse, pendulum, ba
 contacts (ball_in_cup, finger), more than one action (reacher 2, finger 2, cheetah 6) and
 locomotion (cheetah)."""
 LAST_EPISODES = 5
+EPISODE_KEYS = ("return", "steps", "first_state", "last_state", "mean_abs_action")
+"""What returns.json keeps of each episode besides its return (the runner's results.json,
+with its per-step trace, is large): where an episode started and ended, and how hard it
+pushed."""
 
 
 @dataclass
@@ -100,7 +104,10 @@ def run_one(args: Args, task: str, seed: int, url: str) -> list[float]:
         )
     )
     returns = [float(e["return"]) for e in result["episodes"]]
-    saved.write_text(json.dumps({"settings": settings, "returns": returns}) + "\n")
+    episodes = [{key: e[key] for key in EPISODE_KEYS} for e in result["episodes"]]
+    saved.write_text(
+        json.dumps({"settings": settings, "returns": returns, "episodes": episodes}) + "\n"
+    )
     return returns
 
 

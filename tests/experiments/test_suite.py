@@ -21,6 +21,10 @@ def test_a_short_suite_writes_its_results_and_resumes(tmp_path, live_url, monkey
     assert all(len(returns) == 1 and 0 < returns[0] <= 40 for returns in entry["seeds"].values())
     assert entry["score"] == pytest.approx((entry["seeds"]["0"][0] + entry["seeds"]["1"][0]) / 2)
     assert 0 < entry["random"] < 1000
+    kept = json.loads((tmp_path / "suite/cartpole-balance/seed0/returns.json").read_text())
+    (episode,) = kept["episodes"]
+    assert episode["return"] == kept["returns"][0] and episode["steps"] == 40
+    assert len(episode["first_state"]) == len(episode["last_state"]) == 5
     assert (tmp_path / "suite" / "curves.png").stat().st_size > 10_000
     assert "cartpole-balance" in suite.summary(results)
 
