@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from dm_control import suite
 
 from client import PlannerClient, StepReply
 from sims import runner
@@ -59,8 +60,11 @@ class Args:
     runs_dir: Path = Path("runs")
 
     def __post_init__(self) -> None:
-        if "-" not in self.task:
-            raise ValueError(f"task={self.task!r}: give DOMAIN-TASK, e.g. pendulum-swingup")
+        if tuple(self.task.split("-", 1)) not in suite.ALL_TASKS:
+            raise ValueError(
+                f"task={self.task!r}: not a dm-control task; give DOMAIN-TASK, e.g. "
+                "pendulum-swingup"
+            )
         for name in ("episodes", "every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r}: must be at least 1")
@@ -76,10 +80,14 @@ class Probe:
         self.low = np.asarray(body["action_low"], dtype=float)
         self.high = np.asarray(body["action_high"], dtype=float)
         self.twins: dict[str, str] = {}
-        for name, planner in TWINS.items():
-            twin = runner.merged(body, {"learning": False, "planner": planner})
-            self.twins[name] = client.create_agent(**twin)["agent_id"]
-            client.wait_settled(self.twins[name])
+        try:
+            for name, planner in TWINS.items():
+                twin = runner.merged(body, {"learning": False, "planner": planner})
+                self.twins[name] = client.create_agent(**twin)["agent_id"]
+                client.wait_settled(self.twins[name])
+        except BaseException:
+            self.close()  # none is left on a shared server
+            raise
         self.probes: list[dict[str, Any]] = []
 
     def __call__(
@@ -105,7 +113,9 @@ class Probe:
         energies = {
             name: client.plan(twins["score"], state, plan).energy[0] for name, plan in plans.items()
         }
-        reported = min(e for e in reply.energy if e is not None)  # the learner's chosen plan
+        # the energy the learner chose its plan by (its first action carries the exploration
+        # noise, if any: then the scorer's energy of it differs)
+        reported = min(e for e in reply.energy if e is not None)
         self.probes.append(
             {
                 "episode": episode,

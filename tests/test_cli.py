@@ -51,7 +51,7 @@ def test_probes_take_one_task_and_name_a_bad_setting():
     assert done.returncode == 1
     assert "--tasks: probes runs one task, not ['pendulum-swingup', 'reacher-easy']" in done.stderr
     done = _worldplan("experiment", "probes", "--tasks", "pendulum", "--episodes", "3")
-    assert "worldplan experiment probes: task='pendulum': give DOMAIN-TASK" in done.stderr
+    assert "worldplan experiment probes: task='pendulum': not a dm-control task" in done.stderr
     assert "Traceback" not in done.stderr
 
 

@@ -66,7 +66,8 @@ def test_the_twins_are_deleted(tmp_path, live_url):
 @pytest.mark.parametrize(
     ("field", "value", "message"),
     [
-        ("task", "pendulum", r"task='pendulum': give DOMAIN-TASK"),
+        ("task", "pendulum", r"task='pendulum': not a dm-control task; give DOMAIN-TASK"),
+        ("task", "pendulum-dance", r"task='pendulum-dance': not a dm-control task"),
         ("episodes", 0, r"episodes=0: must be at least 1"),
         ("every", 0, r"every=0: must be at least 1"),
         ("start", 5, r"start=5: must be in 0\.\.4"),
