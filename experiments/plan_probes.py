@@ -14,8 +14,10 @@ bounds.
 Per probe: the gap, the learner's energy minus the lower of CEM's and IPOPT's (above 0: a
 solver found a better plan of the same energy), and the spread, the highest of the six
 energies minus the lowest (near 0: every plan costs the same; nothing in the energy says
-where to go). The table splits the probes by whether their episode failed (return under
-`failed_below`).
+where to go), and whether a solver beat the learner by more than `BEATEN` of the spread.
+The table splits the probes by whether their episode failed (return under `failed_below`).
+A seed whose probes.json holds the same settings (the service's effective configuration,
+the twins, the schedule) is read back, not run again.
 """
 
 from __future__ import annotations
@@ -132,12 +134,24 @@ class Probe:
 
 
 def run_one(args: Args, seed: int, url: str) -> dict[str, Any]:
-    """One seed: the run's episode returns and its probes (probes.json in its folder)."""
+    """One seed: the run's episode returns and its probes (probes.json in its folder), read
+    back instead of run again when a run with the same settings left them."""
     domain, name = args.task.split("-", 1)
+    folder = Path("probes") / args.task / f"seed{seed}"
+    saved = args.runs_dir / folder / "probes.json"
     env = runner.load(domain, name, seed)
     body = runner.agent_body(env, seed, args.agent)
     env.close()
-    folder = Path("probes") / args.task / f"seed{seed}"
+    settings = {
+        "config": runner.effective_config(url, body),
+        "twins": TWINS,
+        "every": args.every,
+        "start": args.start,
+        "episodes": args.episodes,
+        "steps": args.steps,
+    }
+    if saved.exists() and (out := json.loads(saved.read_text()))["settings"] == settings:
+        return out
     with PlannerClient(url) as client:
         probe = Probe(client, body, args)
         try:
@@ -158,12 +172,17 @@ def run_one(args: Args, seed: int, url: str) -> dict[str, Any]:
         finally:
             probe.close()
     out = {
-        "settings": {"agent": args.agent, "twins": TWINS, "every": args.every},
+        "settings": settings,
         "returns": [float(e["return"]) for e in result["episodes"]],
         "probes": probe.probes,
     }
-    (args.runs_dir / folder / "probes.json").write_text(json.dumps(out, indent=2) + "\n")
+    saved.write_text(json.dumps(out, indent=2) + "\n")
     return out
+
+
+BEATEN = 0.1
+"""A solver beat the learner when its plan's energy is lower by more than this fraction of
+the spread."""
 
 
 def measures(probe: dict[str, Any]) -> tuple[float, float]:
@@ -198,6 +217,7 @@ def run(args: Args, url: str) -> dict[str, Any]:
                     "gap": float(np.median(gap)),
                     "gap_max": float(np.max(gap)),
                     "spread": float(np.median(spread)),
+                    "beaten": float(np.mean(gap > BEATEN * spread)),
                 }
             )
     table = {"task": args.task, "failed_below": args.failed_below, "rows": rows}
@@ -212,12 +232,13 @@ def summary(table: dict[str, Any]) -> str:
         f"{table['task']}: probes of the learner's energy (episodes failed: return under "
         f"{table['failed_below']:g})",
         "| seed | episodes | count | probes | median energy | median gap | largest gap | "
-        "median spread |",
-        "|---|---|---|---|---|---|---|---|",
+        f"median spread | beaten by over {BEATEN:g} of the spread |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in table["rows"]:
         lines.append(
             f"| {r['seed']} | {r['episodes']} | {r['count']} | {r['probes']} | "
-            f"{r['energy']:.2f} | {r['gap']:.3g} | {r['gap_max']:.3g} | {r['spread']:.3g} |"
+            f"{r['energy']:.2f} | {r['gap']:.3g} | {r['gap_max']:.3g} | {r['spread']:.3g} | "
+            f"{r['beaten']:.0%} |"
         )
     return "\n".join(lines)

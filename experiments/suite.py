@@ -19,7 +19,6 @@ import numpy as np
 from dm_control import suite
 from filelock import FileLock
 
-from client import PlannerClient
 from sims import runner
 
 TDMPC2_100K: dict[str, float] = {
@@ -73,10 +72,8 @@ def _settings(args: Args, task: str, seed: int, url: str) -> dict[str, Any]:
     every default filled in by the service (so a changed default is a different run)."""
     domain, name = _split(task)
     env = suite.load(domain, name, task_kwargs={"random": seed})
-    with PlannerClient(url) as client:
-        info = client.create_agent(**runner.agent_body(env, seed, args.agent))
-        client.delete_agent(info["agent_id"])
-    return {"steps": args.steps, "action_repeat": args.action_repeat, "config": info["config"]}
+    config = runner.effective_config(url, runner.agent_body(env, seed, args.agent))
+    return {"steps": args.steps, "action_repeat": args.action_repeat, "config": config}
 
 
 def run_one(args: Args, task: str, seed: int, url: str) -> list[float]:

@@ -134,6 +134,15 @@ def agent_body(env: Any, seed: int, extra: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def effective_config(url: str, body: dict[str, Any]) -> dict[str, Any]:
+    """The configuration the service at `url` makes of the creation `body`, every default
+    filled in (an agent is created and deleted to ask): what makes two runs the same run."""
+    with PlannerClient(url) as client:
+        info = client.create_agent(**body)
+        client.delete_agent(info["agent_id"])
+    return info["config"]
+
+
 Observer = Callable[[str, int, int, list[float], StepReply], None]
 """Told of every reply within an episode: (agent id, episode, its steps so far, the state
 sent, the reply). Experiments probe the agent with it between steps."""

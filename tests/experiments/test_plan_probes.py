@@ -44,6 +44,31 @@ def test_probes_score_the_learners_plan_with_its_own_energy(tmp_path, live_url):
     assert saved["rows"] == table["rows"]
 
 
+def test_a_finished_seed_is_read_back_not_run_again(tmp_path, live_url, monkeypatch):
+    from sims import runner
+
+    args = plan_probes.Args(
+        task="cartpole-balance",
+        seeds=(0,),
+        episodes=1,
+        steps=60,
+        every=40,
+        agent=FAST,
+        runs_dir=tmp_path,
+    )
+    first = plan_probes.run(args, live_url)
+
+    def no_second_run(*_, **__):
+        raise AssertionError("a finished seed must not run again")
+
+    monkeypatch.setattr(runner, "run", no_second_run)
+    assert plan_probes.run(args, live_url) == first
+    monkeypatch.undo()
+    other = plan_probes.Args(**{**vars(args), "every": 20})  # other settings: run again
+    assert first["rows"][0]["probes"] == 2  # steps 20 and 60
+    assert plan_probes.run(other, live_url)["rows"][0]["probes"] == 3  # 10, 30 and 50
+
+
 def test_the_twins_are_deleted(tmp_path, live_url):
     from client import PlannerClient
 
