@@ -11,20 +11,24 @@ import pytest
 from experiments import plan_probes
 
 FAST = {"value": {"min_transitions": 8}}
-"""J in the energy after 8 TD steps, so that a 120-step run has probes."""
+"""J in the energy after 8 TD steps, so that a run of a few dozen steps has probes."""
+
+
+def _short(runs_dir, steps: int, seed: int = 0, every: int = 40) -> plan_probes.Args:
+    """One short episode of cartpole balance."""
+    return plan_probes.Args(
+        task="cartpole-balance",
+        seeds=(seed,),
+        episodes=1,
+        steps=steps,
+        every=every,
+        agent=FAST,
+        runs_dir=runs_dir,
+    )
 
 
 def test_probes_score_the_learners_plan_with_its_own_energy(tmp_path, live_url):
-    args = plan_probes.Args(
-        task="cartpole-balance",
-        seeds=(0,),
-        episodes=1,
-        steps=120,
-        every=40,
-        agent=FAST,
-        runs_dir=tmp_path,
-    )
-    table = plan_probes.run(args, live_url)
+    table = plan_probes.run(_short(tmp_path, 120), live_url)
     out = json.loads((tmp_path / "probes/cartpole-balance/seed0/probes.json").read_text())
     probes = out["probes"]
     assert [p["step"] for p in probes] == [20, 60, 100]  # every 40 steps, from the 20th
@@ -47,15 +51,7 @@ def test_probes_score_the_learners_plan_with_its_own_energy(tmp_path, live_url):
 def test_a_finished_seed_is_read_back_not_run_again(tmp_path, live_url, monkeypatch):
     from sims import runner
 
-    args = plan_probes.Args(
-        task="cartpole-balance",
-        seeds=(0,),
-        episodes=1,
-        steps=60,
-        every=40,
-        agent=FAST,
-        runs_dir=tmp_path,
-    )
+    args = _short(tmp_path, 60)
     first = plan_probes.run(args, live_url)
 
     def no_second_run(*_, **__):
@@ -64,7 +60,7 @@ def test_a_finished_seed_is_read_back_not_run_again(tmp_path, live_url, monkeypa
     monkeypatch.setattr(runner, "run", no_second_run)
     assert plan_probes.run(args, live_url) == first
     monkeypatch.undo()
-    other = plan_probes.Args(**{**vars(args), "every": 20})  # other settings: run again
+    other = _short(tmp_path, 60, every=20)  # other settings: run again
     assert first["rows"][0]["probes"] == 2  # steps 20 and 60
     assert plan_probes.run(other, live_url)["rows"][0]["probes"] == 3  # 10, 30 and 50
 
@@ -75,14 +71,7 @@ def test_the_twins_are_deleted(tmp_path, live_url):
     with PlannerClient(live_url) as client:
         before = {a["agent_id"] for a in client.list_agents()}
         plan_probes.run(
-            plan_probes.Args(
-                task="cartpole-balance",
-                seeds=(1,),
-                episodes=1,
-                steps=30,
-                agent=FAST,
-                runs_dir=tmp_path,
-            ),
+            _short(tmp_path, 30, seed=1),
             live_url,
         )
         assert {a["agent_id"] for a in client.list_agents()} == before
