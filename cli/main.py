@@ -260,7 +260,7 @@ def _probes_args(args: argparse.Namespace, plan_probes):
         return plan_probes.Args(
             task=args.tasks[0] if args.tasks else defaults.task,
             seeds=args.seeds or defaults.seeds,
-            episodes=args.episodes or defaults.episodes,
+            episodes=defaults.episodes if args.episodes is None else args.episodes,
             agent=args.agent,
             runs_dir=args.runs_dir,
         )
@@ -302,7 +302,7 @@ def experiment(args: argparse.Namespace) -> None:
             arm_ball_experiment,
             arm_ball_experiment.Args(
                 seed=args.seed,
-                learn_episodes=args.episodes or 60,
+                learn_episodes=60 if args.episodes is None else args.episodes,
                 video=args.video,
                 runs_dir=args.runs_dir,
                 agent=merged(arm_ball_experiment.default_agent(), args.agent),

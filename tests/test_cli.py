@@ -52,6 +52,8 @@ def test_probes_take_one_task_and_name_a_bad_setting():
     assert "--tasks: probes runs one task, not ['pendulum-swingup', 'reacher-easy']" in done.stderr
     done = _worldplan("experiment", "probes", "--tasks", "pendulum", "--episodes", "3")
     assert "worldplan experiment probes: task='pendulum': not a dm-control task" in done.stderr
+    done = _worldplan("experiment", "probes", "--episodes", "0")  # not the default's 20
+    assert "worldplan experiment probes: episodes=0: must be at least 1" in done.stderr
     assert "Traceback" not in done.stderr
 
 
