@@ -2,7 +2,7 @@
 
 Every Function here takes the same leading inputs: the current state x0, the context c0,
 the plan U (action_dim x N, one column per stage), the weights theta and the normalisation
-vector norm; energies also take the objective arrays [reinf', G, C, targets, W] (see
+vector norm; energies also take the objective arrays [reinf', G, C, targets, W, delta] (see
 `Objective.arrays`) and, for a chain closed by a cost-to-go, J's weights phi and the factor
 value_scale on J(s_N) (`models/value.py`), and for a chain with the drive towards unvisited
 states, RND's weights psi and chi, the gain 1 / e_bar and the per-stage weights
@@ -20,6 +20,7 @@ import casadi as ca
 from models import validation as check
 from models.model_graph import ModelGraph, expanded
 from models.novelty import NoveltyGraph
+from models.objective import reinforcement_energy, reinforcement_slope
 from models.sharing import owned, shared
 from models.value import ValueGraph
 
@@ -58,6 +59,7 @@ class ModelChain:
             ca.MX.sym("C", ns, max_terms),
             ca.MX.sym("targets", max_terms),
             ca.MX.sym("W", max_terms, n),
+            ca.MX.sym("reinf_delta", nr),
         ]
         self.value_inputs = (
             [] if value is None else [ca.MX.sym("phi", value.n_weights), ca.MX.sym("value_scale")]
@@ -82,7 +84,8 @@ class ModelChain:
         """Every input but the plan U, in the order of `inputs` without U."""
         self.inputs = self.model_inputs + self.objective + self.value_inputs + self.novelty_inputs
         self.input_names = ["x0", "c0", "U", "theta", "norm", "reinf_target", "G", "C"]
-        self.input_names += ["targets", "W"] + (["phi", "value_scale"] if value else [])
+        self.input_names += ["targets", "W", "reinf_delta"]
+        self.input_names += ["phi", "value_scale"] if value else []
         self.input_names += novelty_names if novelty else []
 
         self._S, self._R, self._contexts = self._rollout_expressions()
@@ -170,12 +173,15 @@ class ModelChain:
         return S, R, contexts
 
     def energy_expression(self, S: ca.MX, R: ca.MX) -> ca.MX:
-        """Eq. (3) plus the state terms: 1/2 sum G (reinf' - R)^2 + sum W (C' S - targets)^2,
-        plus the cost-to-go value_scale * net(s_N) when the chain has a value network, plus
-        sum_tau novelty_weights_tau familiarity(s_tau) when it has the novelty drive."""
-        target, G, C, targets, W = self.objective
+        """Eq. (3) plus the state terms: 1/2 sum G (reinf' - R)^2 (or the pseudo-Huber loss,
+        `models/objective.py`) + sum W (C' S - targets)^2, plus the cost-to-go value_scale *
+        net(s_N) when the chain has a value network, plus sum_tau novelty_weights_tau
+        familiarity(s_tau) when it has the novelty drive."""
+        target, G, C, targets, W, delta = self.objective
         n = self.horizon
-        reinforcement = 0.5 * ca.sum1(ca.sum2(G * (ca.repmat(target, 1, n) - R) ** 2))
+        reinforcement = ca.sum2(
+            reinforcement_energy(ca.repmat(target, 1, n), R, G, ca.repmat(delta, 1, n))
+        )
         state = ca.sum1(ca.sum2(W * (ca.mtimes(C.T, S) - ca.repmat(targets, 1, n)) ** 2))
         energy = reinforcement + state
         s_mean, s_std = self.graph.split_norm(self.norm)[:2]
@@ -250,8 +256,11 @@ class ModelChain:
         for tau in range(n):
             selection[:, tau * width + tau * na : tau * width + (tau + 1) * na] = ca.DM.eye(na)
         S, _, XS, _, R, XR = self._tangent_chain(width, selection)
-        target, G, C, targets, W = self.objective
-        reinforcement_residual = G * (R - ca.repmat(target, 1, n))  # -g_k (reinf'_k - act_k)
+        target, G, C, targets, W, delta = self.objective
+        # dE / d act_k: -g_k (reinf'_k - act_k) for eq. (3)'s square
+        reinforcement_residual = reinforcement_slope(
+            ca.repmat(target, 1, n), R, G, ca.repmat(delta, 1, n)
+        )
         state_residual = 2 * W * (ca.mtimes(C.T, S) - ca.repmat(targets, 1, n))
         zeta = ca.MX.zeros(1, width)
         for tau in range(n):  # eq. (4): sum over tau >= s; xi(tau) is 0 for later actions

@@ -25,7 +25,7 @@ from models.solvers.descent import STEP_RULES
 from models.value import ValueFunction
 from models.world_model import WorldModel
 
-OBJECTIVE_NAMES = ("reinf_target", "G", "C", "targets", "W")
+OBJECTIVE_NAMES = ("reinf_target", "G", "C", "targets", "W", "reinf_delta")
 """The chain's names of `Objective.arrays`, in order."""
 SAMPLING_DEFAULTS = {
     "cem": {"samples": 500, "sampling_iterations": 5, "elites": 50},

@@ -31,6 +31,7 @@ from models.errors import InvalidArgument
 from models.kernel import Kernel
 from models.networks import ACTIVATIONS, Network, logistic
 from models.novelty import Novelty
+from models.objective import reinforcement_energy
 from models.optimizers import Adam
 from models.persistence import prefixed, section
 from models.replay import ReplayBuffer, columns
@@ -169,12 +170,13 @@ class ValueGraph:
         explore = ca.SX.sym("explore", 1, n)
         target, g = ca.SX.sym("reinf_target", nr), ca.SX.sym("g", nr)
         C, targets, w = ca.SX.sym("C", ns, m), ca.SX.sym("targets", m), ca.SX.sym("w", m)
+        delta = ca.SX.sym("reinf_delta", nr)
         gamma = ca.SX.sym("gamma")
         td_target, alive, discount = 0, 1, 1
         bootstrap_weight, bootstrap_state = 0, ca.SX.zeros(ns)
         for k in range(n):
             live = alive * valid[k]
-            cost = stage_energy(s1[:, k], r[:, k], target, g, C, targets, w) + explore[k]
+            cost = stage_energy(s1[:, k], r[:, k], target, g, C, targets, w, delta) + explore[k]
             td_target += live * discount * (done[k] * cost + (1 - done[k]) * (1 - gamma) * cost)
             last = live * (1 - done[k]) * (1 - (valid[k + 1] if k + 1 < n else 0))
             bootstrap_weight += last * discount * gamma
@@ -187,7 +189,7 @@ class ValueGraph:
         one = ca.Function(  # one sample's TD error and the gradient of its half square
             "td_error",
             [phi, phi_target, mean, std, s, s1, r, done, valid, explore]
-            + [target, g, C, targets, w, gamma],
+            + [target, g, C, targets, w, delta, gamma],
             [error, ca.gradient(half_square, phi)],
         ).expand("td_error", {"cse": True})
         names = ["S", "S1", "R", "done", "valid", "explore"]
@@ -197,14 +199,14 @@ class ValueGraph:
             for name, rows, width in zip(names, (ns, ns, nr, 1, 1, 1), widths, strict=True)
         ]
         shared_names = ["phi", "phi_target", "s_mean", "s_std"]
-        stage_names = ["reinf_target", "g", "C", "targets", "w", "gamma"]
+        stage_names = ["reinf_target", "g", "C", "targets", "w", "reinf_delta", "gamma"]
         shared = [
             ca.MX.sym(name, *x.shape)
             for name, x in zip(shared_names, (phi, phi_target, mean, std), strict=True)
         ]
         stage = [
             ca.MX.sym(name, *x.shape)
-            for name, x in zip(stage_names, (target, g, C, targets, w, gamma), strict=True)
+            for name, x in zip(stage_names, (target, g, C, targets, w, delta, gamma), strict=True)
         ]
         # The batch is a loop over the compiled one-sample graph (no reverse mode through
         # the loop itself): expanding the whole batch took a minute to build.
@@ -221,10 +223,11 @@ class ValueGraph:
         return function
 
 
-def stage_energy(s1, r, target, g, C, targets, w):
+def stage_energy(s1, r, target, g, C, targets, w, delta):
     """One stage's energy on an observed (or predicted) next state and reinforcement:
-    1/2 sum_k g_k (reinf'_k - r_k)^2 (eq. 3) + sum_m w_m (C_m . s' - target_m)^2."""
-    reinforcement = 0.5 * ca.sum1(g * (target - r) ** 2)
+    1/2 sum_k g_k (reinf'_k - r_k)^2 (eq. 3; the pseudo-Huber loss where delta_k > 0) +
+    sum_m w_m (C_m . s' - target_m)^2."""
+    reinforcement = reinforcement_energy(target, r, g, delta)
     state = ca.sum1(w * (ca.mtimes(C.T, s1) - targets) ** 2)
     return reinforcement + state
 
@@ -321,7 +324,8 @@ class ValueFunction:
         steps: int,
     ) -> None:
         """`steps` TD steps on replay batches, with the stage arrays [reinf', g, C, targets,
-        w] of the objective (`Objective.stage_arrays`): transitions are relabelled by them."""
+        w, delta] of the objective (`Objective.stage_arrays`): transitions are relabelled by
+        them."""
         if len(replay) == 0:
             return
         config = self.config
@@ -359,7 +363,8 @@ class ValueFunction:
         kernel = self._kernel(replay.data["reinforcements"].shape[1], stage[2].shape[1])
         kernel.refresh()
         kernel.set_named({"s_mean": norm_s[0], "s_std": norm_s[1], "gamma": self.config.discount})
-        kernel.set_named(dict(zip(("reinf_target", "g", "C", "targets", "w"), stage, strict=True)))
+        names = ("reinf_target", "g", "C", "targets", "w", "reinf_delta")
+        kernel.set_named(dict(zip(names, stage, strict=True)))
         return kernel
 
     def _evaluate(

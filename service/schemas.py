@@ -229,6 +229,12 @@ class ObjectiveSchema(Body):
     reinforcement_target: Bound = core(Objective, "reinforcement_target")
     reinforcement_weight: Bound = core(Objective, "reinforcement_weight")
     stage_weight_base: float = Field(core(Objective, "stage_weight_base"), ge=0, le=100)
+    reinforcement_loss: Literal["squared", "pseudo_huber"] = Field(
+        core(Objective, "reinforcement_loss"),
+        description="squared: eq. (3)'s half square of reinf' - reinf; pseudo_huber: "
+        "sqrt(delta^2 + e^2) - delta, linear beyond delta of the target",
+    )
+    reinforcement_delta: float = Field(core(Objective, "reinforcement_delta"), ge=1e-6, le=1e6)
     terms: Annotated[list[StateTermSchema], Field(max_length=MAX_TERMS)] = []
 
     def to_core(self) -> Objective:
@@ -237,6 +243,8 @@ class ObjectiveSchema(Body):
             reinforcement_target=_tuple(self.reinforcement_target),
             reinforcement_weight=_tuple(self.reinforcement_weight),
             stage_weight_base=self.stage_weight_base,
+            reinforcement_loss=self.reinforcement_loss,
+            reinforcement_delta=self.reinforcement_delta,
             terms=tuple(
                 StateTerm(tuple(t.coefficients), t.target, t.weight, t.stage_weight_base)
                 for t in self.terms

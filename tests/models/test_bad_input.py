@@ -161,5 +161,9 @@ def test_bounds_of_the_wrong_length_are_rejected_at_planner_creation():
 def test_objective_values_are_checked():
     with pytest.raises(ValueError, match=r"stage_weight_base=nan"):
         Objective(stage_weight_base=NAN)
+    with pytest.raises(ValueError, match=r"reinforcement_loss='cubic'"):
+        Objective(reinforcement_loss="cubic")
+    with pytest.raises(ValueError, match=r"reinforcement_delta=0.0"):
+        Objective(reinforcement_loss="pseudo_huber", reinforcement_delta=0.0)
     with pytest.raises(ValueError, match=r"weight=-1.0"):
         StateTerm((1.0,), weight=-1.0)

@@ -110,6 +110,37 @@ def test_gradient_vanishes_for_actions_outside_the_active_stages():
     [("mlp", {}), ("elman", {"observe_change": True})],
     ids=["mlp", "elman-observed-change"],
 )
+def test_the_pseudo_huber_loss_agrees_in_every_mode_and_is_what_it_says(kind, overrides):
+    """Reverse = forward = central differences with the pseudo-Huber reinforcement loss,
+    and its energy is g (sqrt(delta^2 + e^2) - delta) summed over the predictions."""
+    paper = _planner(kind, overrides)
+    objective = Objective(
+        reinforcement_target=paper.objective.reinforcement_target,
+        reinforcement_weight=paper.objective.reinforcement_weight,
+        stage_weight_base=paper.objective.stage_weight_base,
+        reinforcement_loss="pseudo_huber",
+        reinforcement_delta=0.2,
+    )
+    planner = Planner(paper.model, paper.config, objective)
+    state, context, plan, g_rev = _assert_modes_agree(planner, seed=8)
+    _, g_paper = paper.energy_and_gradient(state, plan, context=context)
+    assert not np.allclose(g_rev, g_paper)
+    _, R, _ = planner.chain.rollout(
+        state, context, plan.T, planner.gradient_theta, planner.model.norm_vector()
+    )
+    e = np.array([[1.0], [0.5]]) - np.array(R)
+    g = np.outer([1.0, 2.0], 1.3 ** np.arange(1, 6))
+    expected = np.sum(g * (np.sqrt(0.04 + e**2) - 0.2))
+    assert planner.energy_and_gradient(state, plan, context=context)[0] == pytest.approx(
+        expected, rel=1e-12
+    )
+
+
+@pytest.mark.parametrize(
+    ("kind", "overrides"),
+    [("mlp", {}), ("elman", {"observe_change": True})],
+    ids=["mlp", "elman-observed-change"],
+)
 def test_the_cost_to_go_term_agrees_in_every_mode(kind, overrides):
     value = ValueFunction(
         ValueConfig(hidden_sizes=(6, 4), discount=0.95, weight=2.0, min_transitions=0, jit=False),

@@ -152,8 +152,15 @@ def test_an_overflowing_cost_leaves_no_nan_in_the_value():
     np.testing.assert_array_equal(value.phi, before)
 
 
-def test_the_n_step_target_stops_at_absorbing_states_and_bootstraps_at_cuts():
-    # Costs r^2 (target 0, weight 2); gamma 0.5; nu_target = 0.5 everywhere, nu = 0.
+@pytest.mark.parametrize(
+    ("loss", "cost"),
+    [
+        ("squared", lambda r: r**2),
+        ("pseudo_huber", lambda r: 2 * (np.sqrt(0.3**2 + r**2) - 0.3)),
+    ],
+)
+def test_the_n_step_target_stops_at_absorbing_states_and_bootstraps_at_cuts(loss, cost):
+    # Stage costs cost(r) (target 0, weight 2); gamma 0.5; nu_target = 0.5 everywhere, nu = 0.
     value = ValueFunction(
         ValueConfig(
             hidden_sizes=(2,), nonnegative=False, discount=0.5, n_step=3, batch_size=4, jit=False
@@ -185,13 +192,19 @@ def test_the_n_step_target_stops_at_absorbing_states_and_bootstraps_at_cuts():
     add(3.0, True, True)
     add(1.0, False, False)  # episode B: costs 1, 1, cut by a time limit
     add(1.0, True, False)
-    objective = Objective(reinforcement_target=0.0, reinforcement_weight=2.0)
+    objective = Objective(
+        reinforcement_target=0.0,
+        reinforcement_weight=2.0,
+        reinforcement_loss=loss,
+        reinforcement_delta=0.3,
+    )
     stage = objective.stage_arrays(1, 1, 0)
     errors = value.td_errors(replay, (np.zeros(1), np.ones(1)), stage, np.array([0, 1, 3, 4]))
+    c1, c2, c3 = cost(1.0), cost(2.0), cost(3.0)
     expected = [
-        0.5 * 1 + 0.5 * 0.5 * 4 + 0.25 * 9,  # A0: two stages, then absorbed: gamma^2 c
-        0.5 * 4 + 0.5 * 9,  # A1: absorbed at its second transition
-        0.5 * 1 + 0.5 * 0.5 * 1 + 0.25 * 0.5,  # B0: two stages, then bootstrap gamma^2 nu
-        0.5 * 1 + 0.5 * 0.5,  # B1: cut at once: bootstrap gamma nu
+        0.5 * c1 + 0.5 * 0.5 * c2 + 0.25 * c3,  # A0: two stages, then absorbed: gamma^2 c
+        0.5 * c2 + 0.5 * c3,  # A1: absorbed at its second transition
+        0.5 * c1 + 0.5 * 0.5 * c1 + 0.25 * 0.5,  # B0: two stages, then bootstrap gamma^2 nu
+        0.5 * c1 + 0.5 * 0.5,  # B1: cut at once: bootstrap gamma nu
     ]
     np.testing.assert_allclose(-errors, expected, rtol=1e-12)
