@@ -32,9 +32,12 @@ class NumpyPlanner:
         parts = model.graph.split_norm(model.norm_vector())
         self.s_mean, self.s_std, self.a_mean, self.a_std = parts[:4]
         self.y_mean, self.y_std, self.r_mean, self.r_std = parts[4:]
-        self.target, self.g, self.c, self.targets, self.w = planner._arrays_for(
-            planner.config.horizon, planner.value_ready
-        ).values()
+        arrays = planner._arrays_for(planner.config.horizon, planner.value_ready)
+        if np.any(arrays["reinf_delta"]):
+            raise ValueError("reinforcement_loss='pseudo_huber': the reference has the square only")
+        self.target, self.g, self.c, self.targets, self.w = (
+            arrays[name] for name in ("reinf_target", "G", "C", "targets", "W")
+        )
         self.eta = getattr(planner.solver, "eta", None)  # the descent's eta(tau)
         self.low, self.high = planner.low, planner.high
         self.iterations = planner.config.iterations
