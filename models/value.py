@@ -84,6 +84,12 @@ class ValueConfig:
     distillation (`models/novelty.py`); 0 switches it off."""
     novelty_learning_rate: float = 1e-3
     """Adam step size of the RND predictor (one step per TD step, on the TD batch's states)."""
+    initial_cost: float | None = None
+    """J's value before its first TD step, in average stage costs and the same at every
+    state (the output layer's weights zero and its bias set; at least 0.001 with
+    `nonnegative`, as a softplus never reaches 0): 0 starts J optimistic, at the cheapest
+    stage cost, so that the plan favours states J has not learned yet; None keeps the random
+    draw (about 0.69 at normal states)."""
     seed: int = 0
     """Seed of initialisation and sampling."""
     jit: bool = True
@@ -106,6 +112,8 @@ class ValueConfig:
         check.positive_int("refit_steps", self.refit_steps, maximum=1_000_000)
         check.finite_float("novelty_weight", self.novelty_weight, low=0.0, high=1e6)
         check.finite_float("novelty_learning_rate", self.novelty_learning_rate, low=0.0, high=10.0)
+        if self.initial_cost is not None:
+            check.finite_float("initial_cost", self.initial_cost, low=0.0, high=1e6)
         check.non_negative_int("seed", self.seed)
 
     def to_dict(self) -> dict[str, Any]:
@@ -250,6 +258,8 @@ class ValueFunction:
         )
         self.rng = np.random.default_rng(config.seed)
         self.phi = self.graph.network.initial_weights(self.rng)
+        if config.initial_cost is not None:
+            self._start_at(config.initial_cost)
         self.phi_target = self.phi.copy()
         self.optimizer = Adam(self.graph.n_weights, config.learning_rate)
         self.updates = 0
@@ -269,6 +279,17 @@ class ValueFunction:
             self.novelty = Novelty(state_dim, config.novelty_learning_rate, rng)
             batch = self.novelty.graph.batch(config.n_step * config.batch_size, config.batch_size)
             self._novelty = Kernel(batch, config.jit)
+
+    def _start_at(self, cost: float) -> None:
+        """Zero the output layer's weights and set its bias so that net(s) = cost."""
+        network = self.graph.network
+        start, end = network.offsets[-2], network.offsets[-1]
+        self.phi[start:end] = 0.0
+        if self.graph.nonnegative:  # softplus^-1, from 0.001 up (exact, and no overflow)
+            cost = max(cost, 1e-3)
+            self.phi[end - 1] = cost + np.log(-np.expm1(-cost))
+        else:
+            self.phi[end - 1] = cost
 
     @property
     def ready(self) -> bool:

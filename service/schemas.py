@@ -327,6 +327,13 @@ class ValueSettings(Body):
         le=10,
         description="Adam step size of the RND predictor",
     )
+    initial_cost: float | None = Field(
+        core(ValueConfig, "initial_cost"),
+        ge=0,
+        le=1e6,
+        description="J before its first TD step, in average stage costs, at every state "
+        "(0: optimistic, the cheapest stage cost); null: the random draw",
+    )
 
     def to_core(self, seed: int, jit: bool) -> ValueConfig | None:
         """The core's `ValueConfig`, or None when disabled."""

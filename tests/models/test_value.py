@@ -141,6 +141,26 @@ def test_without_a_ready_value_the_energy_is_the_papers():
     assert closed.energy_and_gradient(state, plan)[0] > paper.energy_and_gradient(state, plan)[0]
 
 
+@pytest.mark.parametrize(
+    ("nonnegative", "cost"), [(True, 0.0), (True, 0.25), (False, -0.0), (False, 3.0)]
+)
+def test_the_initial_cost_is_js_value_at_every_state_before_td(nonnegative, cost):
+    value = _value(activation="tanh", nonnegative=nonnegative, initial_cost=cost)
+    states = np.random.default_rng(4).normal(scale=5.0, size=(20, 2))
+    start = max(cost, 1e-3) if nonnegative else cost
+    for state in states:
+        assert value(state, NORM) * (1 - GAMMA) == pytest.approx(start, rel=1e-12)
+    replay = _closed_loop_replay(_riccati()[1], 64, seed=5)
+    value.train(replay, NORM, _objective().stage_arrays(2, 1, 2), steps=50)
+    assert len({round(value(state, NORM), 12) for state in states}) > 1  # it learns from there
+
+
+@pytest.mark.parametrize("cost", [-0.1, float("nan"), 1e7, "0"])
+def test_a_bad_initial_cost_is_refused_naming_it(cost):
+    with pytest.raises(ValueError, match="initial_cost"):
+        ValueConfig(initial_cost=cost)
+
+
 def test_an_overflowing_cost_leaves_no_nan_in_the_value():
     value = _value(min_transitions=0)
     replay = _closed_loop_replay(_riccati()[1], 64, seed=3)

@@ -198,6 +198,7 @@ def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
         ({"enabled": "yes"}, r"value.enabled='yes'"),
         ({"novelty_weight": -0.5}, r"value.novelty_weight=-0.5"),
         ({"novelty_learning_rate": 0.0}, r"value.novelty_learning_rate=0.0"),
+        ({"initial_cost": -1}, r"value.initial_cost=-1"),
     ],
     ids=[
         "discount-1",
@@ -210,6 +211,7 @@ def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
         "str",
         "negative-drive",
         "drive-rate-0",
+        "negative-start",
     ],
 )
 def test_bad_value_settings_get_a_problem_naming_them(client, value, match):
