@@ -38,6 +38,7 @@ from models.replay import ReplayBuffer, columns
 from models.sharing import owned, shared
 
 MAX_VALUE_UNITS = 1024
+MAX_MODEL_ACTIONS = 64
 
 
 REFIT_CHUNK = 100
@@ -90,6 +91,15 @@ class ValueConfig:
     `nonnegative`, as a softplus never reaches 0): 0 starts J optimistic, at the cheapest
     stage cost, so that the plan favours states J has not learned yet; None keeps the random
     draw (about 0.69 at normal states)."""
+    model_actions: int = 0
+    """K: actions drawn per replay state (uniform within the action bounds) for a one-step
+    backup through the world model. The TD target becomes the lowest of the observed n-step
+    target and, for each drawn action a, (1 - gamma) c(f(s, a)) + gamma net_target(f(s, a)),
+    c the stage energy of the model's predicted next state and reinforcement: a Bellman
+    optimality backup, so that J estimates the cost-to-go of acting well from s rather than
+    that of the behaviour that filled the replay (which, from a start the agent never
+    solved, is the cost of failing). Needs a feed-forward world model without
+    `observe_change` (no context); 0: the observed target alone."""
     seed: int = 0
     """Seed of initialisation and sampling."""
     jit: bool = True
@@ -114,6 +124,11 @@ class ValueConfig:
         check.finite_float("novelty_learning_rate", self.novelty_learning_rate, low=0.0, high=10.0)
         if self.initial_cost is not None:
             check.finite_float("initial_cost", self.initial_cost, low=0.0, high=1e6)
+        check.non_negative_int("model_actions", self.model_actions)
+        if self.model_actions > MAX_MODEL_ACTIONS:
+            raise InvalidArgument(
+                "model_actions", self.model_actions, f"must be at most {MAX_MODEL_ACTIONS}"
+            )
         check.non_negative_int("seed", self.seed)
 
     def to_dict(self) -> dict[str, Any]:
@@ -158,7 +173,13 @@ class ValueGraph:
 
     @owned
     def td_loss(
-        self, batch_size: int, reinforcement_dim: int, max_terms: int, n_step: int = 1
+        self,
+        batch_size: int,
+        reinforcement_dim: int,
+        max_terms: int,
+        n_step: int = 1,
+        step: ca.Function | None = None,
+        model_actions: int = 0,
     ) -> ca.Function:
         """Mean squared n-step TD error of a batch and its gradient in phi.
 
@@ -169,6 +190,11 @@ class ValueGraph:
         targets, w (M), and gamma. In net units nu = (1 - gamma) J, the target is
         sum_k gamma^k (1 - gamma) c_k + gamma^m nu_target(s_m), cut at the window's last
         valid transition m; an absorbing transition k ends it with gamma^k c_k.
+
+        With the world model's `step` (s, a, c, theta, norm) -> (s', r, c') and K =
+        `model_actions` > 0, also theta, norm and A (na x K*B: each sample's drawn actions):
+        unless the window's first transition was absorbing, the target is the lowest of that
+        and of each drawn action's (1 - gamma) c(f(s, a)) + gamma nu_target(f(s, a)).
         """
         ns, nr, m, b, n = self.state_dim, reinforcement_dim, max_terms, batch_size, n_step
         phi, phi_target = ca.SX.sym("phi", self.n_weights), ca.SX.sym("phi_target", self.n_weights)
@@ -192,26 +218,44 @@ class ValueGraph:
             alive, discount = live * (1 - done[k]), discount * gamma
         nu_target = self.expression(bootstrap_state, phi_target, mean, std)
         td_target += bootstrap_weight * nu_target
+        model_inputs: list[ca.SX] = []
+        if step is not None and model_actions > 0:  # one-step optimality backups
+            theta, norm = ca.SX.sym("theta", step.size1_in(3)), ca.SX.sym("norm", step.size1_in(4))
+            actions = ca.SX.sym("A", step.size1_in(1), model_actions)
+            backed = td_target
+            for j in range(model_actions):
+                s_next, r_next, _ = step(s, actions[:, j], ca.SX(0, 1), theta, norm)
+                cost = stage_energy(s_next, r_next, target, g, C, targets, w, delta)
+                nu_next = self.expression(s_next, phi_target, mean, std)
+                backed = ca.fmin(backed, (1 - gamma) * cost + gamma * nu_next)
+            td_target = done[0] * td_target + (1 - done[0]) * backed
+            model_inputs = [theta, norm, actions]
         error = self.expression(s, phi, mean, std) - td_target
         half_square = 0.5 * error**2
         one = ca.Function(  # one sample's TD error and the gradient of its half square
             "td_error",
-            [phi, phi_target, mean, std, s, s1, r, done, valid, explore]
+            [phi, phi_target, mean, std, *model_inputs[:2], s, s1, r, done, valid, explore]
+            + model_inputs[2:]
             + [target, g, C, targets, w, delta, gamma],
             [error, ca.gradient(half_square, phi)],
         ).expand("td_error", {"cse": True})
         names = ["S", "S1", "R", "done", "valid", "explore"]
-        widths = (b, n * b, n * b, n * b, n * b, n * b)
+        widths = [b, n * b, n * b, n * b, n * b, n * b]
+        heights = [ns, ns, nr, 1, 1, 1]
+        if model_inputs:
+            names, widths = [*names, "A"], [*widths, model_actions * b]
+            heights.append(model_inputs[2].shape[0])
         batch = [
             ca.MX.sym(name, rows, width)
-            for name, rows, width in zip(names, (ns, ns, nr, 1, 1, 1), widths, strict=True)
+            for name, rows, width in zip(names, heights, widths, strict=True)
         ]
-        shared_names = ["phi", "phi_target", "s_mean", "s_std"]
-        stage_names = ["reinf_target", "g", "C", "targets", "w", "reinf_delta", "gamma"]
+        shared_symbols = [phi, phi_target, mean, std, *model_inputs[:2]]
+        shared_names = ["phi", "phi_target", "s_mean", "s_std", "theta", "norm"]
+        shared_names = shared_names[: len(shared_symbols)]
         shared = [
-            ca.MX.sym(name, *x.shape)
-            for name, x in zip(shared_names, (phi, phi_target, mean, std), strict=True)
+            ca.MX.sym(name, *x.shape) for name, x in zip(shared_names, shared_symbols, strict=True)
         ]
+        stage_names = ["reinf_target", "g", "C", "targets", "w", "reinf_delta", "gamma"]
         stage = [
             ca.MX.sym(name, *x.shape)
             for name, x in zip(stage_names, (target, g, C, targets, w, delta, gamma), strict=True)
@@ -222,7 +266,7 @@ class ValueGraph:
         loss = 0.5 * ca.sumsqr(errors) / b
         gradient = ca.sum2(grads) / b
         function = ca.Function(
-            f"td_loss_x{b}_n{n}",
+            f"td_loss_x{b}_n{n}" + (f"_k{model_actions}" if model_inputs else ""),
             [*shared, *batch, *stage],
             [loss, gradient, errors],
             [*shared_names, *names, *stage_names],
@@ -238,6 +282,22 @@ def stage_energy(s1, r, target, g, C, targets, w, delta):
     reinforcement = reinforcement_energy(target, r, g, delta)
     state = ca.sum1(w * (ca.mtimes(C.T, s1) - targets) ** 2)
     return reinforcement + state
+
+
+@dataclass(frozen=True, slots=True)
+class Backup:
+    """What J's one-step optimality backups take from the world model (`model_actions`):
+    its step Function, weights and normalisation vector, and the action bounds."""
+
+    step: ca.Function
+    theta: NDArray[np.float64]
+    norm: NDArray[np.float64]
+    low: NDArray[np.float64]
+    high: NDArray[np.float64]
+
+    def snapshot(self) -> Backup:
+        """The same backup on copies of the weights (a re-fit runs beside learning)."""
+        return Backup(self.step, self.theta.copy(), self.norm.copy(), self.low, self.high)
 
 
 @shared
@@ -279,6 +339,8 @@ class ValueFunction:
             self.novelty = Novelty(state_dim, config.novelty_learning_rate, rng)
             batch = self.novelty.graph.batch(config.n_step * config.batch_size, config.batch_size)
             self._novelty = Kernel(batch, config.jit)
+        self._actions_rng = np.random.default_rng([config.seed, 2])
+        """Draws the actions of the model backups (its own: J's batches stay what they were)."""
 
     def _start_at(self, cost: float) -> None:
         """Zero the output layer's weights and set its bias so that net(s) = cost."""
@@ -343,17 +405,19 @@ class ValueFunction:
         norm_s: tuple[NDArray, NDArray],
         stage: list[NDArray[np.float64]],
         steps: int,
+        backup: Backup | None = None,
     ) -> None:
         """`steps` TD steps on replay batches, with the stage arrays [reinf', g, C, targets,
         w, delta] of the objective (`Objective.stage_arrays`): transitions are relabelled by
-        them."""
+        them. With `model_actions` > 0, `backup` supplies the world model for the one-step
+        backups (without it the targets are the observed ones alone)."""
         if len(replay) == 0:
             return
         config = self.config
-        kernel = self._prepared(replay, norm_s, stage)
+        kernel = self._prepared(replay, norm_s, stage, backup)
         for _ in range(steps):
             drawn = self.rng.integers(replay.oldest, replay.total, config.batch_size)
-            if not self._evaluate(kernel, replay, drawn, norm_s, learn=True):
+            if not self._evaluate(kernel, replay, drawn, norm_s, learn=True, backup=backup):
                 self.skipped += 1
                 continue
             out = kernel.index_out
@@ -372,28 +436,43 @@ class ValueFunction:
         norm_s: tuple[NDArray, NDArray],
         stage: list[NDArray[np.float64]],
         starts: NDArray[np.int64],
+        backup: Backup | None = None,
     ) -> NDArray[np.float64]:
-        """net(s) minus its n-step TD target, in net units, for `batch_size` replay starts."""
-        kernel = self._prepared(replay, norm_s, stage)
-        self._evaluate(kernel, replay, starts, norm_s, learn=False)
+        """net(s) minus its TD target, in net units, for `batch_size` replay starts."""
+        kernel = self._prepared(replay, norm_s, stage, backup)
+        self._evaluate(kernel, replay, starts, norm_s, learn=False, backup=backup)
         return kernel.outputs[kernel.index_out["errors"]].ravel().copy()
 
-    def _prepared(self, replay, norm_s, stage) -> Kernel:
+    def _prepared(self, replay, norm_s, stage, backup: Backup | None) -> Kernel:
         """The TD kernel with what stays fixed over a call bound: the state statistics, the
-        discount and the objective's stage arrays."""
-        kernel = self._kernel(replay.data["reinforcements"].shape[1], stage[2].shape[1])
+        discount, the objective's stage arrays and the world model of the backups."""
+        step = self._backup_step(backup)
+        kernel = self._kernel(replay.data["reinforcements"].shape[1], stage[2].shape[1], step)
         kernel.refresh()
         kernel.set_named({"s_mean": norm_s[0], "s_std": norm_s[1], "gamma": self.config.discount})
+        if step is not None:
+            kernel.set_named({"theta": backup.theta, "norm": backup.norm})
         names = ("reinf_target", "g", "C", "targets", "w", "reinf_delta")
         kernel.set_named(dict(zip(names, stage, strict=True)))
         return kernel
 
+    def _backup_step(self, backup: Backup | None) -> ca.Function | None:
+        """The world model's step Function when the targets take model backups."""
+        return backup.step if backup is not None and self.config.model_actions > 0 else None
+
     def _evaluate(
-        self, kernel: Kernel, replay: ReplayBuffer, starts: NDArray[np.int64], norm_s, learn: bool
+        self,
+        kernel: Kernel,
+        replay: ReplayBuffer,
+        starts: NDArray[np.int64],
+        norm_s,
+        learn: bool,
+        backup: Backup | None = None,
     ) -> bool:
         """Run the prepared TD kernel on the n-step windows from `starts`, with the novelty
         drive's cost of each next state (and, with `learn`, a step of its predictor on the
-        windows' first states); False if the drive's numbers were not finite."""
+        windows' first states) and the backups' drawn actions; False if the drive's numbers
+        were not finite."""
         rows, valid = replay.sequences(starts, self.config.n_step)
         states, next_states = rows["states"][:, 0, :].T, columns(rows["next_states"])
         explore = 0.0
@@ -415,6 +494,12 @@ class ValueFunction:
                 "explore": np.broadcast_to(explore, (1, next_states.shape[1])),
             }
         )
+        if self._backup_step(backup) is not None:
+            count = self.config.model_actions * len(starts)
+            fraction = self._actions_rng.random((backup.low.size, count))
+            kernel.set_named(
+                {"A": backup.low[:, None] + fraction * (backup.high - backup.low)[:, None]}
+            )
         kernel.trigger()
         return True
 
@@ -423,6 +508,7 @@ class ValueFunction:
         replay: ReplayBuffer,
         norm_s: tuple[NDArray, NDArray],
         stage: list[NDArray[np.float64]],
+        backup: Backup | None = None,
         cancelled: Callable[[], bool] = lambda: False,
     ) -> bool:
         """Re-fit J to another objective from the stored transitions alone (relabelled by its
@@ -434,7 +520,7 @@ class ValueFunction:
             if cancelled():
                 return False
             chunk = min(REFIT_CHUNK, self.config.refit_steps - done)
-            self.train(replay, norm_s, stage, chunk)
+            self.train(replay, norm_s, stage, chunk, backup)
             done += chunk
         return True
 
@@ -449,17 +535,20 @@ class ValueFunction:
         novelty = () if self._novelty is None else (self._novelty,)
         return (self._value, *novelty, *self._kernels.values())
 
-    def prepare(self, reinforcement_dim: int, max_terms: int) -> None:
+    def prepare(self, reinforcement_dim: int, max_terms: int, backup: Backup | None = None) -> None:
         """Build (and start compiling) the TD kernel now, so that a run can wait for it
         before its first step instead of swapping it in mid-run."""
-        self._kernel(reinforcement_dim, max_terms)
+        self._kernel(reinforcement_dim, max_terms, self._backup_step(backup))
 
-    def _kernel(self, reinforcement_dim: int, max_terms: int) -> Kernel:
-        key = (reinforcement_dim, max_terms)
+    def _kernel(
+        self, reinforcement_dim: int, max_terms: int, step: ca.Function | None = None
+    ) -> Kernel:
+        key = (reinforcement_dim, max_terms, None if step is None else id(step))
         if key not in self._kernels:
             config = self.config
+            actions = config.model_actions if step is not None else 0
             function = self.graph.td_loss(
-                config.batch_size, reinforcement_dim, max_terms, config.n_step
+                config.batch_size, reinforcement_dim, max_terms, config.n_step, step, actions
             )
             self._kernels[key] = Kernel(function, self.config.jit)
         return self._kernels[key]
@@ -474,6 +563,7 @@ class ValueFunction:
             "updates": np.array(self.updates),
             "td_error": np.array(np.nan if self.td_error is None else self.td_error),
             "rng": np.array(json.dumps(self.rng.bit_generator.state)),
+            "actions_rng": np.array(json.dumps(self._actions_rng.bit_generator.state)),
         }
         state.update(prefixed("opt.", self.optimizer.state_dict()))
         if self.novelty is not None:
@@ -488,6 +578,8 @@ class ValueFunction:
         td = float(state["td_error"])
         self.td_error = None if np.isnan(td) else td
         self.rng.bit_generator.state = json.loads(str(state["rng"]))
+        if "actions_rng" in state:  # stored before the model backups: never drawn from
+            self._actions_rng.bit_generator.state = json.loads(str(state["actions_rng"]))
         self.optimizer.load_state_dict(section(state, "opt."))
         if self.novelty is not None:
             self.novelty.load_state_dict(section(state, "novelty."))

@@ -33,7 +33,7 @@ from models import validation as check
 from models.errors import InvalidArgument, NotFound
 from models.persistence import prefixed, section
 from models.replay import NONE
-from models.value import ValueConfig, ValueFunction
+from models.value import Backup, ValueConfig, ValueFunction
 
 MAX_STREAMS = 64
 """Environments one batched step may carry."""
@@ -168,9 +168,16 @@ class Agent:
             else None
         )
         self.value = ValueFunction(config.value, config.model.state_dim) if config.value else None
+        self._bounds = (low, high)
         if self.value is not None:  # its TD kernel compiles with the others, before step 1
+            if config.value.model_actions > 0 and self.model.graph.arch.context_dim > 0:
+                raise InvalidArgument(
+                    "value.model_actions",
+                    config.value.model_actions,
+                    "needs a feed-forward world model without observe_change",
+                )
             terms = config.planner.max_objective_terms
-            self.value.prepare(config.model.reinforcement_dim, terms)
+            self.value.prepare(config.model.reinforcement_dim, terms, self._backup())
         self.planner = Planner(
             self.model, config.planner, config.objective, self.experience, self.value
         )
@@ -486,7 +493,9 @@ class Agent:
     def _refit_inputs(self) -> tuple[ValueFunction, tuple]:
         """A copy of J to re-fit, and what it learns from: the replay as it is now, the state
         normaliser and the new objective's stage arrays. Marks J as re-fitting."""
-        inputs = (self.model.replay.copy(), self._norm_s(), self._stage_arrays())
+        backup = self._backup()
+        backup = None if backup is None else backup.snapshot()
+        inputs = (self.model.replay.copy(), self._norm_s(), self._stage_arrays(), backup)
         fitted = self.value.copy()
         self.value.refitting = True
         return fitted, inputs
@@ -495,6 +504,13 @@ class Agent:
         self.value.load_state_dict(fitted.state_dict())
         self.value.refitting = False
         self._refit = None
+
+    def _backup(self) -> Backup | None:
+        """The world model as J's one-step backups use it (None unless they are asked for)."""
+        if self.value is None or self.value.config.model_actions == 0:
+            return None
+        model = self.model
+        return Backup(model.graph.step, model.theta, model.norm_vector(), *self._bounds)
 
     def _norm_s(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         parts = self.model.graph.split_norm(self.model.norm_vector())
@@ -519,7 +535,7 @@ class Agent:
             return
         transitions = len(starts) // self.config.model.updates_per_transition
         steps = transitions * value.config.updates_per_transition
-        value.train(self.model.replay, self._norm_s(), self._stage_arrays(), steps)
+        value.train(self.model.replay, self._norm_s(), self._stage_arrays(), steps, self._backup())
 
     # ---- persistence --------------------------------------------------------------------
 

@@ -25,7 +25,7 @@ from models.errors import InvalidArgument
 from models.novelty import FEATURES, HIDDEN_UNITS
 from models.planner import SAMPLING_DEFAULTS
 from models.validation import MAX_VALUE, MAX_WEIGHT
-from models.value import ValueConfig
+from models.value import MAX_MODEL_ACTIONS, ValueConfig
 from models.world_model import MAX_HIDDEN_LAYERS as MAX_CORE_LAYERS
 from service.agent import MAX_STREAMS, AgentConfig
 from service.costs import MAX_STEP_SECONDS, StepCost, mlp_weights, step_cost
@@ -335,6 +335,16 @@ class ValueSettings(Body):
         "(0: optimistic, the cheapest stage cost); null: the random draw",
     )
 
+    model_actions: int = Field(
+        core(ValueConfig, "model_actions"),
+        ge=0,
+        le=MAX_MODEL_ACTIONS,
+        description="K: actions drawn per replay state for one-step backups through the world "
+        "model; the TD target is the lowest of the observed one and each action's "
+        "(1 - gamma) c(f(s, a)) + gamma J(f(s, a)) (a feed-forward model without "
+        "observe_change); 0: the observed target alone",
+    )
+
     def to_core(self, seed: int, jit: bool) -> ValueConfig | None:
         """The core's `ValueConfig`, or None when disabled."""
         if not self.enabled:
@@ -458,6 +468,7 @@ class AgentCreate(Body):
             if value.enabled and value.novelty_weight > 0
             else 0,
             value_window=value.n_step,
+            value_backups=value.model_actions if value.enabled else 0,
             experience_weights=mlp_weights([input_dim, *experience.hidden_sizes, self.action_dim])
             if experience.enabled
             else 0,
