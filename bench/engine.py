@@ -16,7 +16,7 @@ from bench.numpy_planner import NumpyPlanner
 from bench.report import percentiles, print_table, write_json
 from models import ModelConfig, Objective, Planner, PlannerConfig, StateTerm, WorldModel
 from models.solvers.descent import descent_step
-from models.value import ValueConfig, ValueFunction
+from models.value import Backup, ValueConfig, ValueFunction
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,6 +42,9 @@ ROUNDS = 25
 SCALING_PLANS_PER_ROUND = 40
 NOVELTY_WEIGHT = 0.1
 """The drive's weight in the rows that time it (its cost does not depend on it)."""
+BACKUP_ACTIONS = 8
+"""K of the TD step with one-step backups through the world model (`value.model_actions`)."""
+BACKED_LABEL = f"cost-to-go TD step + {BACKUP_ACTIONS} model backups"
 
 
 def trained_looking_model(case: Case, seed: int = 0) -> WorldModel:
@@ -201,6 +204,8 @@ def prepare_training(progress: tqdm) -> Timed:
     model = trained_looking_model(case)
     value = ValueFunction(ValueConfig(), case.state_dim)
     driven = ValueFunction(ValueConfig(novelty_weight=NOVELTY_WEIGHT), case.state_dim)
+    backed = ValueFunction(ValueConfig(model_actions=BACKUP_ACTIONS), case.state_dim)
+    backup = Backup(model.graph.step, model.theta, model.norm_vector(), -np.ones(1), np.ones(1))
     rng = np.random.default_rng(2)
     states = rng.normal(size=(2001, case.state_dim))
     actions, rewards = rng.uniform(-1, 1, (2000, 1)), rng.uniform(0, 1, (2000, 1))
@@ -209,7 +214,8 @@ def prepare_training(progress: tqdm) -> Timed:
     stage = _objective(case.state_dim).stage_arrays(case.state_dim, 1, 8)
     value.prepare(1, 8)
     driven.prepare(1, 8)
-    for kernel in (model._loss, *value.kernels, *driven.kernels):
+    backed.prepare(1, 8, backup)
+    for kernel in (model._loss, *value.kernels, *driven.kernels, *backed.kernels):
         kernel.wait_compiled()
     progress.update()
     newest = starts[-1:]
@@ -222,6 +228,11 @@ def prepare_training(progress: tqdm) -> Timed:
         ),
         ("training", "cost-to-go TD step + novelty"): (
             lambda _: driven.train(model.replay, norm_s, stage, 1),
+            states[:1],
+            40,
+        ),
+        ("training", BACKED_LABEL): (
+            lambda _: backed.train(model.replay, norm_s, stage, 1, backup),
             states[:1],
             40,
         ),
@@ -367,7 +378,12 @@ def main(output: Path) -> dict:
     )
     training = [
         {"step": label, **percentiles(times[("training", label)])}
-        for label in ("world model step", "cost-to-go TD step", "cost-to-go TD step + novelty")
+        for label in (
+            "world model step",
+            "cost-to-go TD step",
+            "cost-to-go TD step + novelty",
+            BACKED_LABEL,
+        )
     ]
     print_table(
         "Learning cost per transition (microseconds)", training, ["step", "p50_us", "p99_us"]

@@ -8,7 +8,7 @@ import pytest
 
 from models import Objective, Planner, PlannerConfig, StateTerm
 from models.replay import ReplayBuffer
-from models.value import ValueConfig, ValueFunction
+from models.value import Backup, ValueConfig, ValueFunction
 from tests.conftest import linear_model
 
 GAMMA = 0.9
@@ -228,3 +228,77 @@ def test_the_n_step_target_stops_at_absorbing_states_and_bootstraps_at_cuts(loss
         0.5 * c1 + 0.5 * 0.5,  # B1: cut at once: bootstrap gamma nu
     ]
     np.testing.assert_allclose(-errors, expected, rtol=1e-12)
+
+
+def _backup(low: float = -3.0, high: float = 3.0) -> Backup:
+    model = _exact_model()
+    return Backup(
+        model.graph.step, model.theta, model.norm_vector(), np.array([low]), np.array([high])
+    )
+
+
+def _stage_cost(s: np.ndarray, a: float) -> float:
+    """R a^2 + s'^T Q s' of one step of the linear system."""
+    s1 = A @ s + B[:, 0] * a
+    return R_COST * a**2 + s1 @ _q() @ s1
+
+
+def test_the_backup_target_is_the_lowest_of_the_observed_and_each_drawn_actions():
+    P, K = _riccati()
+    value = _value(model_actions=5, batch_size=8)
+    _set_quadratic(value, P)
+    value.phi_target[:] = value.phi
+    value.phi[:] = 0.0  # net(s) = 0: the errors are minus the targets
+    replay = _closed_loop_replay(np.zeros_like(K), 8, seed=6)  # a = 0: a poor behaviour
+    stage, starts = _objective().stage_arrays(2, 1, 2), np.arange(8)
+    draws = np.random.default_rng()
+    draws.bit_generator.state = value._actions_rng.bit_generator.state
+    errors = value.td_errors(replay, NORM, stage, starts, _backup())
+    actions = -3.0 + 6.0 * draws.random((1, 5 * 8))
+    observed = value.td_errors(replay, NORM, stage, starts)  # without the model
+    nu = lambda s: (1 - GAMMA) * s @ P @ s  # noqa: E731
+    for k in range(8):
+        s = replay.data["states"][k]
+        backed = [
+            (1 - GAMMA) * _stage_cost(s, a) + GAMMA * nu(A @ s + B[:, 0] * a)
+            for a in actions[0, 5 * k : 5 * (k + 1)]
+        ]
+        assert -errors[k] == pytest.approx(min(-observed[k], *backed), rel=1e-10)
+    assert np.all(-errors <= -observed) and np.any(-errors < -observed - 1e-6)
+    replay.data["terminals"][:] = True  # absorbing: the failure's cost, whatever the model says
+    absorbed = value.td_errors(replay, NORM, stage, starts, _backup())
+    np.testing.assert_array_equal(absorbed, value.td_errors(replay, NORM, stage, starts))
+
+
+def test_model_backups_learn_the_optimal_value_from_a_behaviour_that_does_nothing():
+    P, K = _riccati()
+    replay = _closed_loop_replay(np.zeros_like(K), 2000, seed=0)  # every action 0
+    stage = _objective().stage_arrays(2, 1, 2)
+    held_out = np.random.default_rng(1).normal(size=(200, 2))
+    exact = np.einsum("ki,ij,kj->k", held_out, P, held_out)
+    errors = {}
+    for actions in (0, 16):
+        value = _value(learning_rate=3e-3, target_rate=0.05, model_actions=actions)
+        value.train(replay, NORM, stage, steps=6000, backup=_backup())
+        learned = np.array([value(s, NORM) for s in held_out])
+        errors[actions] = np.mean(np.abs(learned - exact)) / np.mean(exact)
+    assert errors[0] > 1.0  # the observed targets: the cost of doing nothing, not the optimum
+    assert errors[16] < 0.15
+
+
+def test_a_restored_value_draws_the_same_backup_actions():
+    replay = _closed_loop_replay(np.zeros((1, 2)), 64, seed=2)
+    stage = _objective().stage_arrays(2, 1, 2)
+    first = _value(model_actions=4, activation="tanh", nonnegative=True)
+    first.train(replay, NORM, stage, steps=5, backup=_backup())
+    second = _value(model_actions=4, activation="tanh", nonnegative=True)
+    second.load_state_dict(first.state_dict())
+    for value in (first, second):
+        value.train(replay, NORM, stage, steps=5, backup=_backup())
+    np.testing.assert_array_equal(first.phi, second.phi)
+
+
+@pytest.mark.parametrize("actions", [-1, 65, 2.5, "8", True])
+def test_a_bad_model_actions_is_refused_naming_it(actions):
+    with pytest.raises(ValueError, match="model_actions"):
+        ValueConfig(model_actions=actions)

@@ -116,6 +116,22 @@ def test_the_value_learns_online_and_reports_itself(client):
     assert agent_id not in client.get("/metrics").text
 
 
+def test_model_backups_reach_the_agents_td_steps_and_its_refit():
+    phis = {}
+    for actions in (0, 4):
+        value = {"enabled": True, "hidden_sizes": [8], "min_transitions": 5}
+        body = {**SMALL, "value": {**value, "model_actions": actions, "refit_steps": 50}}
+        agent = Agent("a", AgentCreate(**body).to_core(jit=False))
+        agent.add_transitions(_lqr_batch(40, seed=3))
+        assert agent.value.status == "ready" and np.isfinite(agent.value.td_error)
+        with agent.lock:
+            agent.set_objective(_objective(2.0))  # the re-fit backs up through a snapshot
+        assert agent.wait_refit(60) and agent.value.status == "ready"
+        assert np.all(np.isfinite(agent.value.phi))
+        phis[actions] = agent.value.phi.copy()
+    assert not np.array_equal(phis[0], phis[4])
+
+
 def test_the_novelty_drive_learns_online_and_survives_a_restart(tmp_path):
     """Over HTTP with the drive on: it trains with J, its weights and e_bar travel in
     GET/PUT .../model (refused for an agent without the drive, or given by halves), and they
@@ -199,6 +215,8 @@ def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
         ({"novelty_weight": -0.5}, r"value.novelty_weight=-0.5"),
         ({"novelty_learning_rate": 0.0}, r"value.novelty_learning_rate=0.0"),
         ({"initial_cost": -1}, r"value.initial_cost=-1"),
+        ({"model_actions": 65}, r"value.model_actions=65"),
+        ({"model_actions": 2.5}, r"value.model_actions=2.5"),
     ],
     ids=[
         "discount-1",
@@ -212,6 +230,8 @@ def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
         "negative-drive",
         "drive-rate-0",
         "negative-start",
+        "backups-cap",
+        "backups-float",
     ],
 )
 def test_bad_value_settings_get_a_problem_naming_them(client, value, match):
@@ -219,6 +239,15 @@ def test_bad_value_settings_get_a_problem_naming_them(client, value, match):
     assert response.status_code == 422
     assert response.headers["content-type"].startswith("application/problem+json")
     assert __import__("re").search(match, response.json()["detail"]), response.json()["detail"]
+    assert client.get("/v1/agents").json()["agents"] == []
+
+
+def test_model_backups_need_a_model_without_context(client):
+    body = {**SMALL, "model": {"kind": "elman"}, "value": {"model_actions": 4}}
+    response = client.post("/v1/agents", json=body)
+    assert response.status_code == 422
+    assert "value.model_actions=4" in response.json()["detail"]
+    assert "feed-forward" in response.json()["detail"]
     assert client.get("/v1/agents").json()["agents"] == []
 
 
