@@ -100,12 +100,6 @@ class ValueConfig:
     that of the behaviour that filled the replay (which, from a start the agent never
     solved, is the cost of failing). Needs a feed-forward world model without
     `observe_change` (no context); 0: the observed target alone."""
-    backup_correction: bool = False
-    """Shift each drawn action's predicted next state and reinforcement by the model's error
-    on the recorded action (observed minus predicted): the backups then price the change an
-    action makes from what was observed, not the model's error at the state (the recorded
-    action's backup is the observed one-step target exactly; Abbeel, Quigley and Ng, 2006,
-    use an inaccurate model the same way, for the direction of a change only)."""
     seed: int = 0
     """Seed of initialisation and sampling."""
     jit: bool = True
@@ -186,7 +180,6 @@ class ValueGraph:
         n_step: int = 1,
         step: ca.Function | None = None,
         model_actions: int = 0,
-        correction: bool = False,
     ) -> ca.Function:
         """Mean squared n-step TD error of a batch and its gradient in phi.
 
@@ -201,9 +194,7 @@ class ValueGraph:
         With the world model's `step` (s, a, c, theta, norm) -> (s', r, c') and K =
         `model_actions` > 0, also theta, norm and A (na x K*B: each sample's drawn actions):
         unless the window's first transition was absorbing, the target is the lowest of that
-        and of each drawn action's (1 - gamma) c(f(s, a)) + gamma nu_target(f(s, a)). With
-        `correction`, also A0 (na x B: each window's recorded first action), and f(s, a) is
-        shifted by the observed first transition minus f(s, a0).
+        and of each drawn action's (1 - gamma) c(f(s, a)) + gamma nu_target(f(s, a)).
         """
         ns, nr, m, b, n = self.state_dim, reinforcement_dim, max_terms, batch_size, n_step
         phi, phi_target = ca.SX.sym("phi", self.n_weights), ca.SX.sym("phi_target", self.n_weights)
@@ -231,20 +222,14 @@ class ValueGraph:
         if step is not None and model_actions > 0:  # one-step optimality backups
             theta, norm = ca.SX.sym("theta", step.size1_in(3)), ca.SX.sym("norm", step.size1_in(4))
             actions = ca.SX.sym("A", step.size1_in(1), model_actions)
-            recorded = ca.SX.sym("A0", step.size1_in(1))
-            shift_s, shift_r = 0, 0
-            if correction:
-                s_model, r_model, _ = step(s, recorded, ca.SX(0, 1), theta, norm)
-                shift_s, shift_r = s1[:, 0] - s_model, r[:, 0] - r_model
             backed = td_target
             for j in range(model_actions):
                 s_next, r_next, _ = step(s, actions[:, j], ca.SX(0, 1), theta, norm)
-                s_next, r_next = s_next + shift_s, r_next + shift_r
                 cost = stage_energy(s_next, r_next, target, g, C, targets, w, delta)
                 nu_next = self.expression(s_next, phi_target, mean, std)
                 backed = ca.fmin(backed, (1 - gamma) * cost + gamma * nu_next)
             td_target = done[0] * td_target + (1 - done[0]) * backed
-            model_inputs = [theta, norm, actions, *([recorded] if correction else [])]
+            model_inputs = [theta, norm, actions]
         error = self.expression(s, phi, mean, std) - td_target
         half_square = 0.5 * error**2
         one = ca.Function(  # one sample's TD error and the gradient of its half square
@@ -259,9 +244,6 @@ class ValueGraph:
         heights = [ns, ns, nr, 1, 1, 1]
         if model_inputs:
             names, widths = [*names, "A"], [*widths, model_actions * b]
-            heights.append(model_inputs[2].shape[0])
-        if correction and model_inputs:
-            names, widths = [*names, "A0"], [*widths, b]
             heights.append(model_inputs[2].shape[0])
         batch = [
             ca.MX.sym(name, rows, width)
@@ -284,9 +266,7 @@ class ValueGraph:
         loss = 0.5 * ca.sumsqr(errors) / b
         gradient = ca.sum2(grads) / b
         function = ca.Function(
-            f"td_loss_x{b}_n{n}"
-            + (f"_k{model_actions}" if model_inputs else "")
-            + ("_corrected" if correction and model_inputs else ""),
+            f"td_loss_x{b}_n{n}" + (f"_k{model_actions}" if model_inputs else ""),
             [*shared, *batch, *stage],
             [loss, gradient, errors],
             [*shared_names, *names, *stage_names],
@@ -517,10 +497,9 @@ class ValueFunction:
         if self._backup_step(backup) is not None:
             count = self.config.model_actions * len(starts)
             fraction = self._actions_rng.random((backup.low.size, count))
-            low, high = backup.low[:, None], backup.high[:, None]
-            kernel.set_named({"A": low + fraction * (high - low)})
-            if self.config.backup_correction:
-                kernel.set_named({"A0": rows["actions"][:, 0, :].T})
+            kernel.set_named(
+                {"A": backup.low[:, None] + fraction * (backup.high - backup.low)[:, None]}
+            )
         kernel.trigger()
         return True
 
@@ -569,13 +548,7 @@ class ValueFunction:
             config = self.config
             actions = config.model_actions if step is not None else 0
             function = self.graph.td_loss(
-                config.batch_size,
-                reinforcement_dim,
-                max_terms,
-                config.n_step,
-                step,
-                actions,
-                config.backup_correction,
+                config.batch_size, reinforcement_dim, max_terms, config.n_step, step, actions
             )
             self._kernels[key] = Kernel(function, self.config.jit)
         return self._kernels[key]

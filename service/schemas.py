@@ -344,11 +344,6 @@ class ValueSettings(Body):
         "(1 - gamma) c(f(s, a)) + gamma J(f(s, a)) (a feed-forward model without "
         "observe_change); 0: the observed target alone",
     )
-    backup_correction: bool = Field(
-        core(ValueConfig, "backup_correction"),
-        description="Shift the backups' predictions by the model's error on the recorded "
-        "action (observed minus predicted): they price the change an action makes",
-    )
 
     def to_core(self, seed: int, jit: bool) -> ValueConfig | None:
         """The core's `ValueConfig`, or None when disabled."""

@@ -302,27 +302,3 @@ def test_a_restored_value_draws_the_same_backup_actions():
 def test_a_bad_model_actions_is_refused_naming_it(actions):
     with pytest.raises(ValueError, match="model_actions"):
         ValueConfig(model_actions=actions)
-
-
-def test_the_corrected_backups_cancel_the_models_error_at_the_state():
-    P, K = _riccati()
-    replay = _closed_loop_replay(np.zeros_like(K), 8, seed=6)
-    stage, starts = _objective().stage_arrays(2, 1, 2), np.arange(8)
-    exact, biased = _backup(), _backup()
-    network = _exact_model().graph.network
-    (_, _), (_, bias) = network.layers(np.arange(network.n_weights))
-    theta = biased.theta.copy()
-    theta[np.array(bias).astype(int).ravel()] += [0.5, -0.3, 0.2]  # s' and r off by a constant
-    biased = Backup(biased.step, theta, biased.norm, biased.low, biased.high)
-
-    def targets(backup: Backup, correction: bool) -> np.ndarray:
-        value = _value(model_actions=5, batch_size=8, backup_correction=correction)
-        _set_quadratic(value, P)
-        value.phi_target[:] = value.phi
-        value.phi[:] = 0.0
-        return -value.td_errors(replay, NORM, stage, starts, backup)
-
-    truth = targets(exact, correction=False)
-    np.testing.assert_allclose(targets(exact, correction=True), truth, rtol=1e-12)
-    np.testing.assert_allclose(targets(biased, correction=True), truth, rtol=1e-10)
-    assert not np.allclose(targets(biased, correction=False), truth, rtol=1e-3)
