@@ -6,7 +6,6 @@ clear error at once."""
 
 from __future__ import annotations
 
-import glob
 import os
 import signal
 import subprocess
@@ -30,11 +29,20 @@ def ray_server(**env: str) -> LocalServer:
     return LocalServer(env={"WORLDPLAN_RAY": "local", **env}, startup_timeout=120)
 
 
-def processes(word: str) -> list[int]:
-    """The PIDs whose command line holds `word` (Ray titles an actor's process with its
-    class: `ray::AgentProcess`)."""
-    pids = (int(path.split("/")[2]) for path in glob.glob("/proc/[0-9]*/cmdline"))
-    return [pid for pid in pids if word in _cmdline(pid)]
+def actor_processes(server: LocalServer) -> list[int]:
+    """The PIDs of the agents' actors under `server`'s own Ray instance (Ray titles an
+    actor's process with its class: `ray::AgentProcess`); another test's are not counted."""
+    return [pid for pid in process_tree(server.pid) if "AgentProcess" in _cmdline(pid)]
+
+
+def the_actor_process(server: LocalServer, timeout: float = 30.0) -> int:
+    """The one agent's actor PID, once exactly one is alive: a killed actor's process can
+    linger a moment beside the one Ray started again."""
+    deadline = time.monotonic() + timeout
+    while len(pids := actor_processes(server)) != 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    (pid,) = pids
+    return pid
 
 
 def stream_step(stream, run: Run) -> list[float]:
@@ -103,11 +111,11 @@ def test_sigkill_of_an_agent_s_process_loses_nothing(tmp_path, store, request):
         else {"WORLDPLAN_DATABASE": request.getfixturevalue("postgres_url")}
     )
     env = {**where, "WORLDPLAN_SNAPSHOT_EVERY": "150"}
-    reference_run, actor_run = Run(), Run()
+    reference_run, actor_run, remote_server = Run(), Run(), ray_server(**env)
     with (
         LocalServer() as local,
         PlannerClient(local) as reference,
-        ray_server(**env) as remote,
+        remote_server as remote,
         PlannerClient(remote) as actors,
     ):
         reference_agent = reference.create_agent(**body(reference_run.env))["agent_id"]
@@ -116,7 +124,7 @@ def test_sigkill_of_an_agent_s_process_loses_nothing(tmp_path, store, request):
         for t in range(500):
             kill = None
             if t in (120, 310, 311, 200, 400):  # 311: again right after its restart
-                (pid,) = processes("AgentProcess")
+                pid = the_actor_process(remote_server)
                 killed.append(pid)
                 delay = {200: 0.001, 400: 0.003}.get(t, 0.0)  # 200, 400: mid-request
                 kill = threading.Timer(delay, os.kill, (pid, signal.SIGKILL))
@@ -128,7 +136,7 @@ def test_sigkill_of_an_agent_s_process_loses_nothing(tmp_path, store, request):
                 kill.join()
             assert action == step(reference, reference_agent, reference_run)
         assert learned(actors, agent) == learned(reference, reference_agent)
-        assert len(set(killed)) == 5 and processes("AgentProcess") not in ([], killed)
+        assert len(set(killed)) == 5 and actor_processes(remote_server) not in ([], killed)
 
 
 def test_front_workers_killed_mid_request_lose_nothing(tmp_path):
