@@ -100,6 +100,14 @@ class ValueConfig:
     that of the behaviour that filled the replay (which, from a start the agent never
     solved, is the cost of failing). Needs a feed-forward world model without
     `observe_change` (no context); 0: the observed target alone."""
+    model_action_spread: float | None = None
+    """Where the backups' actions are drawn: None, uniformly within the action bounds; a
+    number sigma > 0, around the action recorded at the replay state, a + sigma (high - low)
+    N(0, 1) clipped to the bounds (where the world model has seen data)."""
+    clipped_backup: bool = False
+    """Back each drawn action up with the larger of net_target(f(s, a)) and net(f(s, a)),
+    a clipped double estimate (TD3's), against the low bias of a minimum over noisy
+    estimates; False: net_target alone."""
     seed: int = 0
     """Seed of initialisation and sampling."""
     jit: bool = True
@@ -129,6 +137,8 @@ class ValueConfig:
             raise InvalidArgument(
                 "model_actions", self.model_actions, f"must be at most {MAX_MODEL_ACTIONS}"
             )
+        if self.model_action_spread is not None:
+            check.finite_float("model_action_spread", self.model_action_spread, low=1e-6, high=10.0)
         check.non_negative_int("seed", self.seed)
 
     def to_dict(self) -> dict[str, Any]:
@@ -180,6 +190,7 @@ class ValueGraph:
         n_step: int = 1,
         step: ca.Function | None = None,
         model_actions: int = 0,
+        clipped: bool = False,
     ) -> ca.Function:
         """Mean squared n-step TD error of a batch and its gradient in phi.
 
@@ -194,7 +205,8 @@ class ValueGraph:
         With the world model's `step` (s, a, c, theta, norm) -> (s', r, c') and K =
         `model_actions` > 0, also theta, norm and A (na x K*B: each sample's drawn actions):
         unless the window's first transition was absorbing, the target is the lowest of that
-        and of each drawn action's (1 - gamma) c(f(s, a)) + gamma nu_target(f(s, a)).
+        and of each drawn action's (1 - gamma) c(f(s, a)) + gamma nu_target(f(s, a)); with
+        `clipped`, the larger of nu_target and nu (phi) at f(s, a) stands for nu_target.
         """
         ns, nr, m, b, n = self.state_dim, reinforcement_dim, max_terms, batch_size, n_step
         phi, phi_target = ca.SX.sym("phi", self.n_weights), ca.SX.sym("phi_target", self.n_weights)
@@ -227,6 +239,8 @@ class ValueGraph:
                 s_next, r_next, _ = step(s, actions[:, j], ca.SX(0, 1), theta, norm)
                 cost = stage_energy(s_next, r_next, target, g, C, targets, w, delta)
                 nu_next = self.expression(s_next, phi_target, mean, std)
+                if clipped:
+                    nu_next = ca.fmax(nu_next, self.expression(s_next, phi, mean, std))
                 backed = ca.fmin(backed, (1 - gamma) * cost + gamma * nu_next)
             td_target = done[0] * td_target + (1 - done[0]) * backed
             model_inputs = [theta, norm, actions]
@@ -266,7 +280,9 @@ class ValueGraph:
         loss = 0.5 * ca.sumsqr(errors) / b
         gradient = ca.sum2(grads) / b
         function = ca.Function(
-            f"td_loss_x{b}_n{n}" + (f"_k{model_actions}" if model_inputs else ""),
+            f"td_loss_x{b}_n{n}"
+            + (f"_k{model_actions}" if model_inputs else "")
+            + ("_clipped" if model_inputs and clipped else ""),
             [*shared, *batch, *stage],
             [loss, gradient, errors],
             [*shared_names, *names, *stage_names],
@@ -495,13 +511,20 @@ class ValueFunction:
             }
         )
         if self._backup_step(backup) is not None:
-            count = self.config.model_actions * len(starts)
-            fraction = self._actions_rng.random((backup.low.size, count))
-            kernel.set_named(
-                {"A": backup.low[:, None] + fraction * (backup.high - backup.low)[:, None]}
-            )
+            kernel.set_named({"A": self._backup_actions(backup, rows["actions"][:, 0, :])})
         kernel.trigger()
         return True
+
+    def _backup_actions(self, backup: Backup, recorded: NDArray[np.float64]) -> NDArray:
+        """The backups' actions (na x K*B, each sample's K together): uniform within the
+        bounds, or around each sample's `recorded` action (B x na) by `model_action_spread`."""
+        count, spread = self.config.model_actions * len(recorded), self.config.model_action_spread
+        low, high = backup.low[:, None], backup.high[:, None]
+        if spread is None:
+            return low + self._actions_rng.random((low.size, count)) * (high - low)
+        centre = np.repeat(recorded.T, self.config.model_actions, axis=1)
+        noise = self._actions_rng.standard_normal((low.size, count))
+        return np.clip(centre + spread * (high - low) * noise, low, high)
 
     def refit(
         self,
@@ -548,7 +571,13 @@ class ValueFunction:
             config = self.config
             actions = config.model_actions if step is not None else 0
             function = self.graph.td_loss(
-                config.batch_size, reinforcement_dim, max_terms, config.n_step, step, actions
+                config.batch_size,
+                reinforcement_dim,
+                max_terms,
+                config.n_step,
+                step,
+                actions,
+                config.clipped_backup,
             )
             self._kernels[key] = Kernel(function, self.config.jit)
         return self._kernels[key]

@@ -344,6 +344,18 @@ class ValueSettings(Body):
         "(1 - gamma) c(f(s, a)) + gamma J(f(s, a)) (a feed-forward model without "
         "observe_change); 0: the observed target alone",
     )
+    model_action_spread: float | None = Field(
+        core(ValueConfig, "model_action_spread"),
+        gt=0,
+        le=10,
+        description="sigma: the backups' actions drawn around the recorded action, "
+        "a + sigma (high - low) N(0, 1) within the bounds; null: uniform within the bounds",
+    )
+    clipped_backup: bool = Field(
+        core(ValueConfig, "clipped_backup"),
+        description="back each drawn action up with the larger of J_target(f(s, a)) and "
+        "J(f(s, a)) (a clipped double estimate); false: J_target alone",
+    )
 
     def to_core(self, seed: int, jit: bool) -> ValueConfig | None:
         """The core's `ValueConfig`, or None when disabled."""
@@ -469,6 +481,7 @@ class AgentCreate(Body):
             else 0,
             value_window=value.n_step,
             value_backups=value.model_actions if value.enabled else 0,
+            clipped_backups=value.clipped_backup,
             experience_weights=mlp_weights([input_dim, *experience.hidden_sizes, self.action_dim])
             if experience.enabled
             else 0,
