@@ -104,6 +104,11 @@ class ValueConfig:
     """Where the backups' actions are drawn: None, uniformly within the action bounds; a
     number sigma > 0, around the action recorded at the replay state, a + sigma (high - low)
     N(0, 1) clipped to the bounds (where the world model has seen data)."""
+    backup_margin: float = 0.0
+    """m: a drawn action's backup lowers the target only by what it gains beyond m, in
+    average stage costs: the target is min(observed, min_a backup(a) + m). Against the low
+    bias of a minimum over K noisy estimates where the actions differ by less than J's
+    error; 0: none."""
     clipped_backup: bool = False
     """Back each drawn action up with the larger of net_target(f(s, a)) and net(f(s, a)),
     a clipped double estimate (TD3's), against the low bias of a minimum over noisy
@@ -137,6 +142,7 @@ class ValueConfig:
             raise InvalidArgument(
                 "model_actions", self.model_actions, f"must be at most {MAX_MODEL_ACTIONS}"
             )
+        check.finite_float("backup_margin", self.backup_margin, low=0.0, high=1e6)
         if self.model_action_spread is not None:
             check.finite_float("model_action_spread", self.model_action_spread, low=1e-6, high=10.0)
         check.non_negative_int("seed", self.seed)
@@ -191,6 +197,7 @@ class ValueGraph:
         step: ca.Function | None = None,
         model_actions: int = 0,
         clipped: bool = False,
+        margin: float = 0.0,
     ) -> ca.Function:
         """Mean squared n-step TD error of a batch and its gradient in phi.
 
@@ -206,7 +213,8 @@ class ValueGraph:
         `model_actions` > 0, also theta, norm and A (na x K*B: each sample's drawn actions):
         unless the window's first transition was absorbing, the target is the lowest of that
         and of each drawn action's (1 - gamma) c(f(s, a)) + gamma nu_target(f(s, a)); with
-        `clipped`, the larger of nu_target and nu (phi) at f(s, a) stands for nu_target.
+        `clipped`, the larger of nu_target and nu (phi) at f(s, a) stands for nu_target; each
+        backup is raised by `margin` before the comparison.
         """
         ns, nr, m, b, n = self.state_dim, reinforcement_dim, max_terms, batch_size, n_step
         phi, phi_target = ca.SX.sym("phi", self.n_weights), ca.SX.sym("phi_target", self.n_weights)
@@ -241,7 +249,7 @@ class ValueGraph:
                 nu_next = self.expression(s_next, phi_target, mean, std)
                 if clipped:
                     nu_next = ca.fmax(nu_next, self.expression(s_next, phi, mean, std))
-                backed = ca.fmin(backed, (1 - gamma) * cost + gamma * nu_next)
+                backed = ca.fmin(backed, (1 - gamma) * cost + gamma * nu_next + margin)
             td_target = done[0] * td_target + (1 - done[0]) * backed
             model_inputs = [theta, norm, actions]
         error = self.expression(s, phi, mean, std) - td_target
@@ -282,7 +290,8 @@ class ValueGraph:
         function = ca.Function(
             f"td_loss_x{b}_n{n}"
             + (f"_k{model_actions}" if model_inputs else "")
-            + ("_clipped" if model_inputs and clipped else ""),
+            + ("_clipped" if model_inputs and clipped else "")
+            + ("_margin" if model_inputs and margin else ""),
             [*shared, *batch, *stage],
             [loss, gradient, errors],
             [*shared_names, *names, *stage_names],
@@ -578,6 +587,7 @@ class ValueFunction:
                 step,
                 actions,
                 config.clipped_backup,
+                config.backup_margin,
             )
             self._kernels[key] = Kernel(function, self.config.jit)
         return self._kernels[key]

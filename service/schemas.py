@@ -351,6 +351,13 @@ class ValueSettings(Body):
         description="sigma: the backups' actions drawn around the recorded action, "
         "a + sigma (high - low) N(0, 1) within the bounds; null: uniform within the bounds",
     )
+    backup_margin: float = Field(
+        core(ValueConfig, "backup_margin"),
+        ge=0,
+        le=1e6,
+        description="m: a drawn action's backup lowers the TD target only by what it gains "
+        "beyond m (average stage costs): min(observed, min_a backup(a) + m); 0: none",
+    )
     clipped_backup: bool = Field(
         core(ValueConfig, "clipped_backup"),
         description="back each drawn action up with the larger of J_target(f(s, a)) and "

@@ -331,6 +331,28 @@ def test_a_restored_value_draws_the_same_backup_actions():
     np.testing.assert_array_equal(first.phi, second.phi)
 
 
+def test_the_margin_raises_every_backup_before_the_comparison():
+    P, K = _riccati()
+    stage, starts = _objective().stage_arrays(2, 1, 2), np.arange(8)
+    replay = _closed_loop_replay(np.zeros_like(K), 8, seed=6)
+    targets = {}
+    for margin in (0.0, 0.05):
+        value = _value(model_actions=5, batch_size=8, backup_margin=margin)
+        _set_quadratic(value, P)
+        value.phi_target[:] = value.phi
+        value.phi[:] = 0.0
+        observed = -value.td_errors(replay, NORM, stage, starts)
+        targets[margin] = -value.td_errors(replay, NORM, stage, starts, _backup())
+    np.testing.assert_allclose(targets[0.05], np.minimum(observed, targets[0.0] + 0.05))
+    assert np.any(targets[0.05] < observed) and np.any(targets[0.05] > targets[0.0])
+
+
+@pytest.mark.parametrize("margin", [-0.1, float("inf"), "0.1"])
+def test_a_bad_backup_margin_is_refused_naming_it(margin):
+    with pytest.raises(ValueError, match="backup_margin"):
+        ValueConfig(backup_margin=margin)
+
+
 @pytest.mark.parametrize("spread", [0.0, -0.1, 11.0, float("nan"), "0.1", True])
 def test_a_bad_model_action_spread_is_refused_naming_it(spread):
     with pytest.raises(ValueError, match="model_action_spread"):
