@@ -100,19 +100,11 @@ class ValueConfig:
     that of the behaviour that filled the replay (which, from a start the agent never
     solved, is the cost of failing). Needs a feed-forward world model without
     `observe_change` (no context); 0: the observed target alone."""
-    model_action_spread: float | None = None
-    """Where the backups' actions are drawn: None, uniformly within the action bounds; a
-    number sigma > 0, around the action recorded at the replay state, a + sigma (high - low)
-    N(0, 1) clipped to the bounds (where the world model has seen data)."""
     backup_margin: float = 0.0
     """m: a drawn action's backup lowers the target only by what it gains beyond m, in
     average stage costs: the target is min(observed, min_a backup(a) + m). Against the low
     bias of a minimum over K noisy estimates where the actions differ by less than J's
     error; 0: none."""
-    clipped_backup: bool = False
-    """Back each drawn action up with the larger of net_target(f(s, a)) and net(f(s, a)),
-    a clipped double estimate (TD3's), against the low bias of a minimum over noisy
-    estimates; False: net_target alone."""
     seed: int = 0
     """Seed of initialisation and sampling."""
     jit: bool = True
@@ -143,8 +135,6 @@ class ValueConfig:
                 "model_actions", self.model_actions, f"must be at most {MAX_MODEL_ACTIONS}"
             )
         check.finite_float("backup_margin", self.backup_margin, low=0.0, high=1e6)
-        if self.model_action_spread is not None:
-            check.finite_float("model_action_spread", self.model_action_spread, low=1e-6, high=10.0)
         check.non_negative_int("seed", self.seed)
 
     def to_dict(self) -> dict[str, Any]:
@@ -196,7 +186,6 @@ class ValueGraph:
         n_step: int = 1,
         step: ca.Function | None = None,
         model_actions: int = 0,
-        clipped: bool = False,
         margin: float = 0.0,
     ) -> ca.Function:
         """Mean squared n-step TD error of a batch and its gradient in phi.
@@ -212,9 +201,8 @@ class ValueGraph:
         With the world model's `step` (s, a, c, theta, norm) -> (s', r, c') and K =
         `model_actions` > 0, also theta, norm and A (na x K*B: each sample's drawn actions):
         unless the window's first transition was absorbing, the target is the lowest of that
-        and of each drawn action's (1 - gamma) c(f(s, a)) + gamma nu_target(f(s, a)); with
-        `clipped`, the larger of nu_target and nu (phi) at f(s, a) stands for nu_target; each
-        backup is raised by `margin` before the comparison.
+        and of each drawn action's (1 - gamma) c(f(s, a)) + gamma nu_target(f(s, a)),
+        each backup raised by `margin` before the comparison.
         """
         ns, nr, m, b, n = self.state_dim, reinforcement_dim, max_terms, batch_size, n_step
         phi, phi_target = ca.SX.sym("phi", self.n_weights), ca.SX.sym("phi_target", self.n_weights)
@@ -247,8 +235,6 @@ class ValueGraph:
                 s_next, r_next, _ = step(s, actions[:, j], ca.SX(0, 1), theta, norm)
                 cost = stage_energy(s_next, r_next, target, g, C, targets, w, delta)
                 nu_next = self.expression(s_next, phi_target, mean, std)
-                if clipped:
-                    nu_next = ca.fmax(nu_next, self.expression(s_next, phi, mean, std))
                 backed = ca.fmin(backed, (1 - gamma) * cost + gamma * nu_next + margin)
             td_target = done[0] * td_target + (1 - done[0]) * backed
             model_inputs = [theta, norm, actions]
@@ -290,7 +276,6 @@ class ValueGraph:
         function = ca.Function(
             f"td_loss_x{b}_n{n}"
             + (f"_k{model_actions}" if model_inputs else "")
-            + ("_clipped" if model_inputs and clipped else "")
             + ("_margin" if model_inputs and margin else ""),
             [*shared, *batch, *stage],
             [loss, gradient, errors],
@@ -520,20 +505,13 @@ class ValueFunction:
             }
         )
         if self._backup_step(backup) is not None:
-            kernel.set_named({"A": self._backup_actions(backup, rows["actions"][:, 0, :])})
+            count = self.config.model_actions * len(starts)
+            fraction = self._actions_rng.random((backup.low.size, count))
+            kernel.set_named(
+                {"A": backup.low[:, None] + fraction * (backup.high - backup.low)[:, None]}
+            )
         kernel.trigger()
         return True
-
-    def _backup_actions(self, backup: Backup, recorded: NDArray[np.float64]) -> NDArray:
-        """The backups' actions (na x K*B, each sample's K together): uniform within the
-        bounds, or around each sample's `recorded` action (B x na) by `model_action_spread`."""
-        count, spread = self.config.model_actions * len(recorded), self.config.model_action_spread
-        low, high = backup.low[:, None], backup.high[:, None]
-        if spread is None:
-            return low + self._actions_rng.random((low.size, count)) * (high - low)
-        centre = np.repeat(recorded.T, self.config.model_actions, axis=1)
-        noise = self._actions_rng.standard_normal((low.size, count))
-        return np.clip(centre + spread * (high - low) * noise, low, high)
 
     def refit(
         self,
@@ -586,7 +564,6 @@ class ValueFunction:
                 config.n_step,
                 step,
                 actions,
-                config.clipped_backup,
                 config.backup_margin,
             )
             self._kernels[key] = Kernel(function, self.config.jit)

@@ -84,19 +84,18 @@ def step_cost(
     drive_weights: int = 0,
     value_window: int = 1,
     value_backups: int = 0,
-    clipped_backups: bool = False,
 ) -> StepCost:
     """The cost model: `rollouts` is samples x sampling iterations (0 for the descent);
     `model_updates` is updates per transition x batch x window; a zero weight count means
     the part is off. `drive_weights` counts both of the novelty drive's networks: every stage
     of a plan runs them, and every TD step scores the `value_window` next states of each
     sample and trains on its first; `value_backups` actions per sample each run the world
-    model and J once more (J twice with `clipped_backups`)."""
+    model and J once more."""
     per_stage = model_weights + drive_weights
     plan = PLAN_SECONDS * horizon * (iterations + 1) * per_stage
     plan += ROLLOUT_SECONDS * rollouts * horizon * per_stage
     td_weights = value_weights + drive_weights * (value_window + 1)
-    td_weights += value_backups * (model_weights + value_weights * (2 if clipped_backups else 1))
+    td_weights += value_backups * (model_weights + value_weights)
     return StepCost(
         plan=plan,
         model_training=TRAIN_SECONDS * model_updates * model_weights * (2 if twin else 1),

@@ -344,24 +344,12 @@ class ValueSettings(Body):
         "(1 - gamma) c(f(s, a)) + gamma J(f(s, a)) (a feed-forward model without "
         "observe_change); 0: the observed target alone",
     )
-    model_action_spread: float | None = Field(
-        core(ValueConfig, "model_action_spread"),
-        gt=0,
-        le=10,
-        description="sigma: the backups' actions drawn around the recorded action, "
-        "a + sigma (high - low) N(0, 1) within the bounds; null: uniform within the bounds",
-    )
     backup_margin: float = Field(
         core(ValueConfig, "backup_margin"),
         ge=0,
         le=1e6,
         description="m: a drawn action's backup lowers the TD target only by what it gains "
         "beyond m (average stage costs): min(observed, min_a backup(a) + m); 0: none",
-    )
-    clipped_backup: bool = Field(
-        core(ValueConfig, "clipped_backup"),
-        description="back each drawn action up with the larger of J_target(f(s, a)) and "
-        "J(f(s, a)) (a clipped double estimate); false: J_target alone",
     )
 
     def to_core(self, seed: int, jit: bool) -> ValueConfig | None:
@@ -488,7 +476,6 @@ class AgentCreate(Body):
             else 0,
             value_window=value.n_step,
             value_backups=value.model_actions if value.enabled else 0,
-            clipped_backups=value.clipped_backup,
             experience_weights=mlp_weights([input_dim, *experience.hidden_sizes, self.action_dim])
             if experience.enabled
             else 0,

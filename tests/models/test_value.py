@@ -270,39 +270,6 @@ def test_the_backup_target_is_the_lowest_of_the_observed_and_each_drawn_actions(
     np.testing.assert_array_equal(absorbed, value.td_errors(replay, NORM, stage, starts))
 
 
-def test_near_actions_and_the_clipped_estimate_make_the_backup_target():
-    # Actions around the recorded ones (spread 0.1 of the range 6); each backed up with the
-    # larger of the target copy's s'Ps and the online net's s'Ms, M not above or below P.
-    P, K = _riccati()
-    value = _value(model_actions=5, batch_size=8, model_action_spread=0.1, clipped_backup=True)
-    _set_quadratic(value, P)
-    value.phi_target[:] = value.phi
-    M = np.array([[3.0 * P[0, 0], 0.0], [0.0, 0.2 * P[1, 1]]])
-    _set_quadratic(value, M)
-    replay = _closed_loop_replay(0.5 * K, 8, seed=6)  # recorded actions -K s / 2
-    stage, starts = _objective().stage_arrays(2, 1, 2), np.arange(8)
-    draws = np.random.default_rng()
-    draws.bit_generator.state = value._actions_rng.bit_generator.state
-    errors = value.td_errors(replay, NORM, stage, starts, _backup())
-    recorded = np.repeat(replay.data["actions"][:8, 0], 5)
-    actions = np.clip(recorded + 0.6 * draws.standard_normal(5 * 8), -3.0, 3.0)
-    observed = value.td_errors(replay, NORM, stage, starts)
-    quadratic = lambda s, X: (1 - GAMMA) * s @ X @ s  # noqa: E731
-    larger = 0
-    for k in range(8):
-        s = replay.data["states"][k]
-        backed = []
-        for a in actions[5 * k : 5 * (k + 1)]:
-            s1 = A @ s + B[:, 0] * a
-            larger += quadratic(s1, M) > quadratic(s1, P)
-            estimate = max(quadratic(s1, P), quadratic(s1, M))
-            backed.append((1 - GAMMA) * _stage_cost(s, a) + GAMMA * estimate)
-        online = quadratic(s, M)
-        target = online - errors[k]
-        assert target == pytest.approx(min(online - observed[k], *backed), rel=1e-10)
-    assert 0 < larger < 40  # both estimates were the larger somewhere
-
-
 def test_model_backups_learn_the_optimal_value_from_a_behaviour_that_does_nothing():
     P, K = _riccati()
     replay = _closed_loop_replay(np.zeros_like(K), 2000, seed=0)  # every action 0
@@ -351,12 +318,6 @@ def test_the_margin_raises_every_backup_before_the_comparison():
 def test_a_bad_backup_margin_is_refused_naming_it(margin):
     with pytest.raises(ValueError, match="backup_margin"):
         ValueConfig(backup_margin=margin)
-
-
-@pytest.mark.parametrize("spread", [0.0, -0.1, 11.0, float("nan"), "0.1", True])
-def test_a_bad_model_action_spread_is_refused_naming_it(spread):
-    with pytest.raises(ValueError, match="model_action_spread"):
-        ValueConfig(model_action_spread=spread)
 
 
 @pytest.mark.parametrize("actions", [-1, 65, 2.5, "8", True])

@@ -217,6 +217,7 @@ def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
         ({"initial_cost": -1}, r"value.initial_cost=-1"),
         ({"model_actions": 65}, r"value.model_actions=65"),
         ({"model_actions": 2.5}, r"value.model_actions=2.5"),
+        ({"backup_margin": -0.01}, r"value.backup_margin=-0.01"),
     ],
     ids=[
         "discount-1",
@@ -232,6 +233,7 @@ def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
         "negative-start",
         "backups-cap",
         "backups-float",
+        "negative-margin",
     ],
 )
 def test_bad_value_settings_get_a_problem_naming_them(client, value, match):
