@@ -105,10 +105,6 @@ class ValueConfig:
     average stage costs: the target is min(observed, min_a backup(a) + m). Against the low
     bias of a minimum over K noisy estimates where the actions differ by less than J's
     error; 0: none."""
-    backup_margin_errors: float = 0.0
-    """kappa: the margin grows by kappa times J's root mean squared TD error (the running
-    average, in average stage costs), so that a backup must beat the observed target by
-    more than J's own error; 0: the fixed margin alone."""
     seed: int = 0
     """Seed of initialisation and sampling."""
     jit: bool = True
@@ -139,7 +135,6 @@ class ValueConfig:
                 "model_actions", self.model_actions, f"must be at most {MAX_MODEL_ACTIONS}"
             )
         check.finite_float("backup_margin", self.backup_margin, low=0.0, high=1e6)
-        check.finite_float("backup_margin_errors", self.backup_margin_errors, low=0.0, high=1e3)
         check.non_negative_int("seed", self.seed)
 
     def to_dict(self) -> dict[str, Any]:
@@ -191,6 +186,7 @@ class ValueGraph:
         n_step: int = 1,
         step: ca.Function | None = None,
         model_actions: int = 0,
+        margin: float = 0.0,
     ) -> ca.Function:
         """Mean squared n-step TD error of a batch and its gradient in phi.
 
@@ -203,11 +199,10 @@ class ValueGraph:
         valid transition m; an absorbing transition k ends it with gamma^k c_k.
 
         With the world model's `step` (s, a, c, theta, norm) -> (s', r, c') and K =
-        `model_actions` > 0, also theta, norm, margin and A (na x K*B: each sample's drawn
-        actions):
+        `model_actions` > 0, also theta, norm and A (na x K*B: each sample's drawn actions):
         unless the window's first transition was absorbing, the target is the lowest of that
         and of each drawn action's (1 - gamma) c(f(s, a)) + gamma nu_target(f(s, a)),
-        each backup raised by `margin` (average stage costs) before the comparison.
+        each backup raised by `margin` before the comparison.
         """
         ns, nr, m, b, n = self.state_dim, reinforcement_dim, max_terms, batch_size, n_step
         phi, phi_target = ca.SX.sym("phi", self.n_weights), ca.SX.sym("phi_target", self.n_weights)
@@ -234,7 +229,6 @@ class ValueGraph:
         model_inputs: list[ca.SX] = []
         if step is not None and model_actions > 0:  # one-step optimality backups
             theta, norm = ca.SX.sym("theta", step.size1_in(3)), ca.SX.sym("norm", step.size1_in(4))
-            margin = ca.SX.sym("backup_margin")
             actions = ca.SX.sym("A", step.size1_in(1), model_actions)
             backed = td_target
             for j in range(model_actions):
@@ -243,13 +237,13 @@ class ValueGraph:
                 nu_next = self.expression(s_next, phi_target, mean, std)
                 backed = ca.fmin(backed, (1 - gamma) * cost + gamma * nu_next + margin)
             td_target = done[0] * td_target + (1 - done[0]) * backed
-            model_inputs = [theta, norm, margin, actions]
+            model_inputs = [theta, norm, actions]
         error = self.expression(s, phi, mean, std) - td_target
         half_square = 0.5 * error**2
         one = ca.Function(  # one sample's TD error and the gradient of its half square
             "td_error",
-            [phi, phi_target, mean, std, *model_inputs[:3], s, s1, r, done, valid, explore]
-            + model_inputs[3:]
+            [phi, phi_target, mean, std, *model_inputs[:2], s, s1, r, done, valid, explore]
+            + model_inputs[2:]
             + [target, g, C, targets, w, delta, gamma],
             [error, ca.gradient(half_square, phi)],
         ).expand("td_error", {"cse": True})
@@ -258,13 +252,13 @@ class ValueGraph:
         heights = [ns, ns, nr, 1, 1, 1]
         if model_inputs:
             names, widths = [*names, "A"], [*widths, model_actions * b]
-            heights.append(model_inputs[3].shape[0])
+            heights.append(model_inputs[2].shape[0])
         batch = [
             ca.MX.sym(name, rows, width)
             for name, rows, width in zip(names, heights, widths, strict=True)
         ]
-        shared_symbols = [phi, phi_target, mean, std, *model_inputs[:3]]
-        shared_names = ["phi", "phi_target", "s_mean", "s_std", "theta", "norm", "backup_margin"]
+        shared_symbols = [phi, phi_target, mean, std, *model_inputs[:2]]
+        shared_names = ["phi", "phi_target", "s_mean", "s_std", "theta", "norm"]
         shared_names = shared_names[: len(shared_symbols)]
         shared = [
             ca.MX.sym(name, *x.shape) for name, x in zip(shared_names, shared_symbols, strict=True)
@@ -280,7 +274,9 @@ class ValueGraph:
         loss = 0.5 * ca.sumsqr(errors) / b
         gradient = ca.sum2(grads) / b
         function = ca.Function(
-            f"td_loss_x{b}_n{n}" + (f"_k{model_actions}" if model_inputs else ""),
+            f"td_loss_x{b}_n{n}"
+            + (f"_k{model_actions}" if model_inputs else "")
+            + ("_margin" if model_inputs and margin else ""),
             [*shared, *batch, *stage],
             [loss, gradient, errors],
             [*shared_names, *names, *stage_names],
@@ -511,16 +507,11 @@ class ValueFunction:
         if self._backup_step(backup) is not None:
             count = self.config.model_actions * len(starts)
             fraction = self._actions_rng.random((backup.low.size, count))
-            low, high = backup.low[:, None], backup.high[:, None]
-            kernel.set_named({"A": low + fraction * (high - low), "backup_margin": self._margin})
+            kernel.set_named(
+                {"A": backup.low[:, None] + fraction * (backup.high - backup.low)[:, None]}
+            )
         kernel.trigger()
         return True
-
-    @property
-    def _margin(self) -> float:
-        """The backups' margin now: the fixed one plus kappa times J's TD error."""
-        config, error = self.config, self.td_error or 0.0
-        return config.backup_margin + config.backup_margin_errors * error * (1 - config.discount)
 
     def refit(
         self,
@@ -573,6 +564,7 @@ class ValueFunction:
                 config.n_step,
                 step,
                 actions,
+                config.backup_margin,
             )
             self._kernels[key] = Kernel(function, self.config.jit)
         return self._kernels[key]

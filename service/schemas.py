@@ -351,13 +351,6 @@ class ValueSettings(Body):
         description="m: a drawn action's backup lowers the TD target only by what it gains "
         "beyond m (average stage costs): min(observed, min_a backup(a) + m); 0: none",
     )
-    backup_margin_errors: float = Field(
-        core(ValueConfig, "backup_margin_errors"),
-        ge=0,
-        le=1e3,
-        description="kappa: the backups' margin grows by kappa times J's running root mean "
-        "squared TD error (average stage costs); 0: the fixed margin alone",
-    )
 
     def to_core(self, seed: int, jit: bool) -> ValueConfig | None:
         """The core's `ValueConfig`, or None when disabled."""

@@ -312,22 +312,12 @@ def test_the_margin_raises_every_backup_before_the_comparison():
         targets[margin] = -value.td_errors(replay, NORM, stage, starts, _backup())
     np.testing.assert_allclose(targets[0.05], np.minimum(observed, targets[0.0] + 0.05))
     assert np.any(targets[0.05] < observed) and np.any(targets[0.05] > targets[0.0])
-    # kappa = 2 on a TD error of 2.5 J units: 2 * 2.5 * (1 - gamma) stage costs more
-    value = _value(model_actions=5, batch_size=8, backup_margin=0.05, backup_margin_errors=2.0)
-    _set_quadratic(value, P)
-    value.phi_target[:] = value.phi
-    value.phi[:] = 0.0
-    value.td_error = 2.5
-    grown = -value.td_errors(replay, NORM, stage, starts, _backup())
-    margin = 0.05 + 2.0 * 2.5 * (1 - GAMMA)
-    np.testing.assert_allclose(grown, np.minimum(observed, targets[0.0] + margin))
 
 
-@pytest.mark.parametrize("field", ["backup_margin", "backup_margin_errors"])
-@pytest.mark.parametrize("margin", [-0.1, float("inf"), "0.1", 1e7])
-def test_a_bad_backup_margin_is_refused_naming_it(field, margin):
-    with pytest.raises(ValueError, match=field):
-        ValueConfig(**{field: margin})
+@pytest.mark.parametrize("margin", [-0.1, float("inf"), "0.1"])
+def test_a_bad_backup_margin_is_refused_naming_it(margin):
+    with pytest.raises(ValueError, match="backup_margin"):
+        ValueConfig(backup_margin=margin)
 
 
 @pytest.mark.parametrize("actions", [-1, 65, 2.5, "8", True])

@@ -218,7 +218,6 @@ def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
         ({"model_actions": 65}, r"value.model_actions=65"),
         ({"model_actions": 2.5}, r"value.model_actions=2.5"),
         ({"backup_margin": -0.01}, r"value.backup_margin=-0.01"),
-        ({"backup_margin_errors": 1e4}, r"value.backup_margin_errors=10000.0"),
     ],
     ids=[
         "discount-1",
@@ -235,7 +234,6 @@ def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
         "backups-cap",
         "backups-float",
         "negative-margin",
-        "margin-errors-cap",
     ],
 )
 def test_bad_value_settings_get_a_problem_naming_them(client, value, match):
