@@ -45,6 +45,8 @@ NOVELTY_WEIGHT = 0.1
 BACKUP_ACTIONS = 8
 """K of the TD step with one-step backups through the world model (`value.model_actions`)."""
 BACKED_LABEL = f"cost-to-go TD step + {BACKUP_ACTIONS} model backups"
+VALUE_WIDTHS = (16, 32, 40, 48, 64)
+"""J's hidden units in the table of a descent step's instructions against J's width."""
 
 
 def trained_looking_model(case: Case, seed: int = 0) -> WorldModel:
@@ -85,17 +87,24 @@ def _time(function, states: np.ndarray, repeats: int, warmup: int) -> list[float
 
 
 def _planner(
-    model: WorldModel, case: Case, value: bool = False, novelty: bool = False, **overrides
+    model: WorldModel,
+    case: Case,
+    value: bool = False,
+    novelty: bool = False,
+    value_hidden: tuple[int, ...] | None = None,
+    **overrides,
 ) -> Planner:
     """The paper's fixed step, which the numpy reference implements, unless overridden;
-    with `value`, the chain closed by a ready cost-to-go of the service's default size, and
-    with `novelty` also the drive towards unvisited states at every stage."""
+    with `value`, the chain closed by a ready cost-to-go of the service's default size (or
+    of `value_hidden`), and with `novelty` also the drive towards unvisited states at every
+    stage."""
     settings = {"step_rule": "fixed", **overrides}
     config = PlannerConfig(horizon=case.horizon, iterations=case.iterations, **settings)
     cost_to_go = None
     if value:
         weight = NOVELTY_WEIGHT if novelty else 0.0
-        config_value = ValueConfig(min_transitions=0, novelty_weight=weight)
+        size = {} if value_hidden is None else {"hidden_sizes": value_hidden}
+        config_value = ValueConfig(min_transitions=0, novelty_weight=weight, **size)
         cost_to_go = ValueFunction(config_value, case.state_dim)
         if novelty:
             cost_to_go.novelty.mean_error = 1.0  # as if trained: the drive is in the energy
@@ -177,6 +186,28 @@ def _step_instructions(planner: Planner) -> int | None:
     config = planner.config
     step = descent_step(planner.chain, config.gradient, config.step_rule)
     return step.n_instructions() if step.is_a("SXFunction") else None
+
+
+def value_width_table(case: Case) -> list[dict]:
+    """One descent step's instructions with a cost-to-go of each of VALUE_WIDTHS units,
+    against the step without one: the arithmetic the plan time ratio follows, for each
+    width J could have. Built, not compiled, so it prints at once."""
+    model = trained_looking_model(case)
+    plain = _step_instructions(_planner(model, case, jit=False))
+    rows = []
+    for width in VALUE_WIDTHS:
+        planner = _planner(model, case, value=True, value_hidden=(width,), jit=False)
+        count = _step_instructions(planner)
+        rows.append(
+            {
+                "case": case.name,
+                "value_hidden": width,
+                "step_instructions": count,
+                "plain_instructions": plain,
+                "instruction_ratio": count / plain,
+            }
+        )
+    return rows
 
 
 def add_jax_peer(case: Case, rows: dict[str, dict], timed: Timed, reverse: Planner) -> None:
@@ -339,6 +370,13 @@ def scaling_table(planners: dict[int, Planner], times: dict) -> tuple[list[dict]
 def main(output: Path) -> dict:
     """Build and compile everything, time it in interleaved rounds, print tables, write JSON
     to `output`."""
+    widths = value_width_table(CASES[0])
+    print_table(
+        f"One descent step's instructions against J's width, {CASES[0].name} plan (without "
+        f"J: {widths[0]['plain_instructions']}; target for the plan time: at most 1.2x)",
+        widths,
+        ["value_hidden", "step_instructions", "instruction_ratio"],
+    )
     total = len(CASES) * 7 + len(SCALING_HORIZONS) + 1 + ROUNDS
     with tqdm(total=total, unit="step", leave=False) as progress:
         prepared = [(case, *prepare_case(case, progress)) for case in CASES]
@@ -399,6 +437,7 @@ def main(output: Path) -> dict:
         "machine": _machine(),
         "latency": rows,
         "cost_to_go": value_cost,
+        "cost_to_go_widths": widths,
         "scaling": scaling,
         "scaling_fit": fit,
         "training": training,
