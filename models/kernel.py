@@ -6,9 +6,13 @@ copy of the inputs that changed plus `trigger()`. With `jit=True` the Function i
 generated as C, compiled with gcc into a cache folder and swapped in when ready: planning
 never waits for the compiler, and a second process finds the library already built.
 
-The cache is keyed by the generated source, the compiler flags and the CPU (the flags say
-`-march=native`), so a folder shared by machines of different kinds never hands one a
-library built for another. A build takes one of 16 locks by its key, so that two processes
+Compiled and interpreted kernels agree bit for bit: the C is built without contracting
+multiply-adds, and every function it calls is the one the interpreter calls (the C
+library's exp, log, sqrt) or has its exact results (`C_PRELUDE`). So a run does not depend
+on whether or when a compile lands. The cache is keyed by the generated source, the
+prelude, the compiler flags and the CPU (the flags say `-march=native`, which changes the
+instructions but not the results), so a folder shared by machines of different kinds never
+hands one a library built for another. A build takes one of 16 locks by its key, so that two processes
 never build the same library twice while different libraries build side by side; loading
 and eviction take the folder's lock, and when the libraries pass `cache_max_bytes` the
 least recently used go.
@@ -39,23 +43,31 @@ from numpy.typing import ArrayLike, NDArray
 
 log = logging.getLogger(__name__)
 
-COMPILER_FLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-Wno-int-conversion")
-"""-Wno-int-conversion: CasADi 3.8 emits `casadi_copy(0, 0, 0 + i*0)` for an empty context,
-an error since gcc 14."""
+COMPILER_FLAGS = (
+    "-O3",
+    "-march=native",
+    "-ffp-contract=off",
+    "-fPIC",
+    "-shared",
+    "-Wno-int-conversion",
+)
+"""-ffp-contract=off: gcc would otherwise fuse `a*b + c` into FMA instructions, which round
+once where CasADi's interpreter rounds twice; without fusion the compiled and interpreted
+graphs compute the same operations and agree bit for bit, on any x86-64 level (no
+-ffast-math: nothing is reassociated). -Wno-int-conversion: CasADi 3.8 emits
+`casadi_copy(0, 0, 0 + i*0)` for an empty context, an error since gcc 14."""
 C_PRELUDE = """\
 #include <math.h>
-/* worldplan: tanh from exp. glibc's tanh is ~3x slower than its exp, and the hidden units'
-   tanh calls are ~12% of a plan's kernel. Within 3.4e-16 of glibc's tanh on [-25, 25];
-   NaN stays NaN. */
-__attribute__((noinline)) static double worldplan_tanh(double x) {
-  if (x > 20) return 1.0;
-  if (x < -20) return -1.0;
-  double e = exp(2 * x);
-  return (e - 1) / (e + 1);
-}
-#define tanh worldplan_tanh
+/* worldplan: fmin and fmax inline, with the C library's results (for equal arguments the
+   first; for one NaN the other; the sign of a NaN from two may differ). gcc keeps them
+   calls into libm unless -ffinite-math-only, which would change other results. */
+static inline double worldplan_fmin(double x, double y) { return x <= y ? x : (y != y ? x : y); }
+static inline double worldplan_fmax(double x, double y) { return x >= y ? x : (y != y ? x : y); }
+#define fmin worldplan_fmin
+#define fmax worldplan_fmax
 """
-"""Prepended to every generated source (CasADi's C calls tanh from math.h by name)."""
+"""Prepended to every generated source (CasADi's C calls fmin and fmax from math.h by name).
+tanh is in the graph itself (`models.networks.tanh`), so nothing else needs replacing."""
 _executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="worldplan-jit")
 _compiled: dict[int, tuple[weakref.ref, Future[ca.Function | None]]] = {}
 _compiled_lock = threading.Lock()
@@ -157,8 +169,9 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _compile(function: ca.Function) -> ca.Function | None:
-    """Generate C for `function`, build it (or reuse the cached build) and load it."""
+def compile_function(function: ca.Function) -> ca.Function | None:
+    """Generate C for `function`, build it (or reuse the cached build) and load it; None if
+    generation or the build failed (the log says why)."""
     name = function.name()
     with tempfile.TemporaryDirectory() as scratch:
         # C generation holds the GIL for up to seconds: it runs in a child process, so a
@@ -225,7 +238,7 @@ def compile_async(function: ca.Function) -> Future[ca.Function | None]:
     with _compiled_lock:
         entry = _compiled.get(key)
         if entry is None or entry[0]() is not function:
-            entry = (weakref.ref(function), _executor.submit(_compile, function))
+            entry = (weakref.ref(function), _executor.submit(compile_function, function))
             _compiled[key] = entry
             weakref.finalize(function, _forget, key, entry[0])
         return entry[1]

@@ -19,6 +19,24 @@ from models.errors import InvalidArgument
 Expr = ca.SX | ca.MX
 
 
+TANH_SATURATION = 20.0
+"""tanh(x) rounds to +-1 for |x| >= 20 (the gap is below half an ulp of 1)."""
+
+
+def tanh(x: Expr) -> Expr:
+    """tanh as 1 - 2 / (exp(2x) + 1), in the graph itself.
+
+    CasADi's interpreter would call the C library's tanh and the generated C could call
+    something else (glibc's tanh is ~3x slower than its exp): written with exp, both compute
+    the same operations and agree bit for bit. Within 4e-16 of tanh everywhere; exactly +-1
+    from |x| >= 20 on. The exponent is capped at 2 x 20, so that exp never overflows and
+    reverse mode never multiplies 0 by inf: the slope there is exactly 0. (The cap maps NaN
+    to 1, where the C library's tanh keeps NaN; no NaN reaches a network: the inputs are
+    checked finite, and a step whose gradient is not finite is refused.)
+    """
+    return 1 - 2 / (ca.exp(ca.fmin(2 * x, 2 * TANH_SATURATION)) + 1)
+
+
 def logistic(x: Expr) -> Expr:
     """The logistic function 1 / (1 + exp(-x))."""
     return 1 / (1 + ca.exp(-x))
@@ -35,7 +53,7 @@ class Activation:
 
 
 ACTIVATIONS: dict[str, Activation] = {
-    "tanh": Activation(ca.tanh, lambda z: 1 - ca.tanh(z) ** 2),
+    "tanh": Activation(tanh, lambda z: 1 - tanh(z) ** 2),
     "logistic": Activation(logistic, lambda z: logistic(z) * (1 - logistic(z))),
     "softplus": Activation(lambda z: ca.log1p(ca.exp(z)), logistic),
     "linear": Activation(lambda z: z, lambda z: ca.DM.ones(z.shape)),

@@ -1,4 +1,5 @@
-"""Compiled kernels compute what the interpreted graphs compute, and planning never waits."""
+"""Compiled kernels compute what the interpreted graphs compute, bit for bit, and planning
+never waits."""
 
 from __future__ import annotations
 
@@ -13,7 +14,9 @@ import pytest
 
 from models import ModelConfig, Planner, PlannerConfig, WorldModel
 from models import kernel as kernel_module
+from models import networks
 from models.kernel import Kernel
+from models.value import Backup, ValueConfig, ValueFunction
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
@@ -32,23 +35,93 @@ def test_compiled_planner_matches_the_interpreted_one(monkeypatch, tmp_path):
     assert compiled.wait_compiled(timeout=120)
     assert any(tmp_path.glob("descent_adam_reverse-*.so")), "the build is cached on disk"
     again, reference = compiled.plan(state), interpreted.plan(state)
-    np.testing.assert_allclose(again.actions, reference.actions, rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(again.energies, reference.energies, rtol=1e-12)
-    np.testing.assert_allclose(first.actions, reference.actions, rtol=1e-12, atol=1e-14)
+    for result in (first, again):  # before and after the swap: the same numbers
+        np.testing.assert_array_equal(result.actions, reference.actions)
+        np.testing.assert_array_equal(result.energies, reference.energies)
 
 
-def test_compiled_tanh_matches_numpy_and_keeps_nan(monkeypatch, tmp_path):
-    monkeypatch.setenv("WORLDPLAN_JIT", "1")
-    monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
-    x = ca.SX.sym("x", 12)
-    kernel = Kernel(ca.Function("tanh_only", [x], [ca.tanh(x)]), jit=True)
-    assert kernel.wait_compiled(timeout=120)
+def test_the_graphs_tanh_is_tanh_and_its_slope_stays_finite():
+    x = ca.SX.sym("x", 13)
+    y = networks.tanh(x)
+    function = ca.Function("tanh_only", [x], [y, ca.jacobian(ca.sum1(y), x)])
     values = np.array(
-        [-np.inf, -30, -20.5, -19.9, -0.7, -1e-9, 0, 3e-12, 0.97, 20.5, np.inf, np.nan]
+        [-np.inf, -1e300, -30, -20.5, -19.9, -0.7, -1e-9, 0, 3e-12, 0.97, 20.5, 1e300, np.inf]
     )
-    (result,) = kernel(values)
-    np.testing.assert_allclose(result.ravel()[:-1], np.tanh(values[:-1]), rtol=0, atol=4e-16)
-    assert np.isnan(result.ravel()[-1])
+    value, slope = (np.asarray(v).ravel() for v in function(values))
+    np.testing.assert_allclose(value, np.tanh(values), rtol=0, atol=4e-16)
+    assert np.all(np.abs(value[np.abs(values) >= 20]) == 1.0)  # exactly saturated
+    np.testing.assert_allclose(slope[1:-1], 1 - np.tanh(values[1:-1]) ** 2, rtol=1e-9, atol=1e-16)
+    assert np.all(np.isfinite(slope[1:-1]))
+
+
+def _kernels() -> dict[str, ca.Function]:
+    """Every kind of Function the project compiles, in small shapes: the plans of each solver
+    and gradient mode, the model's step and training losses (feed-forward and Elman), J's
+    value and TD losses (with the novelty drive and with model backups), the drive's batch."""
+    functions: dict[str, ca.Function] = {}
+    for kind in ("mlp", "elman"):
+        model = WorldModel(
+            ModelConfig(
+                state_dim=3,
+                action_dim=1,
+                hidden_sizes=(6,),
+                kind=kind,
+                window=2 if kind == "elman" else 1,
+                batch_size=4,
+                jit=False,
+            )
+        )
+        functions[f"{kind} step"] = model.graph.step
+        functions[f"{kind} training loss"] = model.graph.training_loss
+    model = WorldModel(ModelConfig(state_dim=3, action_dim=1, hidden_sizes=(6,), jit=False))
+    driven = ValueFunction(ValueConfig(hidden_sizes=(5,), novelty_weight=0.1, jit=False), 3)
+    backed = ValueFunction(ValueConfig(hidden_sizes=(5,), model_actions=2, jit=False), 3)
+    backup = Backup(model.graph.step, model.theta, model.norm_vector(), -np.ones(1), np.ones(1))
+    driven.prepare(1, 2)
+    backed.prepare(1, 2, backup)
+    for name, value in (("drive", driven), ("backups", backed)):
+        for kernel in value.kernels:
+            functions[f"J {name}: {kernel.function.name()}"] = kernel.function
+    settings = {"horizon": 3, "iterations": 3, "jit": False}
+    for name, overrides in {
+        "descent reverse, J": {},
+        "descent forward": {"gradient": "forward"},
+        "descent fixed stepwise": {"step_rule": "fixed", "tolerance": 1e-300},
+        "cem": {"solver": "cem", "samples": 8, "elites": 2},
+        "mppi": {"solver": "mppi", "samples": 8},
+        "cem+gradient": {"solver": "cem+gradient", "samples": 8, "elites": 2},
+    }.items():
+        value = backed if name.endswith(", J") else None
+        planner = Planner(model, PlannerConfig(**settings, **overrides), value=value)
+        for kernel in planner.kernels:
+            functions[f"{name}: {kernel.function.name()}"] = kernel.function
+    return functions
+
+
+def test_every_compiled_kernel_equals_its_interpreted_function_bit_for_bit(
+    monkeypatch, tmp_path
+):
+    """The rule that makes a run a function of its seed: whether a kernel runs compiled or
+    interpreted, and when the swap came, changes no bit of any output."""
+    monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
+    functions = _kernels()
+    assert len(functions) >= 14, sorted(functions)
+    rng = np.random.default_rng(0)
+    for name, function in functions.items():
+        compiled = kernel_module.compile_function(function)
+        assert compiled is not None, name
+        for trial in range(3):
+            inputs = [rng.uniform(0.05, 1.5, function.size_in(i)) for i in range(function.n_in())]
+            if trial == 2:  # large, saturating and signed-zero entries too
+                for array in inputs:
+                    array.ravel()[::3] *= 1e3
+                    array.ravel()[1::5] = -0.0
+            theirs = [np.asarray(out) for out in function.call(inputs)]
+            ours = [np.asarray(out) for out in compiled.call(inputs)]
+            for k, (a, b) in enumerate(zip(ours, theirs, strict=True)):
+                assert np.array_equal(a, b, equal_nan=True), (name, function.name_out(k), trial)
+                finite = np.isfinite(b).any() or not b.size
+                assert finite or trial == 2, (name, function.name_out(k))  # a test of numbers
 
 
 def test_a_compilation_over_the_memory_limit_falls_back_to_the_interpreted_graph(
