@@ -12,10 +12,10 @@ library's exp, log, sqrt) or has its exact results (`C_PRELUDE`). So a run does 
 on whether or when a compile lands. The cache is keyed by the generated source, the
 prelude, the compiler flags and the CPU (the flags say `-march=native`, which changes the
 instructions but not the results), so a folder shared by machines of different kinds never
-hands one a library built for another. A build takes one of 16 locks by its key, so that two processes
-never build the same library twice while different libraries build side by side; loading
-and eviction take the folder's lock, and when the libraries pass `cache_max_bytes` the
-least recently used go.
+hands one a library built for another. A build takes one of 16 locks by its key, so that
+two processes never build the same library twice while different libraries build side by
+side; loading and eviction take the folder's lock, and when the libraries pass
+`cache_max_bytes` the least recently used go.
 """
 
 from __future__ import annotations

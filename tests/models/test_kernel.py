@@ -12,9 +12,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from models import ModelConfig, Planner, PlannerConfig, WorldModel
+from models import ModelConfig, Planner, PlannerConfig, WorldModel, networks
 from models import kernel as kernel_module
-from models import networks
 from models.kernel import Kernel
 from models.value import Backup, ValueConfig, ValueFunction
 
@@ -98,9 +97,7 @@ def _kernels() -> dict[str, ca.Function]:
     return functions
 
 
-def test_every_compiled_kernel_equals_its_interpreted_function_bit_for_bit(
-    monkeypatch, tmp_path
-):
+def test_every_compiled_kernel_equals_its_interpreted_function_bit_for_bit(monkeypatch, tmp_path):
     """The rule that makes a run a function of its seed: whether a kernel runs compiled or
     interpreted, and when the swap came, changes no bit of any output."""
     monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
