@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from bench import jax_planner
+from bench import contracted_kernel, jax_planner
 from bench.numpy_planner import NumpyPlanner
 from bench.report import percentiles, print_table, write_json
 from models import ModelConfig, Objective, Planner, PlannerConfig, StateTerm, WorldModel
@@ -45,6 +45,8 @@ NOVELTY_WEIGHT = 0.1
 BACKUP_ACTIONS = 8
 """K of the TD step with one-step backups through the world model (`value.model_actions`)."""
 BACKED_LABEL = f"cost-to-go TD step + {BACKUP_ACTIONS} model backups"
+BEFORE = "reverse, kernel only, before bit-for-bit"
+"""The fused kernel with CasADi's tanh, the exp-based C tanh and fused multiply-adds."""
 VALUE_WIDTHS = (16, 32, 40, 48, 64)
 """J's hidden units in the table of a descent step's instructions against J's width."""
 
@@ -168,10 +170,25 @@ def prepare_case(case: Case, progress: tqdm) -> tuple[dict[str, dict], Timed, Pl
         if solver.fused:
             timed[f"{variant}, kernel only"] = (_trigger(solver.kernel), case.repeats)
             rows[f"{variant}, kernel only"] = {"compiled": rows[variant]["compiled"]}
+    before = _contracted(case, reverse, states[0])
+    if before is not None:
+        timed[BEFORE] = (_trigger(before), case.repeats)
+        rows[BEFORE] = {"compiled": True}
     rows["numpy"] = {"compiled": False}
     progress.update()
     timed = {(case.name, v): (f, states, n // ROUNDS) for v, (f, n) in timed.items()}
     return rows, timed, reverse
+
+
+def _contracted(case: Case, reverse: Planner, state: np.ndarray):
+    """The reverse planner's fused kernel built as before compiled equalled interpreted
+    (`bench.contracted_kernel`), on the same inputs; None where it is not fused."""
+    if not reverse.solver.fused:
+        return None
+    with contracted_kernel.libm_tanh():
+        old = _planner(trained_looking_model(case), case, jit=False)
+        old.plan(state)
+    return contracted_kernel.contracted(reverse.solver.kernel, old.solver.kernel.function)
 
 
 def _trigger(kernel) -> Callable[[np.ndarray], None]:
@@ -302,7 +319,8 @@ def case_table(case: Case, rows: dict[str, dict], times: dict) -> list[dict]:
     table = []
     jax_p50 = percentiles(times[(case.name, "jax")])["p50_us"] if "jax" in rows else None
     reverse_p50 = percentiles(times[(case.name, "reverse")])["p50_us"]
-    variants = ("reverse", "reverse, kernel only", "reverse, adam step", "reverse, cost-to-go")
+    variants = ("reverse", "reverse, kernel only", BEFORE, "reverse, adam step")
+    variants += ("reverse, cost-to-go",)
     variants += ("reverse, cost-to-go, kernel only", "reverse, cost-to-go + novelty")
     variants += ("forward", "ipopt", "jax", "numpy")
     for variant in variants:
@@ -343,6 +361,22 @@ def cost_to_go_table(rows: list[dict]) -> list[dict]:
             }
         )
     return table
+
+
+def bitwise_table(rows: list[dict]) -> list[dict]:
+    """Per case, today's fused kernel against the one built before compiled and interpreted
+    kernels agreed bit for bit, timed in the same rounds (target: at most 1.1x)."""
+    by = {(r["case"], r["variant"]): r for r in rows}
+    return [
+        {
+            "case": case,
+            "kernel_p50_us": by[(case, "reverse, kernel only")]["p50_us"],
+            "before_p50_us": by[(case, BEFORE)]["p50_us"],
+            "ratio": by[(case, "reverse, kernel only")]["p50_us"] / by[(case, BEFORE)]["p50_us"],
+        }
+        for case in dict.fromkeys(r["case"] for r in rows)
+        if (case, BEFORE) in by and (case, "reverse, kernel only") in by
+    ]
 
 
 def scaling_table(planners: dict[int, Planner], times: dict) -> tuple[list[dict], dict]:
@@ -426,6 +460,13 @@ def main(output: Path) -> dict:
     print_table(
         "Learning cost per transition (microseconds)", training, ["step", "p50_us", "p99_us"]
     )
+    bitwise = bitwise_table(rows)
+    print_table(
+        "The plan's kernel, bit for bit with the interpreter, against the kernel before "
+        "(p50 microseconds, same rounds; target: at most 1.1x)",
+        bitwise,
+        ["case", "kernel_p50_us", "before_p50_us", "ratio"],
+    )
     value_cost = cost_to_go_table(rows)
     print_table(
         "The cost-to-go's cost: plan, kernel and one descent step's instructions, against the "
@@ -436,6 +477,7 @@ def main(output: Path) -> dict:
     result = {
         "machine": _machine(),
         "latency": rows,
+        "bit_for_bit_cost": bitwise,
         "cost_to_go": value_cost,
         "cost_to_go_widths": widths,
         "scaling": scaling,

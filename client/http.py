@@ -153,7 +153,8 @@ class PlannerClient:
     def wait_settled(self, agent_id: str, timeout: float = 900.0) -> dict[str, Any]:
         """Wait until the agent's kernels have finished compiling; returns its statistics.
 
-        Results then no longer depend on when a background compilation lands.
+        The numbers never depend on it (compiled and interpreted kernels agree bit for bit);
+        the speed does: plan and step times are those of the compiled code from here on.
         """
         deadline = time.monotonic() + timeout
         while True:

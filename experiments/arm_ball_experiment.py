@@ -248,7 +248,7 @@ def _strategies(
     every agent made is deleted again (a shared service is left as it was found)."""
     learner = planner.create_agent(**body)["agent_id"]
     created = [learner]
-    planner.wait_settled(learner)  # reproducible: no kernel swaps in mid-run
+    planner.wait_settled(learner)  # plan times of compiled code from the first step
     body = planner.get_agent(learner)["config"]  # every setting, the defaults filled in
     env = load(args.seed)
     with planner.stream(learner) as stream:

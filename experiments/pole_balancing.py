@@ -130,7 +130,7 @@ def _learn(planner: PlannerClient, body: dict[str, Any], args: Args) -> tuple:
     steps learned from and each trial's length."""
     env = environment(args.seed)
     learner = planner.create_agent(**body)["agent_id"]
-    planner.wait_settled(learner)  # reproducible: no kernel swaps in mid-run
+    planner.wait_settled(learner)  # plan times of compiled code from the first step
     failures, learn_steps, lengths = 0, 0, []
     with planner.stream(learner) as stream, tqdm(desc="learning", unit="trial") as bar:
 

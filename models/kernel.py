@@ -169,9 +169,12 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def compile_function(function: ca.Function) -> ca.Function | None:
+def compile_function(
+    function: ca.Function, flags: tuple[str, ...] = COMPILER_FLAGS, prelude: str = C_PRELUDE
+) -> ca.Function | None:
     """Generate C for `function`, build it (or reuse the cached build) and load it; None if
-    generation or the build failed (the log says why)."""
+    generation or the build failed (the log says why). Other `flags` and `prelude` are for
+    benchmarks that measure what these cost."""
     name = function.name()
     with tempfile.TemporaryDirectory() as scratch:
         # C generation holds the GIL for up to seconds: it runs in a child process, so a
@@ -187,15 +190,15 @@ def compile_function(function: ca.Function) -> ca.Function | None:
             log.warning("C generation of %s failed: %s", name, done.stderr[-2000:])
             return None
         generated = Path(scratch, f"{name}.c")
-        source = C_PRELUDE.encode() + generated.read_bytes()
+        source = prelude.encode() + generated.read_bytes()
         generated.write_bytes(source)
-        key = source + " ".join(COMPILER_FLAGS).encode() + cpu_identity().encode()
+        key = source + " ".join(flags).encode() + cpu_identity().encode()
         digest = hashlib.sha256(key).hexdigest()
         library = cache_dir() / f"{name}-{digest[:20]}.so"
         library.parent.mkdir(parents=True, exist_ok=True)
         with _locked(_build_lock(digest)):  # this library is built once, others meanwhile
             for _ in range(2):  # once more if an eviction took it between build and load
-                if not library.exists() and not _build(name, generated, library):
+                if not library.exists() and not _build(name, generated, library, flags):
                     return None
                 with _locked(cache_dir() / ".lock"):  # loading and eviction never interleave
                     if library.exists():
@@ -218,10 +221,10 @@ def _locked(path: Path) -> Iterator[None]:
         yield
 
 
-def _build(name: str, source: Path, library: Path) -> bool:
+def _build(name: str, source: Path, library: Path, flags: tuple[str, ...]) -> bool:
     """gcc `source` into `library`, through a partial file that only a rename completes."""
     partial = library.with_suffix(f".{os.getpid()}.tmp")
-    command = ["gcc", *COMPILER_FLAGS, str(source), "-o", str(partial)]
+    command = ["gcc", *flags, str(source), "-o", str(partial)]
     done = subprocess.run(_limited(command), capture_output=True, text=True, check=False)
     if done.returncode != 0:
         partial.unlink(missing_ok=True)
@@ -299,8 +302,8 @@ class Kernel:
 
     @property
     def pending(self) -> bool:
-        """Whether a compilation is still running (results may change in the last bits
-        when it lands: wait for it where runs must be reproducible)."""
+        """Whether a compilation is still running (the results stay what they are when it
+        lands; only the speed changes)."""
         return self._future is not None and not self._future.done()
 
     def refresh(self) -> bool:

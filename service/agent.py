@@ -450,8 +450,8 @@ class Agent:
         return kernels
 
     def wait_compiled(self) -> None:
-        """Block until every kernel is compiled (or known not to be): the same numbers from
-        here on, whenever the compiler finishes."""
+        """Block until every kernel is compiled (or known not to be): compiled speed from
+        here on (the numbers are the same either way)."""
         for kernel in self.kernels:
             kernel.wait_compiled()
 

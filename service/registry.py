@@ -251,8 +251,6 @@ class DurableRegistry(MemoryRegistry):
 
     def _rebuilt(self, stored: StoredAgent) -> Agent:
         agent = Agent(stored.id, self.build(stored.request), stored.request)
-        agent.wait_compiled()  # the log replays on compiled kernels (cached: at once), as a
-        # client that waited for them stepped (`PlannerClient.wait_settled`)
         agent.load_state_dict(decode_state(stored.state))
         for _, kind, body in stored.log:
             agent.apply(kind, body)

@@ -550,7 +550,8 @@ class AgentStatistics(BaseModel):
     last_plan_ms: float | None
     compiled: bool = Field(description="The planner runs compiled C (JIT builds in background)")
     jit_pending: bool = Field(
-        description="Kernels are still compiling; runs that must be reproducible wait for false"
+        description="Kernels are still compiling (the numbers are the same either way; runs "
+        "that time their plans wait for false)"
     )
     cost_to_go: CostToGoState = Field(
         "off",

@@ -170,7 +170,7 @@ def run(args: Args, observe: Observer | None = None) -> dict[str, Any]:
                     file=sys.stderr,
                     flush=True,
                 )
-            planner.wait_settled(agent)  # reproducible: no kernel swaps in mid-run
+            planner.wait_settled(agent)  # plan times of compiled code from the first step
             episode_steps = getattr(env, "episode_steps", None) or 1000  # dm-control's: 1000
             limit = args.steps if args.steps is not None else args.episodes * episode_steps
             with tqdm(total=limit, unit="step", desc=name) as progress:

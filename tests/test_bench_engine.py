@@ -3,7 +3,10 @@ the ratios of the plan with it against the plan without it."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from bench import engine
+from models import networks
 
 
 def test_the_cost_to_go_adds_instructions_to_a_descent_step_and_the_table_divides():
@@ -40,3 +43,29 @@ def test_the_width_table_grows_with_j_and_its_default_width_is_the_cost_to_go_ro
     (row,) = [r for r in rows if (r["value_hidden"],) == engine.ValueConfig().hidden_sizes]
     assert row["plain_instructions"] == plain and row["step_instructions"] == default
     assert row["instruction_ratio"] == default / plain
+
+
+def test_the_kernel_of_before_plans_as_today_to_rounding_and_leaves_today_s_graphs(
+    monkeypatch, tmp_path
+):
+    monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
+    case = engine.Case("tiny", 3, 1, 8, 3, 2, 0)
+    reverse = engine._planner(engine.trained_looking_model(case), case, jit=False)
+    state = np.array([0.3, -0.2, 0.1])
+    reverse.plan(state)
+    before = engine._contracted(case, reverse, state)
+    today = reverse.solver.kernel
+    today.trigger()
+    before.trigger()
+    assert before.function.name() == today.function.name() and before.function.class_name() == "External"
+    for ours, theirs in zip(today.outputs, before.outputs, strict=True):
+        np.testing.assert_allclose(ours, theirs, rtol=1e-9, atol=1e-12)
+    assert networks.ACTIVATIONS["tanh"].function is networks.tanh
+    again = engine._planner(engine.trained_looking_model(case), case, jit=False)
+    assert again.chain is reverse.chain  # today's shared graphs are found again
+
+    rows = [
+        {"case": "tiny", "variant": "reverse, kernel only", "p50_us": 21.0},
+        {"case": "tiny", "variant": engine.BEFORE, "p50_us": 20.0},
+    ]
+    assert engine.bitwise_table(rows)[0]["ratio"] == 21.0 / 20.0
