@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench video openapi lint format
+.PHONY: install demo test check bench video openapi lint format
 
 install: $(STAMP)
 
@@ -32,6 +32,10 @@ test: $(STAMP)
 		|| echo "not installed:$$missing; the tests that need it will be skipped"; \
 	fi
 	$(BIN)/python -m pytest -q
+
+# The fast tier: every test not marked slow (pytest -m slow lists those), no Debian packages.
+check: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
