@@ -57,7 +57,8 @@ def test_the_kernel_of_before_plans_as_today_to_rounding_and_leaves_today_s_grap
     today = reverse.solver.kernel
     today.trigger()
     before.trigger()
-    assert before.function.name() == today.function.name() and before.function.class_name() == "External"
+    assert before.function.name() == today.function.name()
+    assert before.function.class_name() == "External"
     for ours, theirs in zip(today.outputs, before.outputs, strict=True):
         np.testing.assert_allclose(ours, theirs, rtol=1e-9, atol=1e-12)
     assert networks.ACTIVATIONS["tanh"].function is networks.tanh
