@@ -126,6 +126,16 @@ class Statistics:
 
 
 @dataclass(slots=True)
+class Refit:
+    """A copy of J being fitted in the background for a swapped objective."""
+
+    fitted: ValueFunction
+    thread: threading.Thread | None = None
+    finished: bool = False
+    """The fit ran to the end (not superseded by a newer swap, nor stopped by a delete)."""
+
+
+@dataclass(slots=True)
 class Stream:
     """What one environment of a batched step keeps between its steps."""
 
@@ -181,7 +191,7 @@ class Agent:
         self.planner = Planner(
             self.model, config.planner, config.objective, self.experience, self.value
         )
-        self._refit: threading.Thread | None = None
+        self._refit: Refit | None = None
         self._stage: tuple[Objective, list[NDArray[np.float64]]] | None = None
         self.controller = RecedingHorizon(
             self.planner, config.exploration_noise, config.seed, train_experience=config.learning
@@ -235,6 +245,7 @@ class Agent:
         }
         if (seen := self.repeated(request_id, ("step", body))) is not None:
             return seen.results[0]
+        self._settle_refit()
         self.train_pending()
         self._learn_or_wait(self._observe(s, r, terminal, truncated))
         result = self._act(s, terminal or truncated)
@@ -280,6 +291,7 @@ class Agent:
         }
         if (seen := self.repeated(request_id, ("steps", body))) is not None:
             return list(seen.results)
+        self._settle_refit()
         self.train_pending()
         previous = [self._stream(k).previous for k in range(len(rows))]
         self._validate(
@@ -341,6 +353,7 @@ class Agent:
         """Plan from `state` with the current context; nothing is recorded or learned (but
         the plan is counted, and a sampling solver's generator moves on, so it is logged)."""
         self._alive()
+        self._settle_refit()
         self.train_pending()
         arch = self.model.graph.arch
         context = self.model.context if arch.context_dim else None
@@ -352,6 +365,7 @@ class Agent:
     def add_transitions(self, batch: Transitions) -> int:
         """Learn from a batch of recorded transitions; returns how many were accepted."""
         self._alive()
+        self._settle_refit()
         self.train_pending()
         starts = self.model.record(*batch)
         self._learn(starts)
@@ -363,7 +377,8 @@ class Agent:
     def set_objective(self, objective: Objective) -> None:
         """Swap the objective (section 3): no model or network changes. The cost-to-go, if
         any, belongs to the objective: it is re-fitted from the replay in the background,
-        and until it is ready the planner uses the chain alone (the caller holds `lock`)."""
+        and the next request that steps, plans or learns waits for it and puts it back
+        (`_settle_refit`; the caller holds `lock`)."""
         self._alive()
         self.planner.objective = objective
         self.request = {**self.request, "objective": objective.to_dict()}
@@ -467,28 +482,49 @@ class Agent:
         ]
 
     def wait_refit(self, timeout: float | None = None) -> bool:
-        """Block until a running re-fit of the cost-to-go is installed; False on timeout."""
-        thread = self._refit
-        if thread is not None:
-            thread.join(timeout)
-        return thread is None or not thread.is_alive()
+        """Block until a running re-fit of the cost-to-go has ended, and put it back (as the
+        next step would); False on timeout."""
+        pending = self._refit
+        if pending is not None and pending.thread is not None:
+            pending.thread.join(timeout)
+            if pending.thread.is_alive():
+                return False
+        with self.lock:
+            self._settle_refit()
+        return True
 
     def _start_refit(self) -> None:
-        """Train a copy of J on a snapshot of the replay, off the lock; install it when done
-        (a newer swap supersedes an older re-fit, which stops within REFIT_CHUNK TD steps)."""
+        """Train a copy of J on a snapshot of the replay, off the lock, in the background. A
+        newer swap supersedes an older re-fit, which stops within REFIT_CHUNK TD steps.
+        Where J comes back is the next request that steps, plans or learns, which waits for
+        the fit to end: not the moment the fit ends, which depends on the machine's speed."""
+        self._cancel_refit()
         fitted, inputs = self._refit_inputs()
+        pending = Refit(fitted)
 
         def run() -> None:
-            if not fitted.refit(*inputs, cancelled=lambda: self._refit is not thread):
-                return  # a newer objective superseded this one (or the agent was deleted)
-            with self.lock:
-                if self._refit is thread:
-                    self._install(fitted)
-                    self._logged("refit", {})
+            pending.finished = fitted.refit(*inputs, cancelled=lambda: self._refit is not pending)
 
-        thread = threading.Thread(target=run, name=f"refit-{self.id}", daemon=True)
-        self._refit = thread
-        thread.start()
+        pending.thread = threading.Thread(target=run, name=f"refit-{self.id}", daemon=True)
+        self._refit = pending
+        pending.thread.start()
+
+    def _cancel_refit(self) -> None:
+        """Stop a running re-fit (within REFIT_CHUNK TD steps) and forget it."""
+        pending, self._refit = self._refit, None
+        if pending is not None and pending.thread is not None:
+            pending.thread.join()
+
+    def _settle_refit(self) -> None:
+        """Wait for a running re-fit to end and install it (the caller holds `lock`)."""
+        pending = self._refit
+        if pending is None:
+            return
+        if pending.thread is not None:
+            pending.thread.join()
+        if self._refit is pending and pending.finished:
+            self._install(pending.fitted)
+            self._logged("refit", {})
 
     def _refit_inputs(self) -> tuple[ValueFunction, tuple]:
         """A copy of J to re-fit, and what it learns from: the replay as it is now, the state

@@ -60,10 +60,9 @@ def test_a_swapped_objective_refits_the_value_from_the_replay_alone():
     with agent.lock:
         agent.set_objective(_objective(2.0))
         assert agent.value.status == "refitting"
-        assert not agent.plan([0.5, 0.5], None).cost_to_go, "the chain alone until ready"
-    assert agent.wait_refit(120)
-    assert agent.value.status == "ready"
-    assert agent.plan([0.5, 0.5], None).cost_to_go
+        # the next request waits for the re-fit: J is back wherever the fit's speed
+        assert agent.plan([0.5, 0.5], None).cost_to_go, "J comes back at the next request"
+    assert agent.value.status == "ready" and agent.wait_refit(120)
     np.testing.assert_array_equal(agent.model.theta, theta)  # the world model untouched
     assert agent.model.replay.total == replay_total  # and no new interaction
 
@@ -185,7 +184,7 @@ def test_the_novelty_drive_learns_online_and_survives_a_restart(tmp_path):
         assert agent.value.novelty.mean_error == mean_error
 
 
-def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
+def test_a_swap_over_http_says_refitting_until_the_next_step_puts_the_value_back(client):
     body = {**SMALL, "value": {"enabled": True, "hidden_sizes": [8], "min_transitions": 1}}
     agent_id = client.post("/v1/agents", json=body).json()["agent_id"]
     client.post(f"/v1/agents/{agent_id}/step", json={"state": [0.0, 0.0]})
@@ -195,10 +194,8 @@ def test_a_swap_over_http_says_refitting_until_the_value_is_back(client):
     assert state in ("refitting", "ready")
     swapped = f'worldplan_cost_to_go{{agent_id="{agent_id}",worldplan_cost_to_go="{state}"}} 1.0'
     assert swapped in client.get("/metrics").text
-    deadline = time.monotonic() + 60
-    while client.get(f"/v1/agents/{agent_id}").json()["statistics"]["cost_to_go"] != "ready":
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
+    client.post(f"/v1/agents/{agent_id}/step", json={"state": [0.2, 0.0], "reinforcement": 1.0})
+    assert client.get(f"/v1/agents/{agent_id}").json()["statistics"]["cost_to_go"] == "ready"
 
 
 @pytest.mark.parametrize(
@@ -280,7 +277,7 @@ def test_a_superseded_refit_stops_and_only_the_newest_lands():
     for weight in (0.1, 0.5, 1.0, 2.0):
         with agent.lock:
             agent.set_objective(_objective(weight))
-    newest = agent._refit
+    newest = agent._refit.thread
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:  # superseded re-fits stop within REFIT_CHUNK steps
         running = [t for t in threading.enumerate() if t.name == "refit-a"]
@@ -291,3 +288,24 @@ def test_a_superseded_refit_stops_and_only_the_newest_lands():
     agent.retire()  # and deleting the agent stops the newest one too
     newest.join(60)
     assert not newest.is_alive()
+
+
+def test_where_j_comes_back_after_a_swap_does_not_depend_on_how_fast_it_was_fitted():
+    """One agent steps at once after the swap, its twin only once the fit has long ended:
+    both put J back at that step, and go on alike, bit for bit."""
+    body = {**SMALL, "action_low": -10.0, "action_high": 10.0, "value": VALUE}
+    runs = []
+    for wait in (False, True):
+        agent = Agent("a", AgentCreate(**body).to_core(jit=False))
+        agent.add_transitions(_lqr_batch(300, seed=0))
+        with agent.lock:
+            agent.set_objective(_objective(2.0))
+            if wait:
+                agent._refit.thread.join(120)
+            states = np.random.default_rng(1).uniform(-1, 1, (5, 2))
+            plans = [agent.step(s.tolist(), [0.5], False).actions.tolist() for s in states]
+        assert agent.value.status == "ready"
+        runs.append((plans, agent.value.phi.copy(), agent.model.theta.copy()))
+    assert runs[0][0] == runs[1][0]
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    np.testing.assert_array_equal(runs[0][2], runs[1][2])
