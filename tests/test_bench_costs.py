@@ -23,6 +23,7 @@ def test_every_case_is_admitted_and_the_near_cap_ones_are_near_it(name):
         assert predicted >= 0.7 * MAX_STEP_SECONDS
 
 
+@pytest.mark.slow
 def test_the_largest_case_is_built_and_steps_in_a_child_process():
     result = costs.measure(costs.CASES["near the cap: hidden 256 x 256, N 12"])
     assert math.isfinite(result["step_p50_s"]) and result["step_p50_s"] > 0

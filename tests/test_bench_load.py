@@ -10,6 +10,7 @@ from bench import load
 pytest.importorskip("ray")
 
 
+@pytest.mark.slow
 def test_two_clients_against_both_servers_count_every_step():
     results = load.measure(2, 2.0, ray=True, lead=8.0)
     assert set(results) == {"in process", "ray"}

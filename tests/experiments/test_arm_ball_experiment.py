@@ -22,6 +22,7 @@ from sims.arm_ball import load
 from sims.runner import agent_body, flatten
 
 
+@pytest.mark.slow
 def test_the_elman_model_learns_to_predict_the_ball(live_url):
     """The ball's velocity is hidden; the recurrent model's one-step ball prediction error
     falls as it learns online."""
@@ -44,6 +45,7 @@ def test_the_moving_ball_ratio_counts_only_the_steps_where_it_rolls():
     assert _ratio_where(errors, moves, np.zeros(3, dtype=bool)) is None
 
 
+@pytest.mark.slow
 def test_switching_the_objective_changes_the_plan_and_nothing_learned(live_url):
     with PlannerClient(live_url) as planner:
         body = agent_body(load(1), 1, default_agent())
@@ -72,6 +74,7 @@ def test_switching_the_objective_changes_the_plan_and_nothing_learned(live_url):
     assert abs(after.predicted_states[-1][2] - 0.16) < abs(before.predicted_states[-1][2] - 0.16)
 
 
+@pytest.mark.slow
 def test_a_short_experiment_writes_every_field_and_figure(tmp_path, live_url):
     with PlannerClient(live_url) as planner:
         before = {agent["agent_id"] for agent in planner.list_agents()}

@@ -62,6 +62,7 @@ def test_the_mean_over_seeds_has_student_s_interval_and_the_targets_are_judged()
     assert targets["at most 1 planning stall in 30 episodes on every seed"]
 
 
+@pytest.mark.slow
 def test_a_short_run_of_two_seeds_writes_one_table(tmp_path, live_url):
     rows = {"paper": arm_ball_seeds.ROWS["paper"]}
     args = Args(learn_episodes=1, eval_episodes=2, runs_dir=tmp_path)
@@ -81,6 +82,7 @@ def test_a_short_run_of_two_seeds_writes_one_table(tmp_path, live_url):
     assert (tmp_path / "arm-ball" / "paper" / "seed1" / "results.json").exists()
 
 
+@pytest.mark.slow
 def test_the_second_row_runs_and_a_second_invocation_reads_it_back(tmp_path, live_url, monkeypatch):
     rows = {"target-2": arm_ball_seeds.ROWS["target-2"]}
     args = Args(learn_episodes=1, eval_episodes=2, runs_dir=tmp_path)
@@ -99,6 +101,7 @@ def test_the_second_row_runs_and_a_second_invocation_reads_it_back(tmp_path, liv
     assert first["rows"]["target-2"]["agent"]["objective"]["reinforcement_target"] == 2
 
 
+@pytest.mark.slow
 def test_seeds_run_side_by_side_give_what_one_after_the_other_gives(tmp_path):
     """Two worker processes, each with its own server, give the runs of one process."""
     rows = {"paper": arm_ball_seeds.ROWS["paper"]}

@@ -1,8 +1,11 @@
 """`worldplan experiment cartpole` on a tiny budget: every field, the targets judged, a plot."""
 
+import pytest
+
 from experiments.cartpole_curves import Args, run, summary
 
 
+@pytest.mark.slow
 def test_a_tiny_curve_run_writes_its_table_and_plot(tmp_path, live_url):
     configurations = [("balance", "paper", {}, 1500, (0,)), ("balance", "short", {}, 400, (1,))]
     results = run(Args(seed=3, runs_dir=tmp_path, configurations=configurations), live_url)

@@ -27,6 +27,7 @@ def _short(runs_dir, steps: int, seed: int = 0, every: int = 40) -> plan_probes.
     )
 
 
+@pytest.mark.slow
 def test_probes_score_the_learners_plan_with_its_own_energy(tmp_path, live_url):
     table = plan_probes.run(_short(tmp_path, 120), live_url)
     out = json.loads((tmp_path / "probes/cartpole-balance/seed0/probes.json").read_text())
@@ -48,6 +49,7 @@ def test_probes_score_the_learners_plan_with_its_own_energy(tmp_path, live_url):
     assert saved["rows"] == table["rows"]
 
 
+@pytest.mark.slow
 def test_a_finished_seed_is_read_back_not_run_again(tmp_path, live_url, monkeypatch):
     from sims import runner
 

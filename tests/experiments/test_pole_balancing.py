@@ -35,6 +35,7 @@ def test_short_experiment_writes_every_field(tmp_path, live_url):
         assert {agent["agent_id"] for agent in planner.list_agents()} == before
 
 
+@pytest.mark.slow
 def test_a_short_run_balances_longer_than_the_random_baseline(tmp_path, live_url):
     """Learning from 25 failures already beats moving the cart at random by a wide margin."""
     results = run(
@@ -50,6 +51,7 @@ def test_a_short_run_balances_longer_than_the_random_baseline(tmp_path, live_url
     assert min(results["eval_steps"]) > 2 * results["random_baseline_mean_steps"]
 
 
+@pytest.mark.slow
 def test_the_experiment_command_writes_where_it_is_told(tmp_path, live_url, capsys):
     options = ["--max-failures", "1", "--url", live_url, "--runs-dir", str(tmp_path)]
     main(["experiment", "pole-balancing", *options, "--agent", '{"planner": {"horizon": 6}}'])

@@ -11,6 +11,7 @@ from experiments import suite
 from sims import runner
 
 
+@pytest.mark.slow
 def test_a_short_suite_writes_its_results_and_resumes(tmp_path, live_url, monkeypatch):
     args = suite.Args(tasks=("cartpole-balance",), seeds=(1, 0), steps=40, runs_dir=tmp_path)
     results = suite.run(args, live_url)
@@ -41,6 +42,7 @@ def test_an_unknown_task_is_refused():
         suite.Args(tasks=("cartpole-dance",))
 
 
+@pytest.mark.slow
 def test_a_changed_agent_setting_is_a_different_run(tmp_path, live_url):
     args = suite.Args(tasks=("cartpole-balance",), seeds=(0,), steps=20, runs_dir=tmp_path)
     suite.run(args, live_url)
@@ -65,6 +67,7 @@ def _invocation(seed: int, runs_dir, url: str) -> None:
     )
 
 
+@pytest.mark.slow
 def test_invocations_side_by_side_keep_each_other_s_seeds(tmp_path, live_url):
     """Two invocations into one runs folder at once, one seed each, in processes of their own
     (as the suite is spread over the cores): results.json ends with both seeds."""

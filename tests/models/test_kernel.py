@@ -97,6 +97,7 @@ def _kernels() -> dict[str, ca.Function]:
     return functions
 
 
+@pytest.mark.slow
 def test_every_compiled_kernel_equals_its_interpreted_function_bit_for_bit(monkeypatch, tmp_path):
     """The rule that makes a run a function of its seed: whether a kernel runs compiled or
     interpreted, and when the swap came, changes no bit of any output."""

@@ -57,6 +57,7 @@ def _probe(value: ValueFunction, centre: np.ndarray) -> float:
     return float(np.mean([value(p, NORM) for p in points]))
 
 
+@pytest.mark.slow
 def test_familiarity_is_high_on_the_replay_and_low_away_from_it():
     value = _trained(novelty_weight=0.5)
     novelty, kernel = value.novelty, value._novelty
@@ -69,6 +70,7 @@ def test_familiarity_is_high_on_the_replay_and_low_away_from_it():
     assert np.median(near) > 0.2 and np.median(far) < 0.5 * np.median(near)
 
 
+@pytest.mark.slow
 def test_the_drive_enters_the_td_targets_at_its_weight():
     """On a flat reward, J with the drive exceeds J without it by about beta * the mean
     familiarity of the successors / (1 - gamma) where the probe is: the drive is a stage
@@ -82,6 +84,7 @@ def test_the_drive_enters_the_td_targets_at_its_weight():
     assert _probe(driven, VISITED) - _probe(plain, VISITED) == pytest.approx(expected, rel=0.15)
 
 
+@pytest.mark.slow
 def test_on_a_flat_reward_the_plan_heads_for_unvisited_states():
     """Without the drive the flat reward leaves the plan about where it started (J's slope
     is noise); with it, the plan's predicted states leave the replay's dense centre."""
@@ -98,6 +101,7 @@ def test_on_a_flat_reward_the_plan_heads_for_unvisited_states():
     assert result.energy < result.energies[0]
 
 
+@pytest.mark.slow
 def test_the_drive_saves_and_loads_with_j():
     value = _trained(novelty_weight=0.5)
     twin = value.copy()

@@ -270,6 +270,7 @@ def test_the_backup_target_is_the_lowest_of_the_observed_and_each_drawn_actions(
     np.testing.assert_array_equal(absorbed, value.td_errors(replay, NORM, stage, starts))
 
 
+@pytest.mark.slow
 def test_model_backups_learn_the_optimal_value_from_a_behaviour_that_does_nothing():
     P, K = _riccati()
     replay = _closed_loop_replay(np.zeros_like(K), 2000, seed=0)  # every action 0

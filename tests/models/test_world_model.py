@@ -24,6 +24,7 @@ def _pendulum_stream(steps: int, seed: int = 0):
 
 
 @pytest.mark.parametrize(("kind", "window"), [("mlp", 1), ("elman", 4)], ids=["mlp", "elman"])
+@pytest.mark.slow
 def test_online_learning_lowers_the_prediction_error(kind, window):
     model = WorldModel(ModelConfig(state_dim=2, action_dim=1, kind=kind, window=window, seed=1))
     errors = []
@@ -66,6 +67,7 @@ def _learn_hidden_velocity(models: tuple[WorldModel, ...], episodes: int) -> Non
             model.reset_context()
 
 
+@pytest.mark.slow
 def test_elman_context_carries_what_the_state_does_not_show():
     config = {"state_dim": 1, "action_dim": 1, "learning_rate": 1e-2, "seed": 2, **PAPER}
     mlp = WorldModel(ModelConfig(**config))
@@ -77,6 +79,7 @@ def test_elman_context_carries_what_the_state_does_not_show():
 
 
 @pytest.mark.parametrize("kind", ["mlp", "elman"])
+@pytest.mark.slow
 def test_the_observed_change_shows_the_hidden_velocity(kind):
     """With the change since the previous state in its context, a model knows the velocity
     from the second step of an episode on; without, it cannot (mlp)."""

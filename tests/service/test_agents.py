@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from tests.service.conftest import SMALL
 
@@ -96,7 +97,12 @@ def test_transitions_batch_is_learned(client, agent_id):
     assert second.json()["model_error"] < first.json()["model_error"]
 
 
-def test_objective_swap_changes_the_plan_not_the_model(client, agent_id):
+@pytest.mark.slow
+def test_objective_swap_changes_the_plan_not_the_model(client):
+    """The chain's energy alone (without J, which a swap re-fits from the replay and which
+    20 transitions fit poorly): the plan heads for the new target at once."""
+    created = client.post("/v1/agents", json={**SMALL, "value": {"enabled": False}})
+    agent_id = created.json()["agent_id"]
     _episode(client, agent_id, 20)
     weights = client.get(f"/v1/agents/{agent_id}/model").json()
     state = {"state": [0.2, 0.0]}

@@ -36,6 +36,7 @@ def test_a_failed_compilation_is_a_warning_and_the_agent_steps_on(monkeypatch, t
         )
 
 
+@pytest.mark.slow
 def test_the_graphs_of_a_shape_go_with_its_last_agent():
     import gc
 

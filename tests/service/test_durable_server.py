@@ -59,6 +59,7 @@ def learned(client: PlannerClient, agent: str) -> tuple[dict, dict]:
     return client.get_model(agent), counters
 
 
+@pytest.mark.slow
 def test_sigkill_at_random_moments_loses_nothing(tmp_path):
     kills = sorted(np.random.default_rng(7).choice(np.arange(100, STEPS), KILLS, replace=False))
     env = {"WORLDPLAN_DATA": str(tmp_path), "WORLDPLAN_SNAPSHOT_EVERY": "300"}
@@ -99,6 +100,7 @@ def steps(client: PlannerClient, agent: str, runs: list[Run]) -> list:
     return [reply.action for reply in replies]
 
 
+@pytest.mark.slow
 def test_batched_steps_survive_a_kill_with_every_environment_s_stream(tmp_path):
     """Three cartpoles stepped together: streams parked in snapshots and in the log come
     back after SIGKILL, and every environment's actions go on as without the kill."""
@@ -208,6 +210,7 @@ def test_a_bad_store_stops_serve_with_one_line(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_a_client_with_retries_steps_through_crashes_mid_request_exactly_once(tmp_path):
     """`PlannerClient(url, retries=...)`: the server is SIGKILLed 0-4 ms into a step and
     started again 0.3 s later; the client's step blocks, is sent again with its request id,

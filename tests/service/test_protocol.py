@@ -7,6 +7,7 @@ import json
 import time
 
 import httpx
+import pytest
 
 from client import LocalServer
 from tests.service.conftest import SMALL
@@ -56,6 +57,7 @@ def test_headers_over_the_cap_get_431_and_the_server_carries_on(live_url):
     assert httpx.get(live_url + "/healthz").status_code == 200
 
 
+@pytest.mark.slow
 def test_a_client_that_gives_up_on_a_creation_leaves_no_agent(live_url):
     slow = {  # about two seconds to build
         "state_dim": 8,

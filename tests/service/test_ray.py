@@ -67,6 +67,7 @@ def step_retrying(client: PlannerClient, agent: str, run: Run, request_id: str):
     raise AssertionError("the agent did not come back")
 
 
+@pytest.mark.slow
 def test_an_agent_in_an_actor_steps_exactly_as_in_process():
     reference_run, actor_run = Run(), Run()
     with (
@@ -99,6 +100,7 @@ def test_an_agent_in_an_actor_steps_exactly_as_in_process():
 
 
 @pytest.mark.parametrize("store", ["sqlite", "postgresql"])
+@pytest.mark.slow
 def test_sigkill_of_an_agent_s_process_loses_nothing(tmp_path, store, request):
     """The durable-agents test through Ray: the actor's process is killed between two
     acknowledged steps, and 1 ms and 3 ms into a step (in flight, unless it was quicker);
@@ -139,6 +141,7 @@ def test_sigkill_of_an_agent_s_process_loses_nothing(tmp_path, store, request):
         assert len(set(killed)) == 5 and actor_processes(remote_server) not in ([], killed)
 
 
+@pytest.mark.slow
 def test_front_workers_killed_mid_request_lose_nothing(tmp_path):
     """Two front workers; both are killed while a slow request waits on the agent's actor.
     uvicorn starts them again; every acknowledged step is there, the request in flight
@@ -225,6 +228,7 @@ def test_an_unreachable_ray_head_is_a_clear_error_at_once():
     assert "Traceback" not in done.stderr
 
 
+@pytest.mark.slow
 def test_a_server_joins_a_running_cluster_and_a_graceful_stop_snapshots(tmp_path):
     """`--ray HOST:PORT` joins the Ray instance this test starts (as a lab's head would
     be); SIGTERM on a server that started its own instance snapshots every agent first."""

@@ -15,6 +15,7 @@ from service.snapshots import MEDIA_TYPE
 from tests.service.test_durable_server import Run, body, step
 
 
+@pytest.mark.slow
 def test_a_snapshot_carries_the_agent_across_processes(tmp_path, live_url):
     first, second = Run(), Run()
     with PlannerClient(live_url) as source:

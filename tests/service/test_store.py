@@ -67,6 +67,7 @@ def same(a, b) -> None:
 
 
 @pytest.mark.parametrize("every", [1000, 37])  # the log alone; snapshots between
+@pytest.mark.slow
 def test_an_agent_rebuilt_from_the_store_is_the_same_agent(where, every):
     first = registry(where, every)
     agent = first.create(build(REQUEST), REQUEST)
@@ -189,6 +190,7 @@ def snapshot_mid_refit(where):
     return first, agent
 
 
+@pytest.mark.slow
 def test_a_snapshot_taken_during_a_refit_fits_again_when_loaded(where):
     _, agent = snapshot_mid_refit(where)
     agent.journal = None  # the process "dies" before its re-fit lands
@@ -197,6 +199,7 @@ def test_a_snapshot_taken_during_a_refit_fits_again_when_loaded(where):
     assert not again.value.refitting and again.request["objective"] == agent.request["objective"]
 
 
+@pytest.mark.slow
 def test_a_refit_logged_after_a_snapshot_taken_during_it_is_installed(where):
     first, agent = snapshot_mid_refit(where)
     assert agent.wait_refit(120)  # the original installs its fit and logs it

@@ -49,6 +49,7 @@ def _objective(weight_second: float) -> Objective:
     return Objective(reinforcement_target=0.0, reinforcement_weight=0.8, terms=terms)
 
 
+@pytest.mark.slow
 def test_a_swapped_objective_refits_the_value_from_the_replay_alone():
     body = {**SMALL, "action_low": -10.0, "action_high": 10.0, "value": VALUE}
     agent = Agent("a", AgentCreate(**body).to_core(jit=False))
@@ -290,6 +291,7 @@ def test_a_superseded_refit_stops_and_only_the_newest_lands():
     assert not newest.is_alive()
 
 
+@pytest.mark.slow
 def test_where_j_comes_back_after_a_swap_does_not_depend_on_how_fast_it_was_fitted():
     """One agent steps at once after the swap, its twin only once the fit has long ended:
     both put J back at that step, and go on alike, bit for bit."""

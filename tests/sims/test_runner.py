@@ -48,6 +48,7 @@ def test_flatten_keeps_the_key_order():
     assert flatten({"position": [1.0, 2.0], "velocity": 3.0}) == [1.0, 2.0, 3.0]
 
 
+@pytest.mark.slow
 def test_the_agent_learns_its_world_model_while_it_runs(tmp_path, live_url):
     """A few hundred steps of the pendulum: the model's prediction error falls."""
     args = Args(
