@@ -10,6 +10,7 @@ from bench import plans
 from tests.conftest import random_model
 
 
+@pytest.mark.slow
 def test_every_solver_is_measured_against_the_reference(monkeypatch):
     monkeypatch.setattr(plans, "ROUNDS", 1)
     monkeypatch.setattr(plans, "HORIZON", 3)

@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import httpx
+import pytest
 
 WORLDPLAN = [sys.executable, "-m", "cli"]
 
@@ -57,6 +58,7 @@ def test_probes_take_one_task_and_name_a_bad_setting():
     assert "Traceback" not in done.stderr
 
 
+@pytest.mark.slow
 def test_run_against_a_shared_server_deletes_its_agent_and_says_what_ran(live_url, tmp_path):
     before = httpx.get(live_url + "/v1/agents").json()["agents"]
     done = subprocess.run(

@@ -19,6 +19,7 @@ def test_the_readme_has_examples_for_the_core_and_the_service():
 
 
 @pytest.mark.parametrize("index", range(len(BLOCKS)))
+@pytest.mark.slow
 def test_readme_python_example_runs(index, live_url, capsys):
     block = BLOCKS[index].replace(DEFAULT_URL, live_url)
     exec(compile(block, f"README.md example {index}", "exec"), {})

@@ -67,6 +67,7 @@ def test_a_finished_seed_is_read_back_not_run_again(tmp_path, live_url, monkeypa
     assert plan_probes.run(other, live_url)["rows"][0]["probes"] == 3  # 10, 30 and 50
 
 
+@pytest.mark.slow
 def test_the_twins_are_deleted(tmp_path, live_url):
     from client import PlannerClient
 

@@ -11,6 +11,7 @@ from client import PlannerClient
 from experiments.pole_balancing import Args, run, summary
 
 
+@pytest.mark.slow
 def test_short_experiment_writes_every_field(tmp_path, live_url):
     with PlannerClient(live_url) as planner:
         before = {agent["agent_id"] for agent in planner.list_agents()}

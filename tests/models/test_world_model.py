@@ -138,6 +138,7 @@ def test_save_and_load_round_trip_exactly(tmp_path, kind):
     np.testing.assert_array_equal(p.next_state, q.next_state)
 
 
+@pytest.mark.slow
 def test_the_smoothed_twin_gives_a_gradient_where_the_sharp_model_has_none():
     """Binary reinforcement (section 4): 1 while s' < 1, 0 (failure) beyond. Far from the
     boundary the well-fitted logistic output is flat; the weight-decayed twin still points

@@ -33,6 +33,7 @@ def _drive(agent: Agent, steps: int, seed: int) -> list[list[float]]:
 @pytest.mark.parametrize(
     "planner", [{}, {"solver": "cem", "samples": 16}], ids=["descent", "cem-generator"]
 )
+@pytest.mark.slow
 def test_a_restored_agent_continues_exactly_like_the_original(planner):
     original = _agent(planner)
     _drive(original, 12, seed=0)

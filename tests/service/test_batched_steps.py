@@ -63,6 +63,7 @@ def test_one_environment_in_a_batch_is_a_plain_step():
     np.testing.assert_array_equal(batched.value.phi, plain.value.phi)
 
 
+@pytest.mark.slow
 def test_the_replay_keeps_each_environment_s_episode_together():
     """Interleaved transitions: every window and n-step sequence follows one environment."""
     agent = _agent()
@@ -88,6 +89,7 @@ def test_the_replay_keeps_each_environment_s_episode_together():
         assert list(s[:, 1]) == [7.0, 8.0, 9.0] or list(s[:, 1]) == [6.0, 7.0, 8.0]
 
 
+@pytest.mark.slow
 def test_a_restored_agent_continues_every_environment_exactly():
     original = _agent()
     rng = np.random.default_rng(2)

@@ -150,6 +150,7 @@ def stepping(server: LocalServer, run: Run, steps: int = 60) -> tuple[str, threa
     return agent, thread, acknowledged
 
 
+@pytest.mark.slow
 def test_a_kill_during_steps_keeps_every_acknowledged_step(tmp_path):
     env = {"WORLDPLAN_DATA": str(tmp_path)}
     server = LocalServer(env=env)

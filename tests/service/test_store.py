@@ -272,6 +272,7 @@ def test_processes_starting_at_once_make_the_tables_once(postgres_url):
     assert [store.ids() for store in stores] == [["a"]] * 4
 
 
+@pytest.mark.slow
 def test_a_database_server_restart_loses_nothing_acknowledged(postgres_server, postgres_url):
     """The server stops under a stepping agent: the step in flight is a 503 and not applied
     (the agent is unloaded, not left ahead of the store); once the server is back, the

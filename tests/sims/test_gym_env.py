@@ -77,6 +77,7 @@ def test_an_unknown_id_is_a_value_error():
         GymEnvironment.make("NoSuchEnv-v0")
 
 
+@pytest.mark.slow
 def test_the_runner_drives_pendulum_with_scaled_rewards(tmp_path, live_url):
     args = Args(
         "gym:Pendulum-v1",

@@ -12,6 +12,7 @@ from cli.main import main
 from sims.runner import Args, flatten, merged, run
 
 
+@pytest.mark.slow
 def test_runner_steps_a_suite_task_through_the_service(tmp_path, live_url):
     args = Args(
         domain="cartpole",
@@ -38,6 +39,7 @@ def test_runner_steps_a_suite_task_through_the_service(tmp_path, live_url):
     assert len(saved["trace"]["plan_ms"]) == 150
 
 
+@pytest.mark.slow
 def test_runner_is_reproducible_from_the_seed(tmp_path, live_url):
     first = run(Args("cartpole", "swingup", steps=40, seed=3, url=live_url, runs_dir=tmp_path))
     again = run(Args("cartpole", "swingup", steps=40, seed=3, url=live_url, runs_dir=tmp_path))
