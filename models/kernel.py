@@ -53,9 +53,10 @@ COMPILER_FLAGS = (
 )
 """-ffp-contract=off: gcc would otherwise fuse `a*b + c` into FMA instructions, which round
 once where CasADi's interpreter rounds twice; without fusion the compiled and interpreted
-graphs compute the same operations and agree bit for bit, on any x86-64 level (no
--ffast-math: nothing is reassociated). -Wno-int-conversion: CasADi 3.8 emits
-`casadi_copy(0, 0, 0 + i*0)` for an empty context, an error since gcc 14."""
+graphs compute the same operations and agree bit for bit (no -ffast-math: nothing is
+reassociated, and -march=native changes the instructions, not the rounding).
+-Wno-int-conversion: CasADi 3.8 emits `casadi_copy(0, 0, 0 + i*0)` for an empty context, an
+error since gcc 14."""
 C_PRELUDE = """\
 #include <math.h>
 /* worldplan: fmin and fmax inline, with the C library's results (for equal arguments the
