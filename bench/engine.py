@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from bench import contracted_kernel, jax_planner
+from bench import contracted_kernel, jax_learning, jax_planner
 from bench.numpy_planner import NumpyPlanner
 from bench.report import percentiles, print_table, write_json
 from models import ModelConfig, Objective, Planner, PlannerConfig, StateTerm, WorldModel
@@ -44,7 +44,6 @@ NOVELTY_WEIGHT = 0.1
 """The drive's weight in the rows that time it (its cost does not depend on it)."""
 BACKUP_ACTIONS = 8
 """K of the TD step with one-step backups through the world model (`value.model_actions`)."""
-BACKED_LABEL = f"cost-to-go TD step + {BACKUP_ACTIONS} model backups"
 BEFORE = "reverse, kernel only, before bit-for-bit"
 """The fused kernel with CasADi's tanh, the exp-based C tanh and fused multiply-adds."""
 VALUE_WIDTHS = (16, 32, 40, 48, 64)
@@ -245,9 +244,21 @@ def add_jax_peer(case: Case, rows: dict[str, dict], timed: Timed, reverse: Plann
     timed[(case.name, "jax")] = (lambda s: peer.plan(s, zeros), states, case.repeats // ROUNDS)
 
 
+UPDATES = 4
+"""Gradient steps per transition of the bench's agent, for the world model and J alike (the
+defaults' `updates_per_transition`): one compiled call each."""
+TRAINING_LABELS = (
+    "world model",
+    "cost-to-go",
+    "cost-to-go + novelty",
+    f"cost-to-go + {BACKUP_ACTIONS} model backups",
+)
+
+
 def prepare_training(progress: tqdm) -> Timed:
-    """One world-model gradient step (the service's default model, 5 states) and one TD
-    step of the cost-to-go (its default size and batch), on 2,000 replayed transitions."""
+    """One transition's learning, UPDATES steps each: the world model's gradient steps (the
+    service's default model, 5 states) and J's TD steps (its default size and batch), on
+    2,000 replayed transitions."""
     case = Case("training", 5, 1, 32, 4, 10, 0)
     model = trained_looking_model(case)
     value = ValueFunction(ValueConfig(), case.state_dim)
@@ -263,28 +274,66 @@ def prepare_training(progress: tqdm) -> Timed:
     value.prepare(1, 8)
     driven.prepare(1, 8)
     backed.prepare(1, 8, backup)
-    for kernel in (model._loss, *value.kernels, *driven.kernels, *backed.kernels):
+    for kernel in (*model.kernels, *value.kernels, *driven.kernels, *backed.kernels):
         kernel.wait_compiled()
     progress.update()
-    newest = starts[-1:]
+    newest = starts[-UPDATES:]
+    world, plain, drive, backed_label = TRAINING_LABELS
+    peers = _jax_learning_peers(model, newest, value, norm_s, stage)
     return {
-        ("training", "world model step"): (lambda _: model.train(newest), states[:1], 40),
-        ("training", "cost-to-go TD step"): (
-            lambda _: value.train(model.replay, norm_s, stage, 1),
+        **peers,
+        ("training", f"{world}, kernel only"): (_trigger(model.kernels[-1]), states[:1], 40),
+        ("training", f"{plain}, kernel only"): (_trigger(value.kernels[-1]), states[:1], 40),
+        ("training", world): (lambda _: model.train(newest), states[:1], 40),
+        ("training", plain): (
+            lambda _: value.train(model.replay, norm_s, stage, UPDATES),
             states[:1],
             40,
         ),
-        ("training", "cost-to-go TD step + novelty"): (
-            lambda _: driven.train(model.replay, norm_s, stage, 1),
+        ("training", drive): (
+            lambda _: driven.train(model.replay, norm_s, stage, UPDATES),
             states[:1],
             40,
         ),
-        ("training", BACKED_LABEL): (
-            lambda _: backed.train(model.replay, norm_s, stage, 1, backup),
+        ("training", backed_label): (
+            lambda _: backed.train(model.replay, norm_s, stage, UPDATES, backup),
             states[:1],
             40,
         ),
     }
+
+
+def _jax_learning_peers(model, newest, value, norm_s, stage) -> Timed:
+    """The JAX peers of the world model's and J's learning, checked against one call of
+    ours on the same batches from the same weights (then ours has moved on: a warm-up)."""
+    if not jax_planner.available():
+        return {}
+    world, plain = TRAINING_LABELS[:2]
+    model_peer = jax_learning.JaxModelSteps(model)
+    optimizer = model.optimizers[0]
+    start = (model.theta.copy(), optimizer.m.copy(), optimizer.v.copy(), float(optimizer.t))
+    batches = jax_learning.model_batches(model, newest)
+    model.train(newest)
+    _agree(world, model_peer.steps(*start, batches)[0], model.theta)
+    td_peer = jax_learning.JaxTDSteps(value, norm_s, stage)
+    optimizer = value.optimizer
+    td_start = (value.phi.copy(), value.phi_target.copy(), optimizer.m.copy(), optimizer.v.copy())
+    td_start = (*td_start, float(optimizer.t))
+    td_batches = jax_learning.value_batches(value, model.replay, UPDATES)
+    value.train(model.replay, norm_s, stage, UPDATES)
+    ends = td_peer.steps(*td_start, td_batches)
+    _agree(plain, ends[0], value.phi)
+    _agree(f"{plain} target copy", ends[1], value.phi_target)
+    return {
+        ("training", f"{world}, jax"): (lambda _: model_peer.steps(*start, batches), [0], 40),
+        ("training", f"{plain}, jax"): (lambda _: td_peer.steps(*td_start, td_batches), [0], 40),
+    }
+
+
+def _agree(name: str, theirs, ours: np.ndarray) -> None:
+    difference = float(np.abs(np.asarray(theirs) - ours).max())
+    if difference > 1e-10 * max(1.0, float(np.abs(ours).max())):
+        raise AssertionError(f"the JAX peer of {name} disagrees with ours by {difference}")
 
 
 def prepare_scaling(progress: tqdm) -> tuple[dict[int, Planner], Timed]:
@@ -361,6 +410,21 @@ def cost_to_go_table(rows: list[dict]) -> list[dict]:
             }
         )
     return table
+
+
+def learning_table(times: dict) -> list[dict]:
+    """Each learning row's time per transition and per update, and against its JAX peer."""
+    labels = [label for case, label in times if case == "training"]
+    rows = []
+    for label in labels:
+        row = {"learning": label, **percentiles(times[("training", label)])}
+        row["per_update_p50_us"] = round(row["p50_us"] / UPDATES, 1)
+        peer = f"{label.split(',')[0]}, jax"
+        if peer in labels and peer != label:
+            jax_p50 = percentiles(times[("training", peer)])["p50_us"]
+            row["time_vs_jax_p50"] = round(row["p50_us"] / jax_p50, 2)
+        rows.append(row)
+    return rows
 
 
 def bitwise_table(rows: list[dict]) -> list[dict]:
@@ -448,17 +512,12 @@ def main(output: Path) -> dict:
         f"linear fit: {fit['us_per_stage']:.2f} us per stage + {fit['intercept_us']:.1f} us, "
         f"R^2 = {fit['linear_r2']:.4f}; log-log exponent {fit['loglog_exponent']:.2f}"
     )
-    training = [
-        {"step": label, **percentiles(times[("training", label)])}
-        for label in (
-            "world model step",
-            "cost-to-go TD step",
-            "cost-to-go TD step + novelty",
-            BACKED_LABEL,
-        )
-    ]
+    training = learning_table(times)
     print_table(
-        "Learning cost per transition (microseconds)", training, ["step", "p50_us", "p99_us"]
+        f"Learning cost of one transition, {UPDATES} steps in one compiled call (microseconds; "
+        "targets per update: world model 25, TD step 60, at most 1.0x JAX's)",
+        training,
+        ["learning", "p50_us", "p99_us", "per_update_p50_us", "time_vs_jax_p50"],
     )
     bitwise = bitwise_table(rows)
     print_table(

@@ -14,6 +14,7 @@ import casadi as ca
 import numpy as np
 
 from models.networks import Network, logistic
+from models.optimizers import Optimizer, guarded_step
 from models.sharing import owned, shared
 
 EXPAND_LIMIT = 200_000
@@ -122,7 +123,8 @@ class Copy(NamedTuple):
 
 
 class ModelGraph:
-    """Symbolic world model: `step`, `tangent_step(width)` and `training_loss`."""
+    """Symbolic world model: `step`, `tangent_step(width)`, `training_loss` and
+    `training_steps(count, ...)`."""
 
     def __init__(self, arch: Architecture) -> None:
         self.arch = arch
@@ -220,6 +222,20 @@ class ModelGraph:
         """One model copy that carries d(inputs)/d(plan), `width` columns, to its outputs."""
         return _tangent_step(self, width)
 
+    def training_steps(self, count: int, optimizer: type[Optimizer], twin: bool) -> ca.Function:
+        """`count` online gradient steps in one Function: each a `training_loss` on its own
+        batch of windows and an optimiser step (refused, as `Optimizer.step` refuses, where
+        the gradient is not finite or overflows), for the model and, with `twin`, for its
+        weight-decayed twin on the same batch (section 4: its gradient gains
+        decay * decay_mask * twin_theta).
+
+        Inputs: theta (and twin_theta), each optimiser's state `opt{i}.{name}`, the
+        optimiser's settings, norm, the batch arrays of `training_loss` for count * batch
+        windows (step k's are the k-th block of columns), decay and decay_mask (with
+        `twin`), and active (1 x count: 0 skips a step). Outputs the new weights and states
+        (`_next`) and taken (optimisers x count: 1 where a step was taken)."""
+        return _training_steps(self, count, optimizer, twin)
+
     def _training_loss(self) -> ca.Function:
         """Mean loss over a batch of windows and its gradient in the weights."""
         arch = self.arch
@@ -286,6 +302,62 @@ def _tangent_step(graph: ModelGraph, width: int) -> ca.Function:
         [s_next, r, c_next, xs1, xr, xc1],
         ["s", "a", "c", "theta", "norm", "Xs", "Xa", "Xc"],
         ["s_next", "r", "c_next", "Xs_next", "Xr", "Xc_next"],
+    )
+
+
+@owned
+def _training_steps(
+    graph: ModelGraph, count: int, optimizer: type[Optimizer], twin: bool
+) -> ca.Function:
+    loss, n = graph.training_loss, graph.n_weights
+    weights = ["theta", "twin_theta"] if twin else ["theta"]
+    theta_in = [ca.MX.sym(name, n) for name in weights]
+    state_in = [
+        [ca.MX.sym(f"opt{i}.{name}", 1 if name == "t" else n) for name in optimizer.STATE]
+        for i in range(len(weights))
+    ]
+    settings = ca.MX.sym("settings", optimizer(1, 0.0).settings().size)
+    norm = ca.MX.sym("norm", graph.arch.norm_dim)
+    names = [loss.name_in(i) for i in range(2, loss.n_in())]
+    batch = [
+        ca.MX.sym(name, loss.size1_in(i), count * loss.size2_in(i))
+        for i, name in zip(range(2, loss.n_in()), names, strict=True)
+    ]
+    decay, decay_mask = ca.MX.sym("decay"), ca.MX.sym("decay_mask", n)
+    active = ca.MX.sym("active", 1, count)
+    thetas, states, taken = list(theta_in), [list(x) for x in state_in], []
+    for k in range(count):
+        block = [x[:, k * (x.shape[1] // count) : (k + 1) * (x.shape[1] // count)] for x in batch]
+        took = []
+        for i, theta in enumerate(thetas):
+            _, gradient = loss(theta, norm, *block)
+            if i == 1:  # the twin minimises loss + decay/2 |theta|^2
+                gradient = gradient + decay * decay_mask * theta
+            thetas[i], states[i], step_taken = guarded_step(
+                optimizer, theta, gradient, states[i], settings, active[k]
+            )
+            took.append(step_taken)
+        taken.append(ca.vertcat(*took))
+    twin_inputs = [decay, decay_mask] if twin else []
+    flat_states = [x for state in state_in for x in state]
+    return ca.Function(
+        f"training_steps_x{count}_{optimizer.__name__.lower()}" + ("_twin" if twin else ""),
+        [*theta_in, *flat_states, settings, norm, *batch, *twin_inputs, active],
+        [*thetas, *[x for state in states for x in state], ca.horzcat(*taken)],
+        [
+            *weights,
+            *[x.name() for x in flat_states],
+            "settings",
+            "norm",
+            *names,
+            *(["decay", "decay_mask"] if twin else []),
+            "active",
+        ],
+        [
+            *[f"{w}_next" for w in weights],
+            *[f"{x.name()}_next" for x in flat_states],
+            "taken",
+        ],
     )
 
 

@@ -175,15 +175,8 @@ class ReplayBuffer:
         """Gather windows of `length` transitions from logical indices `starts`."""
         if length == 1:  # feed-forward models: single transitions, every one valid
             slots = starts % self.capacity
-            rows = {name: self.data[name][slots][:, None, :] for name in FIELDS}
-            return Windows(
-                rows["states"],
-                rows["actions"],
-                rows["next_states"],
-                rows["reinforcements"],
-                self.data["contexts"][slots],
-                np.ones((len(starts), 1)),
-            )
+            rows = [self.data[name][slots][:, None, :] for name in FIELDS[:4]]
+            return Windows(*rows, self.data["contexts"][slots], np.ones((len(starts), 1)))
         slots, valid = self._follow(starts, length)
         mask = valid.astype(np.float64)
         return Windows(
@@ -196,13 +189,13 @@ class ReplayBuffer:
         )
 
     def sequences(
-        self, starts: NDArray[np.int64], length: int
+        self, starts: NDArray[np.int64], length: int, fields: tuple[str, ...] = FIELDS
     ) -> tuple[dict[str, NDArray[np.float64]], NDArray[np.float64]]:
-        """Every field of `length` consecutive transitions from each of `starts`, as
-        (B, length, dim) arrays, and the (B, length) mask that is 0 from where the window
-        leaves its episode (or passes the newest transition) on."""
+        """The `fields` (default: all) of `length` consecutive transitions from each of
+        `starts`, as (B, length, dim) arrays, and the (B, length) mask that is 0 from where
+        the window leaves its episode (or passes the newest transition) on."""
         slots, valid = self._follow(starts, length)
-        return {name: self.data[name][slots] for name in FIELDS}, valid.astype(np.float64)
+        return {name: self.data[name][slots] for name in fields}, valid.astype(np.float64)
 
     def copy(self) -> ReplayBuffer:
         """An independent buffer with the same contents."""

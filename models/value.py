@@ -32,7 +32,7 @@ from models.kernel import Kernel
 from models.networks import ACTIVATIONS, Network, logistic
 from models.novelty import Novelty
 from models.objective import reinforcement_energy
-from models.optimizers import Adam
+from models.optimizers import Adam, guarded_step
 from models.persistence import prefixed, section
 from models.replay import ReplayBuffer, columns
 from models.sharing import owned, shared
@@ -284,6 +284,65 @@ class ValueGraph:
         )
         return function
 
+    @owned
+    def td_steps(self, count: int, loss: ca.Function) -> ca.Function:
+        """`count` TD steps in one Function: each the TD `loss` (a `td_loss`) on its own
+        batch, an Adam step (refused where the loss is not finite or the gradient
+        overflows, as `Optimizer.step` refuses) and the target copy's move
+        phi_target + tau (phi - phi_target) after a step taken.
+
+        Inputs: phi, phi_target, Adam's state opt.m, opt.v, opt.t, its settings, tau,
+        the loss's other inputs with count batches side by side (step k's are the k-th
+        block of columns) and active (1 x count: 0 skips a step). Outputs the new phi,
+        phi_target and state (`_next`), each step's loss and taken (1 where taken)."""
+        n = self.n_weights
+        phi, phi_target = ca.MX.sym("phi", n), ca.MX.sym("phi_target", n)
+        state_in = [ca.MX.sym(f"opt.{name}", 1 if name == "t" else n) for name in Adam.STATE]
+        settings, tau = ca.MX.sym("settings", Adam(1, 0.0).settings().size), ca.MX.sym("tau")
+        names = [loss.name_in(i) for i in range(2, loss.n_in())]
+        batched = set(BATCH_INPUTS)
+        inputs = [
+            ca.MX.sym(name, loss.size1_in(i), loss.size2_in(i) * (count if name in batched else 1))
+            for i, name in zip(range(2, loss.n_in()), names, strict=True)
+        ]
+        active = ca.MX.sym("active", 1, count)
+        weights, target, state, losses, taken = phi, phi_target, list(state_in), [], []
+        for k in range(count):
+            block = [
+                x[:, k * (x.shape[1] // count) : (k + 1) * (x.shape[1] // count)]
+                if name in batched
+                else x
+                for name, x in zip(names, inputs, strict=True)
+            ]
+            value, gradient, _ = loss(weights, target, *block)
+            finite = ca.fabs(value) <= np.finfo(np.float64).max  # not NaN, not infinite
+            weights, state, took = guarded_step(
+                Adam, weights, gradient, state, settings, active[k] * finite
+            )
+            target = ca.if_else(took, target + tau * (weights - target), target)
+            losses.append(value)
+            taken.append(took)
+        return ca.Function(
+            f"td_steps_x{count}_" + loss.name(),
+            [phi, phi_target, *state_in, settings, tau, *inputs, active],
+            [weights, target, *state, ca.horzcat(*losses), ca.horzcat(*taken)],
+            ["phi", "phi_target", *[x.name() for x in state_in], "settings", "tau"]
+            + [*names, "active"],
+            [
+                "phi_next",
+                "phi_target_next",
+                *[f"{x.name()}_next" for x in state_in],
+                "losses",
+                "taken",
+            ],
+        )
+
+
+BATCH_INPUTS = ("S", "S1", "R", "done", "valid", "explore", "A")
+"""The TD loss's inputs that hold a batch (the others are fixed over a call)."""
+TD_FIELDS = ("states", "next_states", "reinforcements", "terminals")
+"""What a TD batch reads of the replay."""
+
 
 def stage_energy(s1, r, target, g, C, targets, w, delta):
     """One stage's energy on an observed (or predicted) next state and reinforcement:
@@ -339,7 +398,10 @@ class ValueFunction:
         """TD steps left out because their batch's loss or gradient was not finite."""
         self.refitting = False
         """True while a re-fit for a new objective runs: the planner leaves J out."""
-        self._kernels: dict[tuple[int, int], Kernel] = {}
+        self._steps_kernels: dict[tuple[int, int], Kernel] = {}
+        """The fused TD steps (`ValueGraph.td_steps`) by step count and TD loss."""
+        self._td_kernels: dict[int, Kernel] = {}
+        """The TD loss alone, for `td_errors`, by TD loss."""
         self._value = Kernel(self.graph.value, config.jit)
         self.novelty: Novelty | None = None
         """The drive towards unvisited states (None with novelty_weight 0)."""
@@ -420,23 +482,56 @@ class ValueFunction:
         """`steps` TD steps on replay batches, with the stage arrays [reinf', g, C, targets,
         w, delta] of the objective (`Objective.stage_arrays`): transitions are relabelled by
         them. With `model_actions` > 0, `backup` supplies the world model for the one-step
-        backups (without it the targets are the observed ones alone)."""
+        backups (without it the targets are the observed ones alone). The steps run
+        `updates_per_transition` to a compiled call (`ValueGraph.td_steps`)."""
         if len(replay) == 0:
             return
+        count = self.config.updates_per_transition
+        for first in range(0, steps, count):
+            self._train_steps(replay, norm_s, stage, min(count, steps - first), backup)
+
+    def _train_steps(self, replay, norm_s, stage, count: int, backup: Backup | None) -> None:
+        """`count` TD steps in one call, their batches (and the drive's numbers, and the
+        backups' actions) drawn first: the same draws, in the same order, as one at a time."""
         config = self.config
-        kernel = self._prepared(replay, norm_s, stage, backup)
-        for _ in range(steps):
-            drawn = self.rng.integers(replay.oldest, replay.total, config.batch_size)
-            if not self._evaluate(kernel, replay, drawn, norm_s, learn=True, backup=backup):
+        step = self._backup_step(backup)
+        loss = self._td_function(replay, stage, step)
+        kernel = self._steps_kernel(count, loss)
+        self._prepare_inputs(kernel, norm_s, stage, step, backup)
+        drawn = self.rng.integers(replay.oldest, replay.total, (count, config.batch_size))
+        batch, active = self._batch(replay, drawn.ravel(), norm_s, count, learn=True)
+        if step is not None:  # actions drawn for the steps that run, in their order
+            per_step = config.model_actions * config.batch_size
+            fraction = np.zeros((count, backup.low.size, per_step))
+            fraction[active > 0] = self._actions_rng.random(
+                (int(active.sum()), backup.low.size, per_step)
+            )
+            width = (backup.high - backup.low)[:, None]
+            batch["A"] = np.hstack([backup.low[:, None] + f * width for f in fraction])
+        optimizer = self.optimizer
+        state = zip([f"opt.{n}" for n in Adam.STATE], optimizer.state_values(), strict=True)
+        kernel.set_named(
+            {
+                **batch,
+                "phi": self.phi,
+                "phi_target": self.phi_target,
+                **dict(state),
+                "settings": optimizer.settings(),
+                "tau": config.target_rate,
+                "active": active,
+            }
+        )
+        kernel.trigger()
+        out, outputs = kernel.index_out, kernel.outputs
+        self.phi[:] = outputs[out["phi_next"]].ravel()
+        self.phi_target[:] = outputs[out["phi_target_next"]].ravel()
+        optimizer.set_state_values([outputs[out[f"opt.{n}_next"]] for n in Adam.STATE])
+        losses, taken = outputs[out["losses"]].ravel(), outputs[out["taken"]].ravel()
+        for k in range(count):
+            if not taken[k]:  # the drive's numbers, the loss or the gradient not finite
                 self.skipped += 1
                 continue
-            out = kernel.index_out
-            loss, gradient = kernel.outputs[out["loss"]], kernel.outputs[out["grad"]]
-            if not (np.isfinite(loss[0, 0]) and self.optimizer.step(self.phi, gradient.ravel())):
-                self.skipped += 1  # an overflowing cost must not leave NaN in J
-                continue
-            self.phi_target += config.target_rate * (self.phi - self.phi_target)
-            rms = float(np.sqrt(2 * loss[0, 0])) / (1 - config.discount)
+            rms = float(np.sqrt(2 * losses[k])) / (1 - config.discount)
             self.td_error = rms if self.td_error is None else 0.95 * self.td_error + 0.05 * rms
             self.updates += 1
 
@@ -449,69 +544,69 @@ class ValueFunction:
         backup: Backup | None = None,
     ) -> NDArray[np.float64]:
         """net(s) minus its TD target, in net units, for `batch_size` replay starts."""
-        kernel = self._prepared(replay, norm_s, stage, backup)
-        self._evaluate(kernel, replay, starts, norm_s, learn=False, backup=backup)
+        step = self._backup_step(backup)
+        loss = self._td_function(replay, stage, step)
+        kernel = self._td_kernels.get(id(loss))
+        if kernel is None:
+            kernel = self._td_kernels[id(loss)] = Kernel(loss, self.config.jit)
+        self._prepare_inputs(kernel, norm_s, stage, step, backup)
+        batch, _ = self._batch(replay, starts, norm_s, 1, learn=False)
+        if step is not None:
+            count = self.config.model_actions * len(starts)
+            fraction = self._actions_rng.random((backup.low.size, count))
+            batch["A"] = backup.low[:, None] + fraction * (backup.high - backup.low)[:, None]
+        kernel.set_named({**batch, "phi": self.phi, "phi_target": self.phi_target})
+        kernel.trigger()
         return kernel.outputs[kernel.index_out["errors"]].ravel().copy()
 
-    def _prepared(self, replay, norm_s, stage, backup: Backup | None) -> Kernel:
-        """The TD kernel with what stays fixed over a call bound: the state statistics, the
-        discount, the objective's stage arrays and the world model of the backups."""
-        step = self._backup_step(backup)
-        kernel = self._kernel(replay.data["reinforcements"].shape[1], stage[2].shape[1], step)
+    def _prepare_inputs(self, kernel: Kernel, norm_s, stage, step, backup) -> None:
+        """Bind what stays fixed over a call: the state statistics, the discount, the
+        objective's stage arrays and the world model of the backups."""
         kernel.refresh()
         kernel.set_named({"s_mean": norm_s[0], "s_std": norm_s[1], "gamma": self.config.discount})
         if step is not None:
             kernel.set_named({"theta": backup.theta, "norm": backup.norm})
         names = ("reinf_target", "g", "C", "targets", "w", "reinf_delta")
         kernel.set_named(dict(zip(names, stage, strict=True)))
-        return kernel
 
     def _backup_step(self, backup: Backup | None) -> ca.Function | None:
         """The world model's step Function when the targets take model backups."""
         return backup.step if backup is not None and self.config.model_actions > 0 else None
 
-    def _evaluate(
-        self,
-        kernel: Kernel,
-        replay: ReplayBuffer,
-        starts: NDArray[np.int64],
-        norm_s,
-        learn: bool,
-        backup: Backup | None = None,
-    ) -> bool:
-        """Run the prepared TD kernel on the n-step windows from `starts`, with the novelty
-        drive's cost of each next state (and, with `learn`, a step of its predictor on the
-        windows' first states) and the backups' drawn actions; False if the drive's numbers
-        were not finite."""
-        rows, valid = replay.sequences(starts, self.config.n_step)
+    def _batch(
+        self, replay: ReplayBuffer, starts: NDArray[np.int64], norm_s, count: int, learn: bool
+    ) -> tuple[dict[str, NDArray[np.float64]], NDArray[np.float64]]:
+        """The TD loss's batch inputs for `count` batches of n-step windows from `starts`,
+        with the novelty drive's cost of each next state (and, with `learn`, a step of its
+        predictor on each batch's first states, batch by batch), and which batches may run
+        (0 where the drive's numbers were not finite)."""
+        rows, valid = replay.sequences(starts, self.config.n_step, TD_FIELDS)
         states, next_states = rows["states"][:, 0, :].T, columns(rows["next_states"])
-        explore = 0.0
+        explore, active = np.zeros((1, next_states.shape[1])), np.ones(count)
         if self.novelty is not None:
             self._novelty.refresh()
-            familiar = self.novelty.familiarity(self._novelty, norm_s, next_states, states, learn)
-            if familiar is None:
-                return False
-            explore = self.config.novelty_weight * familiar
-        kernel.set_named(
-            {
-                "phi": self.phi,
-                "phi_target": self.phi_target,
-                "S": states,
-                "S1": next_states,
-                "R": columns(rows["reinforcements"]),
-                "done": columns(rows["terminals"]),
-                "valid": valid.reshape(1, -1),
-                "explore": np.broadcast_to(explore, (1, next_states.shape[1])),
-            }
-        )
-        if self._backup_step(backup) is not None:
-            count = self.config.model_actions * len(starts)
-            fraction = self._actions_rng.random((backup.low.size, count))
-            kernel.set_named(
-                {"A": backup.low[:, None] + fraction * (backup.high - backup.low)[:, None]}
-            )
-        kernel.trigger()
-        return True
+            b, w = states.shape[1] // count, next_states.shape[1] // count
+            for k in range(count):
+                familiar = self.novelty.familiarity(
+                    self._novelty,
+                    norm_s,
+                    next_states[:, k * w : (k + 1) * w],
+                    states[:, k * b : (k + 1) * b],
+                    learn,
+                )
+                if familiar is None:
+                    active[k] = 0.0
+                else:
+                    explore[0, k * w : (k + 1) * w] = self.config.novelty_weight * familiar
+        batch = {
+            "S": states,
+            "S1": next_states,
+            "R": columns(rows["reinforcements"]),
+            "done": columns(rows["terminals"]),
+            "valid": valid.reshape(1, -1),
+            "explore": explore,
+        }
+        return batch, active
 
     def refit(
         self,
@@ -543,31 +638,41 @@ class ValueFunction:
     def kernels(self) -> tuple[Kernel, ...]:
         """J's own kernel, the novelty drive's and the TD kernels built so far."""
         novelty = () if self._novelty is None else (self._novelty,)
-        return (self._value, *novelty, *self._kernels.values())
+        built = (*self._steps_kernels.values(), *self._td_kernels.values())
+        return (self._value, *novelty, *built)
 
     def prepare(self, reinforcement_dim: int, max_terms: int, backup: Backup | None = None) -> None:
         """Build (and start compiling) the TD kernel now, so that a run can wait for it
         before its first step instead of swapping it in mid-run."""
-        self._kernel(reinforcement_dim, max_terms, self._backup_step(backup))
+        loss = self._loss_function(reinforcement_dim, max_terms, self._backup_step(backup))
+        self._steps_kernel(self.config.updates_per_transition, loss)
 
-    def _kernel(
+    def _steps_kernel(self, count: int, loss: ca.Function) -> Kernel:
+        """The kernel of `count` fused TD steps on `loss`, built on first use."""
+        key = (count, id(loss))
+        if key not in self._steps_kernels:
+            function = self.graph.td_steps(count, loss)
+            self._steps_kernels[key] = Kernel(function, self.config.jit)
+        return self._steps_kernels[key]
+
+    def _td_function(self, replay: ReplayBuffer, stage, step) -> ca.Function:
+        return self._loss_function(replay.data["reinforcements"].shape[1], stage[2].shape[1], step)
+
+    def _loss_function(
         self, reinforcement_dim: int, max_terms: int, step: ca.Function | None = None
-    ) -> Kernel:
-        key = (reinforcement_dim, max_terms, None if step is None else id(step))
-        if key not in self._kernels:
-            config = self.config
-            actions = config.model_actions if step is not None else 0
-            function = self.graph.td_loss(
-                config.batch_size,
-                reinforcement_dim,
-                max_terms,
-                config.n_step,
-                step,
-                actions,
-                config.backup_margin,
-            )
-            self._kernels[key] = Kernel(function, self.config.jit)
-        return self._kernels[key]
+    ) -> ca.Function:
+        """The TD loss for these sizes (shared by every J of this graph and settings)."""
+        config = self.config
+        actions = config.model_actions if step is not None else 0
+        return self.graph.td_loss(
+            config.batch_size,
+            reinforcement_dim,
+            max_terms,
+            config.n_step,
+            step,
+            actions,
+            config.backup_margin,
+        )
 
     # ---- persistence -------------------------------------------------------------------
 

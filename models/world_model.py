@@ -201,17 +201,26 @@ class WorldModel:
         self.skipped = 0
         """Gradient steps refused because the gradient was not finite or its square overflows."""
         self._step = Kernel(self.graph.step, config.jit)
-        self._loss = Kernel(self.graph.training_loss, config.jit)
+        self._training: dict[int, Kernel] = {}
+        self._training_kernel(config.updates_per_transition)  # compiles beside the others
 
     @property
     def kernels(self) -> tuple[Kernel, ...]:
         """The prediction and training kernels."""
-        return (self._step, self._loss)
+        return (self._step, *self._training.values())
 
     @property
     def jit_pending(self) -> bool:
         """Whether a training or prediction kernel is still being compiled."""
-        return self._step.pending or self._loss.pending
+        return any(kernel.pending for kernel in self.kernels)
+
+    def _training_kernel(self, count: int) -> Kernel:
+        """The kernel of `count` gradient steps (`ModelGraph.training_steps`)."""
+        if count not in self._training:
+            optimizer = type(self.optimizers[0])
+            function = self.graph.training_steps(count, optimizer, self.has_twin)
+            self._training[count] = Kernel(function, self.config.jit)
+        return self._training[count]
 
     @property
     def has_twin(self) -> bool:
@@ -340,9 +349,11 @@ class WorldModel:
         return s, a, s1, r, self._observed(s, a, s1, r)
 
     def train(self, starts: NDArray[np.int64]) -> None:
-        """The second half of `update`: one gradient step per replay position in `starts`."""
-        for start in starts:
-            self._train_step(int(start))
+        """The second half of `update`: one gradient step per replay position in `starts`,
+        `updates_per_transition` of them to a compiled call."""
+        count = self.config.updates_per_transition
+        for first in range(0, len(starts), count):
+            self._train_steps(np.asarray(starts[first : first + count], dtype=np.int64))
 
     def _observed(self, s, a, s1, r) -> dict[str, RunningNormalizer]:
         """The normalisers with the batch folded in, as copies; a batch that would make any
@@ -391,15 +402,19 @@ class WorldModel:
         self.transitions += 1
         self.context = np.zeros_like(c1) if terminal else c1
 
-    def _train_step(self, newest: int) -> None:
-        """One gradient step for the model (and its twin): the window at `newest` plus replay."""
-        arch = self.graph.arch
-        starts = self.replay.random_starts(self.rng, arch.batch_size)
-        starts[0] = newest
-        batch = self.replay.windows(starts, arch.window)
-        loss = self._loss
-        loss.refresh()
-        inputs = {
+    def _train_steps(self, newest: NDArray[np.int64]) -> None:
+        """One gradient step for the model (and its twin) per position in `newest`: the
+        window there plus a replay sample, drawn for every step first (the same draws, in
+        the same order, as one step at a time)."""
+        arch, count = self.graph.arch, len(newest)
+        starts = self.replay.random_starts(self.rng, (count, arch.batch_size))
+        starts[:, 0] = newest
+        batch = self.replay.windows(starts.ravel(), arch.window)
+        kernel = self._training_kernel(count)
+        kernel.refresh()
+        thetas = [self.theta] if self.twin_theta is None else [self.theta, self.twin_theta]
+        values = {
+            "settings": self.optimizers[0].settings(),
             "norm": self.norm_vector(),
             "S": columns(batch.states),
             "A": columns(batch.actions),
@@ -407,23 +422,24 @@ class WorldModel:
             "R": columns(batch.reinforcements),
             "c0": batch.contexts.T,
             "mask": batch.mask.reshape(1, -1),
+            "decay": self.config.smoothing_weight_decay,
+            "decay_mask": self.decay_mask,
+            "active": np.ones(count),
         }
-        for name, value in inputs.items():  # the batch, shared by the model and its twin
-            loss.set(loss.index[name], value)
-        theta_in, grad_out = loss.index["theta"], loss.index_out["grad"]
-        thetas = [self.theta] if self.twin_theta is None else [self.theta, self.twin_theta]
-        decays = (0.0, self.config.smoothing_weight_decay)
-        for theta, optimizer, decay in zip(thetas, self.optimizers, decays, strict=False):
-            loss.set(theta_in, theta)
-            loss.trigger()
-            gradient = loss.outputs[grad_out].ravel()
-            # The twin minimises loss + decay/2 |theta|^2 (section 4). The decay enters the
-            # gradient: decoupled from it, Adam would scale the tiny gradients of
-            # well-fitted binary patterns back up and the twin would stay as sharp.
-            if decay:
-                gradient = gradient + decay * self.decay_mask * theta
-            if not optimizer.step(theta, gradient):
-                self.skipped += 1  # refused: an overflowing step must not leave NaN behind
+        for i, (theta, optimizer) in enumerate(zip(thetas, self.optimizers, strict=False)):
+            values["twin_theta" if i else "theta"] = theta
+            for name, value in zip(optimizer.STATE, optimizer.state_values(), strict=True):
+                values[f"opt{i}.{name}"] = value
+        kernel.set_named(values)
+        kernel.trigger()
+        out, outputs = kernel.index_out, kernel.outputs
+        for i, (theta, optimizer) in enumerate(zip(thetas, self.optimizers, strict=False)):
+            theta[:] = outputs[out["twin_theta_next" if i else "theta_next"]].ravel()
+            optimizer.set_state_values(
+                [outputs[out[f"opt{i}.{name}_next"]] for name in optimizer.STATE]
+            )
+        # a step refused (a gradient not finite, or whose square overflows) left no NaN
+        self.skipped += int(count * len(thetas) - outputs[out["taken"]].sum())
 
     # ---- persistence -------------------------------------------------------------------
 

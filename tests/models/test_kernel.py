@@ -55,8 +55,9 @@ def test_the_graphs_tanh_is_tanh_and_its_slope_stays_finite():
 
 def _kernels() -> dict[str, ca.Function]:
     """Every kind of Function the project compiles, in small shapes: the plans of each solver
-    and gradient mode, the model's step and training losses (feed-forward and Elman), J's
-    value and TD losses (with the novelty drive and with model backups), the drive's batch."""
+    and gradient mode, the model's step and fused gradient steps (feed-forward and Elman,
+    Adam and momentum, with the twin), J's value and fused TD steps (with the novelty drive
+    and with model backups), the drive's batch."""
     functions: dict[str, ca.Function] = {}
     for kind in ("mlp", "elman"):
         model = WorldModel(
@@ -70,8 +71,20 @@ def _kernels() -> dict[str, ca.Function]:
                 jit=False,
             )
         )
-        functions[f"{kind} step"] = model.graph.step
-        functions[f"{kind} training loss"] = model.graph.training_loss
+        for kernel in model.kernels:  # the step and the fused gradient steps with Adam
+            functions[f"{kind}: {kernel.function.name()}"] = kernel.function
+    twin = WorldModel(
+        ModelConfig(
+            state_dim=3,
+            action_dim=1,
+            hidden_sizes=(6,),
+            batch_size=4,
+            optimizer="momentum",
+            smoothing_weight_decay=0.01,
+            jit=False,
+        )
+    )
+    functions["twin, momentum"] = twin.kernels[-1].function
     model = WorldModel(ModelConfig(state_dim=3, action_dim=1, hidden_sizes=(6,), jit=False))
     driven = ValueFunction(ValueConfig(hidden_sizes=(5,), novelty_weight=0.1, jit=False), 3)
     backed = ValueFunction(ValueConfig(hidden_sizes=(5,), model_actions=2, jit=False), 3)
