@@ -14,7 +14,7 @@ from service import problems
 from service.hosts import AgentHost, InProcess, RayHost, registry_for
 from service.limits import RequestLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
-from service.routes import agents, health, stream
+from service.routes import agents, health, steps, stream
 from service.schemas import Problem
 from service.settings import Settings
 
@@ -58,6 +58,7 @@ def create_app(settings: Settings | None = None, host: AgentHost | None = None) 
     app.state.agents = host
     app.state.metrics = Metrics()
     problems.install(app)
+    app.include_router(steps.router)  # first: every route before them costs each step a test
     app.include_router(health.router)
     app.include_router(agents.router)
     app.include_router(stream.router)

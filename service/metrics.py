@@ -46,6 +46,9 @@ class Metrics:
             registry=self.registry,
         )
         self._per_agent: list[Gauge | Enum] = []  # the series `forget` drops
+        self._children: dict[str, list] = {}  # each agent's labelled series, by agent
+        self._requests: dict[tuple[str, str, int], Counter] = {}
+        self._latencies: dict[str, Histogram] = {}
         self.model_error = self._agent_series(
             Gauge, "worldplan_model_error", "Current model error per agent"
         )
@@ -77,20 +80,38 @@ class Metrics:
         """Note steps or a plan (`operations.Note`s), over HTTP or the WebSocket: each one's
         plan time (if it planned), and the agent's model error, TD error, cost-to-go state
         and the drive's e_bar."""
+        children = self._children.get(agent_id)
+        if children is None:  # looked up once per agent, not per step
+            children = [series.labels(agent_id) for series in self._per_agent]
+            self._children[agent_id] = children
+        model_error, td_error, cost_to_go, novelty_error = children
         for note in notes:
             if note.solve_time is not None:
                 self.plan.observe(note.solve_time)
             if note.model_error is not None:
-                self.model_error.labels(agent_id).set(note.model_error)
+                model_error.set(note.model_error)
             if note.td_error is not None:
-                self.value_td_error.labels(agent_id).set(note.td_error)
+                td_error.set(note.td_error)
             if note.cost_to_go is not None:
-                self.cost_to_go.labels(agent_id).state(note.cost_to_go)
+                cost_to_go.state(note.cost_to_go)
             if note.novelty_error is not None:
-                self.novelty_error.labels(agent_id).set(note.novelty_error)
+                novelty_error.set(note.novelty_error)
+
+    def request(self, method: str, route: str, status: int, seconds: float) -> None:
+        """Count and time one HTTP request by its route template."""
+        key = (method, route, status)
+        counter = self._requests.get(key)
+        if counter is None:
+            counter = self._requests[key] = self.requests.labels(method, route, str(status))
+        counter.inc()
+        histogram = self._latencies.get(route)
+        if histogram is None:
+            histogram = self._latencies[route] = self.latency.labels(route)
+        histogram.observe(seconds)
 
     def forget(self, agent_id: str) -> None:
         """Drop a deleted agent's series."""
+        self._children.pop(agent_id, None)
         for series in self._per_agent:
             try:
                 series.remove(agent_id)
@@ -123,5 +144,4 @@ class MetricsMiddleware:
             await self.app(scope, receive, send_and_note)
         finally:
             route = getattr(scope.get("route"), "path", "unmatched")
-            self.metrics.requests.labels(scope["method"], route, str(status[0])).inc()
-            self.metrics.latency.labels(route).observe(time.perf_counter() - start)
+            self.metrics.request(scope["method"], route, status[0], time.perf_counter() - start)

@@ -2,25 +2,20 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, BackgroundTasks, Request, Response, status
+from fastapi import APIRouter, Request, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from service import operations
 from service.deps import HostDep, MetricsDep
-from service.operations import Done, Note
+from service.operations import Note
 from service.schemas import (
     AgentCreate,
     AgentInfo,
     AgentList,
-    BatchStepRequest,
-    BatchStepResponse,
     ModelWeights,
     ObjectiveSchema,
-    PlanRequest,
-    PlanResponse,
-    StepRequest,
     TransitionBatch,
     TransitionsAccepted,
 )
@@ -112,51 +107,6 @@ async def delete_agent(agent_id: str, host: HostDep, metrics: MetricsDep) -> Res
     await host.delete(agent_id)  # marks it deleted under its lock: no step records after this
     metrics.forget(agent_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
-
-
-@router.post("/{agent_id}/step", response_model=PlanResponse)
-async def step(
-    agent_id: str, body: StepRequest, host: HostDep, metrics: MetricsDep, after: BackgroundTasks
-) -> Response:
-    """One simulator step: record the transition, learn, plan, answer the next action."""
-    return _answer(agent_id, await host.call(agent_id, operations.step, body), host, metrics, after)
-
-
-@router.post("/{agent_id}/steps", response_model=BatchStepResponse)
-async def steps(
-    agent_id: str,
-    body: BatchStepRequest,
-    host: HostDep,
-    metrics: MetricsDep,
-    after: BackgroundTasks,
-) -> Response:
-    """One step of K environments (a vectorised simulator): each is the agent's stream k,
-    with its own plan and context; all K transitions are learned from, then all K plan.
-    A batch whose steps would take over MAX_BATCH_SECONDS is refused (422) with the size
-    that fits."""
-    done = await host.call(agent_id, operations.steps, body)
-    return _answer(agent_id, done, host, metrics, after)
-
-
-@router.post("/{agent_id}/plan", response_model=PlanResponse)
-async def plan(agent_id: str, body: PlanRequest, host: HostDep, metrics: MetricsDep) -> Response:
-    """Plan from a given state without recording or learning anything."""
-    return _answer(agent_id, await host.call(agent_id, operations.plan, body), host, metrics)
-
-
-def _answer(
-    agent_id: str, done: Done, host, metrics, after: BackgroundTasks | None = None
-) -> Response:
-    """The reply as sent, with the agent's work in Server-Timing; gradient steps left for
-    after it (`learn_after_reply`) run once it is out."""
-    metrics.record(agent_id, done.notes)
-    if done.untrained and after is not None:
-        after.add_task(host.call, agent_id, operations.learn)
-    return Response(
-        done.reply,
-        media_type="application/json",
-        headers={"server-timing": f"work;dur={done.work * 1e3:.3f}"},  # W3C Server-Timing
-    )
 
 
 @router.post("/{agent_id}/transitions")
