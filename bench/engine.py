@@ -8,6 +8,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 from tqdm import tqdm
 
@@ -15,6 +16,7 @@ from bench import contracted_kernel, jax_learning, jax_planner
 from bench.numpy_planner import NumpyPlanner
 from bench.report import percentiles, print_table, write_json
 from models import ModelConfig, Objective, Planner, PlannerConfig, StateTerm, WorldModel
+from models.kernel import Kernel
 from models.solvers.descent import descent_step
 from models.value import Backup, ValueConfig, ValueFunction
 
@@ -336,6 +338,45 @@ def _agree(name: str, theirs, ours: np.ndarray) -> None:
         raise AssertionError(f"the JAX peer of {name} disagrees with ours by {difference}")
 
 
+MX_PROBE = ("copies as expanded SX (the planner's)", "copies as MX, dense products")
+
+
+def prepare_mx_probe(progress: tqdm) -> Timed:
+    """The large plan's network (8 inputs, 64 tanh units, 7 outputs) at its N = 30 stages:
+    an energy and its gradients in the input and the weights, per copy, mapped over the
+    stages, compiled once as the planner builds it (expanded to scalar SX) and once as an
+    MX graph, whose generated C does the layer products as loops over dense matrices."""
+    case = CASES[1]
+    network = trained_looking_model(case).graph.network
+    timed: Timed = {}
+    rng = np.random.default_rng(3)
+    for label, symbol in zip(MX_PROBE, (ca.SX, ca.MX), strict=True):
+        x, weights = symbol.sym("x", network.sizes[0]), symbol.sym("theta", network.n_weights)
+        c = symbol.sym("c", network.sizes[-1])
+        out = network.forward(weights, x)[0][-1]
+        energy = ca.dot(c, out) + ca.sumsqr(out)
+        copy = ca.Function(
+            "copy", [x, weights, c], [energy, ca.gradient(energy, x), ca.gradient(energy, weights)]
+        )
+        if symbol is ca.SX:
+            copy = copy.expand("copy", {"cse": True})
+        kernel = Kernel(copy.map(case.horizon, "serial"), jit=True)
+        if not kernel.wait_compiled():
+            raise AssertionError(f"{label}: the compile failed")
+        for i, array in enumerate(kernel.inputs):
+            kernel.set(i, rng.uniform(-1, 1, array.size))
+        timed[("mx probe", label)] = (_trigger(kernel), [0], 200)
+    progress.update()
+    return timed
+
+
+def mx_probe_table(times: dict) -> list[dict]:
+    """Both forms' times, and MX's against SX's."""
+    rows = [{"form": label, **percentiles(times[("mx probe", label)])} for label in MX_PROBE]
+    rows[1]["time_vs_sx_p50"] = round(rows[1]["p50_us"] / rows[0]["p50_us"], 2)
+    return rows
+
+
 def prepare_scaling(progress: tqdm) -> tuple[dict[int, Planner], Timed]:
     """Reverse-mode planners for every N of SCALING_HORIZONS: small network, 10 iterations."""
     planners = {}
@@ -475,16 +516,17 @@ def main(output: Path) -> dict:
         widths,
         ["value_hidden", "step_instructions", "instruction_ratio"],
     )
-    total = len(CASES) * 7 + len(SCALING_HORIZONS) + 1 + ROUNDS
+    total = len(CASES) * 7 + len(SCALING_HORIZONS) + 2 + ROUNDS
     with tqdm(total=total, unit="step", leave=False) as progress:
         prepared = [(case, *prepare_case(case, progress)) for case in CASES]
         planners, scaling_timed = prepare_scaling(progress)
         training_timed = prepare_training(progress)
+        probe_timed = prepare_mx_probe(progress)
         for case, case_rows, case_timed, reverse in prepared:
             add_jax_peer(case, case_rows, case_timed, reverse)
         timed = {key: entry for _, _, t, _ in prepared for key, entry in t.items()}
         progress.set_description("timing")
-        times = interleaved({**timed, **scaling_timed, **training_timed}, progress)
+        times = interleaved({**timed, **scaling_timed, **training_timed, **probe_timed}, progress)
     rows = [row for case, case_rows, *_ in prepared for row in case_table(case, case_rows, times)]
     scaling, fit = scaling_table(planners, times)
     print_table(
@@ -519,6 +561,13 @@ def main(output: Path) -> dict:
         training,
         ["learning", "p50_us", "p99_us", "per_update_p50_us", "time_vs_jax_p50"],
     )
+    probe = mx_probe_table(times)
+    print_table(
+        f"The large plan's {CASES[1].horizon} copies (energy and gradients), compiled as SX and as "
+        "MX with dense products (microseconds)",
+        probe,
+        ["form", "p50_us", "p99_us", "time_vs_sx_p50"],
+    )
     bitwise = bitwise_table(rows)
     print_table(
         "The plan's kernel, bit for bit with the interpreter, against the kernel before "
@@ -542,6 +591,7 @@ def main(output: Path) -> dict:
         "scaling": scaling,
         "scaling_fit": fit,
         "training": training,
+        "large_plan_as_mx": probe,
     }
     write_json(output, result)
     print(f"wrote {output}")

@@ -4,6 +4,7 @@ the ratios of the plan with it against the plan without it."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from bench import engine
 from models import networks
@@ -70,3 +71,40 @@ def test_the_kernel_of_before_plans_as_today_to_rounding_and_leaves_today_s_grap
         {"case": "tiny", "variant": engine.BEFORE, "p50_us": 20.0},
     ]
     assert engine.bitwise_table(rows)[0]["ratio"] == 21.0 / 20.0
+
+
+def test_the_learning_table_is_per_update_and_against_the_jax_peer():
+    seconds = {
+        "world model": [4e-4, 4e-4],
+        "world model, kernel only": [2e-4],
+        "world model, jax": [1e-4],
+        "cost-to-go + novelty": [8e-3],
+    }
+    times = {("training", label): values for label, values in seconds.items()}
+    times[("scaling", "4")] = [1.0]
+    rows = {row["learning"]: row for row in engine.learning_table(times)}
+    assert rows.keys() == seconds.keys()
+    assert rows["world model"]["per_update_p50_us"] == 400.0 / engine.UPDATES
+    assert rows["world model"]["time_vs_jax_p50"] == 4.0
+    assert rows["world model, kernel only"]["time_vs_jax_p50"] == 2.0
+    assert "time_vs_jax_p50" not in rows["world model, jax"]
+    assert "time_vs_jax_p50" not in rows["cost-to-go + novelty"]
+
+
+@pytest.mark.slow
+def test_the_jax_peers_of_learning_agree_with_ours():
+    pytest.importorskip("jax")
+
+    case = engine.Case("tiny", 3, 1, 8, 3, 2, 0)
+    model = engine.trained_looking_model(case)
+    rng = np.random.default_rng(4)
+    states = rng.normal(size=(201, 3))
+    actions, rewards = rng.uniform(-1, 1, (200, 1)), rng.random((200, 1))
+    starts = model.record(states[:-1], actions, states[1:], rewards)
+    value = engine.ValueFunction(engine.ValueConfig(hidden_sizes=(8,), jit=False), 3)
+    norm_s = tuple(model.graph.split_norm(model.norm_vector())[:2])
+    stage = engine._objective(3).stage_arrays(3, 1, 2)
+    timed = engine._jax_learning_peers(model, starts[-4:], value, norm_s, stage)  # asserts
+    assert len(timed) == 2
+    with pytest.raises(AssertionError, match="disagrees"):
+        engine._agree("J", value.phi + 1e-6, value.phi)
