@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import httpx
+from websockets.exceptions import InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
 SNAPSHOT_TYPE = "application/vnd.worldplan.snapshot"
@@ -246,7 +247,15 @@ class StepStream:
     """Step messages over one WebSocket: the fast path for simulators that run fast."""
 
     def __init__(self, url: str) -> None:
-        self._opened = connect(url, max_size=2**22, compression=None, proxy=None)
+        try:
+            self._opened = connect(url, max_size=2**22, compression=None, proxy=None)
+        except InvalidStatus as exc:  # refused with a problem (404: no such agent)
+            response = exc.response
+            try:
+                problem = json.loads(response.body or b"{}")
+            except ValueError:
+                problem = {"detail": (response.body or b"").decode(errors="replace")}
+            raise PlannerError(response.status_code, problem) from None
         self._connection: ClientConnection = self._opened.__enter__()
 
     def step(

@@ -8,6 +8,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
+from pydantic import ValidationError
 from starlette.exceptions import HTTPException
 from starlette.routing import Match
 
@@ -81,39 +82,44 @@ def _allowed_methods(request: Request) -> list[str]:
     return sorted(methods)
 
 
-def install(app: FastAPI) -> None:
-    """Register the one set of exception handlers."""
-
-    @app.exception_handler(RequestValidationError)
-    async def _invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
+def problem_for(exc: Exception) -> dict:
+    """The problem body (without `instance`) that an error becomes, over HTTP and the
+    WebSocket alike: 422 for a request or value that is not valid, 404 for an unknown
+    agent, 503/507 for the store, the error's own status (else 409) for the core's other
+    refusals, 500 for anything unexpected (logged; nothing was changed)."""
+    if isinstance(exc, (RequestValidationError, ValidationError)):
         detail, items = validation_detail(list(exc.errors()))
-        return problem(422, "Invalid request", detail, request.url.path, errors=items)
-
-    @app.exception_handler(InvalidArgument)
-    async def _invalid_argument(request: Request, exc: InvalidArgument) -> JSONResponse:
-        return problem(
-            422,
-            "Invalid value",
-            str(exc),
-            request.url.path,
-            errors=[{"field": exc.field, "message": exc.reason, "value": _short(exc.value)}],
-        )
-
-    @app.exception_handler(NotFound)
-    async def _not_found(request: Request, exc: NotFound) -> JSONResponse:
-        return problem(404, "Not found", str(exc), request.url.path)
-
-    @app.exception_handler(StoreError)
-    async def _store_error(request: Request, exc: StoreError) -> JSONResponse:
+        return problem_body(422, "Invalid request", detail, errors=items)
+    if isinstance(exc, InvalidArgument):
+        item = {"field": exc.field, "message": exc.reason, "value": _short(exc.value)}
+        return problem_body(422, "Invalid value", str(exc), errors=[item])
+    if isinstance(exc, NotFound):
+        return problem_body(404, "Not found", str(exc))
+    if isinstance(exc, StoreError):
         title = "Store full" if exc.status == 507 else "Store unavailable"
-        return problem(exc.status, title, str(exc), request.url.path)
+        return problem_body(exc.status, title, str(exc))
+    if isinstance(exc, WorldplanError):  # AgentUnavailable says its own status and title
+        status, title = getattr(exc, "status", 409), getattr(exc, "title", "Cannot do that")
+        return problem_body(status, title, str(exc))
+    log.error("unexpected error", exc_info=exc)
+    return problem_body(500, "Internal error", "the server failed; nothing was changed")
 
-    @app.exception_handler(WorldplanError)
-    async def _worldplan_error(request: Request, exc: WorldplanError) -> JSONResponse:
-        # 409 unless the error says otherwise (`status` and `title`, as AgentUnavailable)
-        status = getattr(exc, "status", 409)
-        title = getattr(exc, "title", "Cannot do that")
-        return problem(status, title, str(exc), request.url.path)
+
+HANDLED = (RequestValidationError, ValidationError, WorldplanError, StoreError, Exception)
+"""What `problem_for` answers (WorldplanError covers InvalidArgument and NotFound)."""
+
+
+def install(app: FastAPI) -> None:
+    """Register the one set of exception handlers: `problem_for`, and HTTP's own errors
+    (404 for an unknown path, 405 with the methods it has)."""
+
+    async def _problem(request: Request, exc: Exception) -> JSONResponse:
+        body = problem_for(exc)
+        body["instance"] = request.url.path
+        return JSONResponse(body, status_code=body["status"], media_type=PROBLEM)
+
+    for kind in HANDLED:
+        app.add_exception_handler(kind, _problem)
 
     @app.exception_handler(HTTPException)
     async def _http(request: Request, exc: HTTPException) -> JSONResponse:
@@ -122,11 +128,4 @@ def install(app: FastAPI) -> None:
             headers["Allow"] = ", ".join(_allowed_methods(request))
         return problem(
             exc.status_code, "HTTP error", str(exc.detail), request.url.path, headers=headers
-        )
-
-    @app.exception_handler(Exception)
-    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
-        log.exception("unexpected error on %s", request.url.path)
-        return problem(
-            500, "Internal error", "the server failed; nothing was changed", request.url.path
         )

@@ -18,15 +18,12 @@ import json
 import logging
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
-from fastapi.exceptions import RequestValidationError
-from pydantic import ValidationError
+from fastapi.responses import JSONResponse
 
-from models.errors import InvalidArgument, NotFound
+from models.errors import NotFound
 from service import operations
-from service.hosts import AgentUnavailable
-from service.problems import problem_body, validation_detail
+from service.problems import PROBLEM, problem_body, problem_for
 from service.schemas import BatchStepRequest, StepRequest
-from service.store import StoreError
 
 router = APIRouter(tags=["agents"])
 log = logging.getLogger(__name__)
@@ -48,8 +45,13 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
 
     try:
         unwatch = await host.watch(agent_id, on_delete)
-    except NotFound as exc:
-        await websocket.close(code=GONE, reason=str(exc))
+    except NotFound as exc:  # refused before the handshake: a 404 problem, where it can be
+        if "websocket.http.response" in websocket.scope.get("extensions", {}):
+            body = {**problem_for(exc), "instance": websocket.url.path}
+            denial = JSONResponse(body, status_code=404, media_type=PROBLEM)
+            await websocket.send_denial_response(denial)
+        else:
+            await websocket.close(code=GONE, reason=str(exc))
         return
     await websocket.accept()
     cap = websocket.app.state.settings.max_body_bytes
@@ -87,23 +89,8 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
                 return
             except _Refused as exc:
                 await websocket.send_text(_problem(exc.status, exc.detail))
-            except ValidationError as exc:
-                detail, items = validation_detail(exc.errors())
-                await websocket.send_text(_problem(422, detail, errors=items))
-            except RequestValidationError as exc:  # the same, raised where the agent lives
-                detail, items = validation_detail(list(exc.errors()))
-                await websocket.send_text(_problem(422, detail, errors=items))
-            except InvalidArgument as exc:
-                await websocket.send_text(_problem(422, str(exc)))
-            except StoreError as exc:  # not acknowledged; the agent is what the store holds
-                await websocket.send_text(_problem(exc.status, str(exc), title="Store error"))
-            except AgentUnavailable as exc:
-                await websocket.send_text(_problem(exc.status, str(exc), title=exc.title))
-            except Exception:  # noqa: BLE001 - the connection and the server stay up
-                log.exception("unexpected error on the stream of %s", agent_id)
-                await websocket.send_text(
-                    _problem(500, "the server failed; nothing was changed", title="Internal error")
-                )
+            except Exception as exc:  # noqa: BLE001 - answered as HTTP would; the stream stays open
+                await websocket.send_text(json.dumps(problem_for(exc)))
     except (WebSocketDisconnect, RuntimeError):  # RuntimeError: closed by `closer` meanwhile
         return
     finally:
@@ -131,5 +118,5 @@ class _Refused(Exception):
         self.status, self.detail = status, detail
 
 
-def _problem(status: int, detail: str, title: str = "Invalid message", **extra) -> str:
-    return json.dumps(problem_body(status, title, detail, **extra))
+def _problem(status: int, detail: str) -> str:
+    return json.dumps(problem_body(status, "Invalid message", detail))

@@ -27,9 +27,12 @@ def test_websocket_stream_steps_like_http(planner_client):
     assert planner_client.get_agent(agent)["statistics"]["transitions"] == 6
 
 
-def test_unknown_agent_stream_is_refused(planner_client):
-    with pytest.raises(Exception), planner_client.stream("nope") as stream:  # noqa: B017
-        stream.step([0.0, 0.0])
+def test_unknown_agent_stream_is_refused_with_a_problem(planner_client):
+    with pytest.raises(PlannerError, match="404: agent 'nope'") as refused:
+        planner_client.stream("nope")
+    problem = refused.value.problem
+    assert problem["status"] == 404 and problem["title"] == "Not found"
+    assert problem["instance"] == "/v1/agents/nope/stream"
 
 
 def test_eight_agents_from_eight_threads(live_url):
