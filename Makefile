@@ -3,16 +3,22 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+DEV := $(VENV)/.installed-dev
 
-.PHONY: install demo test check bench video openapi lint format
+.PHONY: install demo test check docs bench video openapi lint format
 
+# What worldplan needs to run; the tests, the docs and the benchmarks add the dev extra.
 install: $(STAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -e .
 	touch $(STAMP)
+
+$(DEV): $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(DEV)
 
 demo: $(STAMP)
 	$(BIN)/worldplan experiment pole-balancing
@@ -21,7 +27,7 @@ demo: $(STAMP)
 # PostgreSQL server (initdb and pg_ctl, started by the tests in a temporary folder on
 # loopback) backs the PostgreSQL store's tests. Without root or apt the install is skipped,
 # and so are those tests, saying why.
-test: $(STAMP)
+test: $(DEV)
 	@missing=""; \
 	command -v chromium >/dev/null 2>&1 || missing="$$missing chromium"; \
 	command -v initdb >/dev/null 2>&1 || ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 \
@@ -34,10 +40,16 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 # The fast tier: every test not marked slow (pytest -m slow lists those), no Debian packages.
-check: $(STAMP)
+check: $(DEV)
 	$(BIN)/python -m pytest -q -m "not slow"
 
-bench: $(STAMP)
+# The documentation site, from docs/ and openapi/openapi.json, into site/ (MkDocs with
+# Material; nothing is fetched from the network when the site is read; --strict fails on a
+# broken link or anchor).
+docs: $(DEV)
+	$(BIN)/mkdocs build --strict --quiet
+
+bench: $(DEV)
 	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
 	$(BIN)/worldplan bench engine
 	$(BIN)/worldplan bench plans
@@ -56,10 +68,10 @@ video: $(STAMP)
 openapi: $(STAMP)
 	$(BIN)/worldplan openapi --output openapi/openapi.json
 
-lint: $(STAMP)
+lint: $(DEV)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-format: $(STAMP)
+format: $(DEV)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .

@@ -419,6 +419,11 @@ def _run(args: argparse.Namespace) -> None:
         )
         returns = [round(e["return"], 1) for e in results["episodes"]]
         print(f"returns per episode: {returns}; results and plots in {results['folder']}")
+        last = [e["return"] for e in results["episodes"]][-3:]
+        print(
+            f"best {max(returns):.1f}, last three {sum(last) / len(last):.1f}; random actions "
+            f"{results['random_return']:.1f} on average"
+        )
     elif args.command == "agent":
         transfer(args)
     elif args.command == "experiment":
@@ -437,12 +442,12 @@ def _run(args: argparse.Namespace) -> None:
         elif args.target == "load":
             from bench import load
 
-            output = args.output or Path("bench/results/load.json")
+            output = args.output or Path("runs/bench/load.json")
             load.main(output, args.agents, args.seconds, args.ray)
             return
         else:
             from bench import service as bench_module
-        bench_module.main(args.output or Path(f"bench/results/{args.target}.json"))
+        bench_module.main(args.output or Path(f"runs/bench/{args.target}.json"))
 
 
 if __name__ == "__main__":

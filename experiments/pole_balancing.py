@@ -49,7 +49,7 @@ class Args:
     baseline_runs: int = 100
     runs_dir: Path = Path("runs")
     agent: dict[str, Any] = field(
-        # The best of the settings tried so far; it does not yet balance (see the README).
+        # The best of the settings tried so far; it does not yet balance (docs/results/status.md).
         default_factory=lambda: {
             "preset": "paper",  # the paper's planner and energy: fixed steps, no cost-to-go
             "model": {

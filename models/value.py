@@ -60,7 +60,7 @@ class ValueConfig:
     """gamma: weight of the stage energy k steps ahead is gamma^k (0.99: about 100 steps, 1-2 s
     of the suite's tasks; against 0.95 the suite at 20,000 steps scored higher on six of its
     eight tasks, three seeds each, where a flat reward needs a cost-to-go that sees the goal
-    from afar; lower on cartpole balance; EXPERIMENTS.md)."""
+    from afar; lower on cartpole balance; docs/notebook.md)."""
     weight: float = 1.0
     """value_weight: the chain's energy gains value_weight * gamma^N * J(s_N); 0 switches
     the cost-to-go off (the paper's planner)."""

@@ -46,7 +46,7 @@ class ModelConfig:
     """"mlp" (feed-forward) or "elman" (recurrent, context units fed back)."""
     hidden_sizes: tuple[int, ...] = (64,)
     """Units per hidden layer (64: the suite scored higher than with 32 on six of eight
-    tasks, EXPERIMENTS.md; the paper's rows use 32)."""
+    tasks, docs/notebook.md; the paper's rows use 32)."""
     activation: str = "tanh"
     """Hidden-unit nonlinearity: tanh, logistic, softplus or linear (a linear model)."""
     predict_delta: bool = True
@@ -61,7 +61,7 @@ class ModelConfig:
     """Windows per gradient step: the newest transition plus a replay sample."""
     updates_per_transition: int = 4
     """Gradient steps taken for each new transition (4, with 64 units: the suite scored higher
-    than with one step of 32 units on six of eight tasks, EXPERIMENTS.md; the paper's rows
+    than with one step of 32 units on six of eight tasks, docs/notebook.md; the paper's rows
     use 1)."""
     window: int | None = None
     """Transitions per training window; the Elman network trains by truncated BPTT over it
@@ -69,7 +69,7 @@ class ModelConfig:
     replay_capacity: int = 100_000
     """Transitions kept for replay: a whole 100,000-step run, so that a model that has learned
     to stay near its goal still sees where it failed (with 20,000, cartpole balance fell from
-    990 to about 500 once the replay held nothing but balancing; EXPERIMENTS.md)."""
+    990 to about 500 once the replay held nothing but balancing; docs/notebook.md)."""
     smoothing_weight_decay: float = 0.0
     """L2 weight decay of the smoothed twin, which minimises loss + decay/2 |theta|^2; 0
     disables the twin (section 4). With `reinforcement_from_state` only the reinforcement

@@ -6,8 +6,11 @@ Pydantic lives only in `service/`; `to_core` methods convert to the core's datac
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import inspect
 import math
+import textwrap
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -82,6 +85,35 @@ def core(config: type, name: str) -> Any:
     return list(value) if isinstance(value, tuple) else value
 
 
+def core_docs(config: type) -> dict[str, str]:
+    """The docstrings under the core config's fields (PEP 257's attribute docstrings): the
+    one source of the descriptions the schema shows for the core's settings."""
+    body = ast.parse(textwrap.dedent(inspect.getsource(config))).body[0].body
+    return {
+        field.target.id: " ".join(doc.value.value.split())
+        for field, doc in zip(body, body[1:], strict=False)
+        if isinstance(field, ast.AnnAssign)
+        and isinstance(doc, ast.Expr)
+        and isinstance(doc.value, ast.Constant)
+        and isinstance(doc.value.value, str)
+    }
+
+
+def described_by(config: type):
+    """Give every field of the decorated schema that has no description of its own the core
+    config's docstring of the same field."""
+
+    def describe(schema: type[BaseModel]) -> type[BaseModel]:
+        docs = core_docs(config)
+        for name, field in schema.model_fields.items():
+            if field.description is None and name in docs:
+                field.description = docs[name]
+        schema.model_rebuild(force=True)
+        return schema
+
+    return describe
+
+
 def as_vector(value: float | list[float] | None) -> list[float] | None:
     """A reinforcement given as one number or as a list, as a list (None stays None)."""
     return [value] if isinstance(value, float | int) else value
@@ -91,14 +123,12 @@ def _tuple(value: float | list[float]) -> float | tuple[float, ...]:
     return tuple(value) if isinstance(value, list) else value
 
 
+@described_by(ModelConfig)
 class ModelSettings(Body):
     """The world model (section 2.1)."""
 
     kind: Literal["mlp", "elman"] = core(ModelConfig, "kind")
-    hidden_sizes: Hidden = Field(
-        core(ModelConfig, "hidden_sizes"),
-        description="64 units learn more of the suite than 32 in 20,000 steps",
-    )
+    hidden_sizes: Hidden = Field(core(ModelConfig, "hidden_sizes"))
     activation: Literal["tanh", "logistic", "softplus", "linear"] = core(ModelConfig, "activation")
     predict_delta: bool = core(ModelConfig, "predict_delta")
     binary_reinforcement: bool = core(ModelConfig, "binary_reinforcement")
@@ -132,6 +162,7 @@ class ModelSettings(Body):
         return self
 
 
+@described_by(PlannerConfig)
 class PlannerSettings(Body):
     """Plan optimisation (section 2.2)."""
 
@@ -186,7 +217,13 @@ class PlannerSettings(Body):
         description="MPPI's lambda, in stds of the population's energies",
     )
     variable_horizon: bool = core(PlannerConfig, "variable_horizon")
-    exploration_noise: float = Field(0.0, ge=0, le=1e3)
+    exploration_noise: float = Field(
+        0.0,
+        ge=0,
+        le=1e3,
+        description="Std of the Gaussian noise added to each executed action, in half action "
+        "ranges (the plan itself is kept noiseless; 0: none)",
+    )
     tolerance: float = Field(core(PlannerConfig, "tolerance"), ge=0, le=1)
     min_improvement: float = Field(core(PlannerConfig, "min_improvement"), ge=0, le=MAX_VALUE)
     max_objective_terms: int = Field(core(PlannerConfig, "max_objective_terms"), ge=0, le=MAX_TERMS)
@@ -201,6 +238,7 @@ class PlannerSettings(Body):
     )
 
 
+@described_by(StateTerm)
 class StateTermSchema(Body):
     """weight * base^tau * (coefficients . s(tau) - target)^2."""
 
@@ -210,6 +248,7 @@ class StateTermSchema(Body):
     stage_weight_base: float = Field(core(StateTerm, "stage_weight_base"), ge=0, le=100)
 
 
+@described_by(Objective)
 class ObjectiveSchema(Body):
     """Eq. (3) plus quadratic state terms."""
 
@@ -252,10 +291,13 @@ class ObjectiveSchema(Body):
         )
 
 
+@described_by(ExperienceConfig)
 class ExperienceSettings(Body):
     """The experience network (section 2.3)."""
 
-    enabled: bool = False
+    enabled: bool = Field(
+        False, description="Learn an experience network that proposes each initial plan"
+    )
     hidden_sizes: Hidden = core(ExperienceConfig, "hidden_sizes")
     learning_rate: float = Field(core(ExperienceConfig, "learning_rate"), gt=0, le=10)
     batch_size: int = Field(core(ExperienceConfig, "batch_size"), ge=1, le=512)
@@ -263,6 +305,7 @@ class ExperienceSettings(Body):
     replay_capacity: int = Field(core(ExperienceConfig, "replay_capacity"), ge=1, le=MAX_REPLAY)
 
 
+@described_by(ValueConfig)
 class ValueSettings(Body):
     """The learned cost-to-go J(s_N) that closes the chain of models."""
 
@@ -386,12 +429,20 @@ class AgentCreate(Body):
         }
     )
 
-    state_dim: int = Field(ge=1, le=MAX_DIM)
-    action_dim: int = Field(ge=1, le=MAX_DIM)
-    reinforcement_dim: int = Field(1, ge=1, le=MAX_DIM)
-    action_low: Bound = -1.0
-    action_high: Bound = 1.0
-    seed: int = Field(0, ge=0, le=2**32 - 1)
+    state_dim: int = Field(ge=1, le=MAX_DIM, description="Components of the state a step sends")
+    action_dim: int = Field(ge=1, le=MAX_DIM, description="Components of the action it answers")
+    reinforcement_dim: int = Field(
+        1, ge=1, le=MAX_DIM, description="Reinforcement signals per step, each in [0, 1], 1 best"
+    )
+    action_low: Bound = Field(
+        -1.0, description="Lower action bound: one value or one per component"
+    )
+    action_high: Bound = Field(
+        1.0, description="Upper action bound: one value or one per component"
+    )
+    seed: int = Field(
+        0, ge=0, le=2**32 - 1, description="Seeds every generator of the agent: one seed, one run"
+    )
     learning: bool = Field(True, description="Learn online from every step")
     learn_after_reply: bool = Field(
         False,
@@ -409,11 +460,19 @@ class AgentCreate(Body):
             "settings the request gives itself"
         ),
     )
-    model: ModelSettings = ModelSettings()
-    planner: PlannerSettings = PlannerSettings()
-    objective: ObjectiveSchema = ObjectiveSchema()
-    experience: ExperienceSettings = ExperienceSettings()
-    value: ValueSettings = ValueSettings()
+    model: ModelSettings = Field(ModelSettings(), description="The world model (section 2.1)")
+    planner: PlannerSettings = Field(
+        PlannerSettings(), description="Plan optimisation (section 2.2)"
+    )
+    objective: ObjectiveSchema = Field(
+        ObjectiveSchema(), description="The energy the plan minimises (eq. 3); swappable"
+    )
+    experience: ExperienceSettings = Field(
+        ExperienceSettings(), description="The experience network (section 2.3)"
+    )
+    value: ValueSettings = Field(
+        ValueSettings(), description="The learned cost-to-go J closing the chain"
+    )
 
     @model_validator(mode="before")
     @classmethod

@@ -5,8 +5,10 @@ message (`{"type", "title", "status", "detail"}` as over HTTP). A message with a
 field is a batched step of K environments, answered as `POST .../steps` answers. Binary
 frames, malformed JSON and messages over the body cap get a problem message and the
 connection stays open.
-Close codes: 4404 when the agent does not exist or is deleted while the stream is open
-(at once, even while the stream is idle); 1012 when a failed store write replaced the agent
+A stream to an agent that does not exist is refused before the handshake with a 404
+problem response (a server without the denial-response extension closes with 4404).
+Close codes: 4404 when the agent is deleted while the stream is open (at once, even while
+the stream is idle); 1012 when a failed store write replaced the agent
 by its stored self (reconnect);
 1009 from the server (uvicorn's `ws_max_size`) for a frame far over the cap.
 """

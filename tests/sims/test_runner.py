@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -70,8 +71,12 @@ def test_the_run_command_ends_with_its_summary(tmp_path, live_url, monkeypatch, 
     monkeypatch.chdir(tmp_path)  # runs/ lands here
     main(["run", "cartpole", "balance", "--steps", "30", "--url", live_url, "--name", "cli"])
     printed = capsys.readouterr().out
-    assert "returns per episode: [" in printed
-    assert printed.rstrip().endswith(f"results and plots in {Path('runs') / 'cli'}")
+    returns_line, summary = printed.rstrip().splitlines()[-2:]
+    assert returns_line.startswith("returns per episode: [")
+    assert returns_line.endswith(f"results and plots in {Path('runs') / 'cli'}")
+    assert re.fullmatch(
+        r"best -?\d+\.\d, last three -?\d+\.\d; random actions \d+\.\d on average", summary
+    )
     assert (tmp_path / "runs" / "cli" / "results.json").exists()
 
 
