@@ -103,8 +103,8 @@ class PlannerClient:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _call(self, method: str, path: str, body: Any = None) -> Any:
-        response = _checked(self._http.request(method, path, json=body))
+    def _call(self, method: str, path: str, body: Any = None, params: dict | None = None) -> Any:
+        response = _checked(self._http.request(method, path, json=body, params=params))
         self.server_timing = _timings(response.headers.get("server-timing", ""))
         if response.status_code == 204:
             return None
@@ -150,6 +150,14 @@ class PlannerClient:
     def get_agent(self, agent_id: str) -> dict[str, Any]:
         """GET /v1/agents/{agent_id}."""
         return self._call("GET", f"/v1/agents/{agent_id}")
+
+    def trace(self, agent_id: str, step: int = 0, episode: int = 0) -> dict[str, Any]:
+        """GET /v1/agents/{agent_id}/trace: the recent steps and episode returns noted from
+        step number `step` and episode number `episode` on (pass the reply's `next_step` and
+        `next_episode` to get only what is new)."""
+        return self._call(
+            "GET", f"/v1/agents/{agent_id}/trace", params={"step": step, "episode": episode}
+        )
 
     def wait_settled(self, agent_id: str, timeout: float = 900.0) -> dict[str, Any]:
         """Wait until the agent's kernels have finished compiling; returns its statistics.

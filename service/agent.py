@@ -34,6 +34,7 @@ from models.errors import InvalidArgument, NotFound
 from models.persistence import prefixed, section
 from models.replay import NONE
 from models.value import Backup, ValueConfig, ValueFunction
+from service.trace import Trace
 
 MAX_STREAMS = 64
 """Environments one batched step may carry."""
@@ -197,6 +198,7 @@ class Agent:
             self.planner, config.exploration_noise, config.seed, train_experience=config.learning
         )
         self.stats = Statistics()
+        self.trace = Trace()  # for the live view; never learned from or stored
         self.previous: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self.untrained: NDArray[np.int64] | None = None
         """Replay positions recorded by `step` whose gradient steps are still to come."""

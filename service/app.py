@@ -14,7 +14,7 @@ from service import problems
 from service.hosts import AgentHost, InProcess, RayHost, registry_for
 from service.limits import RequestLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
-from service.routes import agents, health, steps, stream
+from service.routes import agents, health, steps, stream, ui
 from service.schemas import Problem
 from service.settings import Settings
 
@@ -62,6 +62,7 @@ def create_app(settings: Settings | None = None, host: AgentHost | None = None) 
     app.include_router(health.router)
     app.include_router(agents.router)
     app.include_router(stream.router)
+    app.include_router(ui.router)
     app.add_middleware(
         RequestLimitMiddleware,
         max_bytes=settings.max_body_bytes,

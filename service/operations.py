@@ -101,6 +101,7 @@ def step(agent: Agent, body: StepRequest) -> Done:
         agent,
         lambda: [agent.step(state, reinforcement, body.terminal, body.truncated, request_id)],
         request_id,
+        traced=[(reinforcement, body.terminal or body.truncated)],
     )
     return done(PlanResponse.from_result(result, error).model_dump_json())
 
@@ -109,8 +110,14 @@ def steps(agent: Agent, body: BatchStepRequest) -> Done:
     """`POST .../steps`: `step` for K environments at once (`Agent.step_batch`); a batch
     whose steps would take over MAX_BATCH_SECONDS is refused with the size that fits."""
     check_cost(agent, "states", len(body.states), "step", lambda cost: cost.total)
+    columns = body.columns()
+    # lists of another length than `states` are refused by the agent, naming the field
+    ended = [t or u for t, u in zip(columns["terminals"], columns["truncated"], strict=False)]
     results, error, done = _timed(
-        agent, lambda: agent.step_batch(**body.columns()), body.request_id
+        agent,
+        lambda: agent.step_batch(**columns),
+        body.request_id,
+        traced=list(zip(columns["reinforcements"], ended, strict=False)),
     )
     replies = [PlanResponse.from_result(result, error) for result in results]
     return done(BatchStepResponse(steps=replies).model_dump_json())
@@ -124,12 +131,19 @@ def plan(agent: Agent, body: PlanRequest) -> Done:
     return done(PlanResponse.from_result(result, error).model_dump_json())
 
 
-def _timed(agent: Agent, act, request_id: str | None = None, learning: bool = True):
+def _timed(
+    agent: Agent,
+    act,
+    request_id: str | None = None,
+    learning: bool = True,
+    traced: list[tuple[list[float] | None, bool]] = (),
+):
     """`act()` (a list of plan results) under the agent's lock, timed: the results, the
     model error then, and a function that makes the `Done` of a reply. A plan's notes carry
     its time only (`learning=False`: nothing was learned, so no errors to note). A step
     sent again (`request_id`, `Agent.repeated`) answers as it did the first time and notes
-    nothing."""
+    nothing. `traced`: each result's reinforcement and whether it ended its episode, noted
+    in the agent's trace (stream k for the k-th)."""
     with agent.lock:
         seen = agent.repeated(request_id)
         start = time.perf_counter()
@@ -143,11 +157,23 @@ def _timed(agent: Agent, act, request_id: str | None = None, learning: bool = Tr
         else:
             notes = tuple(Note(result.solve_time, None) for result in results)
         untrained = learning and agent.untrained is not None
+        each_ms = 1e3 * work / max(len(results), 1)
+        for k, ((reinforcement, ended), note) in enumerate(zip(traced, notes, strict=False)):
+            plan_ms = None if note.solve_time is None else 1e3 * note.solve_time
+            agent.trace.record(
+                k, reinforcement, ended, note.model_error, note.td_error, plan_ms, each_ms
+            )
 
     def done(reply: str) -> Done:
         return Done(reply, work, untrained, notes)
 
     return results, error, done
+
+
+def trace(agent: Agent, step: int, episode: int) -> dict:
+    """`GET .../trace`: the steps and episode returns noted from `step` and `episode` on."""
+    with agent.lock:
+        return {"agent_id": agent.id, **agent.trace.since(step, episode)}
 
 
 def learn(agent: Agent) -> None:

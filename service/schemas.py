@@ -640,6 +640,40 @@ class AgentInfo(BaseModel):
     statistics: AgentStatistics
 
 
+class TraceSteps(BaseModel):
+    """One column per quantity, one entry per step noted."""
+
+    step: list[int] = Field(description="The step's number in the trace")
+    reinforcement: list[float | None] = Field(
+        description="The reinforcement the step brought (mean over components; null at an "
+        "episode's start)"
+    )
+    model_error: list[float | None] = Field(description="The world model's error after it")
+    td_error: list[float | None] = Field(description="The cost-to-go's TD error after it")
+    plan_ms: list[float | None] = Field(description="The plan's time (null: no plan)")
+    step_ms: list[float] = Field(description="The agent's whole time on the step")
+
+
+class TraceReturns(BaseModel):
+    """One column per quantity, one entry per episode ended."""
+
+    episode: list[int] = Field(description="The episode's number in the trace")
+    stream: list[int] = Field(description="The environment of a batched step (0 otherwise)")
+    return_: list[float] = Field(alias="return", description="Sum of its reinforcements")
+    steps: list[int] = Field(description="Steps it took")
+
+
+class AgentTrace(BaseModel):
+    """`GET /v1/agents/{id}/trace`: the agent's recent steps and episode returns, as the
+    live view plots them. In memory only (the newest 2,000 of each), never learned from."""
+
+    agent_id: str
+    next_step: int = Field(description="Ask for `step` = this next time, to get only what is new")
+    next_episode: int = Field(description="The same for `episode`")
+    steps: TraceSteps
+    returns: TraceReturns
+
+
 class AgentList(BaseModel):
     """GET /v1/agents."""
 

@@ -10,12 +10,13 @@ import json
 import os
 import re
 import shutil
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from client.local_server import free_port
 
 TOP = Path(__file__).parents[1]
 README = (TOP / "README.md").read_text()
@@ -62,9 +63,7 @@ def test_python_example_runs(name, block, live_url, capsys):
 @pytest.mark.slow
 def test_the_readme_shell_session_runs_against_a_real_server(tmp_path):
     session = re.search(r"## The service\n\n```\n(.*?)```", README, flags=re.S).group(1)
-    with socket.socket() as probe:  # a free port instead of 8000, which may be taken
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()  # instead of 8000, which may be taken
     script = session.replace("localhost:8000", f"127.0.0.1:{port}").replace(
         "worldplan serve", f"{Path(sys.executable).parent / 'worldplan'} serve --port {port}"
     )

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request, Response, status
+from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
@@ -14,6 +14,7 @@ from service.schemas import (
     AgentCreate,
     AgentInfo,
     AgentList,
+    AgentTrace,
     ModelWeights,
     ObjectiveSchema,
     TransitionBatch,
@@ -99,6 +100,18 @@ async def list_agents(host: HostDep) -> AgentList:
 async def get_agent(agent_id: str, host: HostDep) -> AgentInfo:
     """An agent's configuration and statistics."""
     return await host.call(agent_id, operations.info)
+
+
+@router.get("/{agent_id}/trace", response_model_by_alias=True)
+async def get_trace(
+    agent_id: str,
+    host: HostDep,
+    step: int = Query(0, ge=0, le=2**53, description="The first step number to return"),
+    episode: int = Query(0, ge=0, le=2**53, description="The first episode number to return"),
+) -> AgentTrace:
+    """The agent's recent steps (reinforcement, model and TD errors, plan and step times)
+    and episode returns, from `step` and `episode` on: what the live view at /ui plots."""
+    return AgentTrace.model_validate(await host.call(agent_id, operations.trace, step, episode))
 
 
 @router.delete("/{agent_id}", status_code=status.HTTP_204_NO_CONTENT)

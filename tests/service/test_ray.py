@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 
+import httpx
 import numpy as np
 import pytest
 from websockets.exceptions import ConnectionClosed
@@ -73,8 +74,8 @@ def test_an_agent_in_an_actor_steps_exactly_as_in_process():
     with (
         LocalServer() as local,
         PlannerClient(local) as reference,
-        ray_server() as remote,
-        PlannerClient(remote) as actors,
+        ray_server() as remote_url,
+        PlannerClient(remote_url) as actors,
     ):
         reference_agent = reference.create_agent(**body(reference_run.env))["agent_id"]
         agent = actors.create_agent(**body(actor_run.env))["agent_id"]
@@ -85,6 +86,11 @@ def test_an_agent_in_an_actor_steps_exactly_as_in_process():
             assert stream_step(remote, actor_run) == stream_step(local, reference_run)
         local.close()
         assert learned(actors, agent) == learned(reference, reference_agent)
+        traced, expected = actors.trace(agent), reference.trace(reference_agent)  # the live view's
+        for column in ("reinforcement", "model_error", "td_error"):
+            assert traced["steps"][column] == expected["steps"][column]
+        assert traced["returns"] == expected["returns"] and traced["next_step"] == 350
+        assert "plots" in httpx.get(f"{remote_url}/ui").text
         assert [a["agent_id"] for a in actors.list_agents()] == [agent]
         with pytest.raises(PlannerError) as bad:  # errors keep their status and message
             actors.step(agent, [1.0, 2.0], 0.5)
