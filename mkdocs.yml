@@ -45,6 +45,7 @@ nav:
       - Your own simulator: guide/simulators.md
       - Durability and reproducibility: guide/durability.md
       - Ray and PostgreSQL: guide/ray-postgresql.md
+      - Tokens, tenants and TLS: guide/security.md
       - Settings: guide/settings.md
   - Reference:
       - Settings reference: reference/settings.md

@@ -174,7 +174,7 @@ def _round(
 
 
 def _server(ray: bool) -> LocalServer:
-    env = {"WORLDPLAN_RAY": "local"} if ray else {}
+    env = {"WORLDPLAN_RAY": "local", "WORLDPLAN_INSECURE": "1"} if ray else {}  # loopback only
     return LocalServer(env={**env, "WORLDPLAN_MAX_AGENTS": str(MAX_AGENTS)}, startup_timeout=120)
 
 

@@ -84,6 +84,23 @@ def _parser() -> argparse.ArgumentParser:
         "(default NORMAL)",
     )
 
+    serve.add_argument(
+        "--tokens",
+        default=None,
+        metavar="FILE",
+        help="bearer tokens, one `TENANT TOKEN` per line (tenant admin sees every agent); "
+        "each tenant sees only its own agents. Without tokens the server binds loopback only",
+    )
+    serve.add_argument(
+        "--insecure",
+        action="store_true",
+        default=None,
+        help="serve without tokens on a non-loopback --host or with --ray (anyone who reaches "
+        "the port may do anything)",
+    )
+    serve.add_argument("--ssl-certfile", default=None, help="TLS: the certificate (PEM)")
+    serve.add_argument("--ssl-keyfile", default=None, help="TLS: its private key (PEM)")
+
     spec = commands.add_parser(
         "openapi", help="write the OpenAPI contract generated from the app", formatter_class=_Help
     )
@@ -210,7 +227,10 @@ def serve(args: argparse.Namespace) -> None:
     """`worldplan serve`: the service's own start-up, settings from flags over WORLDPLAN_*."""
     from service.serve import serve as start
 
-    names = ("host", "port", "workers", "log_level", "data", "database", "ray", "synchronous")
+    names = (
+        "host", "port", "workers", "log_level", "data", "database", "ray", "synchronous",
+        "tokens", "insecure", "ssl_certfile", "ssl_keyfile",
+    )  # fmt: skip
     start({name: getattr(args, name) for name in names}, version())
 
 

@@ -7,6 +7,8 @@ what a user's simulator would write, written once.
 from __future__ import annotations
 
 import json
+import os
+import ssl
 import time
 import uuid
 from collections.abc import Sequence
@@ -81,10 +83,27 @@ class PlannerClient:
     """Talks to one worldplan service over a keep-alive HTTP connection."""
 
     def __init__(
-        self, base_url: str, timeout: float = 30.0, retries: int = 0, retry_seconds: float = 60.0
+        self,
+        base_url: str,
+        timeout: float = 30.0,
+        retries: int = 0,
+        retry_seconds: float = 60.0,
+        token: str | None = None,
+        ca_bundle: str | None = None,
     ) -> None:
+        """`token`: the bearer token of a server that checks them (default: the environment's
+        `WORLDPLAN_TOKEN`); `ca_bundle`: a PEM file of the certificate authorities to trust
+        for an https:// server (default: the system's)."""
         self.base_url = base_url.rstrip("/")
-        self._http = httpx.Client(base_url=self.base_url, timeout=timeout)
+        token = token if token is not None else os.environ.get("WORLDPLAN_TOKEN")
+        self._headers = {"authorization": f"Bearer {token}"} if token else {}
+        self._ssl = ssl.create_default_context(cafile=ca_bundle) if ca_bundle else None
+        self._http = httpx.Client(
+            base_url=self.base_url,
+            timeout=timeout,
+            headers=self._headers,
+            verify=self._ssl if self._ssl is not None else True,
+        )
         self.retries, self.retry_seconds = retries, retry_seconds
         """Steps (`step`, `steps`) that fail in transport (the server restarting, say) or
         with 503 are sent again, with the same request id (a new UUID if none was given),
@@ -248,15 +267,25 @@ class PlannerClient:
     def stream(self, agent_id: str) -> StepStream:
         """Open the agent's WebSocket step stream."""
         url = "ws" + self.base_url[len("http") :] + f"/v1/agents/{agent_id}/stream"
-        return StepStream(url)
+        return StepStream(url, self._headers, self._ssl)
 
 
 class StepStream:
     """Step messages over one WebSocket: the fast path for simulators that run fast."""
 
-    def __init__(self, url: str) -> None:
+    def __init__(
+        self, url: str, headers: dict | None = None, context: ssl.SSLContext | None = None
+    ) -> None:
+        options = {"ssl": context} if context is not None and url.startswith("wss") else {}
         try:
-            self._opened = connect(url, max_size=2**22, compression=None, proxy=None)
+            self._opened = connect(
+                url,
+                max_size=2**22,
+                compression=None,
+                proxy=None,
+                additional_headers=headers or None,
+                **options,
+            )
         except InvalidStatus as exc:  # refused with a problem (404: no such agent)
             response = exc.response
             try:

@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import os
 import socket
+import ssl
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import httpx
 
@@ -33,9 +35,17 @@ class LocalServer:
         port: int | None = None,
         env: dict[str, str] | None = None,
         startup_timeout: float = 60.0,
+        output: Path | None = None,
+        ca_bundle: str | None = None,
     ) -> None:
+        """`output`: a file that the server's stdout and stderr are appended to (default:
+        this process's); `ca_bundle`: the authority to trust when `env` makes it serve TLS
+        (WORLDPLAN_SSL_CERTFILE)."""
         self.port = port or free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
+        tls = "WORLDPLAN_SSL_CERTFILE" in (env or {})
+        self.url = f"{'https' if tls else 'http'}://127.0.0.1:{self.port}"
+        self.output = output
+        self.verify = ssl.create_default_context(cafile=ca_bundle) if ca_bundle else True
         self.env = {
             "WORLDPLAN_DATA": ":memory:",
             "WORLDPLAN_PARENT_PID": str(os.getpid()),
@@ -46,6 +56,7 @@ class LocalServer:
         shuts down when this process is gone, however it ended."""
         self.startup_timeout = startup_timeout
         self._process: subprocess.Popen | None = None
+        self._log = None
 
     def command(self) -> list[str]:
         """The child's command line."""
@@ -62,13 +73,18 @@ class LocalServer:
 
     def start(self) -> str:
         """Launch and wait until /healthz answers."""
-        self._process = subprocess.Popen(self.command(), env={**os.environ, **self.env})
+        streams = {}
+        if self.output is not None:
+            self._log = self.output.open("ab")
+            streams = {"stdout": self._log, "stderr": subprocess.STDOUT}
+        self._process = subprocess.Popen(self.command(), env={**os.environ, **self.env}, **streams)
         deadline = time.monotonic() + self.startup_timeout
         while time.monotonic() < deadline:
             if self._process.poll() is not None:
                 raise RuntimeError(f"{self.name} exited with {self._process.returncode}")
             try:
-                if httpx.get(self.url + "/healthz", timeout=1.0).status_code == 200:
+                healthz = httpx.get(self.url + "/healthz", timeout=1.0, verify=self.verify)
+                if healthz.status_code == 200:
                     return self.url
             except httpx.HTTPError:
                 time.sleep(0.05)
@@ -85,6 +101,8 @@ class LocalServer:
             except subprocess.TimeoutExpired:
                 self._process.kill()
                 self._process.wait()
+        if self._log is not None:
+            self._log.close()
         return None if self._process is None else self._process.returncode
 
     @property

@@ -153,11 +153,15 @@ class Stream:
 class Agent:
     """Learns from every step it is told about and plans the next action."""
 
-    def __init__(self, agent_id: str, config: AgentConfig, request: dict | None = None) -> None:
+    def __init__(
+        self, agent_id: str, config: AgentConfig, request: dict | None = None, owner: str = ""
+    ) -> None:
         self.id = agent_id
         self.config = config
         self.request = request or {}
         """The creation body with every default filled in, as the service shows it."""
+        self.owner = owner
+        """The tenant that created it ("" without authentication; `service/auth.py`)."""
         self.lock = threading.Lock()
         self.deleted = False
         """Set by the registry on delete: open streams close instead of stepping on."""

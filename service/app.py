@@ -11,6 +11,7 @@ from fastapi_offline import FastAPIOffline
 from starlette.concurrency import run_in_threadpool
 
 from service import problems
+from service.auth import GUARDED, AuthMiddleware, tokens_from_environment
 from service.hosts import AgentHost, InProcess, RayHost, registry_for
 from service.limits import RequestLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
@@ -68,6 +69,9 @@ def create_app(settings: Settings | None = None, host: AgentHost | None = None) 
         max_bytes=settings.max_body_bytes,
         max_snapshot_bytes=settings.max_snapshot_bytes,
     )
+    tokens = tokens_from_environment(settings.tokens)
+    if tokens is not None:  # inside the metrics: refusals are counted too
+        app.add_middleware(AuthMiddleware, tokens=tokens, owner=host.owner)
     app.add_middleware(MetricsMiddleware, metrics=app.state.metrics)
     app.openapi = lambda: _openapi_with_problems(app)
     return app
@@ -81,8 +85,21 @@ def _openapi_with_problems(app: FastAPI) -> dict:
         )
         components = schema.setdefault("components", {}).setdefault("schemas", {})
         components["Problem"] = Problem.model_json_schema()
-        for methods in schema["paths"].values():
+        schema["components"]["securitySchemes"] = {
+            "bearer": {
+                "type": "http",
+                "scheme": "bearer",
+                "description": "A token of the server's tokens file, when it checks tokens "
+                "(`worldplan serve --tokens FILE`); its tenant sees only its own agents",
+            }
+        }
+        for path, methods in schema["paths"].items():
             for operation in methods.values():
+                if path.startswith(GUARDED):  # optional: a server without tokens checks none
+                    operation["security"] = [{"bearer": []}, {}]
+                    operation["responses"]["401"] = {
+                        "description": "A missing or wrong bearer token (application/problem+json)"
+                    }
                 for code, response in operation.get("responses", {}).items():
                     if int(code) >= 400:
                         response["content"] = {

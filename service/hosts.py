@@ -90,9 +90,14 @@ class AgentHost(ABC):
     """Creates agents, runs operations on them by id, and deletes them."""
 
     @abstractmethod
-    async def create(self, request: dict, state: dict | None) -> AgentInfo:
+    async def create(self, request: dict, state: dict | None, owner: str = "") -> AgentInfo:
         """A new agent from its creation body (defaults filled in), or from what a snapshot
-        file holds (`state`)."""
+        file holds (`state`), belonging to the tenant `owner`."""
+
+    @abstractmethod
+    async def owner(self, agent_id: str) -> str | None:
+        """The tenant the agent belongs to, or None if there is no such agent (or it cannot
+        be told now: the request then meets the error itself)."""
 
     @abstractmethod
     async def call(self, agent_id: str, operation: Callable[..., T], *args: Any) -> T:
@@ -126,11 +131,17 @@ class InProcess(AgentHost):
     def __init__(self, registry: AgentRegistry, jit: bool = True) -> None:
         self.registry, self.jit = registry, jit
 
-    async def create(self, request: dict, state: dict | None) -> AgentInfo:
+    async def create(self, request: dict, state: dict | None, owner: str = "") -> AgentInfo:
         config = core_config(request, self.jit)
         return await run_in_threadpool(
-            lambda: operations.info(self.registry.create(config, request, state))
+            lambda: operations.info(self.registry.create(config, request, state, owner=owner))
         )
+
+    async def owner(self, agent_id: str) -> str | None:
+        try:
+            return self.registry.get(agent_id).owner
+        except (NotFound, StoreError):
+            return None
 
     async def call(self, agent_id: str, operation: Callable[..., T], *args: Any) -> T:
         agent = self.registry.get(agent_id)
@@ -178,12 +189,12 @@ class AgentProcess:
         if isinstance(self.registry, DurableRegistry) and not self.present:
             self.present = self.registry.restore(self.agent_id) is not None
 
-    def create(self, request: dict, state: dict | None) -> tuple[bool, Any]:
+    def create(self, request: dict, state: dict | None, owner: str = "") -> tuple[bool, Any]:
         """Build the agent (once: after a restart it is already rebuilt); its info."""
         if not self.present:
             try:
                 config = core_config(request, self.settings.jit)
-                self.registry.create(config, request, state, self.agent_id)
+                self.registry.create(config, request, state, self.agent_id, owner)
             except Exception as exc:  # noqa: BLE001 - answered, as every call's error
                 return _failure(exc)
             self.present = True
@@ -242,6 +253,8 @@ class RayHost(AgentHost):
         self._options = settings.model_dump(mode="json", exclude={"ray", "parent_pid"})
         self._watchers: dict[str, list[Callable[[bool], None]]] = {}
         self._handles: dict[str, Any] = {}
+        self._owners: dict[str, str] = {}
+        """Each agent's tenant, as its actor told it (it never changes)."""
         """Actor handles by agent id: a lookup in Ray's registry costs a round trip."""
         self._opened = False
         restarts = -1 if durable(settings) else 0  # in memory, a dead agent is gone
@@ -282,16 +295,27 @@ class RayHost(AgentHost):
     def _names(self) -> list[str]:
         return sorted(self.ray.util.list_named_actors())
 
-    async def create(self, request: dict, state: dict | None) -> AgentInfo:
+    async def create(self, request: dict, state: dict | None, owner: str = "") -> AgentInfo:
         if len(self._names()) >= self.settings.max_agents:
             raise RegistryFull(f"at most {self.settings.max_agents} agents; delete one first")
         agent_id = new_id()
         actor = self._start(agent_id)
         try:
-            return self._value(await actor.create.remote(request, state), agent_id)
+            info = self._value(await actor.create.remote(request, state, owner), agent_id)
         except Exception:
             self.ray.kill(actor, no_restart=True)  # refused or failed: no agent is left
             raise
+        self._owners[agent_id] = owner
+        return info
+
+    async def owner(self, agent_id: str) -> str | None:
+        """Asked of the agent's actor once, then kept (an agent's owner never changes)."""
+        if agent_id not in self._owners:
+            try:
+                self._owners[agent_id] = await self.call(agent_id, operations.owner)
+            except (NotFound, AgentUnavailable, StoreError):
+                return None
+        return self._owners[agent_id]
 
     async def call(self, agent_id: str, operation: Callable[..., T], *args: Any) -> T:
         actor = self._actor(agent_id)
@@ -301,6 +325,7 @@ class RayHost(AgentHost):
         actor = self._actor(agent_id)
         self._value(await self._remote(actor.delete, agent_id), agent_id)
         self._handles.pop(agent_id, None)
+        self._owners.pop(agent_id, None)
         self.ray.kill(actor, no_restart=True)
         for notify in self._watchers.pop(agent_id, []):
             notify(False)

@@ -71,6 +71,7 @@ def _info(agent: Agent) -> AgentInfo:
     stats = agent.stats
     return AgentInfo(
         agent_id=agent.id,
+        owner=agent.owner,
         config=AgentCreate.model_validate(agent.request),
         statistics=AgentStatistics(
             steps=stats.steps,
@@ -174,6 +175,11 @@ def trace(agent: Agent, step: int, episode: int) -> dict:
     """`GET .../trace`: the steps and episode returns noted from `step` and `episode` on."""
     with agent.lock:
         return {"agent_id": agent.id, **agent.trace.since(step, episode)}
+
+
+def owner(agent: Agent) -> str:
+    """The tenant the agent belongs to (it never changes: no lock)."""
+    return agent.owner
 
 
 def learn(agent: Agent) -> None:

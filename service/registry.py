@@ -37,10 +37,12 @@ class AgentRegistry(ABC):
         request: dict,
         state: dict | None = None,
         agent_id: str | None = None,
+        owner: str = "",
     ) -> Agent:
         """Build and store a new agent; `request` is its creation body with defaults, and
         `state` what a snapshot holds of it (`service/snapshots.py`), if it comes from one;
-        its id is `agent_id` (chosen by whoever hosts it) or a new one."""
+        its id is `agent_id` (chosen by whoever hosts it) or a new one; `owner` the tenant
+        that creates it."""
 
     @abstractmethod
     def get(self, agent_id: str) -> Agent:
@@ -78,13 +80,14 @@ class MemoryRegistry(AgentRegistry):
         request: dict,
         state: dict | None = None,
         agent_id: str | None = None,
+        owner: str = "",
     ) -> Agent:
         with self._lock:  # a slot is reserved before the build, so concurrent creates count
             if len(self._agents) + self._building >= self.max_agents:
                 raise RegistryFull(f"at most {self.max_agents} agents; delete one first")
             self._building += 1
         try:
-            agent = Agent(agent_id or new_id(), config, request)  # outside the lock: slow
+            agent = Agent(agent_id or new_id(), config, request, owner)  # outside the lock: slow
             if state is not None:
                 load_checked(agent, state)  # refused whole: no agent is added
                 agent.finish_replay()
@@ -180,10 +183,11 @@ class DurableRegistry(MemoryRegistry):
         request: dict,
         state: dict | None = None,
         agent_id: str | None = None,
+        owner: str = "",
     ) -> Agent:
-        agent = super().create(config, request, state, agent_id)
+        agent = super().create(config, request, state, agent_id, owner)
         try:
-            self.store.add_agent(agent.id, agent.request, encode_state(agent.state_dict()))
+            self.store.add_agent(agent.id, agent.request, encode_state(agent.state_dict()), owner)
         except StoreError:
             super().delete(agent.id)
             raise
@@ -250,7 +254,7 @@ class DurableRegistry(MemoryRegistry):
             notify()
 
     def _rebuilt(self, stored: StoredAgent) -> Agent:
-        agent = Agent(stored.id, self.build(stored.request), stored.request)
+        agent = Agent(stored.id, self.build(stored.request), stored.request, stored.owner)
         agent.load_state_dict(decode_state(stored.state))
         for _, kind, body in stored.log:
             agent.apply(kind, body)

@@ -636,6 +636,9 @@ class AgentInfo(BaseModel):
     """An agent: its id, its full configuration and its statistics."""
 
     agent_id: str
+    owner: str = Field(
+        "", description='The tenant that created it ("" when the server checks no tokens)'
+    )
     config: AgentCreate
     statistics: AgentStatistics
 

@@ -6,6 +6,7 @@ httptools protocol; agents kept in a store come back before the port opens.
 
 from __future__ import annotations
 
+import ipaddress
 import os
 import signal
 import threading
@@ -16,6 +17,7 @@ from typing import Any
 import uvicorn
 
 from models.kernel import remove_stale_partials
+from service.auth import tokens_from_environment
 from service.hosts import LOCAL, connect
 from service.protocol import HardenedHttpTools
 from service.settings import Settings
@@ -73,6 +75,40 @@ def _where(settings: Settings) -> str:
     return f"agents {kept}"
 
 
+def _check_access(settings: Settings) -> None:
+    """Refuse, in one line, what would let anyone who reaches the port do anything: a
+    non-loopback address or Ray without tokens (unless `insecure`), a tokens file that is
+    not valid, a certificate without its key."""
+    try:
+        tokens = tokens_from_environment(settings.tokens)
+    except ValueError as exc:
+        raise SystemExit(f"worldplan serve: {exc}") from None
+    if (settings.ssl_certfile is None) != (settings.ssl_keyfile is None):
+        raise SystemExit("worldplan serve: TLS needs both --ssl-certfile and --ssl-keyfile")
+    if tokens is not None or settings.insecure:
+        return
+    if not _loopback(settings.host):
+        raise SystemExit(
+            f"worldplan serve: --host {settings.host} without --tokens would let anyone who "
+            "reaches it create, read and delete every agent; give --tokens FILE, or --insecure "
+            "if that is what you want"
+        )
+    if settings.ray is not None:
+        raise SystemExit(
+            "worldplan serve: --ray without --tokens: the cluster's agents would be open to "
+            "any process that reaches the port; give --tokens FILE, or --insecure"
+        )
+
+
+def _loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name: not known to be loopback
+        return False
+
+
 def serve(flags: dict[str, Any], version: str) -> None:
     """Open the store, bring every stored agent back, then run uvicorn on the app; `flags`
     (None: not given) go over the WORLDPLAN_* settings."""
@@ -91,6 +127,7 @@ def serve(flags: dict[str, Any], version: str) -> None:
             "a second worker would serve none of the first one's agents; run one worker, "
             "or --ray (each agent in a Ray actor, any worker reaching it)"
         )
+    _check_access(settings)
     if settings.parent_pid is not None:
         _exit_with(settings.parent_pid)
     if settings.ray is not None:
@@ -103,7 +140,8 @@ def serve(flags: dict[str, Any], version: str) -> None:
         app.state.agents.open()
     except StoreError as exc:
         raise SystemExit(f"worldplan serve: {exc}") from None
-    url = f"http://{settings.host}:{settings.port}"
+    scheme = "https" if settings.ssl_certfile else "http"
+    url = f"{scheme}://{settings.host}:{settings.port}"
     print(
         f"worldplan {version} serving on {url} (docs: {url}/docs), {_where(settings)}; "
         "Ctrl-C stops it",
@@ -120,6 +158,8 @@ def serve(flags: dict[str, Any], version: str) -> None:
             timeout_keep_alive=5,  # an idle keep-alive connection closes after 5 s
             limit_concurrency=512,  # connections and tasks past it get a 503 at once
             timeout_graceful_shutdown=30,  # in-flight requests finish, then agents snapshot
+            ssl_certfile=settings.ssl_certfile,
+            ssl_keyfile=settings.ssl_keyfile,
             **uvicorn_options(),
         )
     finally:  # uvicorn ends by raising the signal it caught: SystemExit from _exit_cleanly

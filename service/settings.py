@@ -56,6 +56,17 @@ class Settings(BaseSettings):
         description="Run each agent in a Ray actor of its own: 'local' starts a Ray instance "
         "on this machine, HOST:PORT (or 'auto') joins the cluster whose head is there",
     )
+    tokens: str | None = Field(
+        None,
+        description="A file of bearer tokens, one `TENANT TOKEN` per line (the tenant admin "
+        "sees every agent); WORLDPLAN_TOKEN_LIST may list more. Without any, nothing is "
+        "checked and the server binds loopback only",
+    )
+    insecure: bool = Field(
+        False, description="Serve without tokens on a non-loopback address or with Ray"
+    )
+    ssl_certfile: str | None = Field(None, description="TLS: the server's certificate (PEM)")
+    ssl_keyfile: str | None = Field(None, description="TLS: its private key (PEM)")
     parent_pid: int | None = Field(
         None,
         ge=1,

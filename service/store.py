@@ -38,14 +38,16 @@ from numpy.typing import NDArray
 
 from models.errors import WorldplanError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 """The version of the layout below (SQLite: `PRAGMA user_version`; PostgreSQL: the table
-`worldplan_schema`); a store of another version is refused."""
+`worldplan_schema`); a store of version 1 gains the `owner` column (`MIGRATIONS`), one of
+any other version is refused."""
 SCHEMA = """
 CREATE TABLE agents (
     id TEXT PRIMARY KEY,
     created {real} NOT NULL,
-    request TEXT NOT NULL            -- the creation body, every default filled in (JSON)
+    request TEXT NOT NULL,           -- the creation body, every default filled in (JSON)
+    owner TEXT NOT NULL DEFAULT ''   -- the tenant that created it ('' without authentication)
 );
 CREATE TABLE snapshots (
     agent_id TEXT PRIMARY KEY REFERENCES agents (id) ON DELETE CASCADE,
@@ -62,6 +64,8 @@ CREATE TABLE log (
     PRIMARY KEY (agent_id, sequence)
 ){table_options};
 """
+MIGRATIONS = {1: "ALTER TABLE agents ADD COLUMN owner TEXT NOT NULL DEFAULT ''"}
+"""The statement that brings a store of version N to N + 1."""
 MEMORY = ":memory:"
 """`--data :memory:`: no store; agents live and die with the process."""
 FILE_NAME = "agents.sqlite3"
@@ -103,6 +107,8 @@ class StoredAgent:
     """The last log entry the snapshot includes."""
     state: bytes
     log: list[tuple[int, str, dict]]
+    owner: str = ""
+    """The tenant that created it."""
 
 
 def open_store(data: str, database: str | None = None, synchronous: str = "NORMAL") -> AgentStore:
@@ -166,13 +172,14 @@ class AgentStore(ABC):
             for sql, parameters in statements:
                 self._run(sql, parameters)
 
-    def add_agent(self, agent_id: str, request: dict, state: bytes) -> None:
-        """Store a new agent: its creation request and its first snapshot (log entry 0)."""
+    def add_agent(self, agent_id: str, request: dict, state: bytes, owner: str = "") -> None:
+        """Store a new agent: its creation request, its owner and its first snapshot (log
+        entry 0)."""
         self._write(
             [
                 (
-                    "INSERT INTO agents VALUES (?, ?, ?)",
-                    (agent_id, time.time(), json.dumps(request)),
+                    "INSERT INTO agents (id, created, request, owner) VALUES (?, ?, ?, ?)",
+                    (agent_id, time.time(), json.dumps(request), owner),
                 ),
                 (
                     "INSERT INTO snapshots VALUES (?, 0, ?, ?, ?)",
@@ -228,11 +235,13 @@ class AgentStore(ABC):
 
     def _stored(self, agent_id: str) -> StoredAgent:
         rows = self._run(
-            "SELECT sequence, request, state FROM snapshots WHERE agent_id = ?", (agent_id,)
+            "SELECT s.sequence, s.request, s.state, a.owner FROM snapshots s JOIN agents a "
+            "ON a.id = s.agent_id WHERE s.agent_id = ?",
+            (agent_id,),
         )
         if not rows:
             raise KeyError(agent_id)
-        ((sequence, settings, state),) = rows
+        ((sequence, settings, state, owner),) = rows
         log = self._run(
             "SELECT sequence, kind, body FROM log WHERE agent_id = ? ORDER BY sequence",
             (agent_id,),
@@ -243,6 +252,7 @@ class AgentStore(ABC):
             sequence,
             bytes(state),
             [(number, kind, json.loads(body)) for number, kind, body in log],
+            owner,
         )
 
 
@@ -276,8 +286,14 @@ class SqliteStore(AgentStore):
                 f"BEGIN IMMEDIATE; {schema} PRAGMA user_version={SCHEMA_VERSION}; COMMIT;"
             )
             return
+        if version in MIGRATIONS:
+            self._db.executescript(
+                f"BEGIN IMMEDIATE; {MIGRATIONS[version]}; PRAGMA user_version={version + 1}; "
+                "COMMIT;"
+            )
+            version += 1
         _check_version(self.where, version)
-        self._db.execute("SELECT id, request FROM agents LIMIT 1").fetchall()  # readable?
+        self._db.execute("SELECT id, request, owner FROM agents LIMIT 1").fetchall()  # readable?
 
     def _run(self, sql: str, parameters: tuple = ()) -> list[tuple]:
         return self._db.execute(sql, parameters).fetchall()
@@ -368,6 +384,10 @@ class PostgresStore(AgentStore):
             self._db.execute("INSERT INTO worldplan_schema VALUES (%s)", (SCHEMA_VERSION,))
             return
         (version,) = self._db.execute("SELECT version FROM worldplan_schema").fetchone()
+        if version in MIGRATIONS:
+            self._db.execute(MIGRATIONS[version])
+            self._db.execute("UPDATE worldplan_schema SET version = %s", (version + 1,))
+            version += 1
         _check_version(self.where, version)
 
     def _run(self, sql: str, parameters: tuple = ()) -> list[tuple]:

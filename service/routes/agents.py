@@ -8,6 +8,7 @@ from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from service import operations
+from service.auth import may_see, tenant_of
 from service.deps import HostDep, MetricsDep
 from service.operations import Note
 from service.schemas import (
@@ -59,7 +60,7 @@ async def create_agent(request: Request, host: HostDep, metrics: MetricsDep) -> 
         body = _validated(lambda: AgentCreate.model_validate(settings_json), ("snapshot",))
     else:
         body = _validated(lambda: AgentCreate.model_validate_json(raw), ())
-    created = await host.create(body.model_dump(), state)
+    created = await host.create(body.model_dump(), state, tenant_of(request.scope) or "")
     if await request.is_disconnected():
         await host.delete(created.agent_id)
         metrics.forget(created.agent_id)
@@ -91,9 +92,11 @@ async def get_snapshot(agent_id: str, host: HostDep) -> Response:
 
 
 @router.get("")
-async def list_agents(host: HostDep) -> AgentList:
-    """Every agent."""
-    return AgentList(agents=await host.all())
+async def list_agents(request: Request, host: HostDep) -> AgentList:
+    """Every agent the caller may see: its tenant's (every agent for `admin`, and without
+    authentication)."""
+    tenant = tenant_of(request.scope)
+    return AgentList(agents=[a for a in await host.all() if may_see(tenant, a.owner)])
 
 
 @router.get("/{agent_id}")

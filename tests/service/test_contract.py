@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -28,6 +29,12 @@ CONFIG = SchemathesisConfig.from_dict(
 )
 schema = schemathesis.openapi.from_path(SPEC, config=CONFIG)
 schema.app = app
+# The same contract against an app that checks tokens, called with one: still no 5xx.
+TOKEN = "contract-token-0123456789abcdef"
+_tokens = Path(tempfile.mkdtemp()) / "tokens"
+_tokens.write_text(f"tester {TOKEN}\n")
+guarded = schemathesis.openapi.from_path(SPEC, config=CONFIG)
+guarded.app = create_app(Settings(jit=False, tokens=str(_tokens)))
 
 
 def test_checked_in_spec_matches_the_served_one():
@@ -40,6 +47,13 @@ def test_checked_in_spec_matches_the_served_one():
 @pytest.mark.slow
 def test_no_5xx_and_every_response_conforms(case):
     case.call_and_validate()
+
+
+@guarded.parametrize()
+@settings(max_examples=10, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@pytest.mark.slow
+def test_no_5xx_with_a_token_either(case):
+    case.call_and_validate(headers={"Authorization": f"Bearer {TOKEN}"})
 
 
 def test_the_docs_pages_load_their_assets_from_the_app_not_a_cdn(client):

@@ -17,7 +17,7 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from client import PlannerClient
+from client import LocalServer, PlannerClient
 from client.local_server import free_port
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -139,3 +139,28 @@ def test_the_live_view_plots_an_agent_as_it_steps_and_drops_it_when_deleted(live
             assert page.evaluate("document.getElementById('plots').hidden") is True
             assert page.evaluate("document.querySelectorAll('#agents li').length") == 1
         planner.delete_agent(other)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(CHROMIUM is None, reason="no chromium binary (make test installs it)")
+def test_the_live_view_asks_a_guarded_server_for_a_token_and_shows_only_its_tenant(tmp_path):
+    tokens = tmp_path / "tokens"
+    tokens.write_text("alice alice-token-0123456789abcdef\nbob bob-token-0123456789abcdef\n")
+    env = {"WORLDPLAN_TOKENS": str(tokens), "WORLDPLAN_JIT": "0"}
+    with (
+        LocalServer(env=env) as url,
+        PlannerClient(url, token="alice-token-0123456789abcdef") as alice,
+        PlannerClient(url, token="bob-token-0123456789abcdef") as bob,
+    ):
+        mine = alice.create_agent(state_dim=2, action_dim=1)["agent_id"]
+        bob.create_agent(state_dim=2, action_dim=1)
+        with browser(f"{url}/ui") as page:
+            page.wait_for("!document.getElementById('login').hidden")
+            assert page.evaluate("document.querySelectorAll('#agents li').length") == 0
+            page.evaluate(
+                "document.getElementById('token').value = 'alice-token-0123456789abcdef';"
+                "document.getElementById('login').requestSubmit()"
+            )
+            page.wait_for("document.querySelectorAll('#agents li').length === 1")
+            assert page.evaluate("document.querySelector('#agents li').dataset.agent") == mine
+            assert page.evaluate("document.getElementById('login').hidden") is True

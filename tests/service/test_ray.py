@@ -27,7 +27,9 @@ pytest.importorskip("ray")
 
 
 def ray_server(**env: str) -> LocalServer:
-    return LocalServer(env={"WORLDPLAN_RAY": "local", **env}, startup_timeout=120)
+    return LocalServer(
+        env={"WORLDPLAN_RAY": "local", "WORLDPLAN_INSECURE": "1", **env}, startup_timeout=120
+    )
 
 
 def actor_processes(server: LocalServer) -> list[int]:
@@ -224,7 +226,17 @@ def test_an_unreachable_ray_head_is_a_clear_error_at_once():
     address = f"127.0.0.1:{free_port()}"
     start = time.monotonic()
     done = subprocess.run(
-        [sys.executable, "-m", "cli.main", "serve", "--ray", address, "--data", ":memory:"],
+        [
+            sys.executable,
+            "-m",
+            "cli.main",
+            "serve",
+            "--ray",
+            address,
+            "--insecure",
+            "--data",
+            ":memory:",
+        ],
         capture_output=True,
         text=True,
         timeout=60,
@@ -260,3 +272,24 @@ def test_a_server_joins_a_running_cluster_and_a_graceful_stop_snapshots(tmp_path
     assert server.stop() == 0
     stored = SqliteStore(tmp_path).agent(agent)
     assert stored.log == [] and stored.sequence == 30
+
+
+@pytest.mark.slow
+def test_tenants_own_their_agents_through_a_ray_front(tmp_path):
+    tokens = tmp_path / "tokens"
+    tokens.write_text("alice alice-token-0123456789abcdef\nbob bob-token-0123456789abcdef\n")
+    with (
+        ray_server(WORLDPLAN_TOKENS=str(tokens)) as url,
+        PlannerClient(url, token="alice-token-0123456789abcdef") as alice,
+        PlannerClient(url, token="bob-token-0123456789abcdef") as bob,
+    ):
+        agent = alice.create_agent(state_dim=2, action_dim=1)["agent_id"]
+        assert alice.step(agent, [0.1, 0.2]).action is not None
+        assert bob.list_agents() == [] and [a["owner"] for a in alice.list_agents()] == ["alice"]
+        with pytest.raises(PlannerError) as hidden:
+            bob.step(agent, [0.1, 0.2])
+        assert hidden.value.status == 404
+        with pytest.raises(PlannerError) as unauthorised:
+            PlannerClient(url, token="").list_agents()
+        assert unauthorised.value.status == 401
+        alice.delete_agent(agent)

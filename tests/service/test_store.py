@@ -12,7 +12,7 @@ import pytest
 from models import Objective, StateTerm
 from service.registry import DurableRegistry
 from service.schemas import AgentCreate
-from service.store import FILE_NAME, PostgresStore, SqliteStore, StoreError
+from service.store import FILE_NAME, PostgresStore, SqliteStore, StoreError, encode_state
 
 
 def build(request: dict):
@@ -139,8 +139,26 @@ def test_a_store_of_another_schema_version_is_refused(tmp_path):
     SqliteStore(tmp_path).close()
     with sqlite3.connect(tmp_path / FILE_NAME) as db:
         db.execute("PRAGMA user_version=99")
-    with pytest.raises(StoreError, match="schema version 99, this worldplan reads version 1"):
+    with pytest.raises(StoreError, match="schema version 99, this worldplan reads version 2"):
         SqliteStore(tmp_path)
+
+
+def test_a_store_of_version_1_gains_the_owner_column_and_keeps_its_agents(tmp_path):
+    store = SqliteStore(tmp_path)
+    store.add_agent("a1", {"state_dim": 2}, encode_state({"x": np.arange(3.0)}), "alice")
+    store.close()
+    with sqlite3.connect(tmp_path / FILE_NAME) as db:  # the agents table as version 1 had it
+        db.executescript(
+            "PRAGMA foreign_keys=OFF; CREATE TABLE old (id TEXT PRIMARY KEY, created REAL NOT "
+            "NULL, request TEXT NOT NULL); INSERT INTO old SELECT id, created, request FROM "
+            "agents; DROP TABLE agents; ALTER TABLE old RENAME TO agents; PRAGMA user_version=1;"
+        )
+    store = SqliteStore(tmp_path)
+    (stored,) = store.agents()
+    assert (stored.id, stored.owner, stored.request) == ("a1", "", {"state_dim": 2})
+    store.close()
+    with sqlite3.connect(tmp_path / FILE_NAME) as db:
+        assert db.execute("PRAGMA user_version").fetchone() == (2,)
 
 
 def test_a_folder_that_cannot_be_made_is_refused_by_name(tmp_path):
@@ -248,7 +266,7 @@ def test_postgres_refuses_a_store_of_another_schema_version(postgres_url):
     opened(postgres_url).close()
     with psycopg.connect(postgres_url, autocommit=True) as db:
         db.execute("UPDATE worldplan_schema SET version = 99")
-    with pytest.raises(StoreError, match="schema version 99, this worldplan reads version 1"):
+    with pytest.raises(StoreError, match="schema version 99, this worldplan reads version 2"):
         opened(postgres_url)
 
 
