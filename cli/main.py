@@ -98,6 +98,22 @@ def _parser() -> argparse.ArgumentParser:
         help="serve without tokens on a non-loopback --host or with --ray (anyone who reaches "
         "the port may do anything)",
     )
+    serve.add_argument(
+        "--idle-seconds",
+        type=float,
+        default=None,
+        help="a stored agent unused this long is snapshotted and leaves memory, to come back "
+        "at its next request (default 600)",
+    )
+    serve.add_argument(
+        "--tenant-max-agents", type=int, default=None, help="agents one tenant may have at once"
+    )
+    serve.add_argument(
+        "--tenant-creations-per-minute",
+        type=int,
+        default=None,
+        help="agents one tenant may create a minute (past it: 429 with Retry-After)",
+    )
     serve.add_argument("--ssl-certfile", default=None, help="TLS: the certificate (PEM)")
     serve.add_argument("--ssl-keyfile", default=None, help="TLS: its private key (PEM)")
 
@@ -229,7 +245,8 @@ def serve(args: argparse.Namespace) -> None:
 
     names = (
         "host", "port", "workers", "log_level", "data", "database", "ray", "synchronous",
-        "tokens", "insecure", "ssl_certfile", "ssl_keyfile",
+        "tokens", "insecure", "ssl_certfile", "ssl_keyfile", "idle_seconds",
+        "tenant_max_agents", "tenant_creations_per_minute",
     )  # fmt: skip
     start({name: getattr(args, name) for name in names}, version())
 

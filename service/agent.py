@@ -162,6 +162,8 @@ class Agent:
         """The creation body with every default filled in, as the service shows it."""
         self.owner = owner
         """The tenant that created it ("" without authentication; `service/auth.py`)."""
+        self.last_used = time.monotonic()
+        """When a request last reached it (the registry unloads idle agents)."""
         self.lock = threading.Lock()
         self.deleted = False
         """Set by the registry on delete: open streams close instead of stepping on."""

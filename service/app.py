@@ -15,6 +15,7 @@ from service.auth import GUARDED, AuthMiddleware, tokens_from_environment
 from service.hosts import AgentHost, InProcess, RayHost, registry_for
 from service.limits import RequestLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
+from service.quotas import CreationRate
 from service.routes import agents, health, steps, stream, ui
 from service.schemas import Problem
 from service.settings import Settings
@@ -58,6 +59,7 @@ def create_app(settings: Settings | None = None, host: AgentHost | None = None) 
     app.state.settings = settings
     app.state.agents = host
     app.state.metrics = Metrics()
+    app.state.creations = CreationRate(settings.tenant_creations_per_minute)
     problems.install(app)
     app.include_router(steps.router)  # first: every route before them costs each step a test
     app.include_router(health.router)

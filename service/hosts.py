@@ -68,16 +68,17 @@ def core_config(request: dict, jit: bool) -> AgentConfig:
 def registry_for(settings: Settings, max_agents: int | None = None) -> AgentRegistry:
     """In memory for `data` ":memory:" (and no `database`), else backed by the PostgreSQL
     database `database`, or the SQLite store in the folder `data`."""
-    max_agents = max_agents or settings.max_agents
     if not durable(settings):
-        return MemoryRegistry(max_agents)
+        return MemoryRegistry(max_agents or settings.max_agents, settings.tenant_max_agents)
 
-    return DurableRegistry(
-        max_agents,
+    return DurableRegistry(  # counted at the store, whoever else shares it
+        settings.max_agents,
         lambda: open_store(settings.data, settings.database, settings.synchronous),
         lambda request: core_config(request, settings.jit),
         settings.snapshot_every,
         settings.snapshot_seconds,
+        max_owned=settings.tenant_max_agents,
+        idle_seconds=settings.idle_seconds if max_agents is None else None,
     )
 
 
@@ -139,8 +140,8 @@ class InProcess(AgentHost):
 
     async def owner(self, agent_id: str) -> str | None:
         try:
-            return self.registry.get(agent_id).owner
-        except (NotFound, StoreError):
+            return self.registry.owner(agent_id)
+        except NotFound:
             return None
 
     async def call(self, agent_id: str, operation: Callable[..., T], *args: Any) -> T:
@@ -151,7 +152,12 @@ class InProcess(AgentHost):
         await run_in_threadpool(self.registry.delete, agent_id)
 
     async def all(self) -> list[AgentInfo]:
-        return await run_in_threadpool(lambda: [operations.info(a) for a in self.registry.all()])
+        def listed() -> list[AgentInfo]:
+            loaded = [operations.info(a) for a in self.registry.all()]
+            kept = [operations.unloaded_info(*row) for row in self.registry.unloaded()]
+            return loaded + [info for info in kept if info is not None]
+
+        return await run_in_threadpool(listed)
 
     async def watch(self, agent_id: str, notify: Callable[[bool], None]) -> Callable[[], None]:
         agent = self.registry.get(agent_id)
@@ -263,21 +269,14 @@ class RayHost(AgentHost):
         )(AgentProcess)
 
     def open(self) -> None:
-        """Join the cluster (start one here for `--ray` alone), then give every agent the
-        store holds an actor, if it has none (once: a second call does nothing)."""
+        """Join the cluster (start one here for `--ray` alone; once: a second call does
+        nothing). A stored agent's actor starts at its first request, so the front answers
+        at once however many agents the store holds."""
         if self._opened:
             return
         self._opened = True
         if not self.ray.is_initialized():
             connect(self.ray, self.address)
-        if durable(self.settings):
-            store = open_store(self.settings.data, self.settings.database)
-            try:
-                ids = store.ids()
-            finally:
-                store.close()
-            for agent_id in ids:
-                self._start(agent_id)
 
     def close(self) -> None:
         """The actors outlive this front (another may serve them); nothing to do."""
@@ -296,7 +295,9 @@ class RayHost(AgentHost):
         return sorted(self.ray.util.list_named_actors())
 
     async def create(self, request: dict, state: dict | None, owner: str = "") -> AgentInfo:
-        if len(self._names()) >= self.settings.max_agents:
+        if not durable(self.settings) and len(self._names()) >= self.settings.max_agents:
+            # without a store, the actors are the count (a store counts exactly: its actor's
+            # registry refuses the agent in the transaction that would add it)
             raise RegistryFull(f"at most {self.settings.max_agents} agents; delete one first")
         agent_id = new_id()
         actor = self._start(agent_id)
@@ -309,13 +310,30 @@ class RayHost(AgentHost):
         return info
 
     async def owner(self, agent_id: str) -> str | None:
-        """Asked of the agent's actor once, then kept (an agent's owner never changes)."""
+        """Read from the store (or, without one, asked of the agent's actor) once, then kept:
+        an agent's owner never changes."""
         if agent_id not in self._owners:
             try:
-                self._owners[agent_id] = await self.call(agent_id, operations.owner)
+                if durable(self.settings):
+                    owner = await asyncio.to_thread(
+                        self._read_store, lambda store: store.owner(agent_id)
+                    )
+                else:
+                    owner = await self.call(agent_id, operations.owner)
             except (NotFound, AgentUnavailable, StoreError):
                 return None
+            if owner is None:
+                return None
+            self._owners[agent_id] = owner
         return self._owners[agent_id]
+
+    def _read_store(self, read: Callable[[Any], T]) -> T:
+        """`read(store)` on the store the settings name, opened for it alone."""
+        store = open_store(self.settings.data, self.settings.database)
+        try:
+            return read(store)
+        finally:
+            store.close()
 
     async def call(self, agent_id: str, operation: Callable[..., T], *args: Any) -> T:
         actor = self._actor(agent_id)
@@ -331,7 +349,8 @@ class RayHost(AgentHost):
             notify(False)
 
     async def all(self) -> list[AgentInfo]:
-        """Every actor asked at once; one deleted or dying meanwhile is left out."""
+        """Every running actor asked at once (one deleted or dying meanwhile is left out),
+        and every agent the store keeps without one, as not loaded."""
         names = self._names()
         answers = await asyncio.gather(
             *(self.call(agent_id, operations.info) for agent_id in names), return_exceptions=True
@@ -341,7 +360,13 @@ class RayHost(AgentHost):
                 answer, NotFound | AgentUnavailable
             ):
                 raise answer
-        return [answer for answer in answers if isinstance(answer, AgentInfo)]
+        listed = [answer for answer in answers if isinstance(answer, AgentInfo)]
+        if durable(self.settings):
+            running = set(names)
+            kept = await asyncio.to_thread(self._read_store, lambda store: store.summaries())
+            kept = [operations.unloaded_info(*row) for row in kept if row[0] not in running]
+            listed += [info for info in kept if info is not None]
+        return listed
 
     async def watch(self, agent_id: str, notify: Callable[[bool], None]) -> Callable[[], None]:
         """Deletes through this front close its streams at once; a stream whose agent was
@@ -372,11 +397,7 @@ class RayHost(AgentHost):
         return handle
 
     def _stored(self, agent_id: str) -> bool:
-        store = open_store(self.settings.data, self.settings.database)
-        try:
-            return agent_id in store.ids()
-        finally:
-            store.close()
+        return self._read_store(lambda store: store.owner(agent_id)) is not None
 
     async def _remote(self, method, agent_id: str, *args: Any) -> tuple[bool, Any]:
         try:

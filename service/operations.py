@@ -12,6 +12,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+from pydantic import ValidationError
+
 from models import validation as check
 from models.errors import InvalidArgument
 from service.agent import Agent
@@ -87,6 +89,23 @@ def _info(agent: Agent) -> AgentInfo:
             novelty_error=_novelty_error(agent),
             warnings=agent.warnings,
         ),
+    )
+
+
+def unloaded_info(agent_id: str, owner: str, request: dict) -> AgentInfo | None:
+    """An agent the store keeps and memory does not hold, as a listing shows it: its
+    settings, and no statistics until a request brings it back (None for settings this
+    version refuses: its first request answers why)."""
+    try:
+        config = AgentCreate.model_validate(request)
+    except ValidationError:
+        return None
+    return AgentInfo(
+        agent_id=agent_id,
+        owner=owner,
+        loaded=False,
+        config=config,
+        statistics=None,
     )
 
 

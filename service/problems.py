@@ -116,7 +116,8 @@ def install(app: FastAPI) -> None:
     async def _problem(request: Request, exc: Exception) -> JSONResponse:
         body = problem_for(exc)
         body["instance"] = request.url.path
-        return JSONResponse(body, status_code=body["status"], media_type=PROBLEM)
+        headers = getattr(exc, "headers", None)  # Retry-After of a 429, say
+        return JSONResponse(body, status_code=body["status"], media_type=PROBLEM, headers=headers)
 
     for kind in HANDLED:
         app.add_exception_handler(kind, _problem)

@@ -10,16 +10,19 @@ import uuid
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 
-from models.errors import NotFound, WorldplanError
+from models.errors import NotFound
 from service.agent import Agent, AgentConfig
 from service.snapshots import load_checked
-from service.store import AgentStore, StoredAgent, StoreError, decode_state, encode_state
+from service.store import (
+    AgentStore,
+    RegistryFull,
+    StoredAgent,
+    StoreError,
+    decode_state,
+    encode_state,
+)
 
 log = logging.getLogger(__name__)
-
-
-class RegistryFull(WorldplanError):
-    """No room for another agent."""
 
 
 def new_id() -> str:
@@ -68,10 +71,11 @@ class AgentRegistry(ABC):
 class MemoryRegistry(AgentRegistry):
     """Agents in a dict, guarded by a lock; lost when the process ends."""
 
-    def __init__(self, max_agents: int) -> None:
-        self.max_agents = max_agents
+    def __init__(self, max_agents: int, max_owned: int | None = None) -> None:
+        self.max_agents, self.max_owned = max_agents, max_owned
         self._agents: dict[str, Agent] = {}
-        self._building = 0
+        self._building: dict[str, int] = {}
+        """Agents being built, by owner."""
         self._lock = threading.Lock()
 
     def create(
@@ -83,9 +87,8 @@ class MemoryRegistry(AgentRegistry):
         owner: str = "",
     ) -> Agent:
         with self._lock:  # a slot is reserved before the build, so concurrent creates count
-            if len(self._agents) + self._building >= self.max_agents:
-                raise RegistryFull(f"at most {self.max_agents} agents; delete one first")
-            self._building += 1
+            self._check_room(owner)
+            self._building[owner] = self._building.get(owner, 0) + 1
         try:
             agent = Agent(agent_id or new_id(), config, request, owner)  # outside the lock: slow
             if state is not None:
@@ -95,14 +98,37 @@ class MemoryRegistry(AgentRegistry):
                 self._agents[agent.id] = agent
         finally:
             with self._lock:
-                self._building -= 1
+                self._building[owner] -= 1
         return agent
+
+    def _check_room(self, owner: str) -> None:
+        """RegistryFull if another agent, or another of `owner`'s, would pass a limit (the
+        caller holds the lock)."""
+        if len(self._agents) + sum(self._building.values()) >= self.max_agents:
+            raise RegistryFull(f"at most {self.max_agents} agents; delete one first")
+        if self.max_owned is not None:
+            owned = sum(agent.owner == owner for agent in self._agents.values())
+            if owned + self._building.get(owner, 0) >= self.max_owned:
+                raise RegistryFull(
+                    f"at most {self.max_owned} agents per tenant, and {owner!r} has them; "
+                    "delete one first"
+                )
 
     def get(self, agent_id: str) -> Agent:
         try:
-            return self._agents[agent_id]
+            agent = self._agents[agent_id]
         except KeyError:
             raise NotFound("agent", agent_id) from None
+        agent.last_used = time.monotonic()
+        return agent
+
+    def owner(self, agent_id: str) -> str:
+        """The agent's tenant, without loading it; `NotFound` if there is no such agent."""
+        return self.get(agent_id).owner
+
+    def unloaded(self) -> list[tuple[str, str, dict]]:
+        """The id, owner and settings of every agent kept but not in memory."""
+        return []
 
     def delete(self, agent_id: str) -> None:
         with self._lock:
@@ -125,11 +151,19 @@ class MemoryRegistry(AgentRegistry):
 
 
 class DurableRegistry(MemoryRegistry):
-    """Agents in memory, each backed by the SQLite store (`service/store.py`): its creation
-    request and first snapshot are committed before the creation is answered, every request
-    that changes it before its reply (the agent's `journal`), a snapshot every
-    `snapshot_every` logged requests or `snapshot_seconds`, and one of every agent at
-    `close`. `open` brings every stored agent back as it was."""
+    """Agents backed by the store (`service/store.py`), in memory while they are used: an
+    agent's creation request and first snapshot are committed before the creation is
+    answered, every request that changes it before its reply (the agent's `journal`), a
+    snapshot every `snapshot_every` logged requests or `snapshot_seconds`, and one of every
+    agent at `close`.
+
+    On demand: `open` only reads which agents the store holds, so the server answers at once
+    however many it holds; an agent is rebuilt from the store (its snapshot, then its log) at
+    its first request, and after `idle_seconds` without one it is snapshotted and leaves
+    memory (not while a stream is open on it or its cost-to-go is being re-fitted). So
+    memory is bounded by the agents in use, not by the agents stored. The store counts the
+    agents against `max_agents` and `max_owned` (per tenant), exactly, in the transaction
+    that adds one."""
 
     def __init__(
         self,
@@ -138,43 +172,98 @@ class DurableRegistry(MemoryRegistry):
         build: Callable[[dict], AgentConfig],
         snapshot_every: int = 1000,
         snapshot_seconds: float = 300.0,
+        max_owned: int | None = None,
+        idle_seconds: float | None = None,
     ) -> None:
-        super().__init__(max_agents)
+        super().__init__(max_agents=2**62)  # the store counts, not memory
+        self.stored_limit, self.stored_owned_limit = max_agents, max_owned
         self.open_store, self.build = open_store, build
         self.snapshot_every, self.snapshot_seconds = snapshot_every, snapshot_seconds
+        self.idle_seconds = idle_seconds
         self.store: AgentStore | None = None
-        self._unloaded: set[str] = set()
-        """Agents whose reload failed too (the store was unreachable): rebuilt from the
-        store on their next request, one at a time (`_rebuilding`)."""
+        self._unloaded: dict[str, str] = {}
+        """Stored agents not in memory, with their owners: never loaded since the start,
+        unloaded when idle, or unloaded after a failed write whose reload failed too (the
+        store was unreachable). Each is rebuilt from the store at its next request, one at a
+        time (`_rebuilding`)."""
         self._rebuilding = threading.Lock()
+        self._stop = threading.Event()
+        self._reaper: threading.Thread | None = None
 
     def open(self) -> None:
-        """Open the store and rebuild every stored agent: its snapshot, then its log (once:
-        a second call does nothing)."""
+        """Open the store and note the agents it holds, loading none (once: a second call
+        does nothing); start unloading idle agents, if `idle_seconds` says to."""
         if self.store is not None:
             return
         self.store = self.open_store()
-        for stored in self.store.agents():
-            self._adopt(stored)
+        with self._lock:
+            self._unloaded = {agent_id: owner for agent_id, owner, _ in self.store.summaries()}
+        if self.idle_seconds is not None:
+            self._reaper = threading.Thread(target=self._reap, name="idle-agents", daemon=True)
+            self._reaper.start()
+
+    def owner(self, agent_id: str) -> str:
+        with self._lock:
+            if agent_id in self._unloaded:
+                return self._unloaded[agent_id]
+        return super().owner(agent_id)
+
+    def unloaded(self) -> list[tuple[str, str, dict]]:
+        with self._lock:
+            if not self._unloaded:
+                return []
+        return [row for row in self.store.summaries() if row[0] in self._unloaded]
+
+    def _reap(self) -> None:
+        """Every few seconds, unload the agents idle for `idle_seconds`."""
+        every = min(max(self.idle_seconds / 4, 0.05), 5.0)
+        while not self._stop.wait(every):
+            for agent in self.all():
+                try:
+                    self.unload_if_idle(agent)
+                except StoreError as exc:  # kept in memory; tried again later
+                    log.warning("agent %s not unloaded: %s", agent.id, exc)
+
+    def unload_if_idle(self, agent: Agent) -> bool:
+        """Snapshot the agent and let it leave memory, if no request used it for
+        `idle_seconds` and nothing holds it (an open stream, a re-fit, a request)."""
+        with self._rebuilding:  # a request for it meanwhile waits, then rebuilds from the store
+            with self._lock:
+                idle = time.monotonic() - agent.last_used >= self.idle_seconds
+                busy = agent.on_delete or (agent.value is not None and agent.value.refitting)
+                if not idle or busy or self._agents.get(agent.id) is not agent:
+                    return False
+                if not agent.lock.acquire(blocking=False):  # serving a request
+                    return False
+                del self._agents[agent.id]
+                self._unloaded[agent.id] = agent.owner
+            try:
+                if isinstance(agent.journal, Journal):
+                    agent.journal.snapshot()
+                agent.retire(locked=True)
+            except StoreError:
+                with self._lock:  # still whole in memory: keep it
+                    self._agents[agent.id] = agent
+                    self._unloaded.pop(agent.id, None)
+                raise
+            finally:
+                agent.lock.release()
+        return True
 
     def restore(self, agent_id: str) -> Agent | None:
         """Open the store and rebuild the one agent `agent_id` from it, if it holds that
         agent (an agent's own process, recreated after its death, does this)."""
         if self.store is None:
             self.store = self.open_store()
-        if agent_id not in self.store.ids():
+        if self.store.owner(agent_id) is None:
             return None
         return self._adopt(self.store.agent(agent_id))
 
     def _adopt(self, stored: StoredAgent) -> Agent:
-        try:
-            agent = self._rebuilt(stored)
-        except (ValueError, KeyError, TypeError) as exc:  # settings this version refuses
-            raise StoreError(
-                f"store {self.store.where}: agent {stored.id} cannot be rebuilt ({exc})"
-            ) from None
+        agent = self._rebuilt(stored)
         with self._lock:
             self._agents[agent.id] = agent
+            self._unloaded.pop(agent.id, None)
         return agent
 
     def create(
@@ -187,15 +276,31 @@ class DurableRegistry(MemoryRegistry):
     ) -> Agent:
         agent = super().create(config, request, state, agent_id, owner)
         try:
-            self.store.add_agent(agent.id, agent.request, encode_state(agent.state_dict()), owner)
-        except StoreError:
+            self.store.add_agent(
+                agent.id,
+                agent.request,
+                encode_state(agent.state_dict()),
+                owner,
+                max_agents=self.stored_limit,
+                max_owned=self.stored_owned_limit,
+            )
+        except (StoreError, RegistryFull):
             super().delete(agent.id)
             raise
         agent.journal = Journal(self, agent, 0)
         return agent
 
     def delete(self, agent_id: str) -> None:
-        self.get(agent_id)  # an unloaded agent is rebuilt first (a 503 while the store is down)
+        with self._rebuilding, self._lock:  # one not in memory needs no rebuild to go
+            owner = self._unloaded.pop(agent_id, None)
+        if owner is not None:
+            try:
+                self.store.delete(agent_id)
+            except StoreError:
+                with self._lock:
+                    self._unloaded[agent_id] = owner
+                raise
+            return
         super().delete(agent_id)  # retired after the request it is serving: no more logging
         try:
             self.store.delete(agent_id)
@@ -205,24 +310,31 @@ class DurableRegistry(MemoryRegistry):
             raise
 
     def get(self, agent_id: str) -> Agent:
-        """The agent; one unloaded after a failed write is rebuilt from the store first (a
-        StoreError while the store is still unreachable)."""
-        try:
-            return super().get(agent_id)
-        except NotFound:
+        """The agent, rebuilt from the store first if it is not in memory (a StoreError
+        while the store is unreachable)."""
+        with self._lock:  # looked up and marked used at once: the reaper sees either
+            agent = self._agents.get(agent_id)
+            if agent is not None:
+                agent.last_used = time.monotonic()
+                return agent
             if agent_id not in self._unloaded:
-                raise
+                raise NotFound("agent", agent_id)
         with self._rebuilding:  # one rebuild, however many requests wait for it
-            if agent_id in self._agents:
-                return self._agents[agent_id]
-            agent = self._rebuilt(self.store.agent(agent_id))
             with self._lock:
-                self._agents[agent_id] = agent
-                self._unloaded.discard(agent_id)
+                if agent_id in self._agents:
+                    return self._agents[agent_id]
+                if agent_id not in self._unloaded:  # deleted meanwhile
+                    raise NotFound("agent", agent_id)
+            agent = self._adopt(self.store.agent(agent_id))
+            agent.last_used = time.monotonic()
             return agent
 
     def close(self) -> None:
-        """Snapshot every agent (after the request it is serving), then close the store."""
+        """Stop unloading, snapshot every agent in memory (after the request it is
+        serving), then close the store."""
+        self._stop.set()
+        if self._reaper is not None:
+            self._reaper.join(timeout=30)
         for agent in self.all():
             with agent.lock:
                 if isinstance(agent.journal, Journal):
@@ -245,7 +357,7 @@ class DurableRegistry(MemoryRegistry):
         with self._lock:
             if fresh is None:
                 self._agents.pop(agent.id, None)
-                self._unloaded.add(agent.id)
+                self._unloaded[agent.id] = agent.owner
             else:
                 self._agents[agent.id] = fresh
         agent.replaced = True
@@ -254,6 +366,14 @@ class DurableRegistry(MemoryRegistry):
             notify()
 
     def _rebuilt(self, stored: StoredAgent) -> Agent:
+        try:
+            return self._replayed(stored)
+        except (ValueError, KeyError, TypeError) as exc:  # settings this version refuses
+            raise StoreError(
+                f"store {self.store.where}: agent {stored.id} cannot be rebuilt ({exc})"
+            ) from None
+
+    def _replayed(self, stored: StoredAgent) -> Agent:
         agent = Agent(stored.id, self.build(stored.request), stored.request, stored.owner)
         agent.load_state_dict(decode_state(stored.state))
         for _, kind, body in stored.log:

@@ -639,8 +639,15 @@ class AgentInfo(BaseModel):
     owner: str = Field(
         "", description='The tenant that created it ("" when the server checks no tokens)'
     )
+    loaded: bool = Field(
+        True,
+        description="In memory; false: kept in the store, rebuilt at its next request (an "
+        "agent idle for `idle_seconds` leaves memory)",
+    )
     config: AgentCreate
-    statistics: AgentStatistics
+    statistics: AgentStatistics | None = Field(
+        description="What it has done (null while it is not in memory)"
+    )
 
 
 class TraceSteps(BaseModel):

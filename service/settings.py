@@ -28,7 +28,21 @@ class Settings(BaseSettings):
         1, ge=1, le=64, description="uvicorn worker processes; more than 1 only with `ray`"
     )
     log_level: str = "warning"
-    max_agents: int = Field(64, ge=1, description="Agents alive at once")
+    max_agents: int = Field(
+        64, ge=1, description="Agents at once (kept in the store, or in memory without one)"
+    )
+    tenant_max_agents: int | None = Field(
+        None, ge=1, description="Agents one tenant may have at once (None: only max_agents)"
+    )
+    tenant_creations_per_minute: int | None = Field(
+        None, ge=1, description="Agents one tenant may create a minute; past it, 429"
+    )
+    idle_seconds: float | None = Field(
+        600.0,
+        gt=0,
+        description="A stored agent unused this long is snapshotted and leaves memory (it "
+        "comes back at its next request); None keeps every agent loaded",
+    )
     max_body_bytes: int = Field(1 << 20, ge=1024, description="Largest request body accepted")
     max_snapshot_bytes: int = Field(
         320 << 20, ge=1024, description="Largest snapshot file accepted by POST /v1/agents"

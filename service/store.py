@@ -71,6 +71,10 @@ MEMORY = ":memory:"
 FILE_NAME = "agents.sqlite3"
 
 
+class RegistryFull(WorldplanError):
+    """No room for another agent (of the whole service, or of one tenant)."""
+
+
 class StoreError(WorldplanError):
     """The store cannot be read or written; `status` is the HTTP status to answer with
     (503: unavailable; 507: full)."""
@@ -172,21 +176,60 @@ class AgentStore(ABC):
             for sql, parameters in statements:
                 self._run(sql, parameters)
 
-    def add_agent(self, agent_id: str, request: dict, state: bytes, owner: str = "") -> None:
+    def add_agent(
+        self,
+        agent_id: str,
+        request: dict,
+        state: bytes,
+        owner: str = "",
+        max_agents: int | None = None,
+        max_owned: int | None = None,
+    ) -> None:
         """Store a new agent: its creation request, its owner and its first snapshot (log
-        entry 0)."""
-        self._write(
-            [
-                (
-                    "INSERT INTO agents (id, created, request, owner) VALUES (?, ?, ?, ?)",
-                    (agent_id, time.time(), json.dumps(request), owner),
-                ),
-                (
-                    "INSERT INTO snapshots VALUES (?, 0, ?, ?, ?)",
-                    (agent_id, time.time(), json.dumps(request), state),
-                ),
-            ]
-        )
+        entry 0); `RegistryFull` if the store holds `max_agents` agents, or `max_owned` of
+        `owner`'s, counted in the same transaction as the insert (creations are serialised:
+        exact however many servers share the store)."""
+        with self._guarded(), self._transaction():
+            self._serialise_creations()
+            if max_agents is not None:
+                ((count,),) = self._run("SELECT count(*) FROM agents")
+                if count >= max_agents:
+                    raise RegistryFull(f"at most {max_agents} agents; delete one first")
+            if max_owned is not None:
+                ((count,),) = self._run("SELECT count(*) FROM agents WHERE owner = ?", (owner,))
+                if count >= max_owned:
+                    raise RegistryFull(
+                        f"at most {max_owned} agents per tenant, and {owner!r} has them; "
+                        "delete one first"
+                    )
+            self._run(
+                "INSERT INTO agents (id, created, request, owner) VALUES (?, ?, ?, ?)",
+                (agent_id, time.time(), json.dumps(request), owner),
+            )
+            self._run(
+                "INSERT INTO snapshots VALUES (?, 0, ?, ?, ?)",
+                (agent_id, time.time(), json.dumps(request), state),
+            )
+
+    @abstractmethod
+    def _serialise_creations(self) -> None:
+        """Make concurrent creations wait for each other, inside the transaction."""
+
+    def owner(self, agent_id: str) -> str | None:
+        """The tenant a stored agent belongs to, or None if the store does not hold it."""
+        with self._guarded(), self._transaction(write=False):
+            rows = self._run("SELECT owner FROM agents WHERE id = ?", (agent_id,))
+        return rows[0][0] if rows else None
+
+    def summaries(self) -> list[tuple[str, str, dict]]:
+        """Every stored agent's id, owner and settings (its latest snapshot's), oldest
+        first, without its numbers: what a listing shows of an agent not in memory."""
+        with self._guarded(), self._transaction(write=False):
+            rows = self._run(
+                "SELECT a.id, a.owner, s.request FROM agents a JOIN snapshots s "
+                "ON s.agent_id = a.id ORDER BY a.created, a.id"
+            )
+        return [(agent_id, owner, json.loads(request)) for agent_id, owner, request in rows]
 
     def append(self, agent_id: str, sequence: int, kind: str, body: dict) -> None:
         """Commit one log entry."""
@@ -221,17 +264,6 @@ class AgentStore(ABC):
         """One stored agent (it must exist)."""
         with self._guarded(), self._transaction(write=False):
             return self._stored(agent_id)
-
-    def ids(self) -> list[str]:
-        """Every stored agent's id, oldest first."""
-        with self._guarded(), self._transaction(write=False):
-            return [row[0] for row in self._run("SELECT id FROM agents ORDER BY created, id")]
-
-    def agents(self) -> list[StoredAgent]:
-        """Every stored agent, oldest first."""
-        with self._guarded(), self._transaction(write=False):
-            rows = self._run("SELECT id FROM agents ORDER BY created, id")
-            return [self._stored(agent_id) for (agent_id,) in rows]
 
     def _stored(self, agent_id: str) -> StoredAgent:
         rows = self._run(
@@ -297,6 +329,9 @@ class SqliteStore(AgentStore):
 
     def _run(self, sql: str, parameters: tuple = ()) -> list[tuple]:
         return self._db.execute(sql, parameters).fetchall()
+
+    def _serialise_creations(self) -> None:
+        """BEGIN IMMEDIATE has: one writer at a time."""
 
     def _transaction(self, write: bool = True) -> Any:
         return _SqliteTransaction(self._db, "BEGIN IMMEDIATE" if write else "BEGIN")
@@ -375,6 +410,9 @@ class PostgresStore(AgentStore):
 
     def _connect(self) -> None:
         self._db = self._psycopg.connect(self.url, autocommit=True, connect_timeout=10)
+
+    def _serialise_creations(self) -> None:
+        self._run("SELECT pg_advisory_xact_lock(?)", (self.LOCK_KEY + 1,))
 
     def _migrate(self) -> None:
         exists = self._db.execute("SELECT to_regclass('worldplan_schema')").fetchone()[0]

@@ -27,6 +27,7 @@ PROBLEMS = {
     400: {"description": "Unreadable body (application/problem+json)"},
     404: {"description": "Unknown agent (application/problem+json)"},
     409: {"description": "No room for another agent (application/problem+json)"},
+    429: {"description": "Too many creations this minute; see Retry-After (problem+json)"},
     413: {"description": "Body over the size cap (application/problem+json)"},
     422: {"description": "Invalid request (application/problem+json)"},
     503: {"description": "The agents' store cannot be written (application/problem+json)"},
@@ -52,6 +53,7 @@ async def create_agent(request: Request, host: HostDep, metrics: MetricsDep) -> 
     """Create an agent: a world model, an experience network and a planner (a JSON body), or
     the agent a snapshot file holds (its media type). Built off the event loop; a client
     that hangs up before it is built leaves no agent behind."""
+    request.app.state.creations.admit(tenant_of(request.scope) or "")
     raw = await request.body()
     snapshot = request.headers.get("content-type", "").startswith(MEDIA_TYPE)
     state = None

@@ -46,3 +46,9 @@ def postgres_server() -> Iterator:
 def postgres_url(postgres_server) -> str:
     """An empty database of its own on that server."""
     return postgres_server.new_database()
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def where(request, tmp_path):
+    """A store's place: an SQLite folder, or a PostgreSQL database's URL."""
+    return tmp_path if request.param == "sqlite" else request.getfixturevalue("postgres_url")

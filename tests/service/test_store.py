@@ -19,12 +19,6 @@ def build(request: dict):
     return AgentCreate.model_validate(request).to_core(jit=False)
 
 
-@pytest.fixture(params=["sqlite", "postgresql"])
-def where(request, tmp_path):
-    """A store's place: an SQLite folder, or a PostgreSQL database's URL."""
-    return tmp_path if request.param == "sqlite" else request.getfixturevalue("postgres_url")
-
-
 def opened(where):
     return PostgresStore(where) if isinstance(where, str) else SqliteStore(where)
 
@@ -33,6 +27,11 @@ def registry(where, every=1000) -> DurableRegistry:
     durable = DurableRegistry(8, lambda: opened(where), build, snapshot_every=every)
     durable.open()
     return durable
+
+
+def kept_ids(durable: DurableRegistry) -> list[str]:
+    """Every agent the registry keeps, in memory or in the store alone."""
+    return [agent.id for agent in durable.all()] + [row[0] for row in durable.unloaded()]
 
 
 REQUEST = AgentCreate.model_validate(
@@ -102,7 +101,7 @@ def test_delete_removes_the_agent_from_the_store(where):
     first = registry(where)
     kept, gone = (first.create(build(REQUEST), REQUEST) for _ in range(2))
     first.delete(gone.id)
-    assert [a.id for a in registry(where).all()] == [kept.id]
+    assert kept_ids(registry(where)) == [kept.id]
 
 
 def test_close_snapshots_and_empties_the_log(where):
@@ -154,7 +153,7 @@ def test_a_store_of_version_1_gains_the_owner_column_and_keeps_its_agents(tmp_pa
             "agents; DROP TABLE agents; ALTER TABLE old RENAME TO agents; PRAGMA user_version=1;"
         )
     store = SqliteStore(tmp_path)
-    (stored,) = store.agents()
+    stored = store.agent("a1")
     assert (stored.id, stored.owner, stored.request) == ("a1", "", {"state_dim": 2})
     store.close()
     with sqlite3.connect(tmp_path / FILE_NAME) as db:
@@ -233,8 +232,9 @@ def test_stored_settings_this_version_refuses_are_named(where):
     first.store._write(
         [("UPDATE snapshots SET request = ? WHERE agent_id = ?", ('{"state_dim": 0}', agent.id))]
     )
+    again = registry(where)  # opens whatever it holds: the agent fails at its first request
     with pytest.raises(StoreError, match=f"agent {agent.id} cannot be rebuilt"):
-        registry(where)
+        again.get(agent.id)
 
 
 def test_a_stream_of_a_reloaded_agent_closes_with_1012(tmp_path):
@@ -287,7 +287,7 @@ def test_processes_starting_at_once_make_the_tables_once(postgres_url):
     with ThreadPoolExecutor(4) as pool:
         stores = list(pool.map(lambda _: opened(postgres_url), range(4)))
     stores[0].add_agent("a", {}, b"")
-    assert [store.ids() for store in stores] == [["a"]] * 4
+    assert [[row[0] for row in store.summaries()] for store in stores] == [["a"]] * 4
 
 
 @pytest.mark.slow
@@ -320,4 +320,4 @@ def test_a_database_server_restart_loses_nothing_acknowledged(postgres_server, p
     finally:
         postgres_server.start()
     first.delete(back.id)
-    assert registry(postgres_url).all() == []
+    assert kept_ids(registry(postgres_url)) == []
