@@ -159,6 +159,10 @@ def guarded_step(optimizer: type[Optimizer], theta, grad, state, settings, activ
     return ca.if_else(taken, stepped, theta), keep, taken
 
 
+OPTIMIZERS: dict[str, type[Optimizer]] = {"adam": Adam, "momentum": Momentum}
+"""The online learning rules, by name."""
+
+
 def make_optimizer(name: str, size: int, learning_rate: float) -> Optimizer:
-    """Build the optimiser called `name` ("adam" or "momentum")."""
-    return Adam(size, learning_rate) if name == "adam" else Momentum(size, learning_rate)
+    """Build the optimiser called `name` (one of OPTIMIZERS)."""
+    return OPTIMIZERS[name](size, learning_rate)

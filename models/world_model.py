@@ -23,10 +23,12 @@ from models.kernel import Kernel
 from models.model_graph import Architecture, ModelGraph, model_graph
 from models.networks import ACTIVATIONS
 from models.normalizer import RunningNormalizer
-from models.optimizers import Optimizer, make_optimizer
+from models.optimizers import OPTIMIZERS, Optimizer, make_optimizer
 from models.persistence import prefixed, section
 from models.replay import ReplayBuffer, columns
 
+KINDS = ("mlp", "elman")
+"""Feed-forward, or recurrent with context units (section 2.1)."""
 MAX_DIM = 256
 MAX_HIDDEN_UNITS = 1024
 MAX_HIDDEN_LAYERS = 4
@@ -96,7 +98,7 @@ class ModelConfig:
         check.positive_int("state_dim", self.state_dim, maximum=MAX_DIM)
         check.positive_int("action_dim", self.action_dim, maximum=MAX_DIM)
         check.positive_int("reinforcement_dim", self.reinforcement_dim, maximum=MAX_DIM)
-        check.choice("kind", self.kind, ("mlp", "elman"))
+        check.choice("kind", self.kind, KINDS)
         if not isinstance(self.hidden_sizes, tuple) or not 1 <= len(self.hidden_sizes) <= 4:
             raise InvalidArgument(
                 "hidden_sizes", self.hidden_sizes, f"must be a tuple of 1 to {MAX_HIDDEN_LAYERS}"
@@ -104,7 +106,7 @@ class ModelConfig:
         for size in self.hidden_sizes:
             check.positive_int("hidden_sizes", size, maximum=MAX_HIDDEN_UNITS)
         check.choice("activation", self.activation, tuple(ACTIVATIONS))
-        check.choice("optimizer", self.optimizer, ("adam", "momentum"))
+        check.choice("optimizer", self.optimizer, tuple(OPTIMIZERS))
         check.finite_float("learning_rate", self.learning_rate, low=0.0, high=10.0)
         check.positive_int("batch_size", self.batch_size, maximum=1024)
         check.positive_int("updates_per_transition", self.updates_per_transition, maximum=100)

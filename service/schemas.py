@@ -24,11 +24,18 @@ from models import (
     StateTerm,
     Transitions,
 )
+from models.chain import MODES
 from models.errors import InvalidArgument
+from models.networks import ACTIVATIONS
 from models.novelty import FEATURES, HIDDEN_UNITS
+from models.objective import LOSSES
+from models.optimizers import OPTIMIZERS
 from models.planner import SAMPLING_DEFAULTS
+from models.solvers import SOLVERS
+from models.solvers.descent import STEP_RULES
 from models.validation import MAX_VALUE, MAX_WEIGHT
 from models.value import MAX_MODEL_ACTIONS, ValueConfig
+from models.world_model import KINDS
 from models.world_model import MAX_HIDDEN_LAYERS as MAX_CORE_LAYERS
 from service.agent import MAX_STREAMS, AgentConfig
 from service.costs import MAX_STEP_SECONDS, StepCost, mlp_weights, step_cost
@@ -73,6 +80,16 @@ Hidden = Annotated[
     list[Annotated[int, Field(ge=1, le=MAX_HIDDEN_UNITS)]],
     Field(min_length=1, max_length=MAX_HIDDEN_LAYERS),
 ]
+
+
+# Every choice a setting offers, as the core lists it: the contract's enums are the core's.
+Kind = Literal[KINDS]
+Activation = Literal[tuple(ACTIVATIONS)]
+OptimizerName = Literal[tuple(OPTIMIZERS)]
+StepRule = Literal[tuple(STEP_RULES)]
+GradientMode = Literal[tuple(MODES)]
+Solver = Literal[tuple(SOLVERS)]
+Loss = Literal[LOSSES]
 
 
 def core(config: type, name: str) -> Any:
@@ -127,9 +144,9 @@ def _tuple(value: float | list[float]) -> float | tuple[float, ...]:
 class ModelSettings(Body):
     """The world model (section 2.1)."""
 
-    kind: Literal["mlp", "elman"] = core(ModelConfig, "kind")
+    kind: Kind = core(ModelConfig, "kind")
     hidden_sizes: Hidden = Field(core(ModelConfig, "hidden_sizes"))
-    activation: Literal["tanh", "logistic", "softplus", "linear"] = core(ModelConfig, "activation")
+    activation: Activation = core(ModelConfig, "activation")
     predict_delta: bool = core(ModelConfig, "predict_delta")
     binary_reinforcement: bool = core(ModelConfig, "binary_reinforcement")
     reinforcement_from_state: bool = core(ModelConfig, "reinforcement_from_state")
@@ -137,7 +154,7 @@ class ModelSettings(Body):
         core(ModelConfig, "observe_change"),
         description="Also feed the network the state's change since the previous step",
     )
-    optimizer: Literal["adam", "momentum"] = core(ModelConfig, "optimizer")
+    optimizer: OptimizerName = core(ModelConfig, "optimizer")
     learning_rate: float = Field(core(ModelConfig, "learning_rate"), gt=0, le=10)
     batch_size: int = Field(core(ModelConfig, "batch_size"), ge=1, le=512)
     updates_per_transition: int = Field(core(ModelConfig, "updates_per_transition"), ge=1, le=20)
@@ -168,7 +185,7 @@ class PlannerSettings(Body):
 
     horizon: int = Field(core(PlannerConfig, "horizon"), ge=1, le=MAX_HORIZON)
     iterations: int = Field(core(PlannerConfig, "iterations"), ge=0, le=MAX_ITERATIONS)
-    step_rule: Literal["adam", "fixed"] = Field(
+    step_rule: StepRule = Field(
         core(PlannerConfig, "step_rule"),
         description=(
             "adam: normalised steps in units of half the action range (no task needs its own "
@@ -182,10 +199,8 @@ class PlannerSettings(Body):
         description="eta0; default 0.2 (adam, half ranges), 0.05 (fixed)",
     )
     step_decay: float = Field(core(PlannerConfig, "step_decay"), ge=0, le=10)
-    gradient: Literal["reverse", "forward"] = core(PlannerConfig, "gradient")
-    solver: Literal["gradient", "ipopt", "cem", "mppi", "cem+gradient"] = core(
-        PlannerConfig, "solver"
-    )
+    gradient: GradientMode = core(PlannerConfig, "gradient")
+    solver: Solver = core(PlannerConfig, "solver")
     samples: int | None = Field(
         core(PlannerConfig, "samples"),
         ge=1,
@@ -268,7 +283,7 @@ class ObjectiveSchema(Body):
     reinforcement_target: Bound = core(Objective, "reinforcement_target")
     reinforcement_weight: Bound = core(Objective, "reinforcement_weight")
     stage_weight_base: float = Field(core(Objective, "stage_weight_base"), ge=0, le=100)
-    reinforcement_loss: Literal["squared", "pseudo_huber"] = Field(
+    reinforcement_loss: Loss = Field(
         core(Objective, "reinforcement_loss"),
         description="squared: eq. (3)'s half square of reinf' - reinf; pseudo_huber: "
         "sqrt(delta^2 + e^2) - delta, linear beyond delta of the target",
@@ -313,7 +328,7 @@ class ValueSettings(Body):
         True, description="Close the chain with a learned cost-to-go (false: the paper's energy)"
     )
     hidden_sizes: Hidden = core(ValueConfig, "hidden_sizes")
-    activation: Literal["tanh", "logistic", "softplus", "square"] = Field(
+    activation: Activation = Field(
         core(ValueConfig, "activation"),
         description="square: holds a quadratic cost-to-go exactly (with nonnegative off)",
     )

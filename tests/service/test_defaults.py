@@ -4,12 +4,17 @@ caps lie within the core's own."""
 from __future__ import annotations
 
 import dataclasses
+import typing
 
 import pytest
 
 from models import ExperienceConfig, ModelConfig, Objective, PlannerConfig, StateTerm
 from models import planner as core_planner
 from models import world_model as core_model
+from models.networks import ACTIVATIONS
+from models.objective import LOSSES
+from models.solvers import SOLVERS
+from models.solvers.descent import STEP_RULES
 from models.value import ValueConfig
 from service import schemas
 
@@ -63,3 +68,40 @@ def test_a_body_with_no_settings_builds_the_core_s_default_configs():
 def test_the_service_caps_lie_within_the_core_s(service_cap, core_cap):
     """The service bounds the work a request may ask for more tightly than the library."""
     assert service_cap <= core_cap
+
+
+REQUIRED = {ModelConfig: {"state_dim": 2, "action_dim": 1}, StateTerm: {"coefficients": (1.0,)}}
+
+
+def _choice_fields():
+    for settings, config in PAIRS:
+        fields = {f.name for f in dataclasses.fields(config)}
+        for name, field in settings.model_fields.items():
+            if name in fields and typing.get_origin(field.annotation) is typing.Literal:
+                yield settings, config, name, typing.get_args(field.annotation)
+
+
+@pytest.mark.parametrize(
+    ("settings", "config", "name", "choices"),
+    list(_choice_fields()),
+    ids=lambda v: v.__name__ if isinstance(v, type) else str(v),
+)
+def test_every_choice_the_schema_offers_is_the_core_s(settings, config, name, choices):
+    """Each choice the contract lists builds the core's config; a choice outside the list
+    is one the core refuses too, naming the field."""
+    for choice in choices:
+        config(**REQUIRED.get(config, {}), **{name: choice})
+    with pytest.raises(ValueError, match=name):
+        config(**REQUIRED.get(config, {}), **{name: "not-a-choice"})
+
+
+def test_the_schema_s_choice_lists_equal_the_core_s():
+    def offered(settings, name):
+        return set(typing.get_args(settings.model_fields[name].annotation))
+
+    assert offered(schemas.PlannerSettings, "solver") == set(SOLVERS)
+    assert offered(schemas.PlannerSettings, "step_rule") == set(STEP_RULES)
+    assert offered(schemas.PlannerSettings, "gradient") == set(core_planner.MODES)
+    assert offered(schemas.ModelSettings, "activation") == set(ACTIVATIONS)
+    assert offered(schemas.ValueSettings, "activation") == set(ACTIVATIONS)
+    assert offered(schemas.ObjectiveSchema, "reinforcement_loss") == set(LOSSES)
