@@ -1,5 +1,6 @@
 """worldplan's core: CasADi world models learned online and plans optimised through them."""
 
+from models import cpu  # noqa: F401 - first: it holds numpy at one instruction set
 from models.errors import InvalidArgument, NotFound, WorldplanError
 from models.experience import ExperienceConfig, ExperienceNetwork
 from models.objective import Objective, StateTerm

@@ -9,6 +9,7 @@ from __future__ import annotations
 import ipaddress
 import os
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -16,6 +17,7 @@ from typing import Any
 
 import uvicorn
 
+from models import cpu
 from models.kernel import remove_stale_partials
 from service.auth import tokens_from_environment
 from service.hosts import LOCAL, connect
@@ -135,6 +137,14 @@ def serve(flags: dict[str, Any], version: str) -> None:
     for key, value in overrides.items():  # the app uvicorn imports reads these
         os.environ[f"WORLDPLAN_{key.upper()}"] = str(value)
     from service.main import app  # the very app uvicorn serves (one process, one import)
+
+    if not cpu.pinned():  # NPY_DISABLE_CPU_FEATURES set otherwise by the environment
+        print(
+            "worldplan serve: numpy runs its AVX-512 kernels here, so runs will differ in the "
+            "last bit from machines without them (models/cpu.py)",
+            file=sys.stderr,
+            flush=True,
+        )
 
     try:  # stored agents come back here, so that a bad store ends in one line
         app.state.agents.open()

@@ -1,0 +1,27 @@
+"""numpy runs the same kernels on every machine of this kind: the project holds it at AVX2
+before it is imported (`models/cpu.py`), in the tests, the command line and its servers."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+from models import cpu
+
+
+def _pinned_in_a_fresh_process(code: str) -> str:
+    env = {k: v for k, v in os.environ.items() if k not in cpu.SETTINGS}  # as a user's shell
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+    return done.stdout.strip()
+
+
+def test_the_tests_run_numpy_without_its_avx512_kernels():
+    assert cpu.pinned()
+
+
+def test_the_command_line_pins_numpy_before_importing_it():
+    code = "import cli.main, numpy; from models import cpu; print(cpu.pinned())"
+    assert _pinned_in_a_fresh_process(code) == "True"
