@@ -20,8 +20,10 @@ $(DEV): $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(DEV)
 
+# The README's first run: an agent learns dm-control's cartpole balance online through a
+# service started on loopback; its last lines are in the README (runs/cartpole-balance/).
 demo: $(STAMP)
-	$(BIN)/worldplan experiment pole-balancing
+	$(BIN)/worldplan run cartpole balance --steps 10000 --episodes 10 --seed 0
 
 # Debian's packages the tests use: headless Chromium renders /docs and /redoc offline, and a
 # PostgreSQL server (initdb and pg_ctl, started by the tests in a temporary folder on

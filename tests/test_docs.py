@@ -130,3 +130,21 @@ def test_the_site_renders_offline_in_a_browser(tmp_path):
     assert "md-nav" in dom and "Where the targets stand" in dom  # the theme's navigation
     images = re.findall(r'<img[^>]+src="([^"]+)"', dom)
     assert images and all((site / "results" / src).resolve().exists() for src in images)
+
+
+def test_the_first_run_s_lines_are_the_reference_run_s():
+    """The two lines the README says `worldplan run cartpole balance --steps 10000 --episodes
+    10 --seed 0` ends with are those of the checked-in run of that command."""
+    run = json.loads(
+        (TOP / "docs/data/runs/cartpole-balance-10k-gamma99/seed0/results.json").read_text()
+    )
+    assert (run["args"]["steps"], run["args"]["episodes"], run["args"]["seed"]) == (10000, 10, 0)
+    assert run["args"]["agent"] == {}
+    returns = [round(episode["return"], 1) for episode in run["episodes"]]
+    last = [episode["return"] for episode in run["episodes"]][-3:]
+    assert f"returns per episode: {returns}; results and plots in runs/cartpole-balance" in README
+    summary = (
+        f"best {max(returns):.1f}, last three {sum(last) / len(last):.1f}; random actions "
+        f"{run['random_return']:.1f} on average"
+    )
+    assert summary in README
