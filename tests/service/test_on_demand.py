@@ -15,7 +15,7 @@ import pytest
 from client import LocalServer, PlannerClient, PlannerError
 from service.registry import DurableRegistry
 from service.store import RegistryFull
-from tests.service.test_store import REQUEST, build, drive, opened, same
+from tests.service.stores import REQUEST, build, drive, opened, same
 
 
 def durable(where, idle: float | None = None, limit: int = 8, owned: int | None = None):
