@@ -21,7 +21,7 @@ from websockets.exceptions import ConnectionClosed
 from bench.load import process_tree
 from client import LocalServer, PlannerClient, PlannerError
 from client.local_server import free_port
-from tests.service.test_durable_server import Run, body, learned, step
+from tests.service.cartpole_runs import Run, body, learned, step
 
 pytest.importorskip("ray")
 

@@ -15,7 +15,7 @@ import pytest
 from client import LocalServer, PlannerClient
 from service.store import decode_state
 from sims.runner import agent_body
-from tests.service.test_durable_server import Run, step
+from tests.service.cartpole_runs import Run, step
 
 pytestmark = pytest.mark.slow
 

@@ -12,7 +12,7 @@ import pytest
 from cli.main import main
 from client import LocalServer, PlannerClient, PlannerError
 from service.snapshots import MEDIA_TYPE
-from tests.service.test_durable_server import Run, body, step
+from tests.service.cartpole_runs import Run, body, step
 
 
 @pytest.mark.slow
