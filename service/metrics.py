@@ -1,23 +1,26 @@
 """Prometheus metrics: request counts and latencies, plan latency, and per agent the model
-error, the cost-to-go's TD error and state, and the novelty drive's mean error."""
+error, the cost-to-go's TD error and state, and the novelty drive's mean error.
+
+A server of several worker processes (`--workers N`, with `--ray`) counts them all: each
+worker writes its samples to PROMETHEUS_MULTIPROC_DIR (`service/serve.py` makes one for the
+server), and whichever worker answers /metrics sums the counters and histograms of every
+worker and shows each agent's most recent values. There a deleted agent's series read NaN,
+since the shared files keep every series until the server restarts."""
 
 from __future__ import annotations
 
+import math
+import os
 import time
 from typing import get_args
 
-from prometheus_client import (
-    CollectorRegistry,
-    Counter,
-    Enum,
-    Gauge,
-    Histogram,
-    generate_latest,
-)
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client.multiprocess import MultiProcessCollector
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.schemas import CostToGoState
 
+STATES = get_args(CostToGoState)
 LATENCY_BUCKETS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 0.1, 0.5, 2.0)
 
 
@@ -25,6 +28,8 @@ class Metrics:
     """The service's collectors, in a registry of their own (one per app)."""
 
     def __init__(self) -> None:
+        self.shared = os.environ.get("PROMETHEUS_MULTIPROC_DIR")
+        """The folder every worker's samples go to, or None for one process."""
         self.registry = CollectorRegistry()
         self.requests = Counter(
             "worldplan_requests",
@@ -45,34 +50,40 @@ class Metrics:
             buckets=LATENCY_BUCKETS,
             registry=self.registry,
         )
-        self._per_agent: list[Gauge | Enum] = []  # the series `forget` drops
+        self._per_agent: list[Gauge] = []  # the series `forget` drops
         self._children: dict[str, list] = {}  # each agent's labelled series, by agent
         self._requests: dict[tuple[str, str, int], Counter] = {}
         self._latencies: dict[str, Histogram] = {}
         self.model_error = self._agent_series(
-            Gauge, "worldplan_model_error", "Current model error per agent"
+            "worldplan_model_error", "Current model error per agent"
         )
         self.value_td_error = self._agent_series(
-            Gauge,
             "worldplan_value_td_error",
             "Recent RMS TD error of the learned cost-to-go per agent",
         )
-        self.cost_to_go = self._agent_series(
-            Enum,
+        self.cost_to_go = Gauge(  # an enum as gauges (1 for the state it is in), which
+            # several processes can share
             "worldplan_cost_to_go",
             "State of the learned cost-to-go per agent at its last step or objective swap "
-            "(off: no value term)",
-            states=list(get_args(CostToGoState)),
+            "(off: no value term): 1 for its state, 0 for the others",
+            ["agent_id", "worldplan_cost_to_go"],
+            registry=self.registry,
+            multiprocess_mode="mostrecent",
         )
         self.novelty_error = self._agent_series(
-            Gauge,
             "worldplan_novelty_mean_error",
             "The novelty drive's running mean prediction error e_bar per agent",
         )
 
-    def _agent_series(self, kind: type, name: str, documentation: str, **options):
-        """A collector labelled by agent_id, registered, and listed for `forget`."""
-        series = kind(name, documentation, ["agent_id"], registry=self.registry, **options)
+    def _agent_series(self, name: str, documentation: str) -> Gauge:
+        """A gauge labelled by agent_id, registered, and listed for `forget`."""
+        series = Gauge(
+            name,
+            documentation,
+            ["agent_id"],
+            registry=self.registry,
+            multiprocess_mode="mostrecent",
+        )
         self._per_agent.append(series)
         return series
 
@@ -83,8 +94,9 @@ class Metrics:
         children = self._children.get(agent_id)
         if children is None:  # looked up once per agent, not per step
             children = [series.labels(agent_id) for series in self._per_agent]
+            children.append({s: self.cost_to_go.labels(agent_id, s) for s in STATES})
             self._children[agent_id] = children
-        model_error, td_error, cost_to_go, novelty_error = children
+        model_error, td_error, novelty_error, cost_to_go = children
         for note in notes:
             if note.solve_time is not None:
                 self.plan.observe(note.solve_time)
@@ -93,7 +105,8 @@ class Metrics:
             if note.td_error is not None:
                 td_error.set(note.td_error)
             if note.cost_to_go is not None:
-                cost_to_go.state(note.cost_to_go)
+                for state, child in cost_to_go.items():
+                    child.set(1.0 if state == note.cost_to_go else 0.0)
             if note.novelty_error is not None:
                 novelty_error.set(note.novelty_error)
 
@@ -110,17 +123,32 @@ class Metrics:
         histogram.observe(seconds)
 
     def forget(self, agent_id: str) -> None:
-        """Drop a deleted agent's series."""
-        self._children.pop(agent_id, None)
+        """Drop a deleted agent's series (shared by several workers: NaN, as they cannot
+        be dropped)."""
+        children = self._children.pop(agent_id, None)
+        if self.shared is not None and children is not None:
+            for child in children[:-1]:
+                child.set(math.nan)
+            for child in children[-1].values():
+                child.set(math.nan)
         for series in self._per_agent:
             try:
                 series.remove(agent_id)
             except KeyError:
                 pass
+        for state in STATES:
+            try:
+                self.cost_to_go.remove(agent_id, state)
+            except KeyError:
+                pass
 
     def render(self) -> bytes:
-        """The Prometheus text exposition."""
-        return generate_latest(self.registry)
+        """The Prometheus text exposition: this process's, or every worker's."""
+        if self.shared is None:
+            return generate_latest(self.registry)
+        registry = CollectorRegistry()
+        MultiProcessCollector(registry, path=self.shared)
+        return generate_latest(registry)
 
 
 class MetricsMiddleware:

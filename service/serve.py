@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import ipaddress
 import os
+import shutil
 import signal
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -136,6 +138,10 @@ def serve(flags: dict[str, Any], version: str) -> None:
         overrides["ray"] = _join_ray(settings.ray)  # workers join the instance started here
     for key, value in overrides.items():  # the app uvicorn imports reads these
         os.environ[f"WORLDPLAN_{key.upper()}"] = str(value)
+    shared = None
+    if settings.workers > 1:  # every worker's metrics in one folder, summed at /metrics
+        shared = tempfile.mkdtemp(prefix="worldplan-metrics-")
+        os.environ["PROMETHEUS_MULTIPROC_DIR"] = shared
     from service.main import app  # the very app uvicorn serves (one process, one import)
 
     if not cpu.pinned():  # NPY_DISABLE_CPU_FEATURES set otherwise by the environment
@@ -175,3 +181,5 @@ def serve(flags: dict[str, Any], version: str) -> None:
     finally:  # uvicorn ends by raising the signal it caught: SystemExit from _exit_cleanly
         if settings.ray == LOCAL:  # the Ray instance started here ends with this process
             app.state.agents.snapshot_all()
+        if shared is not None:
+            shutil.rmtree(shared, ignore_errors=True)

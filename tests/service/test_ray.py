@@ -293,3 +293,25 @@ def test_tenants_own_their_agents_through_a_ray_front(tmp_path):
             PlannerClient(url, token="").list_agents()
         assert unauthorised.value.status == 401
         alice.delete_agent(agent)
+
+
+@pytest.mark.slow
+def test_metrics_count_every_front_worker():
+    """Two front workers each answer some of the steps (a new connection each); whichever
+    answers /metrics counts them all, and shows the agent's model error."""
+    with ray_server(WORLDPLAN_WORKERS="2") as url:
+        with PlannerClient(url) as client:
+            agent = client.create_agent(state_dim=2, action_dim=1)["agent_id"]
+        for k in range(30):
+            with PlannerClient(url) as fresh:  # a connection of its own: either worker
+                fresh.step(agent, [0.1 * k, 0.2], None if k == 0 else 0.5)
+        route = 'route="/v1/agents/{agent_id}/step",status="200"'
+        for _ in range(6):  # several scrapes, so both workers answer one
+            text = httpx.get(f"{url}/metrics").text
+            (count,) = [
+                float(line.rsplit(" ", 1)[1])
+                for line in text.splitlines()
+                if line.startswith("worldplan_requests_total{") and route in line
+            ]
+            assert count == 30
+            assert f'worldplan_model_error{{agent_id="{agent}"}}' in text
