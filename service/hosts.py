@@ -18,6 +18,7 @@ import asyncio
 import logging
 import os
 import socket
+import threading
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -175,16 +176,23 @@ class InProcess(AgentHost):
         self.registry.close()
 
 
+class Unloaded(WorldplanError):
+    """The agent's process let it go for being idle: the front starts another and asks it."""
+
+
 class AgentProcess:
     """One agent in a process of its own: the body of a Ray actor. Its registry holds that
     one agent, in memory or backed by the store; after the process is started again (Ray
-    restarts a stored agent's actor), it rebuilds the agent from the store."""
+    restarts a stored agent's actor), it rebuilds the agent from the store. Calls run one at
+    a time (the actor's concurrency is 1)."""
 
     def __init__(self, agent_id: str, settings: dict) -> None:
         self.agent_id = agent_id
         self.settings = Settings(**settings)
         self.registry = registry_for(self.settings, max_agents=1)
         self.present = False
+        self.unloaded = False
+        self.last_call = time.monotonic()
         try:
             self._restore()
         except StoreError as exc:  # the store is down: tried again on the next call
@@ -209,13 +217,28 @@ class AgentProcess:
     def call(self, operation: Callable[..., T], *args: Any) -> tuple[bool, Any]:
         """`(True, operation(agent, *args))`, or `(False, the error)`: errors travel as
         values, so that the front raises the very error the agent did."""
+        if self.unloaded:  # asked after `unload_if_idle` let it go, before the kill
+            return False, Unloaded(f"agent {self.agent_id!r} was unloaded")
+        self.last_call = time.monotonic()
         try:
             return True, operation(self._agent(), *args)
         except Exception as exc:  # noqa: BLE001
             return _failure(exc)
 
+    def unload_if_idle(self, idle_seconds: float) -> bool:
+        """Snapshot the agent and refuse every later call (the front then kills this process)
+        if no call came for `idle_seconds`; an agent kept only in memory stays."""
+        idle = time.monotonic() - self.last_call >= idle_seconds
+        if not idle or not self.present or not isinstance(self.registry, DurableRegistry):
+            return False
+        self.registry.close()  # its snapshot, then the store's connection
+        self.unloaded, self.present = True, False
+        return True
+
     def delete(self) -> tuple[bool, Any]:
         """Forget the agent, in the store too."""
+        if self.unloaded:
+            return False, Unloaded(f"agent {self.agent_id!r} was unloaded")
         try:
             self.registry.delete(self.agent_id)
             self.present = False
@@ -261,6 +284,7 @@ class RayHost(AgentHost):
         self._handles: dict[str, Any] = {}
         self._owners: dict[str, str] = {}
         """Each agent's tenant, as its actor told it (it never changes)."""
+        self._stop = threading.Event()
         """Actor handles by agent id: a lookup in Ray's registry costs a round trip."""
         self._opened = False
         restarts = -1 if durable(settings) else 0  # in memory, a dead agent is gone
@@ -277,9 +301,28 @@ class RayHost(AgentHost):
         self._opened = True
         if not self.ray.is_initialized():
             connect(self.ray, self.address)
+        if durable(self.settings) and self.settings.idle_seconds is not None:
+            threading.Thread(target=self._reap, name="idle-actors", daemon=True).start()
+
+    def _reap(self) -> None:
+        """Every few seconds, end the processes of the agents this front knows that no front
+        asked anything for `idle_seconds` (their actors snapshot them first; not while a
+        stream is open here). Their next request starts a process that rebuilds them."""
+        idle = self.settings.idle_seconds
+        while not self._stop.wait(min(max(idle / 4, 0.05), 5.0)):
+            for agent_id, actor in list(self._handles.items()):
+                if self._watchers.get(agent_id):
+                    continue
+                try:
+                    if self.ray.get(actor.unload_if_idle.remote(idle), timeout=60):
+                        self.ray.kill(actor, no_restart=True)
+                        self._handles.pop(agent_id, None)
+                except self.ray.exceptions.RayError:  # gone meanwhile: nothing to unload
+                    self._handles.pop(agent_id, None)
 
     def close(self) -> None:
-        """The actors outlive this front (another may serve them); nothing to do."""
+        """The actors outlive this front (another may serve them); stop unloading."""
+        self._stop.set()
 
     def snapshot_all(self, timeout: float = 120.0) -> None:
         """Snapshot every agent in its actor (the shutdown of a Ray instance started here,
@@ -336,12 +379,23 @@ class RayHost(AgentHost):
             store.close()
 
     async def call(self, agent_id: str, operation: Callable[..., T], *args: Any) -> T:
-        actor = self._actor(agent_id)
-        return self._value(await self._remote(actor.call, agent_id, operation, *args), agent_id)
+        return self._value(await self._ask(agent_id, "call", operation, *args), agent_id)
+
+    async def _ask(self, agent_id: str, method: str, *args: Any) -> tuple[bool, Any]:
+        """The agent's actor's answer to `method(*args)`; one that let the agent go for
+        idling meanwhile is replaced by a process that rebuilds it, and asked again."""
+        deadline = time.monotonic() + RESTART_SECONDS
+        while True:
+            actor = self._actor(agent_id)
+            answer = await self._remote(getattr(actor, method), agent_id, *args)
+            if not isinstance(answer[1], Unloaded) or time.monotonic() > deadline:
+                return answer
+            self._handles.pop(agent_id, None)
+            await asyncio.sleep(0.05)
 
     async def delete(self, agent_id: str) -> None:
+        self._value(await self._ask(agent_id, "delete"), agent_id)
         actor = self._actor(agent_id)
-        self._value(await self._remote(actor.delete, agent_id), agent_id)
         self._handles.pop(agent_id, None)
         self._owners.pop(agent_id, None)
         self.ray.kill(actor, no_restart=True)

@@ -315,3 +315,32 @@ def test_metrics_count_every_front_worker():
             ]
             assert count == 30
             assert f'worldplan_model_error{{agent_id="{agent}"}}' in text
+
+
+@pytest.mark.slow
+def test_an_idle_agent_s_process_ends_and_its_agent_steps_on_bit_for_bit(tmp_path):
+    """With a store and --idle-seconds 1, an agent's actor snapshots it and ends once idle;
+    its next request starts a process that rebuilds it, and it steps on as an agent that
+    never left does."""
+    reference_run, actor_run = Run(), Run()
+    server = ray_server(WORLDPLAN_DATA=str(tmp_path), WORLDPLAN_IDLE_SECONDS="1")
+    remote = server.start()
+    try:
+        with LocalServer() as local, PlannerClient(local) as reference:
+            actors = PlannerClient(remote)
+            reference_agent = reference.create_agent(**body(reference_run.env))["agent_id"]
+            agent = actors.create_agent(**body(actor_run.env))["agent_id"]
+            for _ in range(60):
+                expected = step(reference, reference_agent, reference_run)
+                assert step(actors, agent, actor_run) == expected
+            deadline = time.monotonic() + 30
+            while actor_processes(server) and time.monotonic() < deadline:
+                time.sleep(0.2)
+            assert actor_processes(server) == []  # idle: its process is gone
+            assert [a["loaded"] for a in actors.list_agents()] == [False]
+            for _ in range(60):
+                expected = step(reference, reference_agent, reference_run)
+                assert step(actors, agent, actor_run) == expected
+            assert learned(actors, agent) == learned(reference, reference_agent)
+    finally:
+        server.stop()
