@@ -117,8 +117,8 @@ def test_the_live_view_plots_an_agent_as_it_steps_and_drops_it_when_deleted(live
         agent = planner.create_agent(state_dim=2, action_dim=1)["agent_id"]
         other = planner.create_agent(state_dim=3, action_dim=1)["agent_id"]
         with browser(f"{live_url}/ui#{agent}") as page:
-            listed = "document.querySelectorAll('#agents li').length === 2"
-            page.wait_for(listed)
+            shown = "!!document.querySelector('[data-agent=\"{}\"]')"  # the server's others too
+            page.wait_for(f"{shown.format(agent)} && {shown.format(other)}")
             points = "document.querySelector('canvas[data-series=\"{}\"]').dataset.points"
             assert page.wait_for(f"{points.format('step_ms')} === '0'")
             planner.step(agent, [0.5, 0.0])
@@ -135,9 +135,9 @@ def test_the_live_view_plots_an_agent_as_it_steps_and_drops_it_when_deleted(live
             planner.step(agent, [0.1, 0.1])  # and more come as they are sent
             page.wait_for(f"{points.format('step_ms')} === '14'")
             planner.delete_agent(agent)
-            page.wait_for(f"!document.querySelector('[data-agent=\"{agent}\"]')")
+            page.wait_for(f"!{shown.format(agent)}")
             assert page.evaluate("document.getElementById('plots').hidden") is True
-            assert page.evaluate("document.querySelectorAll('#agents li').length") == 1
+            assert page.evaluate(shown.format(other)) is True
         planner.delete_agent(other)
 
 

@@ -72,9 +72,11 @@ def test_a_client_that_gives_up_on_a_creation_leaves_no_agent(live_url):
         pass
     else:
         raise AssertionError("the creation answered within 0.2 s: nothing to give up on")
-    for _ in range(30):  # the build finishes in the background; a kept agent would show
-        time.sleep(0.2)
-        assert len(httpx.get(live_url + "/v1/agents").json()["agents"]) == before
+    counts = []
+    for _ in range(30):  # the build finishes in the background (under a second, unloaded)
+        time.sleep(0.2)  # and is dropped as soon as it is built: it is never kept
+        counts.append(len(httpx.get(live_url + "/v1/agents").json()["agents"]))
+    assert counts[-10:] == [before] * 10, counts
 
 
 def _raw(url: str, data: bytes, wait: float = 5.0) -> bytes:
