@@ -55,6 +55,7 @@ nav:
   - Results:
       - Where the targets stand: results/status.md
       - The suite and cartpole: results/suite.md
+      - Pole balancing: results/pole.md
       - Arm and rolling ball: results/arm-ball.md
       - Benchmarks: benchmarks.md
       - Lab notebook: notebook.md
