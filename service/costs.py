@@ -7,7 +7,7 @@ network weights touched. The rates are those of the slowest path an agent runs o
 interpreted CasADi graph (while its C compiles, or without gcc), and past
 `models.chain.EXPAND_LIMIT` the MX graph. They were fitted on this project's 2-core machine,
 2026-12-16, to whole steps timed by `worldplan bench costs` (seven agents from the default
-to a predicted second, `bench/results/costs.json`), rounded up so that the prediction
+to a predicted second, `docs/data/bench/costs.json`), rounded up so that the prediction
 bounds the measured median; compiled kernels, what an agent normally runs on, are 3-6x
 faster (scratch timings of the default case: a plan 0.052 ms compiled against 0.26 ms
 interpreted, a model step 0.12 against 0.19 ms, a TD step 0.31 against 0.94 ms).
