@@ -230,7 +230,9 @@ def _parser() -> argparse.ArgumentParser:
         choices=["engine", "service", "plans", "costs", "store", "load"],
         help="what to measure",
     )
-    bench.add_argument("--output", type=Path, default=None, help="JSON file to write")
+    bench.add_argument(
+        "--output", type=Path, default=None, help="JSON file (default runs/bench/NAME.json)"
+    )
     bench.add_argument("--agents", type=int, default=16, help="load: clients, one agent each")
     bench.add_argument("--seconds", type=float, default=20.0, help="load: seconds per round")
     bench.add_argument(
