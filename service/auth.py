@@ -28,6 +28,7 @@ from pathlib import Path
 
 from starlette.types import ASGIApp, Receive, Scope, Send
 
+from models.errors import NotFound
 from service.problems import PROBLEM, problem_body
 
 ADMIN = "admin"
@@ -139,7 +140,7 @@ class AuthMiddleware:
             agent_id = match.group(1)
             owner = await self.owner(agent_id)
             if owner is not None and owner != tenant:  # as if it did not exist
-                hidden = f"agent {agent_id!r} not found"  # NotFound's words
+                hidden = str(NotFound("agent", agent_id))  # as for an agent that is not there
                 await _refuse(scope, receive, send, 404, "Not found", hidden)
                 return
         await self.app(scope, receive, send)

@@ -35,12 +35,12 @@ from service.registry import (
     AgentRegistry,
     DurableRegistry,
     MemoryRegistry,
-    RegistryFull,
     new_id,
+    reap_every,
 )
 from service.schemas import AgentCreate, AgentInfo
 from service.settings import Settings
-from service.store import MEMORY, StoreError, open_store
+from service.store import MEMORY, StoreError, check_room, open_store
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -155,8 +155,7 @@ class InProcess(AgentHost):
     async def all(self) -> list[AgentInfo]:
         def listed() -> list[AgentInfo]:
             loaded = [operations.info(a) for a in self.registry.all()]
-            kept = [operations.unloaded_info(*row) for row in self.registry.unloaded()]
-            return loaded + [info for info in kept if info is not None]
+            return loaded + operations.unloaded_infos(self.registry.unloaded())
 
         return await run_in_threadpool(listed)
 
@@ -282,10 +281,10 @@ class RayHost(AgentHost):
         self._options = settings.model_dump(mode="json", exclude={"ray", "parent_pid"})
         self._watchers: dict[str, list[Callable[[bool], None]]] = {}
         self._handles: dict[str, Any] = {}
-        self._owners: dict[str, str] = {}
-        """Each agent's tenant, as its actor told it (it never changes)."""
-        self._stop = threading.Event()
         """Actor handles by agent id: a lookup in Ray's registry costs a round trip."""
+        self._owners: dict[str, str] = {}
+        """Each agent's tenant, as its actor or the store told it (it never changes)."""
+        self._stop = threading.Event()
         self._opened = False
         restarts = -1 if durable(settings) else 0  # in memory, a dead agent is gone
         self._actor_class = ray.remote(
@@ -309,7 +308,7 @@ class RayHost(AgentHost):
         asked anything for `idle_seconds` (their actors snapshot them first; not while a
         stream is open here). Their next request starts a process that rebuilds them."""
         idle = self.settings.idle_seconds
-        while not self._stop.wait(min(max(idle / 4, 0.05), 5.0)):
+        while not self._stop.wait(reap_every(idle)):
             for agent_id, actor in list(self._handles.items()):
                 if self._watchers.get(agent_id):
                     continue
@@ -338,10 +337,9 @@ class RayHost(AgentHost):
         return sorted(self.ray.util.list_named_actors())
 
     async def create(self, request: dict, state: dict | None, owner: str = "") -> AgentInfo:
-        if not durable(self.settings) and len(self._names()) >= self.settings.max_agents:
-            # without a store, the actors are the count (a store counts exactly: its actor's
-            # registry refuses the agent in the transaction that would add it)
-            raise RegistryFull(f"at most {self.settings.max_agents} agents; delete one first")
+        if not durable(self.settings):  # the actors are the count (a store counts exactly:
+            # its actor's registry refuses the agent in the transaction that would add it)
+            check_room(len(self._names()), self.settings.max_agents)
         agent_id = new_id()
         actor = self._start(agent_id)
         try:
@@ -418,8 +416,7 @@ class RayHost(AgentHost):
         if durable(self.settings):
             running = set(names)
             kept = await asyncio.to_thread(self._read_store, lambda store: store.summaries())
-            kept = [operations.unloaded_info(*row) for row in kept if row[0] not in running]
-            listed += [info for info in kept if info is not None]
+            listed += operations.unloaded_infos(row for row in kept if row[0] not in running)
         return listed
 
     async def watch(self, agent_id: str, notify: Callable[[bool], None]) -> Callable[[], None]:

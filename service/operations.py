@@ -10,6 +10,7 @@ these through a host and never touch an agent themselves.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 from pydantic import ValidationError
@@ -92,21 +93,20 @@ def _info(agent: Agent) -> AgentInfo:
     )
 
 
-def unloaded_info(agent_id: str, owner: str, request: dict) -> AgentInfo | None:
-    """An agent the store keeps and memory does not hold, as a listing shows it: its
-    settings, and no statistics until a request brings it back (None for settings this
-    version refuses: its first request answers why)."""
-    try:
-        config = AgentCreate.model_validate(request)
-    except ValidationError:
-        return None
-    return AgentInfo(
-        agent_id=agent_id,
-        owner=owner,
-        loaded=False,
-        config=config,
-        statistics=None,
-    )
+def unloaded_infos(rows: Iterable[tuple[str, str, dict]]) -> list[AgentInfo]:
+    """Agents the store keeps and memory does not hold (id, owner and settings each), as a
+    listing shows them: their settings, and no statistics until a request brings one back.
+    One whose settings this version refuses is left out: its first request answers why."""
+    infos = []
+    for agent_id, owner, request in rows:
+        try:
+            config = AgentCreate.model_validate(request)
+        except ValidationError:
+            continue
+        infos.append(
+            AgentInfo(agent_id=agent_id, owner=owner, loaded=False, config=config, statistics=None)
+        )
+    return infos
 
 
 def _novelty_error(agent: Agent) -> float | None:

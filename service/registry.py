@@ -18,11 +18,18 @@ from service.store import (
     RegistryFull,
     StoredAgent,
     StoreError,
+    check_room,
     decode_state,
     encode_state,
 )
 
 log = logging.getLogger(__name__)
+
+
+def reap_every(idle_seconds: float) -> float:
+    """How often to look for agents idle for `idle_seconds`: a quarter of it, within 50 ms
+    and 5 s."""
+    return min(max(idle_seconds / 4, 0.05), 5.0)
 
 
 def new_id() -> str:
@@ -104,15 +111,10 @@ class MemoryRegistry(AgentRegistry):
     def _check_room(self, owner: str) -> None:
         """RegistryFull if another agent, or another of `owner`'s, would pass a limit (the
         caller holds the lock)."""
-        if len(self._agents) + sum(self._building.values()) >= self.max_agents:
-            raise RegistryFull(f"at most {self.max_agents} agents; delete one first")
-        if self.max_owned is not None:
-            owned = sum(agent.owner == owner for agent in self._agents.values())
-            if owned + self._building.get(owner, 0) >= self.max_owned:
-                raise RegistryFull(
-                    f"at most {self.max_owned} agents per tenant, and {owner!r} has them; "
-                    "delete one first"
-                )
+        agents = len(self._agents) + sum(self._building.values())
+        owned = sum(agent.owner == owner for agent in self._agents.values())
+        owned += self._building.get(owner, 0)
+        check_room(agents, self.max_agents, owned, self.max_owned, owner)
 
     def get(self, agent_id: str) -> Agent:
         try:
@@ -216,8 +218,7 @@ class DurableRegistry(MemoryRegistry):
 
     def _reap(self) -> None:
         """Every few seconds, unload the agents idle for `idle_seconds`."""
-        every = min(max(self.idle_seconds / 4, 0.05), 5.0)
-        while not self._stop.wait(every):
+        while not self._stop.wait(reap_every(self.idle_seconds)):
             for agent in self.all():
                 try:
                     self.unload_if_idle(agent)

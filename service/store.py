@@ -75,6 +75,23 @@ class RegistryFull(WorldplanError):
     """No room for another agent (of the whole service, or of one tenant)."""
 
 
+def check_room(
+    agents: int,
+    max_agents: int | None,
+    owned: int = 0,
+    max_owned: int | None = None,
+    owner: str = "",
+) -> None:
+    """`RegistryFull` if one more agent would pass the service's limit (`agents` of
+    `max_agents`) or its tenant's (`owned` of `max_owned`, `owner`'s); None: no limit."""
+    if max_agents is not None and agents >= max_agents:
+        raise RegistryFull(f"at most {max_agents} agents; delete one first")
+    if max_owned is not None and owned >= max_owned:
+        raise RegistryFull(
+            f"at most {max_owned} agents per tenant, and {owner!r} has them; delete one first"
+        )
+
+
 class StoreError(WorldplanError):
     """The store cannot be read or written; `status` is the HTTP status to answer with
     (503: unavailable; 507: full)."""
@@ -191,17 +208,10 @@ class AgentStore(ABC):
         exact however many servers share the store)."""
         with self._guarded(), self._transaction():
             self._serialise_creations()
-            if max_agents is not None:
-                ((count,),) = self._run("SELECT count(*) FROM agents")
-                if count >= max_agents:
-                    raise RegistryFull(f"at most {max_agents} agents; delete one first")
-            if max_owned is not None:
-                ((count,),) = self._run("SELECT count(*) FROM agents WHERE owner = ?", (owner,))
-                if count >= max_owned:
-                    raise RegistryFull(
-                        f"at most {max_owned} agents per tenant, and {owner!r} has them; "
-                        "delete one first"
-                    )
+            ((agents, owned),) = self._run(
+                "SELECT count(*), count(*) FILTER (WHERE owner = ?) FROM agents", (owner,)
+            )
+            check_room(agents, max_agents, owned, max_owned, owner)
             self._run(
                 "INSERT INTO agents (id, created, request, owner) VALUES (?, ?, ?, ?)",
                 (agent_id, time.time(), json.dumps(request), owner),

@@ -53,7 +53,8 @@ async def create_agent(request: Request, host: HostDep, metrics: MetricsDep) -> 
     """Create an agent: a world model, an experience network and a planner (a JSON body), or
     the agent a snapshot file holds (its media type). Built off the event loop; a client
     that hangs up before it is built leaves no agent behind."""
-    request.app.state.creations.admit(tenant_of(request.scope) or "")
+    owner = tenant_of(request.scope) or ""  # "": the server checks no tokens
+    request.app.state.creations.admit(owner)
     raw = await request.body()
     snapshot = request.headers.get("content-type", "").startswith(MEDIA_TYPE)
     state = None
@@ -62,7 +63,7 @@ async def create_agent(request: Request, host: HostDep, metrics: MetricsDep) -> 
         body = _validated(lambda: AgentCreate.model_validate(settings_json), ("snapshot",))
     else:
         body = _validated(lambda: AgentCreate.model_validate_json(raw), ())
-    created = await host.create(body.model_dump(), state, tenant_of(request.scope) or "")
+    created = await host.create(body.model_dump(), state, owner)
     if await request.is_disconnected():
         await host.delete(created.agent_id)
         metrics.forget(created.agent_id)
