@@ -287,12 +287,7 @@ class StepStream:
                 **options,
             )
         except InvalidStatus as exc:  # refused with a problem (404: no such agent)
-            response = exc.response
-            try:
-                problem = json.loads(response.body or b"{}")
-            except ValueError:
-                problem = {"detail": (response.body or b"").decode(errors="replace")}
-            raise PlannerError(response.status_code, problem) from None
+            raise _refusal(exc.response.status_code, exc.response.body or b"") from None
         self._connection: ClientConnection = self._opened.__enter__()
 
     def step(
@@ -341,12 +336,17 @@ class StepStream:
 def _checked(response: httpx.Response) -> httpx.Response:
     """The response, or PlannerError with its problem body (or its text, if not JSON)."""
     if response.status_code >= 400:
-        try:
-            problem = response.json()
-        except ValueError:
-            problem = {"detail": response.text}
-        raise PlannerError(response.status_code, problem)
+        raise _refusal(response.status_code, response.content)
     return response
+
+
+def _refusal(status: int, body: bytes) -> PlannerError:
+    """The error of a refusal: its problem body, or its text if that is not JSON."""
+    try:
+        problem = json.loads(body)
+    except ValueError:
+        problem = {"detail": body.decode(errors="replace")}
+    return PlannerError(status, problem)
 
 
 def _timings(header: str) -> dict[str, float]:
