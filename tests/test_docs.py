@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -17,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from client.local_server import free_port
+from tests.browser import CHROMIUM, MISSING, rendered
 
 TOP = Path(__file__).parents[1]
 README = (TOP / "README.md").read_text()
@@ -31,7 +31,6 @@ EXAMPLES = [
     for index, block in enumerate(re.findall(r"```python\n(.*?)```", text, flags=re.S))
 ]
 DEFAULT_URL = "http://127.0.0.1:8000"
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 SPEC = json.loads((TOP / "openapi" / "openapi.json").read_text())
 
 
@@ -93,8 +92,13 @@ def build_site(folder: Path) -> Path:
     return folder
 
 
-def test_the_site_builds_strictly_and_holds_every_setting_and_route(tmp_path):
-    site = build_site(tmp_path / "site")
+@pytest.fixture(scope="module")
+def site(tmp_path_factory) -> Path:
+    """The site, built once for the tests that read it."""
+    return build_site(tmp_path_factory.mktemp("docs") / "site")
+
+
+def test_the_site_builds_strictly_and_holds_every_setting_and_route(site):
     settings = (site / "reference" / "settings.html").read_text()
     for section in ("AgentCreate", "ModelSettings", "PlannerSettings", "ValueSettings"):
         for field in SPEC["components"]["schemas"][section]["properties"]:
@@ -107,26 +111,9 @@ def test_the_site_builds_strictly_and_holds_every_setting_and_route(tmp_path):
     assert "Status" in (site / "index.html").read_text()
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="no chromium binary (make test installs it)")
-def test_the_site_renders_offline_in_a_browser(tmp_path):
-    site = build_site(tmp_path / "site")
-    dom = subprocess.run(
-        [
-            CHROMIUM,
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-dev-shm-usage",
-            "--host-resolver-rules=MAP * ~NOTFOUND",
-            "--virtual-time-budget=10000",
-            "--dump-dom",
-            (site / "results" / "arm-ball.html").as_uri(),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-    ).stdout
+@pytest.mark.skipif(CHROMIUM is None, reason=MISSING)
+def test_the_site_renders_offline_in_a_browser(site):
+    dom = rendered((site / "results" / "arm-ball.html").as_uri(), budget_ms=10000)
     assert "md-nav" in dom and "Where the targets stand" in dom  # the theme's navigation
     images = re.findall(r'<img[^>]+src="([^"]+)"', dom)
     assert images and all((site / "results" / src).resolve().exists() for src in images)

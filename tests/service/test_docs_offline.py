@@ -6,13 +6,12 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
-import subprocess
 from pathlib import Path
 
 import pytest
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+from tests.browser import CHROMIUM, MISSING, rendered
+
 SPEC = json.loads((Path(__file__).parents[2] / "openapi" / "openapi.json").read_text())
 OPERATIONS = {
     (method, path)
@@ -21,30 +20,7 @@ OPERATIONS = {
     if method != "parameters"
 }
 
-pytestmark = pytest.mark.skipif(
-    CHROMIUM is None, reason="no chromium binary (apt-get install chromium; make test does)"
-)
-
-
-def rendered(url: str) -> str:
-    """The DOM after the page's scripts ran, every host but loopback unresolvable."""
-    return subprocess.run(
-        [
-            CHROMIUM,
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-dev-shm-usage",
-            "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
-            "--virtual-time-budget=15000",
-            "--dump-dom",
-            url,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-    ).stdout
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason=MISSING)
 
 
 def test_swagger_ui_renders_every_operation_offline(live_url):

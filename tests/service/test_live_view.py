@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import shutil
 import subprocess
 import tempfile
 import time
@@ -19,8 +18,7 @@ from websockets.sync.client import connect
 
 from client import LocalServer, PlannerClient
 from client.local_server import free_port
-
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+from tests.browser import CHROMIUM, MISSING
 
 
 def test_the_trace_notes_each_step_and_each_episode_return(planner_client):
@@ -111,7 +109,7 @@ def browser(url: str) -> Iterator[Page]:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(CHROMIUM is None, reason="no chromium binary (make test installs it)")
+@pytest.mark.skipif(CHROMIUM is None, reason=MISSING)
 def test_the_live_view_plots_an_agent_as_it_steps_and_drops_it_when_deleted(live_url):
     with PlannerClient(live_url) as planner:
         agent = planner.create_agent(state_dim=2, action_dim=1)["agent_id"]
@@ -142,7 +140,7 @@ def test_the_live_view_plots_an_agent_as_it_steps_and_drops_it_when_deleted(live
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(CHROMIUM is None, reason="no chromium binary (make test installs it)")
+@pytest.mark.skipif(CHROMIUM is None, reason=MISSING)
 def test_the_live_view_asks_a_guarded_server_for_a_token_and_shows_only_its_tenant(tmp_path):
     tokens = tmp_path / "tokens"
     tokens.write_text("alice alice-token-0123456789abcdef\nbob bob-token-0123456789abcdef\n")
