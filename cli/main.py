@@ -146,6 +146,12 @@ def _parser() -> argparse.ArgumentParser:
         help="simulator steps per action (default 1: dm-control's own step)",
     )
     run.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=0,
+        help="episodes of the frozen agent after learning (no noise, nothing learned)",
+    )
+    run.add_argument(
         "--reward-range",
         type=_reward_range,
         default=(0.0, 1.0),
@@ -195,6 +201,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     experiment.add_argument(
         "--action-repeat", type=int, default=1, help="suite: simulator steps per action (1)"
+    )
+    experiment.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=10,
+        help="suite: episodes of the frozen agent after learning, per seed (10)",
     )
     experiment.add_argument("--max-failures", type=int, default=50, help="pole-balancing")
     experiment.add_argument(
@@ -359,6 +371,7 @@ def experiment(args: argparse.Namespace) -> None:
             seeds=args.seeds or suite_experiment.Args().seeds,
             steps=args.steps,
             action_repeat=args.action_repeat,
+            eval_episodes=args.eval_episodes,
             agent=args.agent,
             runs_dir=args.runs_dir,
         ),
@@ -453,6 +466,7 @@ def _run(args: argparse.Namespace) -> None:
                 name=args.name,
                 agent=args.agent,
                 action_repeat=args.action_repeat,
+                eval_episodes=args.eval_episodes,
                 reward_range=args.reward_range,
             )
         )
@@ -463,6 +477,9 @@ def _run(args: argparse.Namespace) -> None:
             f"best {max(returns):.1f}, last three {sum(last) / len(last):.1f}; random actions "
             f"{results['random_return']:.1f} on average"
         )
+        if results["evaluation"]:
+            frozen = [round(e["return"], 1) for e in results["evaluation"]]
+            print(f"frozen agent: {frozen}, mean {sum(frozen) / len(frozen):.1f}")
     elif args.command == "agent":
         transfer(args)
     elif args.command == "experiment":

@@ -203,12 +203,14 @@ class PlannerClient:
         terminal: bool = False,
         truncated: bool = False,
         request_id: str | None = None,
+        evaluate: bool = False,
     ) -> StepReply:
         """POST /v1/agents/{agent_id}/step: learn from the transition, plan the next action;
         `truncated`: the episode ended by a time limit (not an absorbing state). With a
         `request_id`, sending the same step again (after a timeout, say) gets the same
-        reply and is not applied twice."""
-        body = _step(state, reinforcement, terminal, truncated, self._id(request_id))
+        reply and is not applied twice. With `evaluate`, act as the frozen agent: the
+        receding horizon kept, no exploration noise, nothing recorded or learned."""
+        body = _step(state, reinforcement, terminal, truncated, self._id(request_id), evaluate)
         return StepReply.from_json(self._retrying(f"/v1/agents/{agent_id}/step", body))
 
     def steps(
@@ -297,11 +299,12 @@ class StepStream:
         terminal: bool = False,
         truncated: bool = False,
         request_id: str | None = None,
+        evaluate: bool = False,
     ) -> StepReply:
-        """Send one step, wait for its answer (`request_id` as in `PlannerClient.step`)."""
-        return StepReply.from_json(
-            self._exchange(_step(state, reinforcement, terminal, truncated, request_id))
-        )
+        """Send one step, wait for its answer (`request_id` and `evaluate` as in
+        `PlannerClient.step`)."""
+        body = _step(state, reinforcement, terminal, truncated, request_id, evaluate)
+        return StepReply.from_json(self._exchange(body))
 
     def steps(
         self,
@@ -370,7 +373,7 @@ def _floats(value: float | Vector | None) -> float | list[float] | None:
     return [float(v) for v in value]
 
 
-def _step(state, reinforcement, terminal, truncated, request_id) -> dict[str, Any]:
+def _step(state, reinforcement, terminal, truncated, request_id, evaluate) -> dict[str, Any]:
     body: dict[str, Any] = {
         "state": list(map(float, state)),
         "reinforcement": _floats(reinforcement),
@@ -379,6 +382,8 @@ def _step(state, reinforcement, terminal, truncated, request_id) -> dict[str, An
     }
     if request_id is not None:
         body["request_id"] = request_id
+    if evaluate:
+        body["evaluate"] = True
     return body
 
 

@@ -37,6 +37,9 @@ step = 100000). Chosen for variety: sparse rewards (balance_sparse, pendulum, ba
 contacts (ball_in_cup, finger), more than one action (reacher 2, finger 2, cheetah 6) and
 locomotion (cheetah)."""
 LAST_EPISODES = 5
+PER_SEED = ("eval", "wall_s", "plan_ms")
+"""What results.json keeps per seed besides the learning returns (`seeds`): the frozen
+agent's returns, the learning's wall time in seconds and its median plan time in ms."""
 EPISODE_KEYS = ("return", "steps", "first_state", "last_state", "mean_abs_action")
 """What returns.json keeps of each episode besides its return (the runner's results.json,
 with its per-step trace, is large): where an episode started and ended, and how hard it
@@ -52,6 +55,9 @@ class Args:
     steps: int = 100_000
     """Simulator steps per (task, seed)."""
     action_repeat: int = 1
+    eval_episodes: int = 10
+    """Episodes of the frozen agent after learning, per seed (TD-MPC2's scores are such
+    evaluation episodes); 0 for screens that read the learning episodes only."""
     agent: dict[str, Any] = field(default_factory=dict)
     """A named override laid over the service's defaults (empty: the defaults)."""
     runs_dir: Path = Path("runs")
@@ -73,18 +79,22 @@ def _settings(args: Args, task: str, seed: int, url: str) -> dict[str, Any]:
     domain, name = _split(task)
     env = suite.load(domain, name, task_kwargs={"random": seed})
     config = runner.effective_config(url, runner.agent_body(env, seed, args.agent))
-    return {"steps": args.steps, "action_repeat": args.action_repeat, "config": config}
+    settings = {"steps": args.steps, "action_repeat": args.action_repeat, "config": config}
+    if args.eval_episodes:  # runs saved before evaluation episodes existed had none
+        settings["eval_episodes"] = args.eval_episodes
+    return settings
 
 
-def run_one(args: Args, task: str, seed: int, url: str) -> list[float]:
-    """One (task, seed): its episode returns, from the saved run if its settings match."""
+def run_one(args: Args, task: str, seed: int, url: str) -> dict[str, Any]:
+    """One (task, seed): its episode returns, the frozen agent's returns and what the run
+    cost (`COST_KEYS`), from the saved run if its settings match."""
     folder = args.runs_dir / "suite" / task / f"seed{seed}"
     saved = folder / "returns.json"
     settings = _settings(args, task, seed, url)
     if saved.exists():
         data = json.loads(saved.read_text())
         if data["settings"] == settings:
-            return data["returns"]
+            return data
     domain, name = _split(task)
     result = runner.run(
         runner.Args(
@@ -98,19 +108,47 @@ def run_one(args: Args, task: str, seed: int, url: str) -> list[float]:
             runs_dir=args.runs_dir,
             agent=args.agent,
             action_repeat=args.action_repeat,
+            eval_episodes=args.eval_episodes,
         )
     )
-    returns = [float(e["return"]) for e in result["episodes"]]
-    episodes = [{key: e[key] for key in EPISODE_KEYS} for e in result["episodes"]]
-    saved.write_text(
-        json.dumps({"settings": settings, "returns": returns, "episodes": episodes}) + "\n"
-    )
-    return returns
+    learning = result["episodes"]
+    data = {
+        "settings": settings,
+        "returns": [float(e["return"]) for e in learning],
+        "eval": [float(e["return"]) for e in result["evaluation"]],
+        "episodes": [{key: e[key] for key in EPISODE_KEYS} for e in learning],
+        "wall_s": float(sum(e["wall_s"] for e in learning)),
+        "plan_ms": float(np.nanmedian(result["trace"]["plan_ms"])),
+    }
+    saved.write_text(json.dumps(data) + "\n")
+    return data
 
 
 def score(returns_by_seed: dict[str, list[float]]) -> float:
     """Mean over seeds of each seed's mean return over its last five episodes."""
     return float(np.mean([np.mean(r[-LAST_EPISODES:]) for r in returns_by_seed.values()]))
+
+
+def _score(entry: dict[str, Any]) -> None:
+    """A task's scores beside TD-MPC2's: the last learning episodes', and the frozen
+    agent's (the mean of each seed's evaluation episodes, averaged over seeds) when every
+    seed has them; what the seeds cost, in hours of this machine and median milliseconds."""
+    target = 0.9 * entry["tdmpc2_100k"]
+    entry["score"] = score(entry["seeds"])
+    entry["within_10_percent"] = bool(entry["score"] >= target)
+    evaluated = entry.get("eval", {})
+    if evaluated and all(evaluated.get(seed) for seed in entry["seeds"]):
+        entry["eval_score"] = float(np.mean([np.mean(evaluated[s]) for s in entry["seeds"]]))
+        entry["eval_within_10_percent"] = bool(entry["eval_score"] >= target)
+    else:
+        entry.pop("eval_score", None)
+        entry.pop("eval_within_10_percent", None)
+    walls = entry.get("wall_s", {})
+    if walls:
+        entry["hours"] = float(sum(walls.values()) / 3600)
+        steps = entry["settings"]["steps"]
+        entry["step_ms"] = float(np.median([1e3 * w / steps for w in walls.values()]))
+        entry["plan_ms_median"] = float(np.median(list(entry["plan_ms"].values())))
 
 
 def run(args: Args, url: str) -> dict[str, Any]:
@@ -121,21 +159,25 @@ def run(args: Args, url: str) -> dict[str, Any]:
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "results.json"
     overrides = {"steps": args.steps, "action_repeat": args.action_repeat, "agent": args.agent}
+    if args.eval_episodes:
+        overrides["eval_episodes"] = args.eval_episodes
     for task in args.tasks:
-        seeds = {str(seed): run_one(args, task, seed, url) for seed in args.seeds}
+        runs = {str(seed): run_one(args, task, seed, url) for seed in args.seeds}
         with FileLock(folder / ".results.lock"):
             results = _read(path)
             entry = results["tasks"].setdefault(task, {"seeds": {}})
             if entry.get("settings") not in (None, overrides):
-                entry["seeds"] = {}  # other settings: these seeds are not comparable
+                for key in ("seeds", *PER_SEED):  # other settings: not comparable
+                    entry[key] = {}
             entry["settings"] = overrides
             entry["tdmpc2_100k"] = TDMPC2_100K[task]
             if "random" not in entry:
                 entry["random"] = float(np.mean(runner.random_returns(*_split(task))))
-            merged = {**entry["seeds"], **seeds}
-            entry["seeds"] = dict(sorted(merged.items(), key=lambda item: int(item[0])))
-            entry["score"] = score(entry["seeds"])
-            entry["within_10_percent"] = bool(entry["score"] >= 0.9 * entry["tdmpc2_100k"])
+            for key, column in (("seeds", "returns"), *((key, key) for key in PER_SEED)):
+                found = {s: r[column] for s, r in runs.items() if column in r}  # older: no cost
+                merged = {**entry.get(key, {}), **found}
+                entry[key] = dict(sorted(merged.items(), key=lambda item: int(item[0])))
+            _score(entry)
             _write(path, results, args.runs_dir)  # after every task: resumable
     with FileLock(folder / ".results.lock"):
         results = _read(path)
@@ -159,22 +201,35 @@ def _write(path: Path, results: dict[str, Any], runs_dir: Path) -> None:
 
 
 def summary(results: dict[str, Any]) -> str:
-    """A table row per task: score (seeds), random, TD-MPC2 at 100k."""
-    lines = ["| task | score (mean of seeds' last 5) | seeds | random | TD-MPC2 100k |"]
-    lines.append("|---|---|---|---|---|")
-    met = 0
+    """A table row per task: score (seeds), the frozen agent's, random, TD-MPC2 at 100k, and
+    what the task cost."""
+    lines = [
+        "| task | score (mean of seeds' last 5) | seeds | frozen agent (mean of seeds) | "
+        "random | TD-MPC2 100k | hours | step ms | plan ms |"
+    ]
+    lines.append("|---|---|---|---|---|---|---|---|---|")
+    met, frozen_met, hours = 0, 0, 0.0
     for task, entry in results["tasks"].items():
         per_seed = [np.mean(r[-LAST_EPISODES:]) for r in entry["seeds"].values()]
         spread = ", ".join(f"{v:.0f}" for v in per_seed)
+        frozen = f"{entry['eval_score']:.1f}" if "eval_score" in entry else ""
+        cost = (
+            f"{entry['hours']:.2f} | {entry['step_ms']:.2f} | {entry['plan_ms_median']:.2f}"
+            if "hours" in entry
+            else " | | "
+        )
         lines.append(
-            f"| {task} | {entry['score']:.1f} | {spread} | {entry['random']:.1f} | "
-            f"{entry['tdmpc2_100k']:.1f} |"
+            f"| {task} | {entry['score']:.1f} | {spread} | {frozen} | {entry['random']:.1f} | "
+            f"{entry['tdmpc2_100k']:.1f} | {cost} |"
         )
         met += entry["within_10_percent"]
+        frozen_met += entry.get("eval_within_10_percent", False)
+        hours += entry.get("hours", 0.0)
     folder = Path(results["runs_dir"]) / "suite"
     lines.append(
-        f"within 10 % of TD-MPC2's 100k score on {met} of {len(results['tasks'])} tasks; "
-        f"results in {folder / 'results.json'}, curves in {folder / 'curves.png'}"
+        f"within 10 % of TD-MPC2's 100k score on {met} of {len(results['tasks'])} tasks "
+        f"({frozen_met} frozen); {hours:.2f} hours of learning; results in "
+        f"{folder / 'results.json'}, curves in {folder / 'curves.png'}"
     )
     return "\n".join(lines)
 

@@ -30,24 +30,25 @@ class RecedingHorizon:
         self.next_plan = None
 
     def act(
-        self, state: ArrayLike, context: ArrayLike | None = None
+        self, state: ArrayLike, context: ArrayLike | None = None, explore: bool = True
     ) -> tuple[NDArray[np.float64], PlanResult]:
         """Plan from `state` and return the action to execute, with the plan behind it.
 
         The executed action is the plan's first, disturbed by Gaussian noise of standard
         deviation `exploration_noise` (footnote 1) and clipped to the bounds. The experience
-        network, if any, learns the optimised first action.
+        network, if any, learns the optimised first action. Without `explore` (a frozen
+        agent's evaluation), neither: the plan's first action, and nothing learned.
         """
         planner = self.planner
         result = planner.plan(state, context, self.next_plan)
         first = result.actions[0]
         experience = planner.experience
-        if experience is not None and self.train_experience:
+        if experience is not None and self.train_experience and explore:
             c0 = np.zeros(0) if context is None else np.asarray(context, dtype=np.float64)
             experience.train(np.asarray(state, dtype=np.float64), c0, first)
         self.next_plan = self.shifted(result)
         action = first
-        if self.exploration_noise > 0:
+        if self.exploration_noise > 0 and explore:
             action = first + self.rng.normal(0.0, self.exploration_noise, first.shape)
         return np.clip(action, planner.low, planner.high), result
 

@@ -38,6 +38,9 @@ from service.trace import Trace
 
 MAX_STREAMS = 64
 """Environments one batched step may carry."""
+EVALUATION = MAX_STREAMS
+"""The stream of evaluation steps (`Agent.step` with `evaluate`): its own previous step,
+shifted plan and context, so that evaluating never touches a learning episode."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,6 +125,8 @@ class Statistics:
     episodes: int = 0
     transitions: int = 0
     plans: int = 0
+    evaluation_steps: int = 0
+    """Steps of the frozen agent (`evaluate`), which `steps` does not count."""
     last_plan_ms: float | None = None
     created: float = field(default_factory=time.time)
 
@@ -232,11 +237,12 @@ class Agent:
         terminal: bool,
         truncated: bool = False,
         request_id: str | None = None,
+        evaluate: bool = False,
     ) -> PlanResult | None:
         """Record the transition into `state`, learn, and plan from it (None if the episode
         ended: `terminal`, or `truncated` by a time limit, which is not absorbing). A
         `request_id` equal to the last step's answers what that step answered and changes
-        nothing (`repeated`).
+        nothing (`repeated`). With `evaluate`, act as the frozen agent instead (`_evaluate`).
 
         With `learn_after_reply` the gradient steps on this transition wait in `untrained`
         for `learn` (the service calls it once the answer is sent), or for the next call:
@@ -251,12 +257,17 @@ class Agent:
             "terminal": bool(terminal),
             "truncated": bool(truncated),
         }
+        if evaluate:  # only then: the bodies of learning steps stay as they were logged
+            body["evaluate"] = True
         if (seen := self.repeated(request_id, ("step", body))) is not None:
             return seen.results[0]
         self._settle_refit()
         self.train_pending()
-        self._learn_or_wait(self._observe(s, r, terminal, truncated))
-        result = self._act(s, terminal or truncated)
+        if evaluate:
+            result = self._evaluate(s, r is None, terminal or truncated)
+        else:
+            self._learn_or_wait(self._observe(s, r, terminal, truncated))
+            result = self._act(s, terminal or truncated)
         self._answer(request_id, [result], ("step", body))
         self._logged("step", body if request_id is None else {**body, "request_id": request_id})
         return result
@@ -627,8 +638,8 @@ class Agent:
         for name in state:
             if name.startswith("streams.") and name.endswith(".cursor"):
                 k = int(name.split(".")[1])
-                if not 0 < k < MAX_STREAMS:
-                    raise ValueError(f"streams.{k}: streams are 1 to {MAX_STREAMS - 1}")
+                if not 0 < k <= EVALUATION:
+                    raise ValueError(f"streams.{k}: streams are 1 to {EVALUATION}")
                 stream = _stream_from(section(state, f"streams.{k}."))
                 self.model.replay.checked_cursor(stream.cursor)
                 self._parked[k] = stream
@@ -682,13 +693,32 @@ class Agent:
             self._end_episode()
         return starts
 
-    def _act(self, state: NDArray, ended: bool) -> PlanResult | None:
-        """Plan for the active stream from `state` (None if its episode just ended)."""
+    def _evaluate(self, state: NDArray, starts: bool, ended: bool) -> PlanResult | None:
+        """One step of the frozen agent, as TD-MPC2 and RL libraries evaluate: the receding
+        horizon kept (the shifted plan and the recurrent context of its own stream,
+        EVALUATION), no exploration noise, and nothing recorded, learned or trained, so that
+        a learning run with evaluation episodes between its own is the run without them.
+        `starts`: the step opens an episode (no reinforcement came with it). A sampling
+        solver's generator moves on, as with `plan` (the step is logged)."""
+        try:
+            self._switch(EVALUATION)
+            if self.previous is not None and (starts or ended):
+                self._reset_stream()
+            elif self.previous is not None:
+                self.model.advance_context(*self.previous)
+            self.stats.evaluation_steps += 1
+            return None if ended else self._act(state, False, explore=False)
+        finally:
+            self._switch(0)
+
+    def _act(self, state: NDArray, ended: bool, explore: bool = True) -> PlanResult | None:
+        """Plan for the active stream from `state` (None if its episode just ended);
+        `explore`: with exploration noise and the experience network learning the plan."""
         if ended:
             return None
         arch = self.model.graph.arch
         context = self.model.context if arch.context_dim else None
-        action, result = self.controller.act(state, context)
+        action, result = self.controller.act(state, context, explore)
         self.previous = (state, action)
         self._count_plan(result)
         result.actions[0] = action  # the executed action, exploration noise included
@@ -742,10 +772,14 @@ class Agent:
         self._active = k
 
     def _end_episode(self) -> None:
+        self._reset_stream()
+        self.stats.episodes += 1
+
+    def _reset_stream(self) -> None:
+        """The active stream starts afresh: no previous step, plan or context."""
         self.previous = None
         self.controller.reset()
         self.model.reset_context()
-        self.stats.episodes += 1
 
     def _count_plan(self, result: PlanResult) -> None:
         self.stats.plans += 1

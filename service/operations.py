@@ -17,7 +17,7 @@ from pydantic import ValidationError
 
 from models import validation as check
 from models.errors import InvalidArgument
-from service.agent import Agent
+from service.agent import EVALUATION, Agent
 from service.costs import MAX_BATCH_SECONDS
 from service.schemas import (
     AgentCreate,
@@ -81,6 +81,7 @@ def _info(agent: Agent) -> AgentInfo:
             episodes=stats.episodes,
             transitions=stats.transitions,
             plans=stats.plans,
+            evaluation_steps=stats.evaluation_steps,
             model_error=agent.model.error,
             last_plan_ms=stats.last_plan_ms,
             compiled=agent.planner.compiled,
@@ -115,13 +116,21 @@ def _novelty_error(agent: Agent) -> float | None:
 
 
 def step(agent: Agent, body: StepRequest) -> Done:
-    """`POST .../step`: record the transition, learn, plan, answer the next action."""
+    """`POST .../step`: record the transition, learn, plan, answer the next action (with
+    `evaluate`: act as the frozen agent, on its own stream of the trace)."""
     state, reinforcement, request_id = body.state, as_vector(body.reinforcement), body.request_id
+    ended = body.terminal or body.truncated
     (result,), error, done = _timed(
         agent,
-        lambda: [agent.step(state, reinforcement, body.terminal, body.truncated, request_id)],
+        lambda: [
+            agent.step(
+                state, reinforcement, body.terminal, body.truncated, request_id, body.evaluate
+            )
+        ],
         request_id,
-        traced=[(reinforcement, body.terminal or body.truncated)],
+        learning=not body.evaluate,
+        traced=[(reinforcement, ended)],
+        stream=EVALUATION if body.evaluate else 0,
     )
     return done(PlanResponse.from_result(result, error).model_dump_json())
 
@@ -157,13 +166,14 @@ def _timed(
     request_id: str | None = None,
     learning: bool = True,
     traced: list[tuple[list[float] | None, bool]] = (),
+    stream: int = 0,
 ):
     """`act()` (a list of plan results) under the agent's lock, timed: the results, the
     model error then, and a function that makes the `Done` of a reply. A plan's notes carry
     its time only (`learning=False`: nothing was learned, so no errors to note). A step
     sent again (`request_id`, `Agent.repeated`) answers as it did the first time and notes
     nothing. `traced`: each result's reinforcement and whether it ended its episode, noted
-    in the agent's trace (stream k for the k-th)."""
+    in the agent's trace (stream `stream` + k for the k-th)."""
     with agent.lock:
         seen = agent.repeated(request_id)
         start = time.perf_counter()
@@ -175,13 +185,13 @@ def _timed(
         if learning:
             notes = tuple(_note(result, error, agent) for result in results)
         else:
-            notes = tuple(Note(result.solve_time, None) for result in results)
+            notes = tuple(Note(_solve_time(result), None) for result in results)
         untrained = learning and agent.untrained is not None
         each_ms = 1e3 * work / max(len(results), 1)
         for k, ((reinforcement, ended), note) in enumerate(zip(traced, notes, strict=False)):
             plan_ms = None if note.solve_time is None else 1e3 * note.solve_time
             agent.trace.record(
-                k, reinforcement, ended, note.model_error, note.td_error, plan_ms, each_ms
+                stream + k, reinforcement, ended, note.model_error, note.td_error, plan_ms, each_ms
             )
 
     def done(reply: str) -> Done:
@@ -276,10 +286,14 @@ def check_cost(agent: Agent, field: str, size: int, verb: str, part) -> None:
         )
 
 
+def _solve_time(result) -> float | None:
+    return None if result is None else result.solve_time
+
+
 def _note(result, model_error: float | None, agent: Agent) -> Note:
     value = agent.value
     return Note(
-        None if result is None else result.solve_time,
+        _solve_time(result),
         model_error,
         None if value is None else value.td_error,
         "off" if value is None else value.status,

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from models.errors import InvalidArgument
 from models.persistence import prefixed, section
 from models.validation import MAX_VALUE
-from service.agent import MAX_STREAMS, Agent
+from service.agent import EVALUATION, Agent
 from service.limits import SNAPSHOT_TYPE
 from service.store import SCHEMA_VERSION, decode_state, encode_state
 
@@ -132,8 +132,8 @@ def _stream_template(agent: Agent, template: dict, state: dict) -> dict[str, NDA
     context = agent.model.context
     expected = {}
     for k in sorted(streams):
-        if not (k.isdigit() and 0 < int(k) < MAX_STREAMS):
-            raise InvalidArgument("snapshot", f"streams.{k}", f"streams are 1 to {MAX_STREAMS - 1}")
+        if not (k.isdigit() and 0 < int(k) <= EVALUATION):
+            raise InvalidArgument("snapshot", f"streams.{k}", f"streams are 1 to {EVALUATION}")
         prefix = f"streams.{k}."
         expected[prefix + "context"] = context
         expected[prefix + "cursor"] = np.zeros(2, dtype=np.int64)

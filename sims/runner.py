@@ -64,6 +64,10 @@ class Args:
     """Simulator steps each action is held for (PlaNet, Dreamer and TD-MPC2 use 2-8). The
     service sees one transition per action, with the mean reward over the repeat as its
     reinforcement; returns and budgets count simulator steps."""
+    eval_episodes: int = 0
+    """Episodes of the frozen agent after the learning ones (`evaluate` steps: the receding
+    horizon kept, no exploration noise, nothing learned), as TD-MPC2 reports its scores;
+    they do not count against `steps`."""
     reward_range: tuple[float, float] = (0.0, 1.0)
     """The lowest and highest reward per step; the service's reinforcement is the reward
     scaled from this range into its [0, 1] (clipped). dm-control's rewards are in [0, 1]
@@ -72,6 +76,8 @@ class Args:
     def __post_init__(self) -> None:
         if not isinstance(self.action_repeat, int) or not 1 <= self.action_repeat <= 100:
             raise ValueError(f"action_repeat={self.action_repeat!r}: must be an integer 1-100")
+        if not isinstance(self.eval_episodes, int) or not 0 <= self.eval_episodes <= 1000:
+            raise ValueError(f"eval_episodes={self.eval_episodes!r}: must be an integer 0-1000")
         low, high = self.reward_range
         if not (np.isfinite(low) and np.isfinite(high) and low < high):
             raise ValueError(f"reward_range={self.reward_range!r}: must be finite, low < high")
@@ -186,6 +192,10 @@ def run(args: Args, observe: Observer | None = None) -> dict[str, Any]:
                     total += result["steps"]
                     result["wall_s"] = time.perf_counter() - started
                     episodes.append(result)
+            evaluation = [
+                _episode(env, planner, agent, args, total, None, None, k, evaluate=True)
+                for k in range(args.eval_episodes)
+            ]
             statistics = planner.get_agent(agent)["statistics"]
         finally:
             planner.delete_agent(agent)  # a run leaves nothing on a shared server
@@ -196,6 +206,7 @@ def run(args: Args, observe: Observer | None = None) -> dict[str, Any]:
         "commit": _commit(),
         "finished": datetime.now(UTC).isoformat(timespec="seconds"),
         "episodes": episodes,
+        "evaluation": evaluation,
         "environment_steps": total,
         "statistics": statistics,
         "trace": trace,
@@ -253,16 +264,19 @@ def _commit() -> str | None:
 
 
 def _episode(
-    env, planner, agent, args, total, trace, progress, episode, observe=None
+    env, planner, agent, args, total, trace, progress, episode, observe=None, evaluate=False
 ) -> dict[str, Any]:
     """One episode: step the task with the service's actions until it ends. Besides the
     return, it keeps the first and the last state and the mean |action| per simulator step
-    (in the action's units): where an episode failed, whether the plan sat still or moved."""
+    (in the action's units): where an episode failed, whether the plan sat still or moved.
+    `evaluate`: an episode of the frozen agent, after `total` learning steps, neither
+    budgeted, traced nor shown."""
     time_step = env.reset()
     first = flatten(time_step.observation)
-    reply = planner.step(agent, first, None)
+    reply = planner.step(agent, first, None, evaluate=evaluate)
     episode_return, steps, action_size = 0.0, 0, 0.0
-    while not time_step.last() and (args.steps is None or total + steps < args.steps):
+    budget = None if evaluate else args.steps
+    while not time_step.last() and (budget is None or total + steps < budget):
         rewards = []
         for _ in range(args.action_repeat):
             time_step = env.step(np.asarray(reply.action))
@@ -279,7 +293,10 @@ def _episode(
             args.reinforcement(rewards),
             terminal=time_step.last() and time_step.discount == 0,  # the task ended
             truncated=time_step.last() and time_step.discount != 0,  # its time limit
+            evaluate=evaluate,
         )
+        if evaluate:
+            continue
         if observe is not None and reply.action is not None:
             observe(agent, episode, steps, state, reply)
         trace["model_error"].append(reply.model_error if reply.model_error is not None else np.nan)

@@ -228,10 +228,13 @@ CostToGoState = Literal["off", "learning", "refitting", "ready"]
 class AgentStatistics(BaseModel):
     """What an agent has done so far."""
 
-    steps: int
+    steps: int = Field(description="Steps learned from (evaluation steps not counted)")
     episodes: int
     transitions: int
     plans: int
+    evaluation_steps: int = Field(
+        0, description="Steps of the frozen agent (`evaluate: true`): nothing learned"
+    )
     model_error: float | None
     last_plan_ms: float | None
     compiled: bool = Field(description="The planner runs compiled C (JIT builds in background)")

@@ -34,6 +34,7 @@ class StepRequest(Body):
                 {"state": [0.0, 1.0, 0.0, 0.2, -0.1], "reinforcement": None},
                 {"state": [0.0, 1.0, 0.0, 0.2, -0.1], "reinforcement": 0.8},
                 {"state": [0.0, 1.0, 0.0, 0.2, -0.1], "reinforcement": 0.1, "terminal": True},
+                {"state": [0.0, 1.0, 0.0, 0.2, -0.1], "reinforcement": 0.8, "evaluate": True},
             ]
         }
     )
@@ -47,6 +48,12 @@ class StepRequest(Body):
         False, description="The episode ended by a time limit: `state` is not absorbing"
     )
     request_id: RequestId | None = Field(None, description=REQUEST_ID)
+    evaluate: bool = Field(
+        False,
+        description="Act as the frozen agent, as evaluation episodes do: the receding "
+        "horizon kept (shifted plan and context, on a stream of its own), no exploration "
+        "noise, and nothing recorded or learned",
+    )
 
 
 class BatchStepRequest(Body):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from experiments import suite
@@ -13,7 +14,9 @@ from sims import runner
 
 @pytest.mark.slow
 def test_a_short_suite_writes_its_results_and_resumes(tmp_path, live_url, monkeypatch):
-    args = suite.Args(tasks=("cartpole-balance",), seeds=(1, 0), steps=40, runs_dir=tmp_path)
+    args = suite.Args(
+        tasks=("cartpole-balance",), seeds=(1, 0), steps=40, eval_episodes=1, runs_dir=tmp_path
+    )
     results = suite.run(args, live_url)
     saved = json.loads((tmp_path / "suite" / "results.json").read_text())
     entry = saved["tasks"]["cartpole-balance"]
@@ -22,6 +25,11 @@ def test_a_short_suite_writes_its_results_and_resumes(tmp_path, live_url, monkey
     assert all(len(returns) == 1 and 0 < returns[0] <= 40 for returns in entry["seeds"].values())
     assert entry["score"] == pytest.approx((entry["seeds"]["0"][0] + entry["seeds"]["1"][0]) / 2)
     assert 0 < entry["random"] < 1000
+    assert list(entry["eval"]) == ["0", "1"]  # the frozen agent's episode, a whole one
+    assert all(len(frozen) == 1 and 0 < frozen[0] <= 1000 for frozen in entry["eval"].values())
+    assert entry["eval_score"] == pytest.approx(np.mean([r[0] for r in entry["eval"].values()]))
+    assert entry["hours"] == pytest.approx(sum(entry["wall_s"].values()) / 3600)
+    assert entry["step_ms"] > 0 and entry["plan_ms_median"] > 0
     kept = json.loads((tmp_path / "suite/cartpole-balance/seed0/returns.json").read_text())
     (episode,) = kept["episodes"]
     assert episode["return"] == kept["returns"][0] and episode["steps"] == 40

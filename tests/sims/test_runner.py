@@ -41,6 +41,22 @@ def test_runner_steps_a_suite_task_through_the_service(tmp_path, live_url):
 
 
 @pytest.mark.slow
+def test_evaluation_episodes_follow_the_learning_and_learn_nothing(tmp_path, live_url):
+    args = Args("cartpole", "balance", steps=60, eval_episodes=1, url=live_url, runs_dir=tmp_path)
+    results = run(args)
+    (frozen,) = results["evaluation"]
+    assert frozen["steps"] == 1000 and 0 < frozen["return"] <= 1000  # a whole episode
+    stats = results["statistics"]
+    assert (stats["transitions"], stats["evaluation_steps"]) == (60, 1001)
+    assert len(results["trace"]["plan_ms"]) == 60  # the learning steps' only
+
+
+def test_a_bad_number_of_evaluation_episodes_is_refused():
+    with pytest.raises(ValueError, match=r"eval_episodes=-1: must be an integer 0-1000"):
+        Args("cartpole", "balance", eval_episodes=-1)
+
+
+@pytest.mark.slow
 def test_runner_is_reproducible_from_the_seed(tmp_path, live_url):
     first = run(Args("cartpole", "swingup", steps=40, seed=3, url=live_url, runs_dir=tmp_path))
     again = run(Args("cartpole", "swingup", steps=40, seed=3, url=live_url, runs_dir=tmp_path))
