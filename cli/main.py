@@ -41,7 +41,17 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"worldplan {version()}")
     commands = parser.add_subparsers(dest="command", required=True)
+    _serve_command(commands)
+    _openapi_command(commands)
+    _run_command(commands)
+    _agent_command(commands)
+    _experiment_command(commands)
+    _bench_command(commands)
+    return parser
 
+
+def _serve_command(commands) -> None:
+    """`worldplan serve`: its flags, each over a WORLDPLAN_* variable."""
     serve = commands.add_parser(
         "serve", help="run the planning service (uvicorn)", formatter_class=_Help
     )
@@ -54,6 +64,12 @@ def _parser() -> argparse.ArgumentParser:
         help="uvicorn worker processes: 1, as agents live in one process, unless --ray",
     )
     serve.add_argument("--log-level", default=None, help="uvicorn log level")
+    _store_flags(serve)
+    _security_flags(serve)
+
+
+def _store_flags(serve) -> None:
+    """Where `worldplan serve` keeps its agents, and how."""
     serve.add_argument(
         "--data",
         default=None,
@@ -84,6 +100,10 @@ def _parser() -> argparse.ArgumentParser:
         "(default NORMAL)",
     )
 
+
+def _security_flags(serve) -> None:
+    """Who may reach `worldplan serve`, what each tenant may ask of it, how long an idle
+    agent stays in memory."""
     serve.add_argument(
         "--tokens",
         default=None,
@@ -117,11 +137,17 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--ssl-certfile", default=None, help="TLS: the certificate (PEM)")
     serve.add_argument("--ssl-keyfile", default=None, help="TLS: its private key (PEM)")
 
+
+def _openapi_command(commands) -> None:
+    """`worldplan openapi`."""
     spec = commands.add_parser(
         "openapi", help="write the OpenAPI contract generated from the app", formatter_class=_Help
     )
     spec.add_argument("--output", type=Path, default=Path("openapi/openapi.json"))
 
+
+def _run_command(commands) -> None:
+    """`worldplan run DOMAIN TASK` and `worldplan run gym:ENV_ID`."""
     run = commands.add_parser(
         "run",
         help="run a dm-control suite task or a Gymnasium environment through the service",
@@ -165,6 +191,9 @@ def _parser() -> argparse.ArgumentParser:
         help='extra agent fields as JSON, e.g. \'{"planner": {"horizon": 8}}\'',
     )
 
+
+def _agent_command(commands) -> None:
+    """`worldplan agent export|import`."""
     agent = commands.add_parser(
         "agent", help="export an agent to a snapshot file, or import one", formatter_class=_Help
     )
@@ -175,6 +204,9 @@ def _parser() -> argparse.ArgumentParser:
         "--output", type=Path, default=None, help="export: the file (default agent-ID.npz)"
     )
 
+
+def _experiment_command(commands) -> None:
+    """`worldplan experiment NAME`."""
     experiment = commands.add_parser(
         "experiment", help="reproduce an experiment of the paper", formatter_class=_Help
     )
@@ -234,6 +266,9 @@ def _parser() -> argparse.ArgumentParser:
         "--runs-dir", type=Path, default=Path("runs"), help="where results go (default runs/)"
     )
 
+
+def _bench_command(commands) -> None:
+    """`worldplan bench TARGET`."""
     bench = commands.add_parser(
         "bench", help="run a benchmark, print a table, write JSON", formatter_class=_Help
     )
@@ -250,7 +285,6 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "--ray", action="store_true", help="load: also a server with --ray, side by side"
     )
-    return parser
 
 
 def serve(args: argparse.Namespace) -> None:
@@ -301,9 +335,7 @@ def _seeds(text: str) -> tuple[int, ...]:
 
 
 def _probes_args(args: argparse.Namespace, plan_probes):
-    """`worldplan experiment probes`' settings, or None for the other experiments."""
-    if args.name != "probes":
-        return None
+    """`worldplan experiment probes`' settings."""
     if args.tasks is not None and len(args.tasks) != 1:
         raise SystemExit(f"--tasks: probes runs one task, not {list(args.tasks)}")
     defaults = plan_probes.Args()
@@ -326,58 +358,13 @@ def experiment(args: argparse.Namespace) -> None:
     if args.video:  # MuJoCo reads this when dm_control is first imported
         os.environ.setdefault("MUJOCO_GL", "egl")
     from client import LocalServer
-    from experiments import (
-        arm_ball_experiment,
-        arm_ball_seeds,
-        cartpole_curves,
-        plan_probes,
-        pole_balancing,
-    )
-    from experiments import suite as suite_experiment
-    from sims.runner import merged
+    from experiments import arm_ball_seeds
 
     if args.agent and args.name == "cartpole":
         raise SystemExit("--agent: the cartpole experiment's configurations set their own agents")
-
-    module, settings = {
-        "pole-balancing": (
-            pole_balancing,
-            pole_balancing.Args(
-                seed=args.seed,
-                max_failures=args.max_failures,
-                runs_dir=args.runs_dir,
-                agent=merged(pole_balancing.Args().agent, args.agent),
-            ),
-        ),
-        "arm-ball": (
-            arm_ball_experiment,
-            arm_ball_experiment.Args(
-                seed=args.seed,
-                learn_episodes=60 if args.episodes is None else args.episodes,
-                video=args.video,
-                runs_dir=args.runs_dir,
-                agent=merged(arm_ball_experiment.default_agent(), args.agent),
-            ),
-        ),
-        "cartpole": (
-            cartpole_curves,
-            cartpole_curves.Args(seed=args.seed, runs_dir=args.runs_dir),
-        ),
-        "probes": (plan_probes, _probes_args(args, plan_probes)),
-    }.get(args.name) or (
-        suite_experiment,
-        suite_experiment.Args(
-            tasks=args.tasks or tuple(suite_experiment.TDMPC2_100K),
-            seeds=args.seeds or suite_experiment.Args().seeds,
-            steps=args.steps,
-            action_repeat=args.action_repeat,
-            eval_episodes=args.eval_episodes,
-            agent=args.agent,
-            runs_dir=args.runs_dir,
-        ),
-    )
     if args.rows is not None and (args.name != "arm-ball" or args.seeds is None):
         raise SystemExit("--rows: only for arm-ball with --seeds")
+    module, settings = _experiment_settings(args)
     if args.name == "arm-ball" and args.seeds is not None:  # its workers start their servers
         rows = arm_ball_seeds.ROWS
         if args.rows is not None:
@@ -390,6 +377,48 @@ def experiment(args: argparse.Namespace) -> None:
         return
     with LocalServer() if args.url is None else nullcontext(args.url) as url:
         print(module.summary(module.run(settings, url)))
+
+
+def _experiment_settings(args: argparse.Namespace) -> tuple:
+    """The experiment's module and its `Args` from the flags (each module has `run(settings,
+    url)` and `summary(results)`)."""
+    from experiments import (
+        arm_ball_experiment,
+        cartpole_curves,
+        plan_probes,
+        pole_balancing,
+    )
+    from experiments import suite as suite_experiment
+    from sims.runner import merged
+
+    if args.name == "pole-balancing":
+        return pole_balancing, pole_balancing.Args(
+            seed=args.seed,
+            max_failures=args.max_failures,
+            runs_dir=args.runs_dir,
+            agent=merged(pole_balancing.Args().agent, args.agent),
+        )
+    if args.name == "arm-ball":
+        return arm_ball_experiment, arm_ball_experiment.Args(
+            seed=args.seed,
+            learn_episodes=60 if args.episodes is None else args.episodes,
+            video=args.video,
+            runs_dir=args.runs_dir,
+            agent=merged(arm_ball_experiment.default_agent(), args.agent),
+        )
+    if args.name == "cartpole":
+        return cartpole_curves, cartpole_curves.Args(seed=args.seed, runs_dir=args.runs_dir)
+    if args.name == "probes":
+        return plan_probes, _probes_args(args, plan_probes)
+    return suite_experiment, suite_experiment.Args(
+        tasks=args.tasks or tuple(suite_experiment.TDMPC2_100K),
+        seeds=args.seeds or suite_experiment.Args().seeds,
+        steps=args.steps,
+        action_repeat=args.action_repeat,
+        eval_episodes=args.eval_episodes,
+        agent=args.agent,
+        runs_dir=args.runs_dir,
+    )
 
 
 def write_openapi(output: Path) -> None:
@@ -450,60 +479,56 @@ def _reward_range(text: str) -> tuple[float, float]:
 
 
 def _run(args: argparse.Namespace) -> None:
-    if args.command == "serve":
-        serve(args)
-    elif args.command == "run":
-        from sims.runner import Args, run
+    commands = {
+        "serve": serve,
+        "run": run_simulation,
+        "agent": transfer,
+        "experiment": experiment,
+        "openapi": lambda args: write_openapi(args.output),
+        "bench": bench,
+    }
+    commands[args.command](args)
 
-        results = run(
-            Args(
-                domain=args.domain,
-                task=args.task,
-                episodes=args.episodes,
-                steps=args.steps,
-                seed=args.seed,
-                url=args.url,
-                name=args.name,
-                agent=args.agent,
-                action_repeat=args.action_repeat,
-                eval_episodes=args.eval_episodes,
-                reward_range=args.reward_range,
-            )
-        )
-        returns = [round(e["return"], 1) for e in results["episodes"]]
-        print(f"returns per episode: {returns}; results and plots in {results['folder']}")
-        last = [e["return"] for e in results["episodes"]][-3:]
-        print(
-            f"best {max(returns):.1f}, last three {sum(last) / len(last):.1f}; random actions "
-            f"{results['random_return']:.1f} on average"
-        )
-        if results["evaluation"]:
-            frozen = [round(e["return"], 1) for e in results["evaluation"]]
-            print(f"frozen agent: {frozen}, mean {sum(frozen) / len(frozen):.1f}")
-    elif args.command == "agent":
-        transfer(args)
-    elif args.command == "experiment":
-        experiment(args)
-    elif args.command == "openapi":
-        write_openapi(args.output)
-    elif args.command == "bench":
-        if args.target == "engine":
-            from bench import engine as bench_module
-        elif args.target == "plans":
-            from bench import plans as bench_module
-        elif args.target == "costs":
-            from bench import costs as bench_module
-        elif args.target == "store":
-            from bench import store as bench_module
-        elif args.target == "load":
-            from bench import load
 
-            output = args.output or Path("runs/bench/load.json")
-            load.main(output, args.agents, args.seconds, args.ray)
-            return
-        else:
-            from bench import service as bench_module
-        bench_module.main(args.output or Path(f"runs/bench/{args.target}.json"))
+def run_simulation(args: argparse.Namespace) -> None:
+    """`worldplan run`: one task through the service; prints the returns and where they are."""
+    from sims.runner import Args, run
+
+    results = run(
+        Args(
+            domain=args.domain,
+            task=args.task,
+            episodes=args.episodes,
+            steps=args.steps,
+            seed=args.seed,
+            url=args.url,
+            name=args.name,
+            agent=args.agent,
+            action_repeat=args.action_repeat,
+            eval_episodes=args.eval_episodes,
+            reward_range=args.reward_range,
+        )
+    )
+    returns = [round(e["return"], 1) for e in results["episodes"]]
+    print(f"returns per episode: {returns}; results and plots in {results['folder']}")
+    last = [e["return"] for e in results["episodes"]][-3:]
+    print(
+        f"best {max(returns):.1f}, last three {sum(last) / len(last):.1f}; random actions "
+        f"{results['random_return']:.1f} on average"
+    )
+    if results["evaluation"]:
+        frozen = [round(e["return"], 1) for e in results["evaluation"]]
+        print(f"frozen agent: {frozen}, mean {sum(frozen) / len(frozen):.1f}")
+
+
+def bench(args: argparse.Namespace) -> None:
+    """`worldplan bench TARGET`: the benchmark's table, its JSON in runs/bench/ by default."""
+    module = importlib.import_module(f"bench.{args.target}")
+    if args.target == "load":
+        output = args.output or Path("runs/bench/load.json")
+        module.main(output, args.agents, args.seconds, args.ray)
+    else:
+        module.main(args.output or Path(f"runs/bench/{args.target}.json"))
 
 
 if __name__ == "__main__":

@@ -93,7 +93,7 @@ def run(args: Args, url: str) -> dict[str, Any]:
     body = {"state_dim": 5, "action_dim": 1, "seed": args.seed, **args.agent}
     with PlannerClient(url) as planner:
         learner, failures, learn_steps, lengths = _learn(planner, body, args)
-        evaluation, causes, trace = _evaluate(planner, body, learner, args)
+        evaluation, causes, trace = _evaluate(planner, learner, args)
         planner.delete_agent(learner)  # leave a shared service as it was found
     rng = np.random.default_rng(args.seed)
     baseline = [
@@ -149,30 +149,25 @@ def _learn(planner: PlannerClient, body: dict[str, Any], args: Args) -> tuple:
     return learner, failures, learn_steps, lengths
 
 
-def _evaluate(planner: PlannerClient, body: dict[str, Any], learner: str, args: Args) -> tuple:
-    """`evaluation_runs` trials of a frozen copy of the learner: their lengths, how each
-    failed, and the first run's trace."""
-    # Exploration noise is for learning; the frozen agent plays its plans as they are.
-    greedy = {**body.get("planner", {}), "exploration_noise": 0.0}
-    frozen = planner.create_agent(**{**body, "planner": greedy, "learning": False})["agent_id"]
-    planner.wait_settled(frozen)
-    planner.put_model(frozen, planner.get_model(learner))
+def _evaluate(planner: PlannerClient, learner: str, args: Args) -> tuple:
+    """`evaluation_runs` trials of the learner frozen (`evaluate` steps: its plans played as
+    they are, without exploration noise, nothing learned): their lengths, how each failed,
+    and the first run's trace."""
     evaluation, causes = [], []
     trace: dict[str, list[float]] = {"cart_position": [], "cart_velocity": [], "lean": []}
-    with planner.stream(frozen) as stream:
+    with planner.stream(learner) as stream:
 
         def act(state, reinforcement, terminal):
             if not evaluation and len(trace["lean"]) < TRACE_STEPS:  # the first run
                 trace["cart_position"].append(state[0])
                 trace["cart_velocity"].append(state[3])
                 trace["lean"].append(math.atan2(state[2], state[1]))
-            return stream.step(state, reinforcement, terminal).action
+            return stream.step(state, reinforcement, terminal, evaluate=True).action
 
         for k in tqdm(range(args.evaluation_runs), desc="evaluation", unit="run"):
             env = environment(args.seed + 1000 + k)
             evaluation.append(trial(env, act, args.balance_steps))
             causes.append(failure(env.physics))
-    planner.delete_agent(frozen)
     return evaluation, causes, trace
 
 
