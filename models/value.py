@@ -204,7 +204,46 @@ class ValueGraph:
         and of each drawn action's (1 - gamma) c(f(s, a)) + gamma nu_target(f(s, a)),
         each backup raised by `margin` before the comparison.
         """
-        ns, nr, m, b, n = self.state_dim, reinforcement_dim, max_terms, batch_size, n_step
+        one, model_inputs = self._td_error(
+            reinforcement_dim, max_terms, n_step, step, model_actions, margin
+        )
+        b, n = batch_size, n_step
+        shared_names = SHARED_INPUTS[: 4 + len(model_inputs[:2])]
+        names = BATCH_INPUTS[: 6 + len(model_inputs[2:])]
+        sizes = {one.name_in(i): one.size_in(i) for i in range(one.n_in())}
+        columns = {"S": b, "A": model_actions * b}  # the others: n next transitions each
+        shared = [ca.MX.sym(name, *sizes[name]) for name in shared_names]
+        batch = [ca.MX.sym(name, sizes[name][0], columns.get(name, n * b)) for name in names]
+        stage = [ca.MX.sym(name, *sizes[name]) for name in STAGE_INPUTS]
+        # The batch is a loop over the compiled one-sample graph (no reverse mode through
+        # the loop itself): expanding the whole batch took a minute to build.
+        errors, grads = one.map(b, "serial")(*shared, *batch, *stage)
+        loss = 0.5 * ca.sumsqr(errors) / b
+        gradient = ca.sum2(grads) / b
+        function = ca.Function(
+            f"td_loss_x{b}_n{n}"
+            + (f"_k{model_actions}" if model_inputs else "")
+            + ("_margin" if model_inputs and margin else ""),
+            [*shared, *batch, *stage],
+            [loss, gradient, errors],
+            [*shared_names, *names, *STAGE_INPUTS],
+            ["loss", "grad", "errors"],
+        )
+        return function
+
+    def _td_error(
+        self,
+        reinforcement_dim: int,
+        max_terms: int,
+        n_step: int,
+        step: ca.Function | None,
+        model_actions: int,
+        margin: float,
+    ) -> tuple[ca.Function, list[ca.SX]]:
+        """One sample's TD error and the gradient of its half square in phi (`td_loss`'s
+        target, for one sample), and the world model's inputs it takes (theta, norm, A;
+        none without backups)."""
+        ns, nr, m, n = self.state_dim, reinforcement_dim, max_terms, n_step
         phi, phi_target = ca.SX.sym("phi", self.n_weights), ca.SX.sym("phi_target", self.n_weights)
         mean, std = ca.SX.sym("s_mean", ns), ca.SX.sym("s_std", ns)
         s, s1, r = ca.SX.sym("s", ns), ca.SX.sym("s1", ns, n), ca.SX.sym("r", nr, n)
@@ -240,49 +279,14 @@ class ValueGraph:
             model_inputs = [theta, norm, actions]
         error = self.expression(s, phi, mean, std) - td_target
         half_square = 0.5 * error**2
-        one = ca.Function(  # one sample's TD error and the gradient of its half square
-            "td_error",
-            [phi, phi_target, mean, std, *model_inputs[:2], s, s1, r, done, valid, explore]
-            + model_inputs[2:]
-            + [target, g, C, targets, w, delta, gamma],
-            [error, ca.gradient(half_square, phi)],
+        inputs = [phi, phi_target, mean, std, *model_inputs[:2], s, s1, r, done, valid, explore]
+        inputs += [*model_inputs[2:], target, g, C, targets, w, delta, gamma]
+        names = [*SHARED_INPUTS[: 4 + len(model_inputs[:2])]]
+        names += [*BATCH_INPUTS[: 6 + len(model_inputs[2:])], *STAGE_INPUTS]
+        one = ca.Function(
+            "td_error", inputs, [error, ca.gradient(half_square, phi)], names, ["error", "grad"]
         ).expand("td_error", {"cse": True})
-        names = ["S", "S1", "R", "done", "valid", "explore"]
-        widths = [b, n * b, n * b, n * b, n * b, n * b]
-        heights = [ns, ns, nr, 1, 1, 1]
-        if model_inputs:
-            names, widths = [*names, "A"], [*widths, model_actions * b]
-            heights.append(model_inputs[2].shape[0])
-        batch = [
-            ca.MX.sym(name, rows, width)
-            for name, rows, width in zip(names, heights, widths, strict=True)
-        ]
-        shared_symbols = [phi, phi_target, mean, std, *model_inputs[:2]]
-        shared_names = ["phi", "phi_target", "s_mean", "s_std", "theta", "norm"]
-        shared_names = shared_names[: len(shared_symbols)]
-        shared = [
-            ca.MX.sym(name, *x.shape) for name, x in zip(shared_names, shared_symbols, strict=True)
-        ]
-        stage_names = ["reinf_target", "g", "C", "targets", "w", "reinf_delta", "gamma"]
-        stage = [
-            ca.MX.sym(name, *x.shape)
-            for name, x in zip(stage_names, (target, g, C, targets, w, delta, gamma), strict=True)
-        ]
-        # The batch is a loop over the compiled one-sample graph (no reverse mode through
-        # the loop itself): expanding the whole batch took a minute to build.
-        errors, grads = one.map(b, "serial")(*shared, *batch, *stage)
-        loss = 0.5 * ca.sumsqr(errors) / b
-        gradient = ca.sum2(grads) / b
-        function = ca.Function(
-            f"td_loss_x{b}_n{n}"
-            + (f"_k{model_actions}" if model_inputs else "")
-            + ("_margin" if model_inputs and margin else ""),
-            [*shared, *batch, *stage],
-            [loss, gradient, errors],
-            [*shared_names, *names, *stage_names],
-            ["loss", "grad", "errors"],
-        )
-        return function
+        return one, model_inputs
 
     @owned
     def td_steps(self, count: int, loss: ca.Function) -> ca.Function:
@@ -338,8 +342,13 @@ class ValueGraph:
         )
 
 
+SHARED_INPUTS = ("phi", "phi_target", "s_mean", "s_std", "theta", "norm")
+"""The TD loss's inputs shared by the batch's samples (theta and norm with backups only)."""
 BATCH_INPUTS = ("S", "S1", "R", "done", "valid", "explore", "A")
-"""The TD loss's inputs that hold a batch (the others are fixed over a call)."""
+"""The TD loss's inputs that hold a batch (the others are fixed over a call; A with backups
+only)."""
+STAGE_INPUTS = ("reinf_target", "g", "C", "targets", "w", "reinf_delta", "gamma")
+"""The TD loss's stage arrays and discount."""
 TD_FIELDS = ("states", "next_states", "reinforcements", "terminals")
 """What a TD batch reads of the replay."""
 

@@ -177,7 +177,7 @@ class Agent:
         self.on_delete: list[Callable[[], None]] = []
         """Called once the agent is deleted (open streams close themselves)."""
         self.model = WorldModel(config.model)
-        low, high = config.planner.bounds(config.model.action_dim)
+        self._bounds = low, high = config.planner.bounds(config.model.action_dim)
         self.experience = (
             ExperienceNetwork(
                 config.experience,
@@ -189,17 +189,7 @@ class Agent:
             if config.experience is not None
             else None
         )
-        self.value = ValueFunction(config.value, config.model.state_dim) if config.value else None
-        self._bounds = (low, high)
-        if self.value is not None:  # its TD kernel compiles with the others, before step 1
-            if config.value.model_actions > 0 and self.model.graph.arch.context_dim > 0:
-                raise InvalidArgument(
-                    "value.model_actions",
-                    config.value.model_actions,
-                    "needs a feed-forward world model without observe_change",
-                )
-            terms = config.planner.max_objective_terms
-            self.value.prepare(config.model.reinforcement_dim, terms, self._backup())
+        self.value = self._value_function()
         self.planner = Planner(
             self.model, config.planner, config.objective, self.experience, self.value
         )
@@ -227,6 +217,24 @@ class Agent:
         """The service's predicted cost of one step of these settings, once asked for."""
         self.answered: Answered | None = None
         """The last step that came with a `request_id`, and what it answered."""
+
+    def _value_function(self) -> ValueFunction | None:
+        """J, if asked for, its TD kernel prepared to compile with the others before step 1."""
+        config = self.config
+        if config.value is None:
+            return None
+        if config.value.model_actions > 0 and self.model.graph.arch.context_dim > 0:
+            raise InvalidArgument(
+                "value.model_actions",
+                config.value.model_actions,
+                "needs a feed-forward world model without observe_change",
+            )
+        value = ValueFunction(config.value, config.model.state_dim)
+        self.value = value  # `_backup` reads it
+        value.prepare(
+            config.model.reinforcement_dim, config.planner.max_objective_terms, self._backup()
+        )
+        return value
 
     # ---- what the routes call ---------------------------------------------------------
 
@@ -287,21 +295,7 @@ class Agent:
         plan. A bad entry refuses the whole batch before anything changes; `request_id` as
         in `step`."""
         self._alive()
-        if not 1 <= len(states) <= MAX_STREAMS:
-            raise InvalidArgument("states", f"{len(states)} states", f"1 to {MAX_STREAMS}")
-        for name, values in (
-            ("reinforcements", reinforcements),
-            ("terminals", terminals),
-            ("truncated", truncated),
-        ):
-            if len(values) != len(states):
-                raise InvalidArgument(
-                    name, f"{len(values)} entries", f"one per state ({len(states)})"
-                )
-        rows = [
-            self._checked(s, r, f"states.{k}", f"reinforcements.{k}")
-            for k, (s, r) in enumerate(zip(states, reinforcements, strict=True))
-        ]
+        rows = self._checked_batch(states, reinforcements, terminals, truncated)
         body = {
             "states": [s.tolist() for s, _ in rows],
             "reinforcements": [None if r is None else r.tolist() for _, r in rows],
@@ -671,6 +665,25 @@ class Agent:
             else check.array(reinforcement_name, reinforcement, (arch.reinforcement_dim,))
         )
         return s, r
+
+    def _checked_batch(self, states, reinforcements, terminals, truncated) -> list[tuple]:
+        """A batched step's (state, reinforcement) rows, checked, with one entry of each
+        list per state."""
+        if not 1 <= len(states) <= MAX_STREAMS:
+            raise InvalidArgument("states", f"{len(states)} states", f"1 to {MAX_STREAMS}")
+        for name, values in (
+            ("reinforcements", reinforcements),
+            ("terminals", terminals),
+            ("truncated", truncated),
+        ):
+            if len(values) != len(states):
+                raise InvalidArgument(
+                    name, f"{len(values)} entries", f"one per state ({len(states)})"
+                )
+        return [
+            self._checked(s, r, f"states.{k}", f"reinforcements.{k}")
+            for k, (s, r) in enumerate(zip(states, reinforcements, strict=True))
+        ]
 
     def _validate(self, transitions: list[tuple[NDArray, ...]]) -> None:
         """Refuse, before anything is recorded, what the model would refuse to record of

@@ -113,16 +113,10 @@ def _loopback(host: str) -> bool:
         return False
 
 
-def serve(flags: dict[str, Any], version: str) -> None:
-    """Open the store, bring every stored agent back, then run uvicorn on the app; `flags`
-    (None: not given) go over the WORLDPLAN_* settings."""
-
-    remove_stale_partials()  # libraries half-written by a compiler killed with its server
-    # uvicorn shuts down gracefully on SIGTERM, then raises the signal again under the
-    # handler it found: this one makes that a clean exit (status 0) rather than death by
-    # signal (-15).
-    signal.signal(signal.SIGTERM, _exit_cleanly)
-
+def _settled(flags: dict[str, Any]) -> tuple[Settings, str | None]:
+    """The settings of `flags` over WORLDPLAN_*, checked, and handed to the app uvicorn
+    imports through the environment (Ray joined first, so that workers join its instance);
+    the folder of the workers' shared metrics, if more than one."""
     overrides = {k: v for k, v in flags.items() if v is not None}
     settings = Settings(**overrides)
     if settings.workers > 1 and settings.ray is None:
@@ -142,6 +136,20 @@ def serve(flags: dict[str, Any], version: str) -> None:
     if settings.workers > 1:  # every worker's metrics in one folder, summed at /metrics
         shared = tempfile.mkdtemp(prefix="worldplan-metrics-")
         os.environ["PROMETHEUS_MULTIPROC_DIR"] = shared
+    return settings, shared
+
+
+def serve(flags: dict[str, Any], version: str) -> None:
+    """Open the store, bring every stored agent back, then run uvicorn on the app; `flags`
+    (None: not given) go over the WORLDPLAN_* settings."""
+
+    remove_stale_partials()  # libraries half-written by a compiler killed with its server
+    # uvicorn shuts down gracefully on SIGTERM, then raises the signal again under the
+    # handler it found: this one makes that a clean exit (status 0) rather than death by
+    # signal (-15).
+    signal.signal(signal.SIGTERM, _exit_cleanly)
+
+    settings, shared = _settled(flags)
     from service.main import app  # the very app uvicorn serves (one process, one import)
 
     if not cpu.pinned():  # NPY_DISABLE_CPU_FEATURES set otherwise by the environment

@@ -47,13 +47,8 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
 
     try:
         unwatch = await host.watch(agent_id, on_delete)
-    except NotFound as exc:  # refused before the handshake: a 404 problem, where it can be
-        if "websocket.http.response" in websocket.scope.get("extensions", {}):
-            body = {**problem_for(exc), "instance": websocket.url.path}
-            denial = JSONResponse(body, status_code=404, media_type=PROBLEM)
-            await websocket.send_denial_response(denial)
-        else:
-            await websocket.close(code=GONE, reason=str(exc))
+    except NotFound as exc:
+        await _refuse(websocket, exc)
         return
     await websocket.accept()
     cap = websocket.app.state.settings.max_body_bytes
@@ -100,6 +95,17 @@ async def stream(websocket: WebSocket, agent_id: str) -> None:
         closer.cancel()
         if learning is not None:
             await learning
+
+
+async def _refuse(websocket: WebSocket, exc: NotFound) -> None:
+    """Refuse the stream to an unknown agent before the handshake: with a 404 problem where
+    the server can send one, else by closing with GONE."""
+    if "websocket.http.response" in websocket.scope.get("extensions", {}):
+        body = {**problem_for(exc), "instance": websocket.url.path}
+        denial = JSONResponse(body, status_code=404, media_type=PROBLEM)
+        await websocket.send_denial_response(denial)
+    else:
+        await websocket.close(code=GONE, reason=str(exc))
 
 
 async def _close_when(
