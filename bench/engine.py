@@ -516,6 +516,20 @@ def main(output: Path) -> dict:
         widths,
         ["value_hidden", "step_instructions", "instruction_ratio"],
     )
+    prepared, planners, times = _timed_rounds()
+    result = {
+        "machine": _machine(),
+        **_tables(prepared, planners, times),
+        "cost_to_go_widths": widths,
+    }
+    write_json(output, result)
+    print(f"wrote {output}")
+    return result
+
+
+def _timed_rounds() -> tuple[list, dict, dict]:
+    """Build and compile every case, the scaling planners, the learning kernels and the MX
+    probe, then time them all in the same interleaved rounds."""
     total = len(CASES) * 7 + len(SCALING_HORIZONS) + 2 + ROUNDS
     with tqdm(total=total, unit="step", leave=False) as progress:
         prepared = [(case, *prepare_case(case, progress)) for case in CASES]
@@ -527,6 +541,11 @@ def main(output: Path) -> dict:
         timed = {key: entry for _, _, t, _ in prepared for key, entry in t.items()}
         progress.set_description("timing")
         times = interleaved({**timed, **scaling_timed, **training_timed, **probe_timed}, progress)
+    return prepared, planners, times
+
+
+def _tables(prepared: list, planners: dict, times: dict) -> dict:
+    """Print the tables of one run's times; return them by their JSON names."""
     rows = [row for case, case_rows, *_ in prepared for row in case_table(case, case_rows, times)]
     scaling, fit = scaling_table(planners, times)
     print_table(
@@ -582,20 +601,15 @@ def main(output: Path) -> dict:
         value_cost,
         ["case", "plan_ratio", "kernel_ratio", "instruction_ratio"],
     )
-    result = {
-        "machine": _machine(),
+    return {
         "latency": rows,
         "bit_for_bit_cost": bitwise,
         "cost_to_go": value_cost,
-        "cost_to_go_widths": widths,
         "scaling": scaling,
         "scaling_fit": fit,
         "training": training,
         "large_plan_as_mx": probe,
     }
-    write_json(output, result)
-    print(f"wrote {output}")
-    return result
 
 
 def _machine() -> dict:

@@ -120,45 +120,47 @@ def _bytes(folder: Path) -> int:
     return sum(f.stat().st_size for f in folder.glob(FILE_NAME + "*"))
 
 
+def _default_log(folder: Path, request: dict) -> tuple[list, dict, float]:
+    """The default agent stepped to just before a snapshot is due (so that recovery replays
+    the longest log it can): the store's growth on the way, the snapshot's size against the
+    replay's, and the seconds a new registry takes to bring the agent back."""
+    registry = _registry(folder, every=SNAPSHOT_EVERY)
+    agent = registry.create(_build(request), request)
+    agent.wait_compiled()
+    growth, started = [], time.perf_counter()
+
+    def checkpoint(t: int) -> None:
+        if t in CHECKPOINTS:
+            growth.append(
+                {
+                    "steps": t,
+                    "file_bytes": _bytes(folder),
+                    "pages_in_use_bytes": registry.store.size_bytes(),
+                    "seconds": time.perf_counter() - started,
+                }
+            )
+
+    _drive(agent, STEPS + SNAPSHOT_EVERY - 1, checkpoint)
+    stored = registry.store.agent(agent.id)
+    replay = sum(v.nbytes for k, v in agent.state_dict().items() if k.startswith("model.replay"))
+    sizes = {
+        "snapshot_bytes": len(stored.state),
+        "replay_bytes_in_memory": replay,
+        "log_entries_after_snapshot": len(stored.log),
+    }
+    start = time.perf_counter()
+    # no close(): the registry is opened again as after a crash
+    again = _registry(folder, every=SNAPSHOT_EVERY).get(agent.id)
+    recovery = time.perf_counter() - start
+    assert again.stats.steps == agent.stats.steps
+    return growth, sizes, recovery
+
+
 def main(output: Path) -> dict:
     """Run the benchmark, print the tables, write JSON to `output`."""
     request = AgentCreate.model_validate(AGENT).model_dump()
     with tempfile.TemporaryDirectory() as tmp:
-        folder = Path(tmp) / "default"
-        registry = _registry(folder, every=SNAPSHOT_EVERY)
-        agent = registry.create(_build(request), request)
-        agent.wait_compiled()
-        growth, started = [], time.perf_counter()
-
-        def checkpoint(t: int) -> None:
-            if t in CHECKPOINTS:
-                store = registry.store
-                growth.append(
-                    {
-                        "steps": t,
-                        "file_bytes": _bytes(folder),
-                        "pages_in_use_bytes": store.size_bytes(),
-                        "seconds": time.perf_counter() - started,
-                    }
-                )
-
-        _drive(agent, STEPS + SNAPSHOT_EVERY - 1, checkpoint)  # the crash comes just before
-        # a snapshot is due, so that recovery replays the longest log it can
-        stored = registry.store.agent(agent.id)
-        replay = sum(
-            v.nbytes for k, v in agent.state_dict().items() if k.startswith("model.replay")
-        )
-        sizes = {
-            "snapshot_bytes": len(stored.state),
-            "replay_bytes_in_memory": replay,
-            "log_entries_after_snapshot": len(stored.log),
-        }
-        start = time.perf_counter()
-        # no close(): the registry is opened again as after a crash
-        again = _registry(folder, every=SNAPSHOT_EVERY).get(agent.id)
-        default_recovery = time.perf_counter() - start
-        assert again.stats.steps == agent.stats.steps
-
+        growth, sizes, default_recovery = _default_log(Path(tmp) / "default", request)
         full = Path(tmp) / "full-log"
         registry = _registry(full, every=10**9)
         unsnapshotted = registry.create(_build(request), request)

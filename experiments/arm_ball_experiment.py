@@ -246,17 +246,8 @@ def _strategies(
 ) -> dict[str, Any]:
     """Learn online, then run each strategy on frozen copies over the evaluation `seeds`;
     every agent made is deleted again (a shared service is left as it was found)."""
-    learner = planner.create_agent(**body)["agent_id"]
-    created = [learner]
-    planner.wait_settled(learner)  # plan times of compiled code from the first step
-    body = planner.get_agent(learner)["config"]  # every setting, the defaults filled in
-    env = load(args.seed)
-    with planner.stream(learner) as stream:
-        learning = [
-            episode(env, stream)
-            for _ in tqdm(range(args.learn_episodes), desc="learning", unit="episode")
-        ]
-    weights = planner.get_model(learner)
+    created: list[str] = []
+    learning, body, weights = _learned(planner, body, args, created)
 
     def frozen(horizon: int, iterations: int, step_scale: float = 1.0) -> str:
         settings = copy.deepcopy(body)
@@ -303,6 +294,22 @@ def _strategies(
     for agent in created:
         planner.delete_agent(agent)
     return runs
+
+
+def _learned(planner: PlannerClient, body: dict[str, Any], args: Args, created: list) -> tuple:
+    """Learn online over `args.learn_episodes`: the episodes, every setting of the learner
+    (the defaults filled in) and its weights; the learner's id joins `created`."""
+    learner = planner.create_agent(**body)["agent_id"]
+    created.append(learner)
+    planner.wait_settled(learner)  # plan times of compiled code from the first step
+    body = planner.get_agent(learner)["config"]
+    env = load(args.seed)
+    with planner.stream(learner) as stream:
+        learning = [
+            episode(env, stream)
+            for _ in tqdm(range(args.learn_episodes), desc="learning", unit="episode")
+        ]
+    return learning, body, planner.get_model(learner)
 
 
 def _measured(args: Args, seeds: list[int], runs: dict[str, Any]) -> dict[str, Any]:

@@ -160,9 +160,7 @@ def run(args: Args, observe: Observer | None = None) -> dict[str, Any]:
     name = args.name or args.label
     folder = args.runs_dir / name
     folder.mkdir(parents=True, exist_ok=True)
-    episodes: list[dict[str, Any]] = []
     trace: dict[str, list[float]] = {"model_error": [], "plan_ms": []}
-    total = 0
     server = LocalServer() if args.url is None else nullcontext(args.url)
     with server as url, PlannerClient(url) as planner:
         print(f"{name}: creating the agent on {url}", file=sys.stderr, flush=True)
@@ -177,21 +175,8 @@ def run(args: Args, observe: Observer | None = None) -> dict[str, Any]:
                     flush=True,
                 )
             planner.wait_settled(agent)  # plan times of compiled code from the first step
-            episode_steps = getattr(env, "episode_steps", None) or 1000  # dm-control's: 1000
-            limit = args.steps if args.steps is not None else args.episodes * episode_steps
-            with tqdm(total=limit, unit="step", desc=name) as progress:
-                for episode in range(args.episodes):
-                    if args.steps is not None and total >= args.steps:
-                        break
-                    started, result = (
-                        time.perf_counter(),
-                        _episode(
-                            env, planner, agent, args, total, trace, progress, episode, observe
-                        ),
-                    )
-                    total += result["steps"]
-                    result["wall_s"] = time.perf_counter() - started
-                    episodes.append(result)
+            episodes = _learn(env, planner, agent, args, name, trace, observe)
+            total = sum(e["steps"] for e in episodes)
             evaluation = [
                 _episode(env, planner, agent, args, total, None, None, k, evaluate=True)
                 for k in range(args.eval_episodes)
@@ -224,6 +209,25 @@ def run(args: Args, observe: Observer | None = None) -> dict[str, Any]:
         title += f", action repeat {args.action_repeat}"
     _plot(folder, episodes, trace, title, results["random_return"])
     return results
+
+
+def _learn(env, planner, agent, args, name, trace, observe) -> list[dict[str, Any]]:
+    """The learning episodes, until `args.episodes` or `args.steps` ends them, each with its
+    wall time, under one progress bar."""
+    episodes: list[dict[str, Any]] = []
+    total = 0
+    episode_steps = getattr(env, "episode_steps", None) or 1000  # dm-control's: 1000
+    limit = args.steps if args.steps is not None else args.episodes * episode_steps
+    with tqdm(total=limit, unit="step", desc=name) as progress:
+        for episode in range(args.episodes):
+            if args.steps is not None and total >= args.steps:
+                break
+            started = time.perf_counter()
+            result = _episode(env, planner, agent, args, total, trace, progress, episode, observe)
+            total += result["steps"]
+            result["wall_s"] = time.perf_counter() - started
+            episodes.append(result)
+    return episodes
 
 
 def random_returns(
