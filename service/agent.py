@@ -306,7 +306,7 @@ class Agent:
             return list(seen.results)
         self._settle_refit()
         self.train_pending()
-        previous = [self._stream(k).previous for k in range(len(rows))]
+        previous = [self.stream(k).previous for k in range(len(rows))]
         self._validate(
             [
                 (*p, s, r)
@@ -761,7 +761,7 @@ class Agent:
         self.stats.transitions += 1
         return starts
 
-    def _stream(self, k: int) -> Stream:
+    def stream(self, k: int) -> Stream:
         """Stream k as it is parked (the active one as it stands)."""
         if k == self._active:
             return Stream(
@@ -777,8 +777,8 @@ class Agent:
         in the fields that `step` uses; the active one parked."""
         if k == self._active:
             return
-        self._parked[self._active] = self._stream(self._active)
-        stream = self._stream(k)
+        self._parked[self._active] = self.stream(self._active)
+        stream = self.stream(k)
         self._parked.pop(k, None)
         self.previous, self.controller.next_plan = stream.previous, stream.next_plan
         self.model.context, self.model.replay.cursor = stream.context, stream.cursor

@@ -75,7 +75,7 @@ def random_model(kind: str, seed: int = 0, **overrides) -> WorldModel:
     model.normalizers["a"].observe(rng.normal(size=(20, 2)))
     model.normalizers["y"].observe(0.3 * data)
     model.normalizers["r"].observe(rng.normal(size=(20, 2)))
-    model._norm = None
+    model.invalidate_norm()
     return model
 
 

@@ -15,7 +15,7 @@ def test_numpy_reference_matches_the_casadi_planner():
     states = rng.normal(size=(50, 3))
     model.normalizers["s"].observe(states)
     model.normalizers["y"].observe(0.1 * states)
-    model._norm = None
+    model.invalidate_norm()
     objective = Objective(stage_weight_base=1.3, terms=(StateTerm((1.0, 0.0, -1.0), weight=0.3),))
     planner = Planner(
         model, PlannerConfig(horizon=5, iterations=7, step_rule="fixed", jit=False), objective

@@ -72,7 +72,7 @@ def test_an_evaluation_step_keeps_the_shifted_plan_and_adds_no_noise():
     replay, theta = len(agent.model.replay), agent.model.theta.copy()
     one = agent.step(first, None, False, evaluate=True)
     assert agent.controller.next_plan is None  # the learning stream's episode had ended
-    context = agent._parked[EVALUATION].context  # after `first`: advanced by the next step
+    context = agent.stream(EVALUATION).context  # as `first` left it: the next step advances it
     planned = agent.controller.shifted(one)
     two = agent.step(second, [0.5], False, evaluate=True)
     agent.model.context = context.copy()
