@@ -60,14 +60,14 @@ CASES: dict[str, dict] = {
 CHILD = """
 import json, resource, statistics, sys, time
 import numpy as np
-from service.agent import Agent
+from models.agent import Agent
 from service.schemas import AgentCreate
 body = json.loads(sys.argv[1])
 request = AgentCreate(**body)
 core = request.to_core(jit=False)
 cost = request.step_cost(core.model.architecture, core.planner)
 started = time.perf_counter()
-agent = Agent("bench", core, request.model_dump())
+agent = Agent("bench", core)
 created = time.perf_counter() - started
 rng = np.random.default_rng(0)
 n = body["state_dim"]

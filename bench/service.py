@@ -61,10 +61,10 @@ BATCH_SPEEDUP = 4.0
 
 def _in_process(states: list[list[float]]) -> dict[str, list[float]]:
     """A step's own work, without HTTP: back to back, and after 1 ms idle as a server sees it."""
-    from service.agent import Agent
+    from models.agent import Agent
     from service.schemas import AgentCreate
 
-    agent = Agent("bench", AgentCreate(**AGENT).to_core(jit=True), AGENT)
+    agent = Agent("bench", AgentCreate(**AGENT).to_core(jit=True))
     agent.step(states[0], None, False)
     agent.wait_compiled()
     hot, idle, plans = [], [], []

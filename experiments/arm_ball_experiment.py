@@ -380,12 +380,12 @@ def plan_refinement(body: dict[str, Any], weights: dict[str, Any], seed: int) ->
     as hand paths predicted by the learned model (the library in process, on the weights
     the service exported)."""
     from models import Planner
-    from service.agent import Agent
+    from models.agent import Agent
     from service.schemas import AgentCreate, ModelWeights
     from service.weights import import_weights
 
     request = AgentCreate(**{**body, "learning": False})
-    agent = Agent("refinement", request.to_core(jit=False), request.model_dump())
+    agent = Agent("refinement", request.to_core(jit=False))
     import_weights(agent, ModelWeights(**weights))
     state = np.asarray(flatten(load(seed).reset().observation))
     recording = dataclasses.replace(agent.planner.config, record_plans=True)

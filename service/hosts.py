@@ -30,7 +30,7 @@ from starlette.concurrency import run_in_threadpool
 
 from models.errors import NotFound, WorldplanError
 from service import operations
-from service.agent import Agent, AgentConfig
+from service.agent import AgentConfig, ServedAgent
 from service.registry import (
     AgentRegistry,
     DurableRegistry,
@@ -253,7 +253,7 @@ class AgentProcess:
         """This process's id (the fault tests kill it)."""
         return os.getpid()
 
-    def _agent(self) -> Agent:
+    def _agent(self) -> ServedAgent:
         self._restore()  # a StoreError (503) while the store is still down
         if not self.present:
             raise NotFound("agent", self.agent_id)

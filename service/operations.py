@@ -17,7 +17,7 @@ from pydantic import ValidationError
 
 from models import validation as check
 from models.errors import InvalidArgument
-from service.agent import EVALUATION, Agent
+from service.agent import EVALUATION, ServedAgent
 from service.costs import MAX_BATCH_SECONDS
 from service.schemas import (
     AgentCreate,
@@ -64,13 +64,13 @@ class Done:
     notes: tuple[Note, ...]
 
 
-def info(agent: Agent) -> AgentInfo:
+def info(agent: ServedAgent) -> AgentInfo:
     """An agent as the API shows it (`GET .../{id}`)."""
     with agent.lock:
         return _info(agent)
 
 
-def _info(agent: Agent) -> AgentInfo:
+def _info(agent: ServedAgent) -> AgentInfo:
     stats = agent.stats
     return AgentInfo(
         agent_id=agent.id,
@@ -110,12 +110,12 @@ def unloaded_infos(rows: Iterable[tuple[str, str, dict]]) -> list[AgentInfo]:
     return infos
 
 
-def _novelty_error(agent: Agent) -> float | None:
+def _novelty_error(agent: ServedAgent) -> float | None:
     novelty = None if agent.value is None else agent.value.novelty
     return None if novelty is None else novelty.mean_error
 
 
-def step(agent: Agent, body: StepRequest) -> Done:
+def step(agent: ServedAgent, body: StepRequest) -> Done:
     """`POST .../step`: record the transition, learn, plan, answer the next action (with
     `evaluate`: act as the frozen agent, on its own stream of the trace)."""
     state, reinforcement, request_id = body.state, as_vector(body.reinforcement), body.request_id
@@ -135,7 +135,7 @@ def step(agent: Agent, body: StepRequest) -> Done:
     return done(PlanResponse.from_result(result, error).model_dump_json())
 
 
-def steps(agent: Agent, body: BatchStepRequest) -> Done:
+def steps(agent: ServedAgent, body: BatchStepRequest) -> Done:
     """`POST .../steps`: `step` for K environments at once (`Agent.step_batch`); a batch
     whose steps would take over MAX_BATCH_SECONDS is refused with the size that fits."""
     check_cost(agent, "states", len(body.states), "step", lambda cost: cost.total)
@@ -152,7 +152,7 @@ def steps(agent: Agent, body: BatchStepRequest) -> Done:
     return done(BatchStepResponse(steps=replies).model_dump_json())
 
 
-def plan(agent: Agent, body: PlanRequest) -> Done:
+def plan(agent: ServedAgent, body: PlanRequest) -> Done:
     """`POST .../plan`: plan from a given state without recording or learning anything."""
     (result,), error, done = _timed(
         agent, lambda: [agent.plan(body.state, body.initial_plan)], learning=False
@@ -161,7 +161,7 @@ def plan(agent: Agent, body: PlanRequest) -> Done:
 
 
 def _timed(
-    agent: Agent,
+    agent: ServedAgent,
     act,
     request_id: str | None = None,
     learning: bool = True,
@@ -200,23 +200,23 @@ def _timed(
     return results, error, done
 
 
-def trace(agent: Agent, step: int, episode: int) -> dict:
+def trace(agent: ServedAgent, step: int, episode: int) -> dict:
     """`GET .../trace`: the steps and episode returns noted from `step` and `episode` on."""
     with agent.lock:
         return {"agent_id": agent.id, **agent.trace.since(step, episode)}
 
 
-def owner(agent: Agent) -> str:
+def owner(agent: ServedAgent) -> str:
     """The tenant the agent belongs to (it never changes: no lock)."""
     return agent.owner
 
 
-def learn(agent: Agent) -> None:
+def learn(agent: ServedAgent) -> None:
     """The gradient steps a step left for after its reply."""
     agent.learn()
 
 
-def add_transitions(agent: Agent, body: TransitionBatch) -> TransitionsAccepted:
+def add_transitions(agent: ServedAgent, body: TransitionBatch) -> TransitionsAccepted:
     """`POST .../transitions`: learn from a batch of recorded transitions; a batch that
     would take over MAX_BATCH_SECONDS is refused with the size that fits."""
     arch = agent.model.graph.arch
@@ -240,7 +240,7 @@ def add_transitions(agent: Agent, body: TransitionBatch) -> TransitionsAccepted:
         )
 
 
-def set_objective(agent: Agent, body: ObjectiveSchema) -> AgentInfo:
+def set_objective(agent: ServedAgent, body: ObjectiveSchema) -> AgentInfo:
     """`PUT .../objective`: swap the objective; no model or network is retrained."""
     objective = body.to_core()
     with agent.lock:
@@ -248,13 +248,13 @@ def set_objective(agent: Agent, body: ObjectiveSchema) -> AgentInfo:
         return _info(agent)
 
 
-def get_model(agent: Agent) -> ModelWeights:
+def get_model(agent: ServedAgent) -> ModelWeights:
     """`GET .../model`: the learned weights and normalisation statistics."""
     with agent.lock:
         return export_weights(agent)
 
 
-def put_model(agent: Agent, body: ModelWeights) -> AgentInfo:
+def put_model(agent: ServedAgent, body: ModelWeights) -> AgentInfo:
     """`PUT .../model`: replace the learned weights (all checked before any is changed)."""
     with agent.lock:
         import_weights(agent, body)
@@ -262,13 +262,13 @@ def put_model(agent: Agent, body: ModelWeights) -> AgentInfo:
         return _info(agent)
 
 
-def snapshot(agent: Agent) -> bytes:
+def snapshot(agent: ServedAgent) -> bytes:
     """`GET .../snapshot`: the whole agent as a portable file."""
     with agent.lock:
         return export_snapshot(agent)
 
 
-def check_cost(agent: Agent, field: str, size: int, verb: str, part) -> None:
+def check_cost(agent: ServedAgent, field: str, size: int, verb: str, part) -> None:
     """Refuse a batch whose `part` of the step cost, `size` times, passes MAX_BATCH_SECONDS."""
     if agent.step_cost is None:  # the cost model of its settings, computed once
         request = AgentCreate.model_validate(agent.request)
@@ -290,7 +290,7 @@ def _solve_time(result) -> float | None:
     return None if result is None else result.solve_time
 
 
-def _note(result, model_error: float | None, agent: Agent) -> Note:
+def _note(result, model_error: float | None, agent: ServedAgent) -> Note:
     value = agent.value
     return Note(
         _solve_time(result),

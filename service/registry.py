@@ -11,7 +11,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 
 from models.errors import NotFound
-from service.agent import Agent, AgentConfig
+from service.agent import AgentConfig, ServedAgent
 from service.snapshots import load_checked
 from service.store import (
     AgentStore,
@@ -48,14 +48,14 @@ class AgentRegistry(ABC):
         state: dict | None = None,
         agent_id: str | None = None,
         owner: str = "",
-    ) -> Agent:
+    ) -> ServedAgent:
         """Build and store a new agent; `request` is its creation body with defaults, and
         `state` what a snapshot holds of it (`service/snapshots.py`), if it comes from one;
         its id is `agent_id` (chosen by whoever hosts it) or a new one; `owner` the tenant
         that creates it."""
 
     @abstractmethod
-    def get(self, agent_id: str) -> Agent:
+    def get(self, agent_id: str) -> ServedAgent:
         """The agent, or `NotFound`."""
 
     @abstractmethod
@@ -63,7 +63,7 @@ class AgentRegistry(ABC):
         """Remove the agent and mark it `deleted`, or `NotFound`."""
 
     @abstractmethod
-    def all(self) -> list[Agent]:
+    def all(self) -> list[ServedAgent]:
         """Every agent, oldest first."""
 
     @abstractmethod
@@ -80,7 +80,7 @@ class MemoryRegistry(AgentRegistry):
 
     def __init__(self, max_agents: int, max_owned: int | None = None) -> None:
         self.max_agents, self.max_owned = max_agents, max_owned
-        self._agents: dict[str, Agent] = {}
+        self._agents: dict[str, ServedAgent] = {}
         self._building: dict[str, int] = {}
         """Agents being built, by owner."""
         self._lock = threading.Lock()
@@ -92,12 +92,13 @@ class MemoryRegistry(AgentRegistry):
         state: dict | None = None,
         agent_id: str | None = None,
         owner: str = "",
-    ) -> Agent:
+    ) -> ServedAgent:
         with self._lock:  # a slot is reserved before the build, so concurrent creates count
             self._check_room(owner)
             self._building[owner] = self._building.get(owner, 0) + 1
         try:
-            agent = Agent(agent_id or new_id(), config, request, owner)  # outside the lock: slow
+            # outside the lock: slow
+            agent = ServedAgent(agent_id or new_id(), config, request, owner)
             if state is not None:
                 load_checked(agent, state)  # refused whole: no agent is added
                 agent.finish_replay()
@@ -116,7 +117,7 @@ class MemoryRegistry(AgentRegistry):
         owned += self._building.get(owner, 0)
         check_room(agents, self.max_agents, owned, self.max_owned, owner)
 
-    def get(self, agent_id: str) -> Agent:
+    def get(self, agent_id: str) -> ServedAgent:
         try:
             agent = self._agents[agent_id]
         except KeyError:
@@ -141,7 +142,7 @@ class MemoryRegistry(AgentRegistry):
         for notify in list(agent.on_delete):  # open streams close
             notify()
 
-    def all(self) -> list[Agent]:
+    def all(self) -> list[ServedAgent]:
         with self._lock:
             return list(self._agents.values())
 
@@ -225,7 +226,7 @@ class DurableRegistry(MemoryRegistry):
                 except StoreError as exc:  # kept in memory; tried again later
                     log.warning("agent %s not unloaded: %s", agent.id, exc)
 
-    def unload_if_idle(self, agent: Agent) -> bool:
+    def unload_if_idle(self, agent: ServedAgent) -> bool:
         """Snapshot the agent and let it leave memory, if no request used it for
         `idle_seconds` and nothing holds it (an open stream, a re-fit, a request)."""
         with self._rebuilding:  # a request for it meanwhile waits, then rebuilds from the store
@@ -251,7 +252,7 @@ class DurableRegistry(MemoryRegistry):
                 agent.lock.release()
         return True
 
-    def restore(self, agent_id: str) -> Agent | None:
+    def restore(self, agent_id: str) -> ServedAgent | None:
         """Open the store and rebuild the one agent `agent_id` from it, if it holds that
         agent (an agent's own process, recreated after its death, does this)."""
         if self.store is None:
@@ -260,7 +261,7 @@ class DurableRegistry(MemoryRegistry):
             return None
         return self._adopt(self.store.agent(agent_id))
 
-    def _adopt(self, stored: StoredAgent) -> Agent:
+    def _adopt(self, stored: StoredAgent) -> ServedAgent:
         agent = self._rebuilt(stored)
         with self._lock:
             self._agents[agent.id] = agent
@@ -274,7 +275,7 @@ class DurableRegistry(MemoryRegistry):
         state: dict | None = None,
         agent_id: str | None = None,
         owner: str = "",
-    ) -> Agent:
+    ) -> ServedAgent:
         agent = super().create(config, request, state, agent_id, owner)
         try:
             self.store.add_agent(
@@ -310,7 +311,7 @@ class DurableRegistry(MemoryRegistry):
                 self._agents[agent_id] = self._rebuilt(self.store.agent(agent_id))
             raise
 
-    def get(self, agent_id: str) -> Agent:
+    def get(self, agent_id: str) -> ServedAgent:
         """The agent, rebuilt from the store first if it is not in memory (a StoreError
         while the store is unreachable)."""
         with self._lock:  # looked up and marked used at once: the reaper sees either
@@ -345,7 +346,7 @@ class DurableRegistry(MemoryRegistry):
                         log.warning("no snapshot of agent %s at shutdown: %s", agent.id, exc)
         self.store.close()
 
-    def reload(self, agent: Agent) -> None:
+    def reload(self, agent: ServedAgent) -> None:
         """After a failed write (the caller holds the agent's lock): replace the agent by
         what the store holds of it, which is everything acknowledged (its open streams
         close; clients reconnect). If the store cannot be read either (a database server
@@ -366,7 +367,7 @@ class DurableRegistry(MemoryRegistry):
         for notify in list(agent.on_delete):
             notify()
 
-    def _rebuilt(self, stored: StoredAgent) -> Agent:
+    def _rebuilt(self, stored: StoredAgent) -> ServedAgent:
         try:
             return self._replayed(stored)
         except (ValueError, KeyError, TypeError) as exc:  # settings this version refuses
@@ -374,8 +375,8 @@ class DurableRegistry(MemoryRegistry):
                 f"store {self.store.where}: agent {stored.id} cannot be rebuilt ({exc})"
             ) from None
 
-    def _replayed(self, stored: StoredAgent) -> Agent:
-        agent = Agent(stored.id, self.build(stored.request), stored.request, stored.owner)
+    def _replayed(self, stored: StoredAgent) -> ServedAgent:
+        agent = ServedAgent(stored.id, self.build(stored.request), stored.request, stored.owner)
         agent.load_state_dict(decode_state(stored.state))
         for _, kind, body in stored.log:
             agent.apply(kind, body)
@@ -389,7 +390,7 @@ class Journal:
     """Commits an agent's requests to the store, and snapshots it when one is due."""
 
     def __init__(
-        self, registry: DurableRegistry, agent: Agent, sequence: int, snapshotted: int = 0
+        self, registry: DurableRegistry, agent: ServedAgent, sequence: int, snapshotted: int = 0
     ) -> None:
         self.registry, self.agent = registry, agent
         self.sequence, self.snapshotted = sequence, snapshotted

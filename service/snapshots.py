@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from models.errors import InvalidArgument
 from models.persistence import prefixed, section
 from models.validation import MAX_VALUE
-from service.agent import EVALUATION, Agent
+from service.agent import EVALUATION, ServedAgent
 from service.limits import SNAPSHOT_TYPE
 from service.store import SCHEMA_VERSION, decode_state, encode_state
 
@@ -29,7 +29,7 @@ MEDIA_TYPE = SNAPSHOT_TYPE
 FORMAT = "worldplan-agent"
 
 
-def export_snapshot(agent: Agent) -> bytes:
+def export_snapshot(agent: ServedAgent) -> bytes:
     """The agent as a portable file (the caller holds its lock)."""
     return encode_state(
         {
@@ -62,7 +62,7 @@ def read_snapshot(data: bytes) -> tuple[dict, dict[str, NDArray]]:
     return request, section(archive, "agent.")
 
 
-def load_checked(agent: Agent, state: dict[str, NDArray]) -> None:
+def load_checked(agent: ServedAgent, state: dict[str, NDArray]) -> None:
     """Load `state` into the fresh `agent` if it fits it exactly, else InvalidArgument."""
     arch = agent.model.graph.arch
     template = {
@@ -114,7 +114,7 @@ def load_checked(agent: Agent, state: dict[str, NDArray]) -> None:
         raise InvalidArgument("snapshot", "its contents", f"cannot be loaded ({exc})") from None
 
 
-def _row_limit(agent: Agent, name: str) -> int | None:
+def _row_limit(agent: ServedAgent, name: str) -> int | None:
     """How many rows an array of variable length may have (None: its shape is fixed): the
     replays' up to their capacities, a plan up to the horizon."""
     if name.startswith("model.replay."):
@@ -126,7 +126,7 @@ def _row_limit(agent: Agent, name: str) -> int | None:
     return None
 
 
-def _stream_template(agent: Agent, template: dict, state: dict) -> dict[str, NDArray]:
+def _stream_template(agent: ServedAgent, template: dict, state: dict) -> dict[str, NDArray]:
     """What each parked stream of batched steps in `state` must hold (`Agent.state_dict`)."""
     streams = {name.split(".")[1] for name in state if name.startswith("streams.")}
     context = agent.model.context

@@ -6,7 +6,7 @@ import numpy as np
 
 from models import validation as check
 from models.errors import InvalidArgument
-from service.agent import Agent
+from service.agent import ServedAgent
 from service.schemas import ModelWeights, NormalizerState
 
 
@@ -38,7 +38,7 @@ def _weights(field: str, given: list[float], shape: tuple[int, ...]) -> np.ndarr
     return check.array(field, given, shape, bound=check.MAX_WEIGHT)
 
 
-def export_weights(agent: Agent) -> ModelWeights:
+def export_weights(agent: ServedAgent) -> ModelWeights:
     """Weights, twin weights, normaliser statistics and the experience network, after the
     gradient steps a step left for later (the caller holds the agent's lock)."""
     agent.train_pending()
@@ -56,7 +56,7 @@ def export_weights(agent: Agent) -> ModelWeights:
     )
 
 
-def _novelty_export(agent: Agent) -> dict:
+def _novelty_export(agent: ServedAgent) -> dict:
     novelty = None if agent.value is None else agent.value.novelty
     if novelty is None:
         return {}
@@ -67,7 +67,7 @@ def _novelty_export(agent: Agent) -> dict:
     }
 
 
-def import_weights(agent: Agent, body: ModelWeights) -> None:
+def import_weights(agent: ServedAgent, body: ModelWeights) -> None:
     """Check every field as data (shapes, ranges, consistency), then replace them all: a field
     is either applied or refused with the agent unchanged, never silently ignored. Runs after
     the gradient steps a step left for later, so that none lands on the imported weights;
@@ -122,7 +122,7 @@ def import_weights(agent: Agent, body: ModelWeights) -> None:
         experience.normalizer.load_state_dict(experience_stats)
 
 
-def _value_arrays(agent: Agent, body: ModelWeights) -> tuple[np.ndarray, np.ndarray] | None:
+def _value_arrays(agent: ServedAgent, body: ModelWeights) -> tuple[np.ndarray, np.ndarray] | None:
     """The cost-to-go's weights and target copy from `body`, checked (None if not given)."""
     value = agent.value
     shapes = None if value is None else (value.phi.shape, value.phi_target.shape)
@@ -130,7 +130,7 @@ def _value_arrays(agent: Agent, body: ModelWeights) -> tuple[np.ndarray, np.ndar
     return _pair(body, names, shapes, "this agent has no cost-to-go")
 
 
-def _novelty_arrays(agent: Agent, body: ModelWeights) -> tuple[np.ndarray, np.ndarray] | None:
+def _novelty_arrays(agent: ServedAgent, body: ModelWeights) -> tuple[np.ndarray, np.ndarray] | None:
     """The novelty drive's predictor and target weights from `body`, checked (None if not
     given; e_bar comes with them)."""
     novelty = None if agent.value is None else agent.value.novelty

@@ -12,10 +12,10 @@ from models import (
     ModelConfig,
     PlannerConfig,
 )
+from models.agent import AgentConfig
 from models.errors import InvalidArgument
 from models.novelty import FEATURES, HIDDEN_UNITS
 from models.planner import SAMPLING_DEFAULTS
-from service.agent import AgentConfig
 from service.costs import MAX_STEP_SECONDS, StepCost, mlp_weights, step_cost
 from service.schemas.fields import (
     MAX_AGENT_BYTES,

@@ -12,7 +12,7 @@ from models import (
     PlanResult,
     Transitions,
 )
-from service.agent import MAX_STREAMS
+from models.agent import MAX_STREAMS
 from service.schemas.fields import (
     MAX_BATCH,
     MAX_HORIZON,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from service.agent import Agent
+from models.agent import Agent
 from service.schemas import AgentCreate
 
 
@@ -19,7 +19,7 @@ def _agent(planner: dict | None = None) -> Agent:
         experience={"enabled": True, "min_samples": 2},
         value={"min_transitions": 4},  # the cost-to-go is in the energy from step 5 on
     )
-    return Agent("a", body.to_core(jit=False), body.model_dump())
+    return Agent("a", body.to_core(jit=False))
 
 
 def _drive(agent: Agent, steps: int, seed: int) -> list[list[float]]:
@@ -52,7 +52,7 @@ def test_a_restored_agent_continues_exactly_like_the_original(planner):
 )
 def test_a_frozen_agent_tracks_its_context_without_learning(model):
     body = AgentCreate(state_dim=2, action_dim=1, learning=False, model=model)
-    agent = Agent("frozen", body.to_core(jit=False), body.model_dump())
+    agent = Agent("frozen", body.to_core(jit=False))
     weights = agent.model.theta.copy()
     for k in range(5):
         agent.step([0.1 * k, -0.2], None if k == 0 else [0.5], False)

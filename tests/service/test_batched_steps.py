@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from service.agent import MAX_STREAMS, Agent
+from models.agent import MAX_STREAMS, Agent
 from service.schemas import AgentCreate
 
 from .conftest import SMALL
@@ -23,7 +23,7 @@ def _agent(learning: bool = True, **settings) -> Agent:
         value={"min_transitions": 4},
         **settings,
     )
-    return Agent("a", body.to_core(jit=False), body.model_dump())
+    return Agent("a", body.to_core(jit=False))
 
 
 def _states(rng: np.random.Generator, k: int) -> list[list[float]]:

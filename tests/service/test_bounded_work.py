@@ -62,12 +62,12 @@ def test_the_graphs_of_a_shape_go_with_its_last_agent():
 def test_concurrent_creations_of_one_shape_share_one_set_of_graphs():
     from concurrent.futures import ThreadPoolExecutor
 
-    from service.agent import Agent
+    from models.agent import Agent
     from service.schemas import AgentCreate
 
     config = AgentCreate(**{**SMALL, "planner": {"horizon": 23}}).to_core(jit=False)
     with ThreadPoolExecutor(4) as pool:
-        agents = list(pool.map(lambda k: Agent(str(k), config, {}), range(4)))
+        agents = list(pool.map(lambda k: Agent(str(k), config), range(4)))
     assert len({id(agent.planner.chain) for agent in agents}) == 1
     assert len({id(agent.planner.solver.kernel.function) for agent in agents}) == 1
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from service.agent import EVALUATION, Agent
+from models.agent import EVALUATION, Agent
 from service.schemas import AgentCreate
 from tests.service.stores import build, registry, same
 
@@ -26,7 +26,7 @@ REQUEST = AgentCreate.model_validate(
 
 
 def _agent() -> Agent:
-    return Agent("a", build(REQUEST), REQUEST)
+    return Agent("a", build(REQUEST))
 
 
 def _episode(agent: Agent, seed: int, steps: int, evaluate: bool = False) -> list[list[float]]:

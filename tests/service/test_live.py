@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from client import PlannerClient, PlannerError
-from service.agent import Agent
+from models.agent import Agent
 from service.schemas import AgentCreate, as_vector
 from tests.service.conftest import SMALL
 

@@ -38,10 +38,10 @@ def test_an_agent_rebuilt_from_the_store_is_the_same_agent(where, every):
 
 def test_a_reference_agent_never_stored_matches(where):
     """Storing changes nothing: the stored agent steps as one kept in memory only."""
-    from service.agent import Agent
+    from models.agent import Agent
 
     stored = registry(where).create(build(REQUEST), REQUEST)
-    memory = Agent("reference", build(REQUEST), REQUEST)
+    memory = Agent("reference", build(REQUEST))
     assert drive(stored, 120) == drive(memory, 120)
     same(stored, memory)
 

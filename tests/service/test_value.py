@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from models import Objective, StateTerm, Transitions
+from models.agent import Agent
 from models.value import ValueFunction
-from service.agent import Agent
 from service.schemas import AgentCreate
 from tests.models.test_value import GAMMA, A, B, _riccati
 from tests.service.conftest import SMALL
