@@ -64,7 +64,7 @@ def _drive(agent, steps: int, on_step=None) -> None:
             state, reinforcement = rng.normal(size=5), None
         else:
             push = np.zeros(5)
-            push[1] = result.actions[0][0]
+            push[1] = result.action[0]
             state = 0.95 * state + 0.05 * push + 0.01 * rng.normal(size=5)
             reinforcement = [float(np.exp(-np.sum(state**2)))]
         if on_step is not None:

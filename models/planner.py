@@ -206,6 +206,14 @@ class PlanResult:
     """Every intermediate plan, if recorded."""
     cost_to_go: bool = False
     """Whether the learned cost-to-go was in the energy."""
+    executed: NDArray[np.float64] | None = None
+    """(action_dim,): the action a controller sent for this plan (its first, with any
+    exploration noise, clipped to the bounds); None for a plan alone."""
+
+    @property
+    def action(self) -> NDArray[np.float64]:
+        """The action to execute: the one sent, else the plan's first."""
+        return self.actions[0] if self.executed is None else self.executed
 
 
 class Planner:

@@ -500,7 +500,7 @@ class Agent(Refitting, JournalReplay):
         action, result = self.controller.act(state, context, explore)
         self.previous = (state, action)
         self._count_plan(result)
-        result.actions[0] = action  # the executed action, exploration noise included
+        result.executed = action  # exploration noise included
         return result
 
     def _learn_or_wait(self, starts: NDArray[np.int64] | None) -> None:

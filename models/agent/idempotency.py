@@ -54,15 +54,23 @@ RESULT_ARRAYS = ("actions", "states", "reinforcements", "contexts", "initial_pla
 
 
 def result_json(result: PlanResult) -> dict:
+    """A kept answer as JSON: every field of the plan result, arrays as lists with their
+    shapes."""
     data = {name: getattr(result, name) for name in PlanResult.__dataclass_fields__}
     data.update({name: data[name].tolist() for name in RESULT_ARRAYS})
     data["shapes"] = {name: list(getattr(result, name).shape) for name in RESULT_ARRAYS}
     data["plans"] = None  # intermediate plans are not part of an answer
+    if result.executed is not None:
+        data["executed"] = result.executed.tolist()
     return data
 
 
 def result_from(data: dict) -> PlanResult:
+    """The plan result `result_json` wrote (answers kept before `executed` existed have the
+    sent action as the plan's first)."""
     shapes = data.pop("shapes")
     for name in RESULT_ARRAYS:
         data[name] = np.asarray(data[name], dtype=np.float64).reshape(shapes[name])
+    if data.get("executed") is not None:
+        data["executed"] = np.asarray(data["executed"], dtype=np.float64)
     return PlanResult(**data)

@@ -117,7 +117,10 @@ class PlanResponse(BaseModel):
     """The action to execute and the plan behind it."""
 
     action: list[float] | None = Field(description="null when the step was terminal")
-    plan: list[list[float]] = Field(description="N x action_dim")
+    plan: list[list[float]] = Field(
+        description="N x action_dim: the optimised plan (its first row before any exploration "
+        "noise: `action` is what to execute)"
+    )
     predicted_states: list[list[float]]
     predicted_reinforcement: list[list[float]] = Field(description="N x reinforcement_dim")
     energy: list[float | None] = Field(description="Energy trace, one entry per iteration + 1")
@@ -147,7 +150,7 @@ class PlanResponse(BaseModel):
                 solve_ms=0.0,
             )
         return cls(
-            action=result.actions[0].tolist() if with_action else None,
+            action=result.action.tolist() if with_action else None,
             plan=result.actions.tolist(),
             predicted_states=result.states.tolist(),
             predicted_reinforcement=result.reinforcements.tolist(),

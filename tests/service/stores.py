@@ -44,7 +44,7 @@ def drive(agent, steps: int, start: int = 0) -> list[list[float]]:
         if result is None:
             state, reinforcement = rng.normal(size=2), None
             continue
-        action = result.actions[0]
+        action = result.action
         actions.append(action.tolist())
         state = np.array([state[0] + 0.1 * state[1], 0.9 * state[1] + 0.1 * action[0]])
         reinforcement = [float(np.exp(-(state[0] ** 2)))]

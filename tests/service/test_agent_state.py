@@ -26,7 +26,7 @@ def _drive(agent: Agent, steps: int, seed: int) -> list[list[float]]:
     rng, actions = np.random.default_rng(seed), []
     for k in range(steps):
         result = agent.step(rng.uniform(-1, 1, 2).tolist(), None if k == 0 else [0.5], False)
-        actions.append(result.actions[0].tolist())
+        actions.append(result.action.tolist())
     return actions
 
 

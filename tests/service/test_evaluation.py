@@ -37,7 +37,7 @@ def _episode(agent: Agent, seed: int, steps: int, evaluate: bool = False) -> lis
         result = agent.step(state.tolist(), reinforcement, False, t == steps - 1, None, evaluate)
         if result is None:
             break
-        action = result.actions[0]
+        action = result.action
         actions.append(action.tolist())
         state = np.array([state[0] + 0.1 * state[1], 0.9 * state[1] + 0.1 * action[0]])
         reinforcement = [float(np.exp(-(state[0] ** 2)))]
@@ -76,7 +76,7 @@ def test_an_evaluation_step_keeps_the_shifted_plan_and_adds_no_noise():
     planned = agent.controller.shifted(one)
     two = agent.step(second, [0.5], False, evaluate=True)
     agent.model.context = context.copy()
-    agent.model.advance_context(first, one.actions[0])
+    agent.model.advance_context(first, one.action)
     expected = agent.planner.plan(second, agent.model.context, planned)
     agent.model.reset_context()
     np.testing.assert_array_equal(two.actions, expected.actions)  # no noise on the first

@@ -87,7 +87,7 @@ def test_learning_after_the_reply_gives_the_same_run_whatever_the_timing(planner
     for state, reinforcement in zip(states, reinforcements, strict=True):
         before = local.model.theta.copy()
         result = local.step(state.tolist(), as_vector(reinforcement), False)
-        in_process.append(result.actions[0].tolist())
+        in_process.append(result.action.tolist())
         if reinforcement is not None:  # the newest transition is recorded, not yet trained
             assert local.untrained is not None and local.model.transitions == len(in_process) - 1
         if len(in_process) > 3:  # the previous one was trained before this plan
