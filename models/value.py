@@ -39,6 +39,8 @@ from models.sharing import owned, shared
 
 MAX_VALUE_UNITS = 1024
 MAX_MODEL_ACTIONS = 64
+MAX_HEADS = 8
+"""Networks J's ensemble may hold (`ValueConfig.heads`)."""
 
 
 REFIT_CHUNK = 100
@@ -105,6 +107,11 @@ class ValueConfig:
     average stage costs: the target is min(observed, min_a backup(a) + m). Against the low
     bias of a minimum over K noisy estimates where the actions differ by less than J's
     error; 0: none."""
+    heads: int = 1
+    """Networks in J's ensemble, each of `hidden_sizes` with its own initial draw: the plan
+    uses their mean, and every TD target bootstraps from the highest of their target copies
+    (a pessimistic cost-to-go, as TD-MPC2 bootstraps from the lowest of its Q heads); each
+    head learns the same batches. 1: one network."""
     seed: int = 0
     """Seed of initialisation and sampling."""
     jit: bool = True
@@ -135,6 +142,7 @@ class ValueConfig:
                 "model_actions", self.model_actions, f"must be at most {MAX_MODEL_ACTIONS}"
             )
         check.finite_float("backup_margin", self.backup_margin, low=0.0, high=1e6)
+        check.positive_int("heads", self.heads, maximum=MAX_HEADS)
         check.non_negative_int("seed", self.seed)
 
     def to_dict(self) -> dict[str, Any]:
@@ -146,12 +154,18 @@ class ValueGraph:
     """The symbolic J: `value` (s, phi, s_mean, s_std) -> net(s), and the TD loss."""
 
     def __init__(
-        self, state_dim: int, hidden_sizes: tuple[int, ...], activation: str, nonnegative: bool
+        self,
+        state_dim: int,
+        hidden_sizes: tuple[int, ...],
+        activation: str,
+        nonnegative: bool,
+        heads: int = 1,
     ) -> None:
-        self.state_dim, self.nonnegative = state_dim, nonnegative
+        self.state_dim, self.nonnegative, self.heads = state_dim, nonnegative, heads
         hidden = (activation,) * len(hidden_sizes)
         self.network = Network((state_dim, *hidden_sizes, 1), (*hidden, "linear"))
-        self.n_weights = self.network.n_weights
+        """One head's network; phi holds `heads` of them, one after another."""
+        self.n_weights = heads * self.network.n_weights
         s, phi = ca.SX.sym("s", state_dim), ca.SX.sym("phi", self.n_weights)
         mean, std = ca.SX.sym("s_mean", state_dim), ca.SX.sym("s_std", state_dim)
         self.value = ca.Function(
@@ -168,7 +182,32 @@ class ValueGraph:
         is J, and a planner cannot steer into states where a fitted J dips below 0).
 
         With `tangent` (d s / d plan), also returns d net / d plan by eq. (2) through J's
-        layers: the forward recursion carried on past the chain's last state."""
+        layers: the forward recursion carried on past the chain's last state. With several
+        `heads`, their mean (and its tangent)."""
+        if self.heads == 1:
+            return self._head(s, phi, mean, std, tangent)
+        parts = [self._head(s, w, mean, std, tangent) for w in self._split(phi)]
+        if tangent is None:
+            return sum(parts) / self.heads
+        return sum(p[0] for p in parts) / self.heads, sum(p[1] for p in parts) / self.heads
+
+    def pessimistic(self, s, phi, mean, std):
+        """The highest of the heads' net(s) (with one head, net(s)): what TD targets
+        bootstrap from."""
+        if self.heads == 1:
+            return self._head(s, phi, mean, std)
+        values = [self._head(s, w, mean, std) for w in self._split(phi)]
+        highest = values[0]
+        for value in values[1:]:
+            highest = ca.fmax(highest, value)
+        return highest
+
+    def _split(self, phi) -> list:
+        n = self.network.n_weights
+        return [phi[h * n : (h + 1) * n] for h in range(self.heads)]
+
+    def _head(self, s, phi, mean, std, tangent=None):
+        """One network's net(s), with phi its weights alone."""
         scaled = None if tangent is None else tangent / ca.repmat(std, 1, tangent.shape[1])
         acts, tangents = self.network.forward(phi, (s - mean) / std, scaled)
         out = ca.log1p(ca.exp(acts[-1])) if self.nonnegative else acts[-1]
@@ -217,8 +256,8 @@ class ValueGraph:
         stage = [ca.MX.sym(name, *sizes[name]) for name in STAGE_INPUTS]
         # The batch is a loop over the compiled one-sample graph (no reverse mode through
         # the loop itself): expanding the whole batch took a minute to build.
-        errors, grads = one.map(b, "serial")(*shared, *batch, *stage)
-        loss = 0.5 * ca.sumsqr(errors) / b
+        errors, grads, *halves = one.map(b, "serial")(*shared, *batch, *stage)
+        loss = ca.sum2(halves[0]) / b if halves else 0.5 * ca.sumsqr(errors) / b
         gradient = ca.sum2(grads) / b
         function = ca.Function(
             f"td_loss_x{b}_n{n}"
@@ -263,7 +302,7 @@ class ValueGraph:
             bootstrap_weight += last * discount * gamma
             bootstrap_state += last * s1[:, k]
             alive, discount = live * (1 - done[k]), discount * gamma
-        nu_target = self.expression(bootstrap_state, phi_target, mean, std)
+        nu_target = self.pessimistic(bootstrap_state, phi_target, mean, std)
         td_target += bootstrap_weight * nu_target
         model_inputs: list[ca.SX] = []
         if step is not None and model_actions > 0:  # one-step optimality backups
@@ -273,19 +312,27 @@ class ValueGraph:
             for j in range(model_actions):
                 s_next, r_next, _ = step(s, actions[:, j], ca.SX(0, 1), theta, norm)
                 cost = stage_energy(s_next, r_next, target, g, C, targets, w, delta)
-                nu_next = self.expression(s_next, phi_target, mean, std)
+                nu_next = self.pessimistic(s_next, phi_target, mean, std)
                 backed = ca.fmin(backed, (1 - gamma) * cost + gamma * nu_next + margin)
             td_target = done[0] * td_target + (1 - done[0]) * backed
             model_inputs = [theta, norm, actions]
-        error = self.expression(s, phi, mean, std) - td_target
-        half_square = 0.5 * error**2
+        if self.heads == 1:
+            error = self.expression(s, phi, mean, std) - td_target
+            half_square = 0.5 * error**2
+        else:  # every head learns the same target; the error noted is the mean head's
+            errors = [self._head(s, w, mean, std) - td_target for w in self._split(phi)]
+            error = sum(errors) / self.heads
+            half_square = 0.5 * sum(e**2 for e in errors)
         inputs = [phi, phi_target, mean, std, *model_inputs[:2], s, s1, r, done, valid, explore]
         inputs += [*model_inputs[2:], target, g, C, targets, w, delta, gamma]
         names = [*SHARED_INPUTS[: 4 + len(model_inputs[:2])]]
         names += [*BATCH_INPUTS[: 6 + len(model_inputs[2:])], *STAGE_INPUTS]
-        one = ca.Function(
-            "td_error", inputs, [error, ca.gradient(half_square, phi)], names, ["error", "grad"]
-        ).expand("td_error", {"cse": True})
+        outputs, output_names = [error, ca.gradient(half_square, phi)], ["error", "grad"]
+        if self.heads > 1:  # the loss is the heads' half squares, not the mean error's
+            outputs, output_names = [*outputs, half_square], [*output_names, "half_square"]
+        one = ca.Function("td_error", inputs, outputs, names, output_names).expand(
+            "td_error", {"cse": True}
+        )
         return one, model_inputs
 
     @owned
@@ -380,10 +427,14 @@ class Backup:
 
 @shared
 def value_graph(
-    state_dim: int, hidden_sizes: tuple[int, ...], activation: str, nonnegative: bool
+    state_dim: int,
+    hidden_sizes: tuple[int, ...],
+    activation: str,
+    nonnegative: bool,
+    heads: int = 1,
 ) -> ValueGraph:
-    """The shared value graph for a state size and network shape."""
-    return ValueGraph(state_dim, hidden_sizes, activation, nonnegative)
+    """The shared value graph for a state size, network shape and ensemble size."""
+    return ValueGraph(state_dim, hidden_sizes, activation, nonnegative, heads)
 
 
 class ValueFunction:
@@ -392,10 +443,11 @@ class ValueFunction:
     def __init__(self, config: ValueConfig, state_dim: int) -> None:
         self.config = config
         self.graph = value_graph(
-            state_dim, config.hidden_sizes, config.activation, config.nonnegative
+            state_dim, config.hidden_sizes, config.activation, config.nonnegative, config.heads
         )
         self.rng = np.random.default_rng(config.seed)
-        self.phi = self.graph.network.initial_weights(self.rng)
+        network = self.graph.network
+        self.phi = np.concatenate([network.initial_weights(self.rng) for _ in range(config.heads)])
         if config.initial_cost is not None:
             self._start_at(config.initial_cost)
         self.phi_target = self.phi.copy()
@@ -424,15 +476,18 @@ class ValueFunction:
         """Draws the actions of the model backups (its own: J's batches stay what they were)."""
 
     def _start_at(self, cost: float) -> None:
-        """Zero the output layer's weights and set its bias so that net(s) = cost."""
+        """Zero each head's output layer's weights and set its bias so that net(s) = cost."""
         network = self.graph.network
-        start, end = network.offsets[-2], network.offsets[-1]
-        self.phi[start:end] = 0.0
         if self.graph.nonnegative:  # softplus^-1, from 0.001 up (exact, and no overflow)
             cost = max(cost, 1e-3)
-            self.phi[end - 1] = cost + np.log(-np.expm1(-cost))
+            bias = cost + np.log(-np.expm1(-cost))
         else:
-            self.phi[end - 1] = cost
+            bias = cost
+        for head in range(self.graph.heads):
+            offset = head * network.n_weights
+            start, end = offset + network.offsets[-2], offset + network.offsets[-1]
+            self.phi[start:end] = 0.0
+            self.phi[end - 1] = bias
 
     @property
     def ready(self) -> bool:

@@ -15,7 +15,7 @@ from models import (
     StateTerm,
 )
 from models.validation import MAX_VALUE
-from models.value import MAX_MODEL_ACTIONS, ValueConfig
+from models.value import MAX_HEADS, MAX_MODEL_ACTIONS, ValueConfig
 from service.schemas.fields import (
     MAX_HORIZON,
     MAX_ITERATIONS,
@@ -308,6 +308,14 @@ class ValueSettings(Body):
         le=1e6,
         description="m: a drawn action's backup lowers the TD target only by what it gains "
         "beyond m (average stage costs): min(observed, min_a backup(a) + m); 0: none",
+    )
+
+    heads: int = Field(
+        core(ValueConfig, "heads"),
+        ge=1,
+        le=MAX_HEADS,
+        description="Networks in J's ensemble: the plan uses their mean, TD targets the "
+        "highest of their target copies (pessimistic); 1: one network",
     )
 
     def to_core(self, seed: int, jit: bool) -> ValueConfig | None:

@@ -139,7 +139,9 @@ def _td_one_at_a_time(value: ValueFunction, replay, norm_s, stage, steps, backup
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    "settings", [{}, {"model_actions": 3, "n_step": 1}], ids=["observed", "model-backups"]
+    "settings",
+    [{}, {"model_actions": 3, "n_step": 1}, {"heads": 2}],
+    ids=["observed", "model-backups", "ensemble"],
 )
 def test_fused_td_steps_equal_the_steps_one_at_a_time(settings):
     model = WorldModel(ModelConfig(state_dim=3, action_dim=1, jit=False))
@@ -148,11 +150,11 @@ def test_fused_td_steps_equal_the_steps_one_at_a_time(settings):
     norm_s = tuple(model.graph.split_norm(model.norm_vector())[:2])
     stage = Objective(terms=(StateTerm((1.0, 0.0, 0.0), weight=0.1),)).stage_arrays(3, 1, 4)
     backup = None
-    if settings:
+    if "model_actions" in settings:
         backup = Backup(model.graph.step, model.theta, model.norm_vector(), -np.ones(1), np.ones(1))
     config = ValueConfig(jit=False, **settings)
     fused, single = ValueFunction(config, 3), ValueFunction(config, 3)
-    steps = UPDATES if not settings else 200
+    steps = 200 if "model_actions" in settings else UPDATES
     for _ in range(steps // 4):
         fused.train(model.replay, norm_s, stage, 4, backup)
         _td_one_at_a_time(single, model.replay, norm_s, stage, 4, backup)

@@ -325,3 +325,95 @@ def test_a_bad_backup_margin_is_refused_naming_it(margin):
 def test_a_bad_model_actions_is_refused_naming_it(actions):
     with pytest.raises(ValueError, match="model_actions"):
         ValueConfig(model_actions=actions)
+
+
+def _n_step_replay() -> ReplayBuffer:
+    """One episode of three transitions from state 0, reinforcements 1, 2, 3, cut by a time
+    limit (not absorbing)."""
+    replay = ReplayBuffer(
+        8, {"states": 1, "actions": 1, "next_states": 1, "reinforcements": 1, "contexts": 0}
+    )
+    for k, r in enumerate((1.0, 2.0, 3.0)):
+        transition = {"states": [0.0], "actions": [0.0], "next_states": [0.0]}
+        replay.append({**transition, "reinforcements": [r], "contexts": np.zeros(0)}, k == 2, False)
+    return replay
+
+
+def _heads(biases: tuple[float, ...], targets: tuple[float, ...]) -> ValueFunction:
+    """J of len(biases) heads whose every weight is 0 but the output biases."""
+    value = ValueFunction(
+        ValueConfig(
+            hidden_sizes=(2,),
+            nonnegative=False,
+            discount=0.5,
+            n_step=3,
+            batch_size=1,
+            heads=len(biases),
+            jit=False,
+        ),
+        state_dim=1,
+    )
+    n = value.graph.network.n_weights
+    value.phi[:], value.phi_target[:] = 0.0, 0.0
+    for head, (bias, target) in enumerate(zip(biases, targets, strict=True)):
+        value.phi[(head + 1) * n - 1], value.phi_target[(head + 1) * n - 1] = bias, target
+    return value
+
+
+def test_an_ensemble_plans_with_its_heads_mean_and_bootstraps_from_the_highest():
+    value = _heads((0.2, 0.6), (0.5, 0.9))
+    assert value(np.zeros(1), (np.zeros(1), np.ones(1))) == pytest.approx(0.4 / 0.5, rel=1e-12)
+    objective = Objective(reinforcement_target=0.0, reinforcement_weight=2.0)  # cost r^2
+    stage = objective.stage_arrays(1, 1, 0)
+    replay = _n_step_replay()
+    errors = value.td_errors(replay, (np.zeros(1), np.ones(1)), stage, np.array([0]))
+    # three stages (costs 1, 4, 9), then the cut bootstraps gamma^3 from the higher target
+    target = 0.5 * 1 + 0.5 * 0.5 * 4 + 0.25 * 0.5 * 9 + 0.125 * 0.9
+    np.testing.assert_allclose(errors, [0.4 - target], rtol=1e-12)  # the mean head's error
+    one = _heads((0.2,), (0.9,))
+    (alone,) = one.td_errors(replay, (np.zeros(1), np.ones(1)), stage, np.array([0]))
+    assert alone == pytest.approx(0.2 - target, rel=1e-12)
+
+
+def test_the_ensemble_s_td_gradient_is_the_central_difference_of_its_loss():
+    value = ValueFunction(
+        ValueConfig(hidden_sizes=(3,), discount=0.9, n_step=2, batch_size=4, heads=2, jit=False),
+        state_dim=2,
+    )
+    rng = np.random.default_rng(3)
+    phi, phi_target = rng.normal(0, 0.5, value.phi.size), rng.normal(0, 0.5, value.phi.size)
+    loss = value.graph.td_loss(4, 1, 0, 2)  # batch 4, one reinforcement, no terms, 2 steps
+    inputs = {
+        "phi_target": phi_target,
+        "s_mean": np.zeros(2),
+        "s_std": np.ones(2),
+        "S": rng.normal(size=(2, 4)),
+        "S1": rng.normal(size=(2, 8)),
+        "R": rng.normal(size=(1, 8)),
+        "done": np.zeros((1, 8)),
+        "valid": np.ones((1, 8)),
+        "explore": np.zeros((1, 8)),
+        **dict(
+            zip(
+                ("reinf_target", "g", "C", "targets", "w", "reinf_delta"),
+                Objective(reinforcement_target=0.5).stage_arrays(2, 1, 0),
+                strict=True,
+            )
+        ),
+        "gamma": 0.9,
+    }
+
+    def at(weights):
+        out = loss(phi=weights, **inputs)
+        return float(out["loss"]), np.ravel(out["grad"])
+
+    _, gradient = at(phi)
+    h = 1e-6
+    central = [(at(phi + h * e)[0] - at(phi - h * e)[0]) / (2 * h) for e in np.eye(phi.size)]
+    np.testing.assert_allclose(gradient, central, rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("heads", [0, 9, 1.5])
+def test_a_bad_number_of_heads_is_refused_naming_it(heads):
+    with pytest.raises(ValueError, match=r"heads"):
+        ValueConfig(heads=heads)
