@@ -20,7 +20,14 @@ from models.errors import InvalidArgument
 from models.experience import ExperienceNetwork
 from models.kernel import Kernel
 from models.objective import Objective
-from models.solvers import SOLVERS, Problem, make_solver
+from models.solvers import (
+    SOLVERS,
+    DescentSettings,
+    IpoptSettings,
+    Problem,
+    SamplingSettings,
+    make_solver,
+)
 from models.solvers.descent import STEP_RULES
 from models.value import ValueFunction
 from models.world_model import WorldModel
@@ -159,6 +166,40 @@ class PlannerConfig:
             return value
         return SAMPLING_DEFAULTS.get(self.solver, SAMPLING_DEFAULTS["cem"])[name]
 
+    def descent(self) -> DescentSettings:
+        """What the gradient descent takes of these settings."""
+        return DescentSettings(
+            horizon=self.horizon,
+            iterations=self.iterations,
+            step_rule=self.step_rule,
+            step_size=self.step_size,
+            step_decay=self.step_decay,
+            gradient=self.gradient,
+            tolerance=self.tolerance,
+            min_improvement=self.min_improvement,
+            record_plans=self.record_plans,
+            time_limit=self.time_limit,
+            jit=self.jit,
+        )
+
+    def sampling(self) -> SamplingSettings:
+        """What the sampling solvers take of these settings, defaults resolved."""
+        return SamplingSettings(
+            samples=self.resolved("samples"),
+            iterations=self.resolved("sampling_iterations"),
+            elites=self.resolved("elites"),
+            initial_std=self.initial_std,
+            momentum=self.momentum,
+            temperature=self.temperature,
+            seed=self.seed,
+            time_limit=self.time_limit,
+            jit=self.jit,
+        )
+
+    def ipopt(self) -> IpoptSettings:
+        """What IPOPT takes of these settings."""
+        return IpoptSettings(iterations=self.iterations, max_wall_time=self.ipopt_max_wall_time)
+
     def bounds(self, action_dim: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Lower and upper bounds, one per action component."""
         low, high = _bounds("action_low", self.action_low), _bounds("action_high", self.action_high)
@@ -244,7 +285,9 @@ class Planner:
         self._rollout = Kernel(self.chain.rollout, config.jit)
         self._gradients: dict[str, Kernel] = {}  # built on first use: only tests and tools ask
         self._effect: Kernel | None = None  # built on first use: only variable horizons ask
-        self.solver = make_solver(self.chain, config)
+        self.solver = make_solver(
+            config.solver, self.chain, config.descent(), config.sampling(), config.ipopt()
+        )
         resting = np.clip(0.0, self.low, self.high)  # the admissible action nearest zero
         self._resting_plan = np.tile(resting, (config.horizon, 1))
         self._objective_cache: dict[tuple[int, bool], dict[str, NDArray[np.float64]]] = {}

@@ -46,3 +46,15 @@ def test_the_client_needs_only_httpx_and_websockets():
     for path in sorted((ROOT / "client").rglob("*.py")):
         third_party = _imports(path) - set(sys.stdlib_module_names) - {"client", "__future__"}
         assert third_party <= LIGHT, f"{path.relative_to(ROOT)} imports {sorted(third_party)}"
+
+
+def test_the_solvers_know_nothing_of_the_planner():
+    """Each solver takes only its own settings (`models/solvers/settings.py`): no module of
+    models/solvers/ imports models.planner, even for its types."""
+    for path in sorted((ROOT / "models" / "solvers").rglob("*.py")):
+        modules = {
+            node.module
+            for node in ast.walk(ast.parse(path.read_text(), str(path)))
+            if isinstance(node, ast.ImportFrom) and node.module
+        }
+        assert "models.planner" not in modules, f"{path.relative_to(ROOT)} imports the planner"

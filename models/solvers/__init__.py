@@ -12,6 +12,7 @@ from models.solvers.cem_gradient import CrossEntropyGradient
 from models.solvers.descent import GradientDescent
 from models.solvers.ipopt import IpoptSolver
 from models.solvers.mppi import PathIntegral
+from models.solvers.settings import DescentSettings, IpoptSettings, SamplingSettings
 
 SOLVERS: dict[str, type[Solver]] = {
     "gradient": GradientDescent,
@@ -22,9 +23,30 @@ SOLVERS: dict[str, type[Solver]] = {
 }
 
 
-def make_solver(chain, config) -> Solver:
-    """The solver `config.solver` names, over `chain`."""
-    return SOLVERS[config.solver](chain, config)
+def make_solver(
+    name: str,
+    chain,
+    descent: DescentSettings,
+    sampling: SamplingSettings,
+    ipopt: IpoptSettings,
+) -> Solver:
+    """The solver `name` (one of SOLVERS) over `chain`, given the settings it takes."""
+    if name == "gradient":
+        return GradientDescent(chain, descent)
+    if name == "ipopt":
+        return IpoptSolver(chain, ipopt)
+    if name == "cem+gradient":
+        return CrossEntropyGradient(chain, sampling, descent)
+    return SOLVERS[name](chain, sampling)
 
 
-__all__ = ["SOLVERS", "Outcome", "Problem", "Solver", "make_solver"]
+__all__ = [
+    "SOLVERS",
+    "DescentSettings",
+    "IpoptSettings",
+    "Outcome",
+    "Problem",
+    "SamplingSettings",
+    "Solver",
+    "make_solver",
+]

@@ -10,7 +10,7 @@ import math
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,7 +19,6 @@ from models.kernel import Kernel
 
 if TYPE_CHECKING:
     from models.chain import ModelChain
-    from models.planner import PlannerConfig
 
 Predictions = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 
@@ -121,8 +120,9 @@ class ProblemKernel(Kernel):
 class Solver:
     """Minimises the chain's energy over the plan; one instance per planner."""
 
-    def __init__(self, chain: ModelChain, config: PlannerConfig) -> None:
-        self.chain, self.config = chain, config
+    def __init__(self, chain: ModelChain, settings: Any) -> None:
+        self.chain, self.config = chain, settings
+        """Its own settings (`models/solvers/settings.py`)."""
 
     @property
     def kernels(self) -> tuple:

@@ -9,6 +9,7 @@ from numpy.typing import NDArray
 from models.chain import ModelChain
 from models.solvers.base import Outcome, Problem, Rounds
 from models.solvers.population import SamplingSolver
+from models.solvers.settings import SamplingSettings
 
 
 class CrossEntropy(SamplingSolver):
@@ -17,10 +18,9 @@ class CrossEntropy(SamplingSolver):
     refit both, smoothed by `momentum` (mbrl-lib's alpha). Sample 0 of each iteration is
     the current mean, so the result is never worse than the warm start."""
 
-    def __init__(self, chain: ModelChain, config) -> None:
-        super().__init__(chain, config, config.resolved("samples"))
-        self.iterations = config.resolved("sampling_iterations")
-        self.elites = config.resolved("elites")
+    def __init__(self, chain: ModelChain, config: SamplingSettings) -> None:
+        super().__init__(chain, config)
+        self.iterations, self.elites = config.iterations, config.elites
 
     def search(
         self, initial: NDArray, problem: Problem

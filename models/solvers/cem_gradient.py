@@ -10,16 +10,19 @@ from models.kernel import Kernel
 from models.solvers.base import TIME_LIMIT, Outcome, Problem, Solver
 from models.solvers.cem import CrossEntropy
 from models.solvers.descent import GradientDescent
+from models.solvers.settings import DescentSettings, SamplingSettings
 
 
 class CrossEntropyGradient(Solver):
     """`CrossEntropy` with its own smaller defaults, then `GradientDescent` (the configured
     step rule and `iterations`) from CEM's best plan; the lower of the two wins."""
 
-    def __init__(self, chain: ModelChain, config) -> None:
-        super().__init__(chain, config)
-        self.sampling = CrossEntropy(chain, config)
-        self.descent = GradientDescent(chain, config)
+    def __init__(
+        self, chain: ModelChain, sampling: SamplingSettings, descent: DescentSettings
+    ) -> None:
+        super().__init__(chain, descent)
+        self.sampling = CrossEntropy(chain, sampling)
+        self.descent = GradientDescent(chain, descent)
 
     @property
     def kernels(self) -> tuple[Kernel, ...]:

@@ -25,6 +25,7 @@ from models.solvers.base import (
     Solver,
     best_index,
 )
+from models.solvers.settings import DescentSettings
 
 STEP_RULES = ("adam", "fixed")
 ADAM_BETAS = (0.9, 0.999)
@@ -130,7 +131,7 @@ class GradientDescent(Solver):
     """The paper's descent: fixed iterations fused in compiled code, or stepwise from Python
     when it may stop early (`tolerance`, `min_improvement`)."""
 
-    def __init__(self, chain: ModelChain, config) -> None:
+    def __init__(self, chain: ModelChain, config: DescentSettings) -> None:
         super().__init__(chain, config)
         arch = chain.graph.arch
         rule = config.step_rule

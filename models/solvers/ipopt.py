@@ -8,15 +8,16 @@ from numpy.typing import NDArray
 
 from models.chain import ModelChain
 from models.solvers.base import Outcome, Problem, Solver
+from models.solvers.settings import IpoptSettings
 
 
 class IpoptSolver(Solver):
     """Minimises the chain's energy over the plan, with the action bounds as box constraints;
-    `iterations` is IPOPT's iteration limit and `ipopt_max_wall_time` its time limit."""
+    `iterations` is IPOPT's iteration limit and `max_wall_time` its time limit."""
 
-    def __init__(self, chain: ModelChain, config) -> None:
+    def __init__(self, chain: ModelChain, config: IpoptSettings) -> None:
         super().__init__(chain, config)
-        max_iterations, max_wall_time = config.iterations, config.ipopt_max_wall_time
+        max_iterations, max_wall_time = config.iterations, config.max_wall_time
         arch = chain.graph.arch
         self.shape = (arch.action_dim, chain.horizon)
         fixed = chain.parameters

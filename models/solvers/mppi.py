@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 from models.chain import ModelChain
 from models.solvers.base import Outcome, Problem, Rounds
 from models.solvers.population import SamplingSolver
+from models.solvers.settings import SamplingSettings
 
 
 class PathIntegral(SamplingSolver):
@@ -19,9 +20,9 @@ class PathIntegral(SamplingSolver):
     current plan unperturbed; the result is the last weighted mean or, if lower, the best
     sample seen."""
 
-    def __init__(self, chain: ModelChain, config) -> None:
-        super().__init__(chain, config, config.resolved("samples"))
-        self.iterations = config.resolved("sampling_iterations")
+    def __init__(self, chain: ModelChain, config: SamplingSettings) -> None:
+        super().__init__(chain, config)
+        self.iterations = config.iterations
 
     def solve(self, initial: NDArray, problem: Problem) -> Outcome:
         config = self.config

@@ -11,6 +11,7 @@ from models.chain import ModelChain
 from models.kernel import Kernel
 from models.sharing import owned
 from models.solvers.base import Problem, ProblemKernel, Solver
+from models.solvers.settings import SamplingSettings
 
 
 @owned
@@ -28,9 +29,9 @@ def population_energy(chain: ModelChain, size: int) -> ca.Function:
 class SamplingSolver(Solver):
     """What sampling solvers share: a seeded generator, the population kernel, the bounds."""
 
-    def __init__(self, chain: ModelChain, config, samples: int) -> None:
+    def __init__(self, chain: ModelChain, config: SamplingSettings) -> None:
         super().__init__(chain, config)
-        self.samples = samples
+        self.samples = samples = config.samples
         self.rng = np.random.default_rng(config.seed)
         self.population = ProblemKernel(population_energy(chain, samples), config.jit)
         self.single = ProblemKernel(chain.energy, config.jit)
