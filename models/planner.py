@@ -475,11 +475,11 @@ class Planner:
         )
         outcome = self.solver.solve(initial, problem)
         predictions = outcome.predictions or self._rollout(
-            x0, c0, outcome.plan, self.model.theta, norm
+            x0, c0, outcome.actions, self.model.theta, norm
         )
         S, R, C = (x.T.copy() for x in predictions)
         return PlanResult(
-            actions=outcome.plan.T.copy(),
+            actions=outcome.actions.T.copy(),
             states=S,
             reinforcements=R,
             contexts=C,

@@ -56,9 +56,11 @@ class Rounds:
 
 
 class Outcome(NamedTuple):
-    """What one solver returns, in the chain's column layout (action_dim x N)."""
+    """What one solver returns: `PlanResult`'s facts under the same names, the plans in the
+    chain's column layout (action_dim x N; `PlanResult` holds them as N x action_dim)."""
 
-    plan: NDArray[np.float64]
+    actions: NDArray[np.float64]
+    """The optimised plan."""
     energies: list[float]
     """Energy of the initial plan and after each iteration."""
     iterations: int

@@ -35,7 +35,7 @@ class CrossEntropyGradient(Solver):
         refined = self.descent.solve(start, problem)
         energies = trace + refined.energies[1:]
         if refined.energy <= start_energy:
-            plan, energy, predictions = refined.plan, refined.energy, refined.predictions
+            plan, energy, predictions = refined.actions, refined.energy, refined.predictions
         else:
             plan, energy, predictions = start, start_energy, None
         iterations = len(trace) - 1 + refined.iterations
