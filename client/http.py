@@ -47,7 +47,7 @@ class StepReply:
     status: str
     model_error: float | None
     solve_ms: float
-    cost_to_go: bool
+    value_in_energy: bool
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> StepReply:

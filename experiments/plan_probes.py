@@ -96,7 +96,11 @@ class Probe:
         self, agent: str, episode: int, steps: int, state: list[float], reply: StepReply
     ) -> None:
         args = self.args
-        if episode < args.start or steps % args.every != args.every // 2 or not reply.cost_to_go:
+        if (
+            episode < args.start
+            or steps % args.every != args.every // 2
+            or not reply.value_in_energy
+        ):
             return
         client, twins = self.client, self.twins
         weights = client.get_model(agent)

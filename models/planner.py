@@ -24,7 +24,7 @@ from models.solvers import (
     SOLVERS,
     DescentSettings,
     IpoptSettings,
-    Problem,
+    PlanningProblem,
     SamplingSettings,
     make_solver,
 )
@@ -245,8 +245,8 @@ class PlanResult:
     """Energy of the returned plan (by the gradient model, the twin if there is one)."""
     plans: list[NDArray[np.float64]] | None = field(default=None)
     """Every intermediate plan, if recorded."""
-    cost_to_go: bool = False
-    """Whether the learned cost-to-go was in the energy."""
+    value_in_energy: bool = False
+    """Whether the learned cost-to-go J closed the chain's energy."""
     executed: NDArray[np.float64] | None = None
     """(action_dim,): the action a controller sent for this plan (its first, with any
     exploration noise, clipped to the bounds); None for a plan alone."""
@@ -465,7 +465,7 @@ class Planner:
         horizon = self.horizon_for(x0, c0, initial, norm)
         scale = self._value_scale()
         closed = scale > 0
-        problem = Problem(
+        problem = PlanningProblem(
             values=self._values(x0, c0, norm, scale),
             fixed=self._arrays_for(horizon, closed),
             low=self.low,
@@ -491,7 +491,7 @@ class Planner:
             solve_time=time.perf_counter() - start,
             initial_plan=initial.T.copy(),
             plans=[p.T.copy() for p in outcome.plans] if self.config.record_plans else None,
-            cost_to_go=closed,
+            value_in_energy=closed,
         )
 
 

@@ -6,7 +6,7 @@ comparison), `cem` and `mppi` (sampling), and `cem_gradient` (CEM refined by the
 
 from __future__ import annotations
 
-from models.solvers.base import Outcome, Problem, Solver
+from models.solvers.base import Outcome, PlanningProblem, Solver
 from models.solvers.cem import CrossEntropy
 from models.solvers.cem_gradient import CrossEntropyGradient
 from models.solvers.descent import GradientDescent
@@ -45,7 +45,7 @@ __all__ = [
     "DescentSettings",
     "IpoptSettings",
     "Outcome",
-    "Problem",
+    "PlanningProblem",
     "SamplingSettings",
     "Solver",
     "make_solver",

@@ -73,7 +73,7 @@ class Outcome(NamedTuple):
 
 
 @dataclass(slots=True)
-class Problem:
+class PlanningProblem:
     """One plan's numbers: every chain input but the plan U, bound by name."""
 
     values: dict[str, NDArray[np.float64]]
@@ -98,7 +98,7 @@ class Problem:
         return [named[name] for name in chain.input_names if name != "U"]
 
 
-class ProblemKernel(Kernel):
+class PlanningKernel(Kernel):
     """A Kernel that plans: each call binds a problem's per-plan values, and its fixed arrays
     (with `constants`, such as a descent's eta) only when their version changed."""
 
@@ -107,7 +107,7 @@ class ProblemKernel(Kernel):
         self.constants = constants or {}
         self._loaded: tuple | None = None
 
-    def bind(self, problem: Problem, plan: NDArray[np.float64]) -> None:
+    def bind(self, problem: PlanningProblem, plan: NDArray[np.float64]) -> None:
         """Bind `problem` and the plan(s) U, swapping in the compiled Function if ready."""
         if self.refresh():  # the compiled Function came in: its buffers are new
             self._loaded = None
@@ -131,7 +131,7 @@ class Solver:
         """The solver's `Kernel`s (the planner reports and waits on their compilation)."""
         return ()
 
-    def solve(self, initial: NDArray[np.float64], problem: Problem) -> Outcome:
+    def solve(self, initial: NDArray[np.float64], problem: PlanningProblem) -> Outcome:
         """Optimise from `initial` (action_dim x N, Fortran-ordered)."""
         raise NotImplementedError
 

@@ -7,7 +7,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from models.chain import ModelChain
-from models.solvers.base import Outcome, Problem, Rounds
+from models.solvers.base import Outcome, PlanningProblem, Rounds
 from models.solvers.population import SamplingSolver
 from models.solvers.settings import SamplingSettings
 
@@ -23,7 +23,7 @@ class CrossEntropy(SamplingSolver):
         self.iterations, self.elites = config.iterations, config.elites
 
     def search(
-        self, initial: NDArray, problem: Problem
+        self, initial: NDArray, problem: PlanningProblem
     ) -> tuple[NDArray, float, list[float], list[NDArray], str]:
         """(best plan, its energy, the best energy after each iteration, the means, the
         status: "max_iterations", or "time_limit" when the deadline stopped it)."""
@@ -52,6 +52,6 @@ class CrossEntropy(SamplingSolver):
             means.append(mean.copy())
         return np.asfortranarray(best), best_energy, trace, means, rounds.status
 
-    def solve(self, initial: NDArray, problem: Problem) -> Outcome:
+    def solve(self, initial: NDArray, problem: PlanningProblem) -> Outcome:
         best, energy, trace, means, status = self.search(initial, problem)
         return Outcome(best, trace, len(trace) - 1, status, means, energy)

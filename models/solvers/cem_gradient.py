@@ -7,7 +7,7 @@ from numpy.typing import NDArray
 
 from models.chain import ModelChain
 from models.kernel import Kernel
-from models.solvers.base import TIME_LIMIT, Outcome, Problem, Solver
+from models.solvers.base import TIME_LIMIT, Outcome, PlanningProblem, Solver
 from models.solvers.cem import CrossEntropy
 from models.solvers.descent import GradientDescent
 from models.solvers.settings import DescentSettings, SamplingSettings
@@ -28,7 +28,7 @@ class CrossEntropyGradient(Solver):
     def kernels(self) -> tuple[Kernel, ...]:
         return (*self.sampling.kernels, *self.descent.kernels)
 
-    def solve(self, initial: NDArray, problem: Problem) -> Outcome:
+    def solve(self, initial: NDArray, problem: PlanningProblem) -> Outcome:
         start, start_energy, trace, means, status = self.sampling.search(initial, problem)
         if status == TIME_LIMIT:  # no time left to refine
             return Outcome(start, trace, len(trace) - 1, status, means, start_energy)

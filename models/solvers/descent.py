@@ -20,8 +20,8 @@ from models.solvers.base import (
     TIME_LIMIT,
     Deadline,
     Outcome,
-    Problem,
-    ProblemKernel,
+    PlanningKernel,
+    PlanningProblem,
     Solver,
     best_index,
 )
@@ -147,14 +147,14 @@ class GradientDescent(Solver):
         )
         stages = np.arange(1, config.horizon + 1)
         self.eta = config.step_size * config.step_decay**stages  # eta(tau), section 3
-        self.kernel = ProblemKernel(function, config.jit, {"eta": self.eta})
+        self.kernel = PlanningKernel(function, config.jit, {"eta": self.eta})
         self.moment_names = [str(x.name()) for x in _moments(chain, rule)]
 
     @property
     def kernels(self) -> tuple[Kernel, ...]:
         return (self.kernel,)
 
-    def solve(self, initial: NDArray, problem: Problem) -> Outcome:
+    def solve(self, initial: NDArray, problem: PlanningProblem) -> Outcome:
         self.kernel.bind(problem, initial)
         kernel, config = self.kernel, self.config
         if self.fused:

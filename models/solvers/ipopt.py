@@ -7,7 +7,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from models.chain import ModelChain
-from models.solvers.base import Outcome, Problem, Solver
+from models.solvers.base import Outcome, PlanningProblem, Solver
 from models.solvers.settings import IpoptSettings
 
 
@@ -41,7 +41,7 @@ class IpoptSolver(Solver):
         self.solver = ca.nlpsol("plan_ipopt", "ipopt", {"x": plan, "p": p, "f": energy}, options)
         self.energy = chain.energy
 
-    def solve(self, initial: NDArray[np.float64], problem: Problem) -> Outcome:
+    def solve(self, initial: NDArray[np.float64], problem: PlanningProblem) -> Outcome:
         """Warm-start from `initial` (action_dim x N)."""
         inputs, low, high = problem.inputs(self.chain), problem.low, problem.high
         p = np.concatenate([np.ravel(x, order="F") for x in inputs])

@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from models.chain import ModelChain
-from models.solvers.base import Outcome, Problem, Rounds
+from models.solvers.base import Outcome, PlanningProblem, Rounds
 from models.solvers.population import SamplingSolver
 from models.solvers.settings import SamplingSettings
 
@@ -24,7 +24,7 @@ class PathIntegral(SamplingSolver):
         super().__init__(chain, config)
         self.iterations = config.iterations
 
-    def solve(self, initial: NDArray, problem: Problem) -> Outcome:
+    def solve(self, initial: NDArray, problem: PlanningProblem) -> Outcome:
         config = self.config
         low, high = problem.low[:, None], problem.high[:, None]
         std = config.initial_std * (high - low) / 2

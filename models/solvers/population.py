@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 from models.chain import ModelChain
 from models.kernel import Kernel
 from models.sharing import owned
-from models.solvers.base import Problem, ProblemKernel, Solver
+from models.solvers.base import PlanningKernel, PlanningProblem, Solver
 from models.solvers.settings import SamplingSettings
 
 
@@ -33,14 +33,14 @@ class SamplingSolver(Solver):
         super().__init__(chain, config)
         self.samples = samples = config.samples
         self.rng = np.random.default_rng(config.seed)
-        self.population = ProblemKernel(population_energy(chain, samples), config.jit)
-        self.single = ProblemKernel(chain.energy, config.jit)
+        self.population = PlanningKernel(population_energy(chain, samples), config.jit)
+        self.single = PlanningKernel(chain.energy, config.jit)
 
     @property
     def kernels(self) -> tuple[Kernel, ...]:
         return (self.population, self.single)
 
-    def energy_of(self, plan: NDArray[np.float64], problem: Problem) -> float:
+    def energy_of(self, plan: NDArray[np.float64], problem: PlanningProblem) -> float:
         """Energy of one plan (action_dim x N); inf when not finite."""
         kernel = self.single
         kernel.bind(problem, plan)
@@ -48,7 +48,7 @@ class SamplingSolver(Solver):
         energy = float(kernel.outputs[kernel.index_out["E"]][0, 0])
         return energy if np.isfinite(energy) else np.inf
 
-    def energies(self, plans: NDArray[np.float64], problem: Problem) -> NDArray[np.float64]:
+    def energies(self, plans: NDArray[np.float64], problem: PlanningProblem) -> NDArray[np.float64]:
         """Energy of each of `samples` plans, given as (samples, action_dim, N)."""
         kernel = self.population
         kernel.bind(problem, np.concatenate(plans, axis=1))  # na x N*samples

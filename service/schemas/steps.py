@@ -129,7 +129,9 @@ class PlanResponse(BaseModel):
     status: str
     model_error: float | None
     solve_ms: float
-    cost_to_go: bool = Field(False, description="The learned cost-to-go was in this energy")
+    value_in_energy: bool = Field(
+        False, description="The learned cost-to-go J closed this plan's energy"
+    )
 
     @classmethod
     def from_result(
@@ -160,7 +162,7 @@ class PlanResponse(BaseModel):
             status=result.status,
             model_error=model_error,
             solve_ms=result.solve_time * 1e3,
-            cost_to_go=result.cost_to_go,
+            value_in_energy=result.value_in_energy,
         )
 
 

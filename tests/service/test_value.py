@@ -62,7 +62,7 @@ def test_a_swapped_objective_refits_the_value_from_the_replay_alone():
         agent.set_objective(_objective(2.0))
         assert agent.value.status == "refitting"
         # the next request waits for the re-fit: J is back wherever the fit's speed
-        assert agent.plan([0.5, 0.5], None).cost_to_go, "J comes back at the next request"
+        assert agent.plan([0.5, 0.5], None).value_in_energy, "J comes back at the next request"
     assert agent.value.status == "ready" and agent.wait_refit(120)
     np.testing.assert_array_equal(agent.model.theta, theta)  # the world model untouched
     assert agent.model.replay.total == replay_total  # and no new interaction
@@ -87,7 +87,7 @@ def test_the_value_learns_online_and_reports_itself(client):
             f"/v1/agents/{agent_id}/step", json={"state": state, "reinforcement": 0.5}
         )
         replies.append(reply.json())
-    assert not replies[0]["cost_to_go"] and replies[-1]["cost_to_go"]
+    assert not replies[0]["value_in_energy"] and replies[-1]["value_in_energy"]
     statistics = client.get(f"/v1/agents/{agent_id}").json()["statistics"]
     assert statistics["cost_to_go"] == "ready"
     assert statistics["value_td_error"] > 0
@@ -153,7 +153,7 @@ def test_the_novelty_drive_learns_online_and_survives_a_restart(tmp_path):
                 f"/v1/agents/{agent_id}/step", json={"state": state, "reinforcement": 0.0}
             )
             assert reply.status_code == 200, reply.text
-        assert reply.json()["cost_to_go"]
+        assert reply.json()["value_in_energy"]
         statistics = client.get(f"/v1/agents/{agent_id}").json()["statistics"]
         agent = client.app.state.agents.registry.get(agent_id)
         assert statistics["novelty_error"] == agent.value.novelty.mean_error
