@@ -105,3 +105,40 @@ def test_the_schema_s_choice_lists_equal_the_core_s():
     assert offered(schemas.ModelSettings, "activation") == set(ACTIVATIONS)
     assert offered(schemas.ValueSettings, "activation") == set(ACTIVATIONS)
     assert offered(schemas.ObjectiveSchema, "reinforcement_loss") == set(LOSSES)
+
+
+ALONGSIDE = {"samples": {"elites": 1}, "window": {"kind": "elman"}}
+"""What a bound needs beside it: elites within samples; a window needs a recurrent model."""
+
+
+def _bounded_fields():
+    import annotated_types
+
+    for settings, config in PAIRS:
+        fields = {f.name for f in dataclasses.fields(config)}
+        for name, field in settings.model_fields.items():
+            if name not in fields:
+                continue
+            for bound in field.metadata:
+                if isinstance(bound, annotated_types.Ge):
+                    yield settings, config, name, bound.ge
+                elif isinstance(bound, annotated_types.Le):
+                    yield settings, config, name, bound.le
+                elif isinstance(bound, annotated_types.Gt):
+                    yield settings, config, name, bound.gt + 1e-9
+                elif isinstance(bound, annotated_types.Lt):
+                    yield settings, config, name, bound.lt - 1e-9
+
+
+@pytest.mark.parametrize(
+    ("settings", "config", "name", "value"),
+    list(_bounded_fields()),
+    ids=lambda v: v.__name__ if isinstance(v, type) else str(v),
+)
+def test_every_bound_the_schema_allows_the_core_accepts(settings, config, name, value):
+    """The schema's bounds are the core's or tighter: a value at a bound of the contract
+    builds the core's config (a request within the contract is never refused by the core for
+    that field alone)."""
+    if isinstance(schemas.core(config, name), int) and not isinstance(value, bool):
+        value = int(value) if float(value).is_integer() else value
+    config(**REQUIRED.get(config, {}), **ALONGSIDE.get(name, {}), **{name: value})
