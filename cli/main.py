@@ -153,7 +153,9 @@ def _run_command(commands) -> None:
         help="run a dm-control suite task or a Gymnasium environment through the service",
         formatter_class=_Help,
     )
-    run.add_argument("domain", help="suite domain, e.g. cartpole; or gym:ENV_ID")
+    run.add_argument(
+        "domain", help="suite domain, e.g. cartpole; arm_ball or pole (the paper's); or gym:ENV_ID"
+    )
     run.add_argument("task", nargs="?", default=None, help="task of the domain, e.g. balance")
     run.add_argument("--episodes", type=int, default=3, help="episodes to run")
     run.add_argument(
@@ -463,10 +465,12 @@ def _check_task(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         return
     from dm_control import suite
 
-    if (args.domain, args.task) not in suite.ALL_TASKS:
-        tasks = ", ".join(f"{d} {t}" for d, t in suite.ALL_TASKS[:4])
+    from sims.tasks import TASKS
+
+    if (args.domain, args.task) not in (*suite.ALL_TASKS, *TASKS):
+        examples = ", ".join(f"{d} {t}" for d, t in (*suite.ALL_TASKS[:3], *TASKS))
         parser.error(
-            f"run: no dm-control task {args.domain} {args.task or ''} (e.g. {tasks}, or gym:ENV_ID)"
+            f"run: no task {args.domain} {args.task or ''} (e.g. {examples}, or gym:ENV_ID)"
         )
 
 

@@ -31,6 +31,7 @@ from dm_control import suite  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from client import LocalServer, PlannerClient, StepReply, version  # noqa: E402
+from sims import tasks  # noqa: E402
 from sims.figures import pyplot, save_figure  # noqa: E402
 from sims.gym_env import PREFIX, GymEnvironment  # noqa: E402
 
@@ -100,10 +101,13 @@ class Args:
 
 
 def load(domain: str, task: str | None, seed: int) -> Any:
-    """A dm_env environment: the dm-control suite task, or the Gymnasium environment named
+    """A dm_env environment: the dm-control suite task, one of the project's own
+    (`sims.tasks.TASKS`: arm_ball reach, pole balance), or the Gymnasium environment named
     gym:ENV_ID, seeded."""
     if domain.startswith(PREFIX):
         return GymEnvironment.make(domain.removeprefix(PREFIX), seed)
+    if (domain, task) in tasks.TASKS:
+        return tasks.load(domain, task, seed)
     return suite.load(domain, task, task_kwargs={"random": seed})
 
 

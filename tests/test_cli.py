@@ -27,7 +27,7 @@ def test_version_and_defaults_in_help():
 def test_an_unknown_task_is_one_line_not_a_traceback():
     done = _worldplan("run", "cartpole", "balanc")
     assert done.returncode == 2
-    assert "no dm-control task cartpole balanc" in done.stderr
+    assert "no task cartpole balanc (e.g. " in done.stderr and "arm_ball reach" in done.stderr
     assert "Traceback" not in done.stderr
 
 

@@ -141,3 +141,13 @@ def test_an_action_repeat_holds_each_action_and_counts_simulator_steps(tmp_path,
 def test_an_action_repeat_outside_its_range_is_refused():
     with pytest.raises(ValueError, match=r"action_repeat=0: must be an integer 1-100"):
         Args("cartpole", "balance", action_repeat=0)
+
+
+@pytest.mark.parametrize(
+    ("domain", "task", "dims"), [("arm_ball", "reach", 6), ("pole", "balance", 5)]
+)
+def test_the_paper_s_own_tasks_run_as_the_suite_s_do(tmp_path, live_url, domain, task, dims):
+    results = run(Args(domain, task, steps=30, url=live_url, runs_dir=tmp_path))
+    (episode,) = results["episodes"]
+    assert episode["steps"] == 30 and len(episode["first_state"]) == dims
+    assert results["statistics"]["transitions"] == 30
