@@ -10,10 +10,10 @@ from collections.abc import Iterator
 
 import casadi as ca
 
-from models import kernel, networks
-from models.chain import model_chain
-from models.kernel import Kernel
-from models.model_graph import model_graph
+from worldplan.models import kernel, networks
+from worldplan.models.chain import model_chain
+from worldplan.models.kernel import Kernel
+from worldplan.models.model_graph import model_graph
 
 FLAGS = tuple(flag for flag in kernel.COMPILER_FLAGS if flag != "-ffp-contract=off")
 """The compiler flags of before: gcc's default, -ffp-contract=fast, fuses a*b + c."""

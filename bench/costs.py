@@ -15,7 +15,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from bench.report import print_table, write_json
+from worldplan.bench.report import print_table, write_json
 
 CASES: dict[str, dict] = {
     "default (state 5, action 1)": {"state_dim": 5, "action_dim": 1},
@@ -60,8 +60,8 @@ CASES: dict[str, dict] = {
 CHILD = """
 import json, resource, statistics, sys, time
 import numpy as np
-from models.agent import Agent
-from service.schemas import AgentCreate
+from worldplan.models.agent import Agent
+from worldplan.service.schemas import AgentCreate
 body = json.loads(sys.argv[1])
 request = AgentCreate(**body)
 core = request.to_core(jit=False)

@@ -12,13 +12,13 @@ import casadi as ca
 import numpy as np
 from tqdm import tqdm
 
-from bench import contracted_kernel, jax_learning, jax_planner
-from bench.numpy_planner import NumpyPlanner
-from bench.report import percentiles, print_table, write_json
-from models import ModelConfig, Objective, Planner, PlannerConfig, StateTerm, WorldModel
-from models.kernel import Kernel
-from models.solvers.descent import descent_step
-from models.value import Backup, ValueConfig, ValueFunction
+from worldplan.bench import contracted_kernel, jax_learning, jax_planner
+from worldplan.bench.numpy_planner import NumpyPlanner
+from worldplan.bench.report import percentiles, print_table, write_json
+from worldplan.models import ModelConfig, Objective, Planner, PlannerConfig, StateTerm, WorldModel
+from worldplan.models.kernel import Kernel
+from worldplan.models.solvers.descent import descent_step
+from worldplan.models.value import Backup, ValueConfig, ValueFunction
 
 
 @dataclass(frozen=True, slots=True)

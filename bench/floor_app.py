@@ -16,7 +16,7 @@ import os
 from fastapi import FastAPI, Response, WebSocket, WebSocketDisconnect
 from starlette.concurrency import run_in_threadpool
 
-from service.schemas import StepRequest
+from worldplan.service.schemas import StepRequest
 
 REPLY = os.environ.get("WORLDPLAN_FLOOR_REPLY", "{}").encode()
 

@@ -16,9 +16,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from models import WorldModel
-from models.networks import Network
-from models.value import ValueFunction
+from worldplan.models import WorldModel
+from worldplan.models.networks import Network
+from worldplan.models.value import ValueFunction
 
 
 def _layers(network: Network, theta):

@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from bench.numpy_planner import NumpyPlanner
-from models import Planner
+from worldplan.bench.numpy_planner import NumpyPlanner
+from worldplan.models import Planner
 
 
 def available() -> bool:

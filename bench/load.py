@@ -26,8 +26,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from bench.report import print_table, write_json
-from client import LocalServer, PlannerClient, PlannerError
+from worldplan.bench.report import print_table, write_json
+from worldplan.client import LocalServer, PlannerClient, PlannerError
 
 TASK = ("cartpole", "balance")
 CLIENT_PROCESSES = 2
@@ -46,7 +46,7 @@ HERTZ = 100.0
 
 
 def _env(seed: int):
-    from sims.runner import load
+    from worldplan.sims.runner import load
 
     return load(*TASK, seed)
 
@@ -56,7 +56,7 @@ def _client_steps(
 ) -> list[dict]:
     """Step each (agent, seed) in a thread of its own from wall-clock `start` to `end` (the
     thread finishes the step in flight); what each client saw."""
-    from sims.runner import flatten
+    from worldplan.sims.runner import flatten
 
     results: list[dict] = [{} for _ in agents]
 
@@ -180,7 +180,7 @@ def _server(ray: bool) -> LocalServer:
 
 def _agents(url: str, k: int) -> list[tuple[str, int]]:
     """K agents with the defaults for the task, their kernels compiled."""
-    from sims.runner import agent_body
+    from worldplan.sims.runner import agent_body
 
     made = []
     with PlannerClient(url, timeout=120) as client:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from models import Planner
+from worldplan.models import Planner
 
 
 class NumpyPlanner:

@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from bench import jax_planner
-from bench.report import print_table, write_json
-from models import ModelConfig, Planner, PlannerConfig, WorldModel
+from worldplan.bench import jax_planner
+from worldplan.bench.report import print_table, write_json
+from worldplan.models import ModelConfig, Planner, PlannerConfig, WorldModel
 
 TASKS = (("cartpole", "swingup"), ("reacher", "easy"), ("cheetah", "run"))
 """Variety: an underactuated swing-up, a two-joint arm, a six-joint runner."""

@@ -24,8 +24,8 @@ import httpx
 import numpy as np
 from tqdm import tqdm
 
-from bench.report import percentiles, print_table, write_json
-from client import LocalServer, PlannerClient
+from worldplan.bench.report import percentiles, print_table, write_json
+from worldplan.client import LocalServer, PlannerClient
 
 
 class FloorServer(LocalServer):
@@ -39,7 +39,7 @@ class FloorServer(LocalServer):
 
 _FLOOR = """
 import sys, uvicorn
-from service.serve import uvicorn_options
+from worldplan.service.serve import uvicorn_options
 uvicorn.run("bench.floor_app:app", host="127.0.0.1", port=int(sys.argv[1]),
             log_level="warning", **uvicorn_options())
 """
@@ -61,8 +61,8 @@ BATCH_SPEEDUP = 4.0
 
 def _in_process(states: list[list[float]]) -> dict[str, list[float]]:
     """A step's own work, without HTTP: back to back, and after 1 ms idle as a server sees it."""
-    from models.agent import Agent
-    from service.schemas import AgentCreate
+    from worldplan.models.agent import Agent
+    from worldplan.service.schemas import AgentCreate
 
     agent = Agent("bench", AgentCreate(**AGENT).to_core(jit=True))
     agent.step(states[0], None, False)

@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.report import print_table, write_json
-from bench.service import AGENT
-from client import LocalServer, PlannerClient
-from service.registry import DurableRegistry, new_id
-from service.schemas import AgentCreate
-from service.store import FILE_NAME, SqliteStore, encode_state
+from worldplan.bench.report import print_table, write_json
+from worldplan.bench.service import AGENT
+from worldplan.client import LocalServer, PlannerClient
+from worldplan.service.registry import DurableRegistry, new_id
+from worldplan.service.schemas import AgentCreate
+from worldplan.service.store import FILE_NAME, SqliteStore, encode_state
 
 STEPS = int(os.environ.get("WORLDPLAN_BENCH_STORE_STEPS", 100_000))
 CHECKPOINTS = tuple(sorted({STEPS // 10, STEPS // 2, STEPS}))

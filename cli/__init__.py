@@ -1,3 +1,3 @@
 """The `worldplan` command line, on top of every other layer."""
 
-import models  # noqa: E402,F401 - first: it holds numpy at one instruction set (models/cpu.py)
+import worldplan.models  # noqa: E402,F401 - first: it holds numpy at one instruction set (models/cpu.py)

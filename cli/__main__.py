@@ -1,5 +1,5 @@
 """`python -m cli`: the `worldplan` command."""
 
-from cli.main import main
+from worldplan.cli.main import main
 
 main()

@@ -8,7 +8,7 @@ import json
 import os
 from pathlib import Path
 
-from client import version
+from worldplan.client import version
 
 
 def _json_object(text: str) -> dict:
@@ -291,7 +291,7 @@ def _bench_command(commands) -> None:
 
 def serve(args: argparse.Namespace) -> None:
     """`worldplan serve`: the service's own start-up, settings from flags over WORLDPLAN_*."""
-    from service.serve import serve as start
+    from worldplan.service.serve import serve as start
 
     names = (
         "host", "port", "workers", "log_level", "data", "database", "ray", "synchronous",
@@ -304,7 +304,7 @@ def serve(args: argparse.Namespace) -> None:
 def transfer(args: argparse.Namespace) -> None:
     """`worldplan agent export ID` writes the agent's snapshot file; `worldplan agent import
     FILE` makes the agent it holds on the service and prints its new id."""
-    from client import PlannerClient
+    from worldplan.client import PlannerClient
 
     with PlannerClient(args.url) as client:
         if args.action == "export":
@@ -359,8 +359,8 @@ def experiment(args: argparse.Namespace) -> None:
 
     if args.video:  # MuJoCo reads this when dm_control is first imported
         os.environ.setdefault("MUJOCO_GL", "egl")
-    from client import LocalServer
-    from experiments import arm_ball_seeds
+    from worldplan.client import LocalServer
+    from worldplan.experiments import arm_ball_seeds
 
     if args.agent and args.name == "cartpole":
         raise SystemExit("--agent: the cartpole experiment's configurations set their own agents")
@@ -384,14 +384,14 @@ def experiment(args: argparse.Namespace) -> None:
 def _experiment_settings(args: argparse.Namespace) -> tuple:
     """The experiment's module and its `Args` from the flags (each module has `run(settings,
     url)` and `summary(results)`)."""
-    from experiments import (
+    from worldplan.experiments import (
         arm_ball_experiment,
         cartpole_curves,
         plan_probes,
         pole_balancing,
     )
-    from experiments import suite as suite_experiment
-    from sims.runner import merged
+    from worldplan.experiments import suite as suite_experiment
+    from worldplan.sims.runner import merged
 
     if args.name == "pole-balancing":
         return pole_balancing, pole_balancing.Args(
@@ -425,7 +425,7 @@ def _experiment_settings(args: argparse.Namespace) -> tuple:
 
 def write_openapi(output: Path) -> None:
     """Write the app's OpenAPI document, formatted stably."""
-    from service.app import create_app
+    from worldplan.service.app import create_app
 
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(json.dumps(create_app().openapi(), indent=2, sort_keys=True) + "\n")
@@ -438,7 +438,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     import httpx
 
-    from client import PlannerError
+    from worldplan.client import PlannerError
 
     if args.command == "run":
         _check_task(parser, args)
@@ -455,7 +455,7 @@ def main(argv: list[str] | None = None) -> None:
 
 def _check_task(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """A one-line error for a task that does not exist, before anything starts."""
-    from sims.gym_env import PREFIX
+    from worldplan.sims.gym_env import PREFIX
 
     if args.domain.startswith(PREFIX):
         if importlib.util.find_spec("gymnasium") is None:
@@ -465,7 +465,7 @@ def _check_task(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         return
     from dm_control import suite
 
-    from sims.tasks import TASKS
+    from worldplan.sims.tasks import TASKS
 
     if (args.domain, args.task) not in (*suite.ALL_TASKS, *TASKS):
         examples = ", ".join(f"{d} {t}" for d, t in (*suite.ALL_TASKS[:3], *TASKS))
@@ -496,7 +496,7 @@ def _run(args: argparse.Namespace) -> None:
 
 def run_simulation(args: argparse.Namespace) -> None:
     """`worldplan run`: one task through the service; prints the returns and where they are."""
-    from sims.runner import Args, run
+    from worldplan.sims.runner import Args, run
 
     results = run(
         Args(
@@ -527,7 +527,7 @@ def run_simulation(args: argparse.Namespace) -> None:
 
 def bench(args: argparse.Namespace) -> None:
     """`worldplan bench TARGET`: the benchmark's table, its JSON in runs/bench/ by default."""
-    module = importlib.import_module(f"bench.{args.target}")
+    module = importlib.import_module(f"worldplan.bench.{args.target}")
     if args.target == "load":
         output = args.output or Path("runs/bench/load.json")
         module.main(output, args.agents, args.seconds, args.ray)

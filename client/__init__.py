@@ -1,8 +1,8 @@
 """The service's client: typed calls over HTTP and the WebSocket, and a launcher for a local
 server. It needs only httpx and websockets, and imports nothing else of this project."""
 
-from client.http import PlannerClient, PlannerError, StepReply, StepStream, Transition
-from client.local_server import LocalServer, free_port
+from worldplan.client.http import PlannerClient, PlannerError, StepReply, StepStream, Transition
+from worldplan.client.local_server import LocalServer, free_port
 
 
 def version() -> str:

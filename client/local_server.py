@@ -63,7 +63,7 @@ class LocalServer:
         return [
             sys.executable,
             "-m",
-            "cli.main",
+            "worldplan.cli.main",
             "serve",
             "--host",
             "127.0.0.1",

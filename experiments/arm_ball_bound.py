@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from sims.arm_ball import (
+from worldplan.sims.arm_ball import (
     ARM_JOINTS,
     CONTACT_RADIUS,
     CONTROL_TIMESTEP,

@@ -31,11 +31,11 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from client import PlannerClient
-from experiments.arm_ball_bound import min_steps
-from sims.arm_ball import load
-from sims.figures import pyplot, save_figure
-from sims.runner import agent_body, flatten
+from worldplan.client import PlannerClient
+from worldplan.experiments.arm_ball_bound import min_steps
+from worldplan.sims.arm_ball import load
+from worldplan.sims.figures import pyplot, save_figure
+from worldplan.sims.runner import agent_body, flatten
 
 BALL_HEIGHT = 0.04
 """Height of the ball's centre above the table."""
@@ -379,10 +379,10 @@ def plan_refinement(body: dict[str, Any], weights: dict[str, Any], seed: int) ->
     """Fig. 3b: the initial plan and every optimised plan of the first step of an episode,
     as hand paths predicted by the learned model (the library in process, on the weights
     the service exported)."""
-    from models import Planner
-    from models.agent import Agent
-    from service.schemas import AgentCreate, ModelWeights
-    from service.weights import import_weights
+    from worldplan.models import Planner
+    from worldplan.models.agent import Agent
+    from worldplan.service.schemas import AgentCreate, ModelWeights
+    from worldplan.service.weights import import_weights
 
     request = AgentCreate(**{**body, "learning": False})
     agent = Agent("refinement", request.to_core(jit=False))

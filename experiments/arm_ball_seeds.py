@@ -27,10 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from client import LocalServer
-from experiments import arm_ball_experiment
-from sims import arm_ball
-from sims.runner import merged
+from worldplan.client import LocalServer
+from worldplan.experiments import arm_ball_experiment
+from worldplan.sims import arm_ball
+from worldplan.sims.runner import merged
 
 TARGET_2 = {"objective": {"reinforcement_target": 2.0}}
 """The reinforcement target 2 instead of 1: the energy (2 - r)^2 keeps its slope as the

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from sims import runner
+from worldplan.sims import runner
 
 PAPER = {"preset": "paper"}
 """The paper's descent: N = 4, 10 iterations of the fixed step eta = 0.05, no cost-to-go."""

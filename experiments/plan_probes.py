@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 from dm_control import suite
 
-from client import PlannerClient, StepReply
-from sims import runner
+from worldplan.client import PlannerClient, StepReply
+from worldplan.sims import runner
 
 TWINS: dict[str, dict[str, Any]] = {
     "cem": {"solver": "cem"},

@@ -25,12 +25,12 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 
 from tqdm import tqdm  # noqa: E402
 
-from client import PlannerClient  # noqa: E402
-from experiments import pole_horizon  # noqa: E402
-from sims.figures import pyplot, save_figure  # noqa: E402
-from sims.pole import failure  # noqa: E402
-from sims.pole import load as environment  # noqa: E402
-from sims.runner import flatten  # noqa: E402
+from worldplan.client import PlannerClient  # noqa: E402
+from worldplan.experiments import pole_horizon  # noqa: E402
+from worldplan.sims.figures import pyplot, save_figure  # noqa: E402
+from worldplan.sims.pole import failure  # noqa: E402
+from worldplan.sims.pole import load as environment  # noqa: E402
+from worldplan.sims.runner import flatten  # noqa: E402
 
 TRACE_STEPS = 2000
 """Steps of the first evaluation run recorded in the results (lean, cart position)."""

@@ -19,7 +19,7 @@ import numpy as np
 from dm_control import suite
 from filelock import FileLock
 
-from sims import runner
+from worldplan.sims import runner
 
 TDMPC2_100K: dict[str, float] = {
     "cartpole-balance": 997.8,

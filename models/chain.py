@@ -17,12 +17,12 @@ from functools import cached_property
 
 import casadi as ca
 
-from models import validation as check
-from models.model_graph import ModelGraph, expanded
-from models.novelty import NoveltyGraph
-from models.objective import reinforcement_energy, reinforcement_slope
-from models.sharing import owned, shared
-from models.value import ValueGraph
+from worldplan.models import validation as check
+from worldplan.models.model_graph import ModelGraph, expanded
+from worldplan.models.novelty import NoveltyGraph
+from worldplan.models.objective import reinforcement_energy, reinforcement_slope
+from worldplan.models.sharing import owned, shared
+from worldplan.models.value import ValueGraph
 
 MODES = ("reverse", "forward")
 EXPAND_LIMIT = 400_000

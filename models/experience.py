@@ -16,15 +16,15 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from models import validation as check
-from models.errors import InvalidArgument
-from models.kernel import Kernel
-from models.model_graph import ModelGraph
-from models.networks import ACTIVATIONS, Network
-from models.normalizer import RunningNormalizer
-from models.optimizers import Adam
-from models.persistence import prefixed, section
-from models.sharing import owned, shared
+from worldplan.models import validation as check
+from worldplan.models.errors import InvalidArgument
+from worldplan.models.kernel import Kernel
+from worldplan.models.model_graph import ModelGraph
+from worldplan.models.networks import ACTIVATIONS, Network
+from worldplan.models.normalizer import RunningNormalizer
+from worldplan.models.optimizers import Adam
+from worldplan.models.persistence import prefixed, section
+from worldplan.models.sharing import owned, shared
 
 
 @dataclass(frozen=True, slots=True)

@@ -13,9 +13,9 @@ from typing import Any, NamedTuple
 import casadi as ca
 import numpy as np
 
-from models.networks import Network, logistic
-from models.optimizers import Optimizer, guarded_step
-from models.sharing import owned, shared
+from worldplan.models.networks import Network, logistic
+from worldplan.models.optimizers import Optimizer, guarded_step
+from worldplan.models.sharing import owned, shared
 
 EXPAND_LIMIT = 200_000
 """Training losses estimated above this many SX instructions stay mapped MX graphs."""

@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from models.errors import InvalidArgument
+from worldplan.models.errors import InvalidArgument
 
 Expr = ca.SX | ca.MX
 

@@ -22,10 +22,10 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from models.networks import Network
-from models.optimizers import Adam
-from models.persistence import prefixed, section
-from models.sharing import owned, shared
+from worldplan.models.networks import Network
+from worldplan.models.optimizers import Adam
+from worldplan.models.persistence import prefixed, section
+from worldplan.models.sharing import owned, shared
 
 HIDDEN_UNITS = 64
 FEATURES = 16

@@ -18,8 +18,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from models import validation as check
-from models.errors import InvalidArgument
+from worldplan.models import validation as check
+from worldplan.models.errors import InvalidArgument
 
 LOSSES = ("squared", "pseudo_huber")
 

@@ -14,13 +14,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from models import validation as check
-from models.chain import MODES, model_chain
-from models.errors import InvalidArgument
-from models.experience import ExperienceNetwork
-from models.kernel import Kernel
-from models.objective import Objective
-from models.solvers import (
+from worldplan.models import validation as check
+from worldplan.models.chain import MODES, model_chain
+from worldplan.models.errors import InvalidArgument
+from worldplan.models.experience import ExperienceNetwork
+from worldplan.models.kernel import Kernel
+from worldplan.models.objective import Objective
+from worldplan.models.solvers import (
     SOLVERS,
     DescentSettings,
     IpoptSettings,
@@ -28,9 +28,9 @@ from models.solvers import (
     SamplingSettings,
     make_solver,
 )
-from models.solvers.descent import STEP_RULES
-from models.value import ValueFunction
-from models.world_model import WorldModel
+from worldplan.models.solvers.descent import STEP_RULES
+from worldplan.models.value import ValueFunction
+from worldplan.models.world_model import WorldModel
 
 OBJECTIVE_NAMES = ("reinf_target", "G", "C", "targets", "W", "reinf_delta")
 """The chain's names of `Objective.arrays`, in order."""

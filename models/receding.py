@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from models import validation as check
-from models.planner import Planner, PlanResult
+from worldplan.models import validation as check
+from worldplan.models.planner import Planner, PlanResult
 
 
 class RecedingHorizon:

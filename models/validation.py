@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from models.errors import InvalidArgument
+from worldplan.models.errors import InvalidArgument
 
 MAX_VALUE = 1e12
 """The largest magnitude of a number that enters learning (states, actions, reinforcements,

@@ -26,16 +26,16 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from models import validation as check
-from models.errors import InvalidArgument
-from models.kernel import Kernel
-from models.networks import ACTIVATIONS, Network, logistic
-from models.novelty import Novelty
-from models.objective import reinforcement_energy
-from models.optimizers import Adam, guarded_step
-from models.persistence import prefixed, section
-from models.replay import ReplayBuffer, columns
-from models.sharing import owned, shared
+from worldplan.models import validation as check
+from worldplan.models.errors import InvalidArgument
+from worldplan.models.kernel import Kernel
+from worldplan.models.networks import ACTIVATIONS, Network, logistic
+from worldplan.models.novelty import Novelty
+from worldplan.models.objective import reinforcement_energy
+from worldplan.models.optimizers import Adam, guarded_step
+from worldplan.models.persistence import prefixed, section
+from worldplan.models.replay import ReplayBuffer, columns
+from worldplan.models.sharing import owned, shared
 
 MAX_VALUE_UNITS = 1024
 MAX_MODEL_ACTIONS = 64

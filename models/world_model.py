@@ -17,15 +17,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from models import validation as check
-from models.errors import InvalidArgument
-from models.kernel import Kernel
-from models.model_graph import Architecture, ModelGraph, model_graph
-from models.networks import ACTIVATIONS
-from models.normalizer import RunningNormalizer
-from models.optimizers import OPTIMIZERS, Optimizer, make_optimizer
-from models.persistence import prefixed, section
-from models.replay import ReplayBuffer, columns
+from worldplan.models import validation as check
+from worldplan.models.errors import InvalidArgument
+from worldplan.models.kernel import Kernel
+from worldplan.models.model_graph import Architecture, ModelGraph, model_graph
+from worldplan.models.networks import ACTIVATIONS
+from worldplan.models.normalizer import RunningNormalizer
+from worldplan.models.optimizers import OPTIMIZERS, Optimizer, make_optimizer
+from worldplan.models.persistence import prefixed, section
+from worldplan.models.replay import ReplayBuffer, columns
 
 KINDS = ("mlp", "elman")
 """Feed-forward, or recurrent with context units (section 2.1)."""

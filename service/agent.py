@@ -10,9 +10,9 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from models.agent import EVALUATION, MAX_STREAMS, Agent, AgentConfig
-from models.objective import Objective
-from service.trace import Trace
+from worldplan.models.agent import EVALUATION, MAX_STREAMS, Agent, AgentConfig
+from worldplan.models.objective import Objective
+from worldplan.service.trace import Trace
 
 __all__ = ["EVALUATION", "MAX_STREAMS", "AgentConfig", "ServedAgent"]
 

@@ -10,15 +10,15 @@ from fastapi.openapi.utils import get_openapi
 from fastapi_offline import FastAPIOffline
 from starlette.concurrency import run_in_threadpool
 
-from service import problems
-from service.auth import GUARDED, AuthMiddleware, tokens_from_environment
-from service.hosts import AgentHost, InProcess, RayHost, registry_for
-from service.limits import RequestLimitMiddleware
-from service.metrics import Metrics, MetricsMiddleware
-from service.quotas import CreationRate
-from service.routes import agents, health, steps, stream, ui
-from service.schemas import Problem
-from service.settings import Settings
+from worldplan.service import problems
+from worldplan.service.auth import GUARDED, AuthMiddleware, tokens_from_environment
+from worldplan.service.hosts import AgentHost, InProcess, RayHost, registry_for
+from worldplan.service.limits import RequestLimitMiddleware
+from worldplan.service.metrics import Metrics, MetricsMiddleware
+from worldplan.service.quotas import CreationRate
+from worldplan.service.routes import agents, health, steps, stream, ui
+from worldplan.service.schemas import Problem
+from worldplan.service.settings import Settings
 
 DESCRIPTION = """Trajectory optimisation with a world model learned while it controls
 (Thrun, Möller and Linden, *Planning with an Adaptive World Model*, NIPS 1990).

@@ -28,8 +28,8 @@ from pathlib import Path
 
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from models.errors import NotFound
-from service.problems import PROBLEM, problem_body
+from worldplan.models.errors import NotFound
+from worldplan.service.problems import PROBLEM, problem_body
 
 ADMIN = "admin"
 """The tenant that sees every agent."""

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from models.networks import Network
+from worldplan.models.networks import Network
 
 PLAN_SECONDS = 70e-9
 """Per stage x (iteration + 1) x model weight: one energy-and-gradient evaluation."""

@@ -10,9 +10,9 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 
-from service.hosts import AgentHost
-from service.metrics import Metrics
-from service.settings import Settings
+from worldplan.service.hosts import AgentHost
+from worldplan.service.metrics import Metrics
+from worldplan.service.settings import Settings
 
 
 async def get_host(request: Request) -> AgentHost:

@@ -28,19 +28,19 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
-from models.errors import NotFound, WorldplanError
-from service import operations
-from service.agent import AgentConfig, ServedAgent
-from service.registry import (
+from worldplan.models.errors import NotFound, WorldplanError
+from worldplan.service import operations
+from worldplan.service.agent import AgentConfig, ServedAgent
+from worldplan.service.registry import (
     AgentRegistry,
     DurableRegistry,
     MemoryRegistry,
     new_id,
     reap_every,
 )
-from service.schemas import AgentCreate, AgentInfo
-from service.settings import Settings
-from service.store import MEMORY, StoreError, check_room, open_store
+from worldplan.service.schemas import AgentCreate, AgentInfo
+from worldplan.service.settings import Settings
+from worldplan.service.store import MEMORY, StoreError, check_room, open_store
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")

@@ -6,7 +6,7 @@ import json
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.problems import PROBLEM, problem_body
+from worldplan.service.problems import PROBLEM, problem_body
 
 SNAPSHOT_TYPE = "application/vnd.worldplan.snapshot"
 """The media type of a whole-agent snapshot (`service/snapshots.py`), capped on its own."""

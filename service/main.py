@@ -1,5 +1,5 @@
 """The ASGI app uvicorn imports (`service.main:app`), built from WORLDPLAN_* settings."""
 
-from service.app import create_app
+from worldplan.service.app import create_app
 
 app = create_app()

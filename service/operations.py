@@ -15,11 +15,11 @@ from dataclasses import dataclass
 
 from pydantic import ValidationError
 
-from models import validation as check
-from models.errors import InvalidArgument
-from service.agent import EVALUATION, ServedAgent
-from service.costs import MAX_BATCH_SECONDS
-from service.schemas import (
+from worldplan.models import validation as check
+from worldplan.models.errors import InvalidArgument
+from worldplan.service.agent import EVALUATION, ServedAgent
+from worldplan.service.costs import MAX_BATCH_SECONDS
+from worldplan.service.schemas import (
     AgentCreate,
     AgentInfo,
     AgentStatistics,
@@ -34,8 +34,8 @@ from service.schemas import (
     TransitionsAccepted,
     as_vector,
 )
-from service.snapshots import export_snapshot
-from service.weights import export_weights, import_weights
+from worldplan.service.snapshots import export_snapshot
+from worldplan.service.weights import export_weights, import_weights
 
 
 @dataclass(frozen=True, slots=True)

@@ -12,8 +12,8 @@ from pydantic import ValidationError
 from starlette.exceptions import HTTPException
 from starlette.routing import Match
 
-from models.errors import InvalidArgument, NotFound, WorldplanError
-from service.store import StoreError
+from worldplan.models.errors import InvalidArgument, NotFound, WorldplanError
+from worldplan.service.store import StoreError
 
 log = logging.getLogger(__name__)
 PROBLEM = "application/problem+json"

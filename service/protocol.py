@@ -15,8 +15,8 @@ import os
 
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
-from service.limits import MAX_HEADER_BYTES
-from service.problems import PROBLEM, problem_body
+from worldplan.service.limits import MAX_HEADER_BYTES
+from worldplan.service.problems import PROBLEM, problem_body
 
 HEADER_SECONDS = float(os.environ.get("WORLDPLAN_HEADER_SECONDS", "10"))
 """Time a request's headers may take to arrive ($WORLDPLAN_HEADER_SECONDS, default 10):

@@ -8,7 +8,7 @@ import threading
 import time
 from collections import deque
 
-from models.errors import WorldplanError
+from worldplan.models.errors import WorldplanError
 
 WINDOW = 60.0
 

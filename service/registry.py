@@ -10,10 +10,10 @@ import uuid
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 
-from models.errors import NotFound
-from service.agent import AgentConfig, ServedAgent
-from service.snapshots import load_checked
-from service.store import (
+from worldplan.models.errors import NotFound
+from worldplan.service.agent import AgentConfig, ServedAgent
+from worldplan.service.snapshots import load_checked
+from worldplan.service.store import (
     AgentStore,
     RegistryFull,
     StoredAgent,

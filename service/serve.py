@@ -19,13 +19,13 @@ from typing import Any
 
 import uvicorn
 
-from models import cpu
-from models.kernel import remove_stale_partials
-from service.auth import tokens_from_environment
-from service.hosts import LOCAL, connect
-from service.protocol import HardenedHttpTools
-from service.settings import Settings
-from service.store import FILE_NAME, MEMORY, StoreError
+from worldplan.models import cpu
+from worldplan.models.kernel import remove_stale_partials
+from worldplan.service.auth import tokens_from_environment
+from worldplan.service.hosts import LOCAL, connect
+from worldplan.service.protocol import HardenedHttpTools
+from worldplan.service.settings import Settings
+from worldplan.service.store import FILE_NAME, MEMORY, StoreError
 
 
 def uvicorn_options() -> dict:
@@ -150,7 +150,7 @@ def serve(flags: dict[str, Any], version: str) -> None:
     signal.signal(signal.SIGTERM, _exit_cleanly)
 
     settings, shared = _settled(flags)
-    from service.main import app  # the very app uvicorn serves (one process, one import)
+    from worldplan.service.main import app  # the very app uvicorn serves (one process, one import)
 
     if not cpu.pinned():  # NPY_DISABLE_CPU_FEATURES set otherwise by the environment
         print(
@@ -173,7 +173,7 @@ def serve(flags: dict[str, Any], version: str) -> None:
     )
     try:
         uvicorn.run(
-            "service.main:app",
+            "worldplan.service.main:app",
             host=settings.host,
             port=settings.port,
             workers=settings.workers,

@@ -18,12 +18,12 @@ import zipfile
 import numpy as np
 from numpy.typing import NDArray
 
-from models.errors import InvalidArgument
-from models.persistence import prefixed, section
-from models.validation import MAX_VALUE
-from service.agent import EVALUATION, ServedAgent
-from service.limits import SNAPSHOT_TYPE
-from service.store import SCHEMA_VERSION, decode_state, encode_state
+from worldplan.models.errors import InvalidArgument
+from worldplan.models.persistence import prefixed, section
+from worldplan.models.validation import MAX_VALUE
+from worldplan.service.agent import EVALUATION, ServedAgent
+from worldplan.service.limits import SNAPSHOT_TYPE
+from worldplan.service.store import SCHEMA_VERSION, decode_state, encode_state
 
 MEDIA_TYPE = SNAPSHOT_TYPE
 FORMAT = "worldplan-agent"

@@ -36,7 +36,7 @@ from urllib.parse import urlsplit, urlunsplit
 import numpy as np
 from numpy.typing import NDArray
 
-from models.errors import WorldplanError
+from worldplan.models.errors import WorldplanError
 
 SCHEMA_VERSION = 2
 """The version of the layout below (SQLite: `PRAGMA user_version`; PostgreSQL: the table

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from models import validation as check
-from models.errors import InvalidArgument
-from service.agent import ServedAgent
-from service.schemas import ModelWeights, NormalizerState
+from worldplan.models import validation as check
+from worldplan.models.errors import InvalidArgument
+from worldplan.service.agent import ServedAgent
+from worldplan.service.schemas import ModelWeights, NormalizerState
 
 
 def _state(normalizer) -> NormalizerState:

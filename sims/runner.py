@@ -30,10 +30,10 @@ os.environ.setdefault("MUJOCO_GL", "disable")  # no rendering: no OpenGL context
 from dm_control import suite  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from client import LocalServer, PlannerClient, StepReply, version  # noqa: E402
-from sims import tasks  # noqa: E402
-from sims.figures import pyplot, save_figure  # noqa: E402
-from sims.gym_env import PREFIX, GymEnvironment  # noqa: E402
+from worldplan.client import LocalServer, PlannerClient, StepReply, version  # noqa: E402
+from worldplan.sims import tasks  # noqa: E402
+from worldplan.sims.figures import pyplot, save_figure  # noqa: E402
+from worldplan.sims.gym_env import PREFIX, GymEnvironment  # noqa: E402
 
 RANDOM_EPISODES = 5
 """Episodes of random actions behind the baseline of a run's results and plot."""

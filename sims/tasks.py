@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from sims import arm_ball, pole
+from worldplan.sims import arm_ball, pole
 
 POLE_TIME_LIMIT = 200.0
 """Seconds of a pole episode: 20,000 control steps of 0.01 s, the paper's success."""

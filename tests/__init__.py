@@ -1,3 +1,3 @@
 """worldplan's tests; importing `models` first holds numpy at one instruction set."""
 
-import models  # noqa: F401
+import worldplan.models  # noqa: F401

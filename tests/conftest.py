@@ -8,8 +8,8 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from client import LocalServer, PlannerClient
-from models import ModelConfig, WorldModel
+from worldplan.client import LocalServer, PlannerClient
+from worldplan.models import ModelConfig, WorldModel
 
 # Unit tests run the interpreted graphs; tests of the compiled kernels switch this back on.
 os.environ.setdefault("WORLDPLAN_JIT", "0")

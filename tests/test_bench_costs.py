@@ -8,9 +8,9 @@ import math
 
 import pytest
 
-from bench import costs
-from service.costs import MAX_STEP_SECONDS
-from service.schemas import AgentCreate
+from worldplan.bench import costs
+from worldplan.service.costs import MAX_STEP_SECONDS
+from worldplan.service.schemas import AgentCreate
 
 
 @pytest.mark.parametrize("name", sorted(costs.CASES))

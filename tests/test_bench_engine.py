@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench import engine
-from models import networks
+from worldplan.bench import engine
+from worldplan.models import networks
 
 
 def test_the_cost_to_go_adds_instructions_to_a_descent_step_and_the_table_divides():

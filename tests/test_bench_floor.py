@@ -9,9 +9,9 @@ from fastapi.testclient import TestClient
 
 def test_floor_routes_parse_a_step_and_send_the_given_reply(monkeypatch):
     monkeypatch.setenv("WORLDPLAN_FLOOR_REPLY", '{"action": [0.25]}')
-    import bench.floor_app
+    from worldplan.bench import floor_app
 
-    floor = importlib.reload(bench.floor_app)
+    floor = importlib.reload(floor_app)
     with TestClient(floor.app) as client:
         for route in ("sync", "async"):
             reply = client.post(f"/v1/agents/{route}/step", json={"state": [0.1, 0.2]})
@@ -26,7 +26,7 @@ def test_floor_routes_parse_a_step_and_send_the_given_reply(monkeypatch):
 def test_the_floor_server_runs_under_the_services_uvicorn_options():
     import httpx
 
-    from bench.service import FloorServer
+    from worldplan.bench.service import FloorServer
 
     with FloorServer(env={"WORLDPLAN_FLOOR_REPLY": '{"action": [0.5]}'}) as url:
         reply = httpx.post(f"{url}/v1/agents/sync/step", json={"state": [0.1]})
@@ -34,7 +34,7 @@ def test_the_floor_server_runs_under_the_services_uvicorn_options():
 
 
 def test_the_latency_rule_compares_each_route_with_its_floor_plus_its_own_work():
-    from bench.service import LATENCY_RULE, latency_rule
+    from worldplan.bench.service import LATENCY_RULE, latency_rule
 
     names = {name for rule in LATENCY_RULE for name in rule}
     rows = [{"endpoint": name, "p50_us": 100.0} for name in names]
@@ -45,7 +45,7 @@ def test_the_latency_rule_compares_each_route_with_its_floor_plus_its_own_work()
 
 
 def test_batching_compares_environment_steps_per_second_with_single_steps():
-    from bench.service import K, batching
+    from worldplan.bench.service import K, batching
 
     p50 = {
         "/step": 3000.0,

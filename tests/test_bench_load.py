@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from bench import load
+from worldplan.bench import load
 
 pytest.importorskip("ray")
 

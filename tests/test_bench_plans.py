@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from tqdm import tqdm
 
-from bench import plans
 from tests.conftest import random_model
+from worldplan.bench import plans
 
 
 @pytest.mark.slow

@@ -11,7 +11,7 @@ import sys
 import httpx
 import pytest
 
-WORLDPLAN = [sys.executable, "-m", "cli"]
+WORLDPLAN = [sys.executable, "-m", "worldplan.cli"]
 
 
 def _worldplan(*args: str) -> subprocess.CompletedProcess:

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from client.local_server import free_port
 from tests.browser import CHROMIUM, MISSING, rendered
+from worldplan.client.local_server import free_port
 
 TOP = Path(__file__).parents[1]
 README = (TOP / "README.md").read_text()

@@ -21,14 +21,23 @@ LIGHT = {"httpx", "websockets"}
 """What the client may import beyond the standard library."""
 
 
+def _top(module: str) -> str:
+    """The layer or top-level package a module belongs to: worldplan.models.x -> models."""
+    parts = module.split(".")
+    return parts[1] if parts[0] == "worldplan" and len(parts) > 1 else parts[0]
+
+
 def _imports(path: Path) -> set[str]:
-    """Top-level names of every module `path` imports, at any depth of the file."""
+    """Layers and top-level packages of every module `path` imports, at any depth."""
     names = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
-            names |= {alias.name.split(".")[0] for alias in node.names}
+            names |= {_top(alias.name) for alias in node.names}
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names.add(node.module.split(".")[0])
+            if node.module == "worldplan":  # from worldplan import models
+                names |= {alias.name for alias in node.names}
+            else:
+                names.add(_top(node.module))
     return names
 
 
@@ -57,4 +66,21 @@ def test_the_solvers_know_nothing_of_the_planner():
             for node in ast.walk(ast.parse(path.read_text(), str(path)))
             if isinstance(node, ast.ImportFrom) and node.module
         }
-        assert "models.planner" not in modules, f"{path.relative_to(ROOT)} imports the planner"
+        assert "worldplan.models.planner" not in modules, f"{path.relative_to(ROOT)} imports it"
+
+
+def test_every_package_installs_under_the_worldplan_namespace():
+    """pyproject.toml lists each folder with an __init__.py as worldplan.FOLDER, and only
+    those: nothing installs as a top-level `models` or `service`."""
+    import tomllib
+
+    listed = set(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    folders = {
+        "worldplan." + ".".join(init.parent.relative_to(ROOT).parts)
+        for layer in BELOW
+        for init in (ROOT / layer).rglob("__init__.py")
+        if "build" not in init.relative_to(ROOT).parts  # a wheel's build of the client
+    }
+    assert listed == folders

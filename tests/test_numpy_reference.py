@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.numpy_planner import NumpyPlanner
-from models import ModelConfig, Objective, Planner, PlannerConfig, StateTerm, WorldModel
+from worldplan.bench.numpy_planner import NumpyPlanner
+from worldplan.models import ModelConfig, Objective, Planner, PlannerConfig, StateTerm, WorldModel
 
 
 def test_numpy_reference_matches_the_casadi_planner():

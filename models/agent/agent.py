@@ -18,27 +18,27 @@ from dataclasses import asdict
 import numpy as np
 from numpy.typing import NDArray
 
-from models import validation as check
-from models.agent.config import AgentConfig, Statistics
-from models.agent.idempotency import Answered, fingerprint
-from models.agent.journal import JournalReplay
-from models.agent.refit import Refit, Refitting
-from models.agent.streams import (
+from worldplan.models import validation as check
+from worldplan.models.agent.config import AgentConfig, Statistics
+from worldplan.models.agent.idempotency import Answered, fingerprint
+from worldplan.models.agent.journal import JournalReplay
+from worldplan.models.agent.refit import Refit, Refitting
+from worldplan.models.agent.streams import (
     EVALUATION,
     MAX_STREAMS,
     Stream,
     stream_from,
     stream_state,
 )
-from models.errors import InvalidArgument, NotFound
-from models.experience import ExperienceNetwork
-from models.objective import Objective
-from models.persistence import prefixed, section
-from models.planner import Planner, PlanResult
-from models.receding import RecedingHorizon
-from models.replay import Transitions
-from models.value import Backup, ValueFunction
-from models.world_model import WorldModel
+from worldplan.models.errors import InvalidArgument, NotFound
+from worldplan.models.experience import ExperienceNetwork
+from worldplan.models.objective import Objective
+from worldplan.models.persistence import prefixed, section
+from worldplan.models.planner import Planner, PlanResult
+from worldplan.models.receding import RecedingHorizon
+from worldplan.models.replay import Transitions
+from worldplan.models.value import Backup, ValueFunction
+from worldplan.models.world_model import WorldModel
 
 
 class Agent(Refitting, JournalReplay):

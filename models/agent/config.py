@@ -5,11 +5,11 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-from models.experience import ExperienceConfig
-from models.objective import Objective
-from models.planner import PlannerConfig
-from models.value import ValueConfig
-from models.world_model import ModelConfig
+from worldplan.models.experience import ExperienceConfig
+from worldplan.models.objective import Objective
+from worldplan.models.planner import PlannerConfig
+from worldplan.models.value import ValueConfig
+from worldplan.models.world_model import ModelConfig
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.planner import PlanResult
+from worldplan.models.planner import PlanResult
 
 
 @dataclass(frozen=True, slots=True)

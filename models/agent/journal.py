@@ -3,8 +3,8 @@ service's durable registry), and replayed through the same code that first ran i
 
 from __future__ import annotations
 
-from models.objective import Objective
-from models.replay import Transitions
+from worldplan.models.objective import Objective
+from worldplan.models.replay import Transitions
 
 
 class JournalReplay:

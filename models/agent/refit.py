@@ -7,7 +7,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
-from models.value import ValueFunction
+from worldplan.models.value import ValueFunction
 
 
 @dataclass(slots=True)

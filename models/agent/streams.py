@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from models.replay import NONE
+from worldplan.models.replay import NONE
 
 MAX_STREAMS = 64
 """Environments one batched step may carry."""

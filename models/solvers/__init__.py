@@ -6,13 +6,13 @@ comparison), `cem` and `mppi` (sampling), and `cem_gradient` (CEM refined by the
 
 from __future__ import annotations
 
-from models.solvers.base import Outcome, PlanningProblem, Solver
-from models.solvers.cem import CrossEntropy
-from models.solvers.cem_gradient import CrossEntropyGradient
-from models.solvers.descent import GradientDescent
-from models.solvers.ipopt import IpoptSolver
-from models.solvers.mppi import PathIntegral
-from models.solvers.settings import DescentSettings, IpoptSettings, SamplingSettings
+from worldplan.models.solvers.base import Outcome, PlanningProblem, Solver
+from worldplan.models.solvers.cem import CrossEntropy
+from worldplan.models.solvers.cem_gradient import CrossEntropyGradient
+from worldplan.models.solvers.descent import GradientDescent
+from worldplan.models.solvers.ipopt import IpoptSolver
+from worldplan.models.solvers.mppi import PathIntegral
+from worldplan.models.solvers.settings import DescentSettings, IpoptSettings, SamplingSettings
 
 SOLVERS: dict[str, type[Solver]] = {
     "gradient": GradientDescent,

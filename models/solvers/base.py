@@ -15,10 +15,10 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from models.kernel import Kernel
+from worldplan.models.kernel import Kernel
 
 if TYPE_CHECKING:
-    from models.chain import ModelChain
+    from worldplan.models.chain import ModelChain
 
 Predictions = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 

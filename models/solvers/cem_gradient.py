@@ -5,12 +5,12 @@ from __future__ import annotations
 
 from numpy.typing import NDArray
 
-from models.chain import ModelChain
-from models.kernel import Kernel
-from models.solvers.base import TIME_LIMIT, Outcome, PlanningProblem, Solver
-from models.solvers.cem import CrossEntropy
-from models.solvers.descent import GradientDescent
-from models.solvers.settings import DescentSettings, SamplingSettings
+from worldplan.models.chain import ModelChain
+from worldplan.models.kernel import Kernel
+from worldplan.models.solvers.base import TIME_LIMIT, Outcome, PlanningProblem, Solver
+from worldplan.models.solvers.cem import CrossEntropy
+from worldplan.models.solvers.descent import GradientDescent
+from worldplan.models.solvers.settings import DescentSettings, SamplingSettings
 
 
 class CrossEntropyGradient(Solver):

@@ -13,10 +13,10 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from models.chain import ModelChain
-from models.kernel import Kernel
-from models.sharing import owned
-from models.solvers.base import (
+from worldplan.models.chain import ModelChain
+from worldplan.models.kernel import Kernel
+from worldplan.models.sharing import owned
+from worldplan.models.solvers.base import (
     TIME_LIMIT,
     Deadline,
     Outcome,
@@ -25,7 +25,7 @@ from models.solvers.base import (
     Solver,
     best_index,
 )
-from models.solvers.settings import DescentSettings
+from worldplan.models.solvers.settings import DescentSettings
 
 STEP_RULES = ("adam", "fixed")
 ADAM_BETAS = (0.9, 0.999)

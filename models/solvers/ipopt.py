@@ -6,9 +6,9 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from models.chain import ModelChain
-from models.solvers.base import Outcome, PlanningProblem, Solver
-from models.solvers.settings import IpoptSettings
+from worldplan.models.chain import ModelChain
+from worldplan.models.solvers.base import Outcome, PlanningProblem, Solver
+from worldplan.models.solvers.settings import IpoptSettings
 
 
 class IpoptSolver(Solver):

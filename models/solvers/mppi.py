@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from models.chain import ModelChain
-from models.solvers.base import Outcome, PlanningProblem, Rounds
-from models.solvers.population import SamplingSolver
-from models.solvers.settings import SamplingSettings
+from worldplan.models.chain import ModelChain
+from worldplan.models.solvers.base import Outcome, PlanningProblem, Rounds
+from worldplan.models.solvers.population import SamplingSolver
+from worldplan.models.solvers.settings import SamplingSettings
 
 
 class PathIntegral(SamplingSolver):

@@ -7,11 +7,11 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from models.chain import ModelChain
-from models.kernel import Kernel
-from models.sharing import owned
-from models.solvers.base import PlanningKernel, PlanningProblem, Solver
-from models.solvers.settings import SamplingSettings
+from worldplan.models.chain import ModelChain
+from worldplan.models.kernel import Kernel
+from worldplan.models.sharing import owned
+from worldplan.models.solvers.base import PlanningKernel, PlanningProblem, Solver
+from worldplan.models.solvers.settings import SamplingSettings
 
 
 @owned

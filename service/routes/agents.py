@@ -7,11 +7,11 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
-from service import operations
-from service.auth import may_see, tenant_of
-from service.deps import HostDep, MetricsDep
-from service.operations import Note
-from service.schemas import (
+from worldplan.service import operations
+from worldplan.service.auth import may_see, tenant_of
+from worldplan.service.deps import HostDep, MetricsDep
+from worldplan.service.operations import Note
+from worldplan.service.schemas import (
     AgentCreate,
     AgentInfo,
     AgentList,
@@ -21,7 +21,7 @@ from service.schemas import (
     TransitionBatch,
     TransitionsAccepted,
 )
-from service.snapshots import MEDIA_TYPE, read_snapshot
+from worldplan.service.snapshots import MEDIA_TYPE, read_snapshot
 
 PROBLEMS = {
     400: {"description": "Unreadable body (application/problem+json)"},

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response
 
-from service.deps import MetricsDep
+from worldplan.service.deps import MetricsDep
 
 router = APIRouter(tags=["health"])
 

@@ -9,10 +9,10 @@ from __future__ import annotations
 from fastapi import APIRouter, Request, Response
 from starlette.background import BackgroundTask
 
-from service import operations
-from service.operations import Done
-from service.routes.agents import PROBLEMS
-from service.schemas import (
+from worldplan.service import operations
+from worldplan.service.operations import Done
+from worldplan.service.routes.agents import PROBLEMS
+from worldplan.service.schemas import (
     BatchStepRequest,
     BatchStepResponse,
     PlanRequest,

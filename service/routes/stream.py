@@ -22,10 +22,10 @@ import logging
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from fastapi.responses import JSONResponse
 
-from models.errors import NotFound
-from service import operations
-from service.problems import PROBLEM, problem_body, problem_for
-from service.schemas import BatchStepRequest, StepRequest
+from worldplan.models.errors import NotFound
+from worldplan.service import operations
+from worldplan.service.problems import PROBLEM, problem_body, problem_for
+from worldplan.service.schemas import BatchStepRequest, StepRequest
 
 router = APIRouter(tags=["agents"])
 log = logging.getLogger(__name__)

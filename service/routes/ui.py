@@ -10,7 +10,7 @@ from fastapi import APIRouter
 from fastapi.responses import HTMLResponse
 
 router = APIRouter(include_in_schema=False)
-PAGE = files("service").joinpath("ui/index.html").read_text(encoding="utf-8")
+PAGE = files("worldplan.service").joinpath("ui/index.html").read_text(encoding="utf-8")
 
 
 @router.get("/ui", response_class=HTMLResponse)

@@ -4,7 +4,7 @@ Every size a request can ask for is capped here, so the caps appear in the OpenA
 Pydantic lives only in `service/`; `to_core` methods convert to the core's dataclasses.
 """
 
-from service.schemas.agents import (
+from worldplan.service.schemas.agents import (
     PAPER_PRESET,
     AgentCreate,
     AgentInfo,
@@ -15,7 +15,7 @@ from service.schemas.agents import (
     TraceReturns,
     TraceSteps,
 )
-from service.schemas.fields import (
+from worldplan.service.schemas.fields import (
     MAX_AGENT_BYTES,
     MAX_BATCH,
     MAX_DIM,
@@ -46,10 +46,10 @@ from service.schemas.fields import (
     core_docs,
     described_by,
 )
-from service.schemas.problems import (
+from worldplan.service.schemas.problems import (
     Problem,
 )
-from service.schemas.settings import (
+from worldplan.service.schemas.settings import (
     ExperienceSettings,
     ModelSettings,
     ObjectiveSchema,
@@ -57,7 +57,7 @@ from service.schemas.settings import (
     StateTermSchema,
     ValueSettings,
 )
-from service.schemas.steps import (
+from worldplan.service.schemas.steps import (
     BatchStepRequest,
     BatchStepResponse,
     PlanRequest,
@@ -67,7 +67,7 @@ from service.schemas.steps import (
     TransitionBatch,
     TransitionsAccepted,
 )
-from service.schemas.weights import (
+from worldplan.service.schemas.weights import (
     ModelWeights,
     NormalizerState,
     Weights,

@@ -7,24 +7,24 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from models import (
+from worldplan.models import (
     ExperienceConfig,
     ModelConfig,
     PlannerConfig,
 )
-from models.agent import AgentConfig
-from models.errors import InvalidArgument
-from models.novelty import FEATURES, HIDDEN_UNITS
-from models.planner import SAMPLING_DEFAULTS
-from service.costs import MAX_STEP_SECONDS, StepCost, mlp_weights, step_cost
-from service.schemas.fields import (
+from worldplan.models.agent import AgentConfig
+from worldplan.models.errors import InvalidArgument
+from worldplan.models.novelty import FEATURES, HIDDEN_UNITS
+from worldplan.models.planner import SAMPLING_DEFAULTS
+from worldplan.service.costs import MAX_STEP_SECONDS, StepCost, mlp_weights, step_cost
+from worldplan.service.schemas.fields import (
     MAX_AGENT_BYTES,
     MAX_DIM,
     Body,
     Bound,
     as_tuple,
 )
-from service.schemas.settings import (
+from worldplan.service.schemas.settings import (
     ExperienceSettings,
     ModelSettings,
     ObjectiveSchema,

@@ -11,15 +11,15 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from models.chain import MODES
-from models.networks import ACTIVATIONS
-from models.objective import LOSSES
-from models.optimizers import OPTIMIZERS
-from models.solvers import SOLVERS
-from models.solvers.descent import STEP_RULES
-from models.validation import MAX_VALUE
-from models.world_model import KINDS
-from models.world_model import MAX_HIDDEN_LAYERS as MAX_CORE_LAYERS
+from worldplan.models.chain import MODES
+from worldplan.models.networks import ACTIVATIONS
+from worldplan.models.objective import LOSSES
+from worldplan.models.optimizers import OPTIMIZERS
+from worldplan.models.solvers import SOLVERS
+from worldplan.models.solvers.descent import STEP_RULES
+from worldplan.models.validation import MAX_VALUE
+from worldplan.models.world_model import KINDS
+from worldplan.models.world_model import MAX_HIDDEN_LAYERS as MAX_CORE_LAYERS
 
 # What one HTTP request may ask for. Each lies within the core's cap of the same name
 # (tests/service/test_defaults.py); where it is tighter, it bounds what the core's caps do

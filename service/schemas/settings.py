@@ -7,16 +7,16 @@ from typing import Annotated
 
 from pydantic import ConfigDict, Field, model_validator
 
-from models import (
+from worldplan.models import (
     ExperienceConfig,
     ModelConfig,
     Objective,
     PlannerConfig,
     StateTerm,
 )
-from models.validation import MAX_VALUE
-from models.value import MAX_HEADS, MAX_MODEL_ACTIONS, ValueConfig
-from service.schemas.fields import (
+from worldplan.models.validation import MAX_VALUE
+from worldplan.models.value import MAX_HEADS, MAX_MODEL_ACTIONS, ValueConfig
+from worldplan.service.schemas.fields import (
     MAX_HORIZON,
     MAX_ITERATIONS,
     MAX_REPLAY,

@@ -8,12 +8,12 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from models import (
+from worldplan.models import (
     PlanResult,
     Transitions,
 )
-from models.agent import MAX_STREAMS
-from service.schemas.fields import (
+from worldplan.models.agent import MAX_STREAMS
+from worldplan.service.schemas.fields import (
     MAX_BATCH,
     MAX_HORIZON,
     REQUEST_ID,

@@ -6,8 +6,8 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from models.validation import MAX_WEIGHT
-from service.schemas.fields import (
+from worldplan.models.validation import MAX_WEIGHT
+from worldplan.service.schemas.fields import (
     Body,
     Number,
 )

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from client import StepReply, Transition
+from worldplan.client import StepReply, Transition
 
 CONTRACT = json.loads((Path(__file__).parents[2] / "openapi" / "openapi.json").read_text())
 
@@ -35,7 +35,7 @@ def test_importing_the_client_loads_none_of_the_heavy_packages():
     heavy = ["casadi", "numpy", "mujoco", "dm_control", "matplotlib", "fastapi", "pydantic"]
     script = (
         "import sys\n"
-        "import client\n"
+        "import worldplan.client\n"
         f"loaded = [name for name in {heavy!r} if name in sys.modules]\n"
         "print(','.join(loaded))\n"
     )
@@ -46,13 +46,16 @@ def test_importing_the_client_loads_none_of_the_heavy_packages():
 
 
 def test_server_timing_is_read_by_name():
-    from client.http import _timings
+    from worldplan.client.http import _timings
 
     assert _timings("work;dur=1.25, db;desc=x;dur=0.5, cache, bad;dur=x") == {
         "work": 1.25,
         "db": 0.5,
     }
     assert _timings("") == {}
+
+
+CLIENT_FILES = ("__init__.py", "http.py", "local_server.py")
 
 
 def test_the_client_builds_alone_with_only_httpx_and_websockets(tmp_path):
@@ -71,12 +74,15 @@ def test_the_client_builds_alone_with_only_httpx_and_websockets(tmp_path):
         metadata = archive.read(next(n for n in names if n.endswith("/METADATA"))).decode()
         archive.extractall(tmp_path / "site")
     modules = sorted(n for n in names if not n.split("/")[0].endswith(".dist-info"))
-    assert modules == ["client/__init__.py", "client/http.py", "client/local_server.py"]
+    assert modules == [f"worldplan/client/{name}" for name in CLIENT_FILES]  # no top level
     requires = sorted(
         line.split(": ")[1] for line in metadata.splitlines() if "Requires-Dist" in line
     )
     assert requires == ["httpx>=0.27", "websockets>=12"]
-    script = "import client, sys; print(client.__file__); print(client.PlannerClient.__name__)"
+    script = (
+        "import sys, worldplan.client as client; "
+        "print(client.__file__); print(client.PlannerClient.__name__)"
+    )
     done = subprocess.run(
         [sys.executable, "-c", script],
         cwd=tmp_path,
@@ -86,7 +92,7 @@ def test_the_client_builds_alone_with_only_httpx_and_websockets(tmp_path):
         check=True,
     )
     assert done.stdout.split() == [
-        str(tmp_path / "site" / "client" / "__init__.py"),
+        str(tmp_path / "site" / "worldplan" / "client" / "__init__.py"),
         "PlannerClient",
     ]
 
@@ -103,7 +109,7 @@ def test_a_launched_server_does_not_outlive_its_launcher_even_when_it_is_killed(
             sys.executable,
             "-c",
             "import time\n"
-            "from client import LocalServer\n"
+            "from worldplan.client import LocalServer\n"
             "server = LocalServer()\n"
             "server.start()\n"
             "print('PID', server._process.pid, flush=True)\n"

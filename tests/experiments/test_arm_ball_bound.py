@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from experiments.arm_ball_bound import Kinematics, fewest_steps, min_steps, search
-from sims.arm_ball import ARM_JOINTS, CONTACT_RADIUS, HAND_FLOOR, MAX_JOINT_CHANGE, load
+from worldplan.experiments.arm_ball_bound import Kinematics, fewest_steps, min_steps, search
+from worldplan.sims.arm_ball import ARM_JOINTS, CONTACT_RADIUS, HAND_FLOOR, MAX_JOINT_CHANGE, load
 
 
 def test_the_kinematics_are_mujocos():

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from client import PlannerClient
-from experiments.arm_ball_experiment import (
+from worldplan.client import PlannerClient
+from worldplan.experiments.arm_ball_experiment import (
     Args,
     _ratio_where,
     default_agent,
@@ -18,8 +18,8 @@ from experiments.arm_ball_experiment import (
     run,
     summary,
 )
-from sims.arm_ball import load
-from sims.runner import agent_body, flatten
+from worldplan.sims.arm_ball import load
+from worldplan.sims.runner import agent_body, flatten
 
 
 @pytest.mark.slow
@@ -103,8 +103,8 @@ VIDEO = """
 import sys
 from pathlib import Path
 from PIL import Image
-from sims.arm_ball import load
-from experiments.arm_ball_experiment import _video
+from worldplan.sims.arm_ball import load
+from worldplan.experiments.arm_ball_experiment import _video
 env = load(3)
 env.reset()
 start = env.physics.data.qpos.copy()

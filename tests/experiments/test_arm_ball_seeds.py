@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from experiments import arm_ball_seeds
-from experiments.arm_ball_experiment import Args
+from worldplan.experiments import arm_ball_seeds
+from worldplan.experiments.arm_ball_experiment import Args
 
 
 def _results(greedy, planning, bound, above=0.9, default=0.0, balls=None) -> dict:

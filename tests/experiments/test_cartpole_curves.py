@@ -2,7 +2,7 @@
 
 import pytest
 
-from experiments.cartpole_curves import Args, run, summary
+from worldplan.experiments.cartpole_curves import Args, run, summary
 
 
 @pytest.mark.slow

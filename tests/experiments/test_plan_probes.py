@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from experiments import plan_probes
+from worldplan.experiments import plan_probes
 
 FAST = {"value": {"min_transitions": 8}}
 """J in the energy after 8 TD steps, so that a run of a few dozen steps has probes."""
@@ -51,7 +51,7 @@ def test_probes_score_the_learners_plan_with_its_own_energy(tmp_path, live_url):
 
 @pytest.mark.slow
 def test_a_finished_seed_is_read_back_not_run_again(tmp_path, live_url, monkeypatch):
-    from sims import runner
+    from worldplan.sims import runner
 
     args = _short(tmp_path, 60)
     first = plan_probes.run(args, live_url)
@@ -69,7 +69,7 @@ def test_a_finished_seed_is_read_back_not_run_again(tmp_path, live_url, monkeypa
 
 @pytest.mark.slow
 def test_the_twins_are_deleted(tmp_path, live_url):
-    from client import PlannerClient
+    from worldplan.client import PlannerClient
 
     with PlannerClient(live_url) as client:
         before = {a["agent_id"] for a in client.list_agents()}

@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from cli.main import main
-from client import PlannerClient
-from experiments.pole_balancing import Args, run, summary
+from worldplan.cli.main import main
+from worldplan.client import PlannerClient
+from worldplan.experiments.pole_balancing import Args, run, summary
 
 
 @pytest.mark.slow

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from experiments.pole_balancing import environment
-from experiments.pole_horizon import LEAN_ONLY, analysis, linearise, summary
+from worldplan.experiments.pole_balancing import environment
+from worldplan.experiments.pole_horizon import LEAN_ONLY, analysis, linearise, summary
 
 
 def test_the_linearisation_predicts_a_small_step_of_the_physics():

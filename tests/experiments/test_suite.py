@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from experiments import suite
-from sims import runner
+from worldplan.experiments import suite
+from worldplan.sims import runner
 
 
 @pytest.mark.slow

@@ -7,7 +7,7 @@ import os
 import subprocess
 import sys
 
-from models import cpu
+from worldplan.models import cpu
 
 
 def _pinned_in_a_fresh_process(code: str) -> str:
@@ -23,5 +23,5 @@ def test_the_tests_run_numpy_without_its_avx512_kernels():
 
 
 def test_the_command_line_pins_numpy_before_importing_it():
-    code = "import cli.main, numpy; from models import cpu; print(cpu.pinned())"
+    code = "import worldplan.cli.main, numpy; from worldplan.models import cpu; print(cpu.pinned())"
     assert _pinned_in_a_fresh_process(code) == "True"

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from models import (
+from tests.conftest import linear_model
+from worldplan.models import (
     ExperienceConfig,
     ExperienceNetwork,
     Objective,
@@ -13,7 +14,6 @@ from models import (
     RecedingHorizon,
     StateTerm,
 )
-from tests.conftest import linear_model
 
 OBJECTIVE = Objective(terms=(StateTerm((0.0, 1.0), weight=0.5),))
 

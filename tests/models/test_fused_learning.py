@@ -8,9 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models import ModelConfig, Objective, StateTerm, WorldModel
-from models.replay import columns
-from models.value import Backup, ValueConfig, ValueFunction
+from worldplan.models import ModelConfig, Objective, StateTerm, WorldModel
+from worldplan.models.replay import columns
+from worldplan.models.value import Backup, ValueConfig, ValueFunction
 
 UPDATES = 1000
 

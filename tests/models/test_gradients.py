@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models import Objective, Planner, PlannerConfig, StateTerm
-from models.value import ValueConfig, ValueFunction
 from tests.conftest import random_model
+from worldplan.models import Objective, Planner, PlannerConfig, StateTerm
+from worldplan.models.value import ValueConfig, ValueFunction
 
 CASES = [
     ("mlp", {}),
@@ -180,12 +180,12 @@ def test_a_chain_too_large_to_expand_gives_the_same_energy_and_gradients(
 ):
     """Past EXPAND_LIMIT the chain is a loop of MX calls instead of an expanded mapaccum:
     the same numbers, and still reverse = forward = central differences."""
-    import models.chain
+    from worldplan.models import chain
 
     expanded = _planner(kind, overrides)
     state, context, plan, g_expanded = _assert_modes_agree(expanded, seed=9)
-    monkeypatch.setattr(models.chain, "EXPAND_LIMIT", 0)
-    models.chain.model_chain.cache_clear()
+    monkeypatch.setattr(chain, "EXPAND_LIMIT", 0)
+    chain.model_chain.cache_clear()
     try:
         looped = Planner(expanded.model, expanded.config, expanded.objective)
         assert not looped.chain.rollout.is_a("SXFunction")
@@ -193,6 +193,6 @@ def test_a_chain_too_large_to_expand_gives_the_same_energy_and_gradients(
         e_expanded, _ = expanded.energy_and_gradient(state, plan, context=context)
         e_looped, _ = looped.energy_and_gradient(state, plan, context=context)
     finally:
-        models.chain.model_chain.cache_clear()
+        chain.model_chain.cache_clear()
     assert e_looped == pytest.approx(e_expanded, rel=1e-12)
     assert np.abs(g_looped - g_expanded).max() <= 1e-10 * np.abs(g_expanded).max()

@@ -12,10 +12,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from models import ModelConfig, Planner, PlannerConfig, WorldModel, networks
-from models import kernel as kernel_module
-from models.kernel import Kernel
-from models.value import Backup, ValueConfig, ValueFunction
+from worldplan.models import ModelConfig, Planner, PlannerConfig, WorldModel, networks
+from worldplan.models import kernel as kernel_module
+from worldplan.models.kernel import Kernel
+from worldplan.models.value import Backup, ValueConfig, ValueFunction
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
@@ -153,7 +153,7 @@ def test_a_compilation_over_the_memory_limit_falls_back_to_the_interpreted_graph
 def test_stale_partial_libraries_are_removed_and_live_ones_kept(monkeypatch, tmp_path):
     import os
 
-    from models.kernel import remove_stale_partials
+    from worldplan.models.kernel import remove_stale_partials
 
     monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
     dead = tmp_path / "energy-0123abcd.4194303.tmp"  # above any pid this kernel hands out
@@ -201,7 +201,7 @@ def test_two_processes_build_a_library_once(monkeypatch, tmp_path):
     script = (
         "import time\n"
         "import casadi as ca\n"
-        "import models.kernel as m\n"
+        "import worldplan.models.kernel as m\n"
         "builds, build = [], m._build\n"  # a slow build: the other process arrives meanwhile
         "m._build = lambda *args: builds.append(1) or time.sleep(2) or build(*args)\n"
         "x = ca.SX.sym('x', 2)\n"
@@ -228,7 +228,7 @@ def test_a_long_build_does_not_hold_up_another_library(monkeypatch, tmp_path):
         "import sys, time\n"
         "from pathlib import Path\n"
         "import casadi as ca\n"
-        "import models.kernel as m\n"
+        "import worldplan.models.kernel as m\n"
         "stripe, hold = sys.argv[1], sys.argv[2] == 'hold'\n"
         "m._build_lock = lambda digest: m.cache_dir() / f'.build-{stripe}.lock'\n"
         "build = m._build\n"

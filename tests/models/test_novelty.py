@@ -7,11 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models import Objective, Planner, PlannerConfig
-from models.errors import InvalidArgument
-from models.replay import ReplayBuffer
-from models.value import ValueConfig, ValueFunction
 from tests.conftest import linear_model
+from worldplan.models import Objective, Planner, PlannerConfig
+from worldplan.models.errors import InvalidArgument
+from worldplan.models.replay import ReplayBuffer
+from worldplan.models.value import ValueConfig, ValueFunction
 
 NORM = (np.zeros(2), np.ones(2))
 VISITED = np.array([-1.0, 0.0])

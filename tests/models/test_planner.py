@@ -5,8 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models import Objective, Planner, PlannerConfig, RecedingHorizon, StateTerm, WorldModel
 from tests.conftest import linear_model
+from worldplan.models import (
+    Objective,
+    Planner,
+    PlannerConfig,
+    RecedingHorizon,
+    StateTerm,
+    WorldModel,
+)
 
 HORIZON = 4
 # Reinforcement is the next position; target 1 and a velocity penalty make the energy a
@@ -205,6 +212,6 @@ def test_variable_horizon_looks_ahead_only_while_the_first_action_matters():
     ],
 )
 def test_the_lowest_energy_plan_is_the_first_finite_minimum(trace, index):
-    from models.solvers.base import best_index
+    from worldplan.models.solvers.base import best_index
 
     assert best_index(trace, "max_iterations")[0] == index

@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models import Planner, PlannerConfig
-from models.solvers import SOLVERS
 from tests.conftest import random_model
 from tests.models.test_planner import OBJECTIVE, _least_squares_plan
+from worldplan.models import Planner, PlannerConfig
+from worldplan.models.solvers import SOLVERS
 
 # Settings that let each solver converge on the 4-action convex case (not the defaults).
 CONVERGED = {

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from models import ModelConfig, WorldModel
+from worldplan.models import ModelConfig, WorldModel
 
 
 def test_truncated_transitions_end_the_episode_but_do_not_absorb():

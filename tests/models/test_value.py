@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models import Objective, Planner, PlannerConfig, StateTerm
-from models.replay import ReplayBuffer
-from models.value import Backup, ValueConfig, ValueFunction
 from tests.conftest import linear_model
+from worldplan.models import Objective, Planner, PlannerConfig, StateTerm
+from worldplan.models.replay import ReplayBuffer
+from worldplan.models.value import Backup, ValueConfig, ValueFunction
 
 GAMMA = 0.9
 A = np.array([[1.0, 0.2], [-0.3, 0.9]])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models import ModelConfig, Planner, PlannerConfig, WorldModel
+from worldplan.models import ModelConfig, Planner, PlannerConfig, WorldModel
 
 PAPER = {"hidden_sizes": (32,), "updates_per_transition": 1}
 """The model these tests were calibrated with (the core's defaults before 64 units and 4

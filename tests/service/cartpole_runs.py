@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 from dm_control import suite
 
-from client import PlannerClient
-from sims.runner import agent_body, flatten
+from worldplan.client import PlannerClient
+from worldplan.sims.runner import agent_body, flatten
 
 
 def body(env) -> dict:

@@ -7,8 +7,8 @@ from collections.abc import Iterator
 import pytest
 from fastapi.testclient import TestClient
 
-from service.app import create_app
-from service.settings import Settings
+from worldplan.service.app import create_app
+from worldplan.service.settings import Settings
 
 SMALL = {"state_dim": 2, "action_dim": 1, "action_low": -1.0, "action_high": 1.0, "seed": 3}
 

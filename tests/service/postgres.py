@@ -11,7 +11,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from client.local_server import free_port
+from worldplan.client.local_server import free_port
 
 INSTALL = "apt-get install postgresql (make test does)"
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from service.registry import DurableRegistry
-from service.schemas import AgentCreate
-from service.store import PostgresStore, SqliteStore
+from worldplan.service.registry import DurableRegistry
+from worldplan.service.schemas import AgentCreate
+from worldplan.service.store import PostgresStore, SqliteStore
 
 
 def build(request: dict):

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.agent import Agent
-from service.schemas import AgentCreate
+from worldplan.models.agent import Agent
+from worldplan.service.schemas import AgentCreate
 
 
 def _agent(planner: dict | None = None) -> Agent:

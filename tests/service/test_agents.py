@@ -153,7 +153,7 @@ def test_health_and_metrics(client, agent_id):
 
 def test_step_and_plan_say_how_long_the_agent_worked(client, agent_id):
     """Server-Timing: the agent's own time, so that a client can tell it from the transport."""
-    from client.http import _timings
+    from worldplan.client.http import _timings
 
     for path, body in (("step", {"state": [0.1, 0.2]}), ("plan", {"state": [0.1, 0.2]})):
         response = client.post(f"/v1/agents/{agent_id}/{path}", json=body)

@@ -16,8 +16,8 @@ import httpx
 import pytest
 from websockets.exceptions import ConnectionClosed
 
-from client import LocalServer, PlannerClient, PlannerError
-from service.auth import Tokens, load_tokens
+from worldplan.client import LocalServer, PlannerClient, PlannerError
+from worldplan.service.auth import Tokens, load_tokens
 
 ROOT = Path(__file__).parents[2]
 SPEC = json.loads((ROOT / "openapi" / "openapi.json").read_text())
@@ -217,7 +217,7 @@ def test_tls_with_a_certificate_the_test_makes(tokens_file, tmp_path):
 
 def _serve(*flags: str, env: dict | None = None) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "cli.main", "serve", "--data", ":memory:", *flags],
+        [sys.executable, "-m", "worldplan.cli.main", "serve", "--data", ":memory:", *flags],
         capture_output=True,
         text=True,
         timeout=60,

@@ -306,9 +306,9 @@ def test_the_step_cost_counts_the_weights_the_core_builds():
     observed change included), not an estimate of its own."""
     from pydantic import ValidationError
 
-    from models.model_graph import ModelGraph
-    from service.costs import MAX_STEP_SECONDS, PLAN_SECONDS
-    from service.schemas import AgentCreate
+    from worldplan.models.model_graph import ModelGraph
+    from worldplan.service.costs import MAX_STEP_SECONDS, PLAN_SECONDS
+    from worldplan.service.schemas import AgentCreate
 
     model = {"kind": "elman", "hidden_sizes": [64, 64], "observe_change": True}
     model["updates_per_transition"] = 1

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.agent import MAX_STREAMS, Agent
-from service.schemas import AgentCreate
+from worldplan.models.agent import MAX_STREAMS, Agent
+from worldplan.service.schemas import AgentCreate
 
 from .conftest import SMALL
 
@@ -184,7 +184,7 @@ def test_a_batch_over_the_work_cap_is_refused_with_the_size_that_fits(client):
 
 
 def test_a_snapshot_with_a_parked_stream_that_cannot_be_is_refused():
-    from service.snapshots import load_checked
+    from worldplan.service.snapshots import load_checked
 
     original = _agent()
     rng = np.random.default_rng(5)
@@ -198,7 +198,7 @@ def test_a_snapshot_with_a_parked_stream_that_cannot_be_is_refused():
 
 def test_a_snapshot_of_an_agent_with_experience_samples_and_streams_is_admitted():
     """Its experience network's samples and its parked streams are rows of their own sizes."""
-    from service.snapshots import load_checked
+    from worldplan.service.snapshots import load_checked
 
     original = _agent()
     rng = np.random.default_rng(6)

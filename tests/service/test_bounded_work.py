@@ -8,9 +8,9 @@ import shutil
 import pytest
 from fastapi.testclient import TestClient
 
-from service.app import create_app
-from service.settings import Settings
 from tests.service.conftest import SMALL
+from worldplan.service.app import create_app
+from worldplan.service.settings import Settings
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
@@ -40,7 +40,7 @@ def test_a_failed_compilation_is_a_warning_and_the_agent_steps_on(monkeypatch, t
 def test_the_graphs_of_a_shape_go_with_its_last_agent():
     import gc
 
-    from models.chain import model_chain
+    from worldplan.models.chain import model_chain
 
     with TestClient(create_app(Settings(jit=False))) as client:
         horizons = range(11, 21)  # shapes no other test plans with
@@ -62,8 +62,8 @@ def test_the_graphs_of_a_shape_go_with_its_last_agent():
 def test_concurrent_creations_of_one_shape_share_one_set_of_graphs():
     from concurrent.futures import ThreadPoolExecutor
 
-    from models.agent import Agent
-    from service.schemas import AgentCreate
+    from worldplan.models.agent import Agent
+    from worldplan.service.schemas import AgentCreate
 
     config = AgentCreate(**{**SMALL, "planner": {"horizon": 23}}).to_core(jit=False)
     with ThreadPoolExecutor(4) as pool:
@@ -73,7 +73,7 @@ def test_concurrent_creations_of_one_shape_share_one_set_of_graphs():
 
 
 def test_a_batch_of_transitions_too_costly_to_learn_from_is_refused_with_the_size_that_fits():
-    from service.costs import MAX_BATCH_SECONDS
+    from worldplan.service.costs import MAX_BATCH_SECONDS
 
     body = {**SMALL, "model": {"hidden_sizes": [256, 256], "updates_per_transition": 4}}
     body["planner"] = {"horizon": 2}

@@ -11,8 +11,8 @@ import schemathesis
 from hypothesis import HealthCheck, settings
 from schemathesis.config import SchemathesisConfig
 
-from service.app import create_app
-from service.settings import Settings
+from worldplan.service.app import create_app
+from worldplan.service.settings import Settings
 
 SPEC = Path(__file__).parents[2] / "openapi" / "openapi.json"
 app = create_app(Settings(jit=False))

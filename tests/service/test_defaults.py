@@ -8,15 +8,15 @@ import typing
 
 import pytest
 
-from models import ExperienceConfig, ModelConfig, Objective, PlannerConfig, StateTerm
-from models import planner as core_planner
-from models import world_model as core_model
-from models.networks import ACTIVATIONS
-from models.objective import LOSSES
-from models.solvers import SOLVERS
-from models.solvers.descent import STEP_RULES
-from models.value import ValueConfig
-from service import schemas
+from worldplan.models import ExperienceConfig, ModelConfig, Objective, PlannerConfig, StateTerm
+from worldplan.models import planner as core_planner
+from worldplan.models import world_model as core_model
+from worldplan.models.networks import ACTIVATIONS
+from worldplan.models.objective import LOSSES
+from worldplan.models.solvers import SOLVERS
+from worldplan.models.solvers.descent import STEP_RULES
+from worldplan.models.value import ValueConfig
+from worldplan.service import schemas
 
 PAIRS = [
     (schemas.ModelSettings, ModelConfig),

@@ -13,9 +13,9 @@ import httpx
 import numpy as np
 import pytest
 
-from client import LocalServer, PlannerClient, PlannerError
-from service.store import SqliteStore
 from tests.service.cartpole_runs import Run, body, learned, step
+from worldplan.client import LocalServer, PlannerClient, PlannerError
+from worldplan.service.store import SqliteStore
 
 STEPS = 2000
 KILLS = 5
@@ -162,7 +162,7 @@ def test_a_bad_store_stops_serve_with_one_line(tmp_path):
 
     (tmp_path / "agents.sqlite3").write_bytes(b"garbage" * 100)
     done = subprocess.run(
-        [sys.executable, "-m", "cli", "serve", "--data", str(tmp_path), "--port", "0"],
+        [sys.executable, "-m", "worldplan.cli", "serve", "--data", str(tmp_path), "--port", "0"],
         capture_output=True,
         text=True,
         timeout=60,

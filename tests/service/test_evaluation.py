@@ -8,9 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.agent import EVALUATION, Agent
-from service.schemas import AgentCreate
 from tests.service.stores import build, registry, same
+from worldplan.models.agent import EVALUATION, Agent
+from worldplan.service.schemas import AgentCreate
 
 REQUEST = AgentCreate.model_validate(
     {

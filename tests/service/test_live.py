@@ -7,10 +7,10 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
-from client import PlannerClient, PlannerError
-from models.agent import Agent
-from service.schemas import AgentCreate, as_vector
 from tests.service.conftest import SMALL
+from worldplan.client import PlannerClient, PlannerError
+from worldplan.models.agent import Agent
+from worldplan.service.schemas import AgentCreate, as_vector
 
 
 def test_websocket_stream_steps_like_http(planner_client):

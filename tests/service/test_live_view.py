@@ -16,9 +16,9 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from client import LocalServer, PlannerClient
-from client.local_server import free_port
 from tests.browser import CHROMIUM, MISSING
+from worldplan.client import LocalServer, PlannerClient
+from worldplan.client.local_server import free_port
 
 
 def test_the_trace_notes_each_step_and_each_episode_return(planner_client):

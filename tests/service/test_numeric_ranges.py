@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from models import validation as check
-from models.errors import InvalidArgument
-from models.optimizers import Adam, Momentum
-from models.world_model import ModelConfig, WorldModel
+from worldplan.models import validation as check
+from worldplan.models.errors import InvalidArgument
+from worldplan.models.optimizers import Adam, Momentum
+from worldplan.models.world_model import ModelConfig, WorldModel
 
 
 def _finite(value) -> bool:

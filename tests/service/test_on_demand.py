@@ -12,10 +12,10 @@ import httpx
 import numpy as np
 import pytest
 
-from client import LocalServer, PlannerClient, PlannerError
-from service.registry import DurableRegistry
-from service.store import RegistryFull
 from tests.service.stores import REQUEST, build, drive, opened, same
+from worldplan.client import LocalServer, PlannerClient, PlannerError
+from worldplan.service.registry import DurableRegistry
+from worldplan.service.store import RegistryFull
 
 
 def durable(where, idle: float | None = None, limit: int = 8, owned: int | None = None):

@@ -9,8 +9,8 @@ import time
 import httpx
 import pytest
 
-from client import LocalServer
 from tests.service.conftest import SMALL
+from worldplan.client import LocalServer
 
 
 def test_a_chunked_body_over_the_cap_gets_413_and_the_agent_carries_on(live_url):
@@ -48,7 +48,7 @@ def test_sigterm_shuts_the_server_down_with_status_0():
 
 
 def test_headers_over_the_cap_get_431_and_the_server_carries_on(live_url):
-    from service.limits import MAX_HEADER_BYTES
+    from worldplan.service.limits import MAX_HEADER_BYTES
 
     big = {f"x-filler-{k}": "y" * 1000 for k in range(MAX_HEADER_BYTES // 1000 + 1)}
     reply = httpx.get(live_url + "/healthz", headers=big)

@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 from websockets.exceptions import ConnectionClosed
 
-from bench.load import process_tree
-from client import LocalServer, PlannerClient, PlannerError
-from client.local_server import free_port
 from tests.service.cartpole_runs import Run, body, learned, step
+from worldplan.bench.load import process_tree
+from worldplan.client import LocalServer, PlannerClient, PlannerError
+from worldplan.client.local_server import free_port
 
 pytest.importorskip("ray")
 
@@ -229,7 +229,7 @@ def test_an_unreachable_ray_head_is_a_clear_error_at_once():
         [
             sys.executable,
             "-m",
-            "cli.main",
+            "worldplan.cli.main",
             "serve",
             "--ray",
             address,
@@ -252,7 +252,7 @@ def test_a_server_joins_a_running_cluster_and_a_graceful_stop_snapshots(tmp_path
     be); SIGTERM on a server that started its own instance snapshots every agent first."""
     import ray
 
-    from service.store import SqliteStore
+    from worldplan.service.store import SqliteStore
 
     ray.init(include_dashboard=False, log_to_driver=False, num_cpus=2)
     try:

@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from client import LocalServer, PlannerClient
-from service.store import decode_state
-from sims.runner import agent_body
 from tests.service.cartpole_runs import Run, step
+from worldplan.client import LocalServer, PlannerClient
+from worldplan.service.store import decode_state
+from worldplan.sims.runner import agent_body
 
 pytestmark = pytest.mark.slow
 

@@ -8,10 +8,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from service.registry import DurableRegistry
-from service.schemas import AgentCreate
-from service.store import SqliteStore
 from tests.service.conftest import SMALL
+from worldplan.service.registry import DurableRegistry
+from worldplan.service.schemas import AgentCreate
+from worldplan.service.store import SqliteStore
 
 
 def steps_of(client, agent_id: str) -> int:

@@ -9,10 +9,10 @@ import httpx
 import numpy as np
 import pytest
 
-from cli.main import main
-from client import LocalServer, PlannerClient, PlannerError
-from service.snapshots import MEDIA_TYPE
 from tests.service.cartpole_runs import Run, body, step
+from worldplan.cli.main import main
+from worldplan.client import LocalServer, PlannerClient, PlannerError
+from worldplan.service.snapshots import MEDIA_TYPE
 
 
 @pytest.mark.slow

@@ -9,9 +9,9 @@ import sqlite3
 import numpy as np
 import pytest
 
-from models import Objective, StateTerm
-from service.store import FILE_NAME, PostgresStore, SqliteStore, StoreError, encode_state
 from tests.service.stores import REQUEST, build, drive, kept_ids, opened, registry, same
+from worldplan.models import Objective, StateTerm
+from worldplan.service.store import FILE_NAME, PostgresStore, SqliteStore, StoreError, encode_state
 
 
 @pytest.mark.parametrize("every", [1000, 37])  # the log alone; snapshots between
@@ -38,7 +38,7 @@ def test_an_agent_rebuilt_from_the_store_is_the_same_agent(where, every):
 
 def test_a_reference_agent_never_stored_matches(where):
     """Storing changes nothing: the stored agent steps as one kept in memory only."""
-    from models.agent import Agent
+    from worldplan.models.agent import Agent
 
     stored = registry(where).create(build(REQUEST), REQUEST)
     memory = Agent("reference", build(REQUEST))
@@ -127,8 +127,8 @@ def test_a_truncated_file_is_refused_by_name(tmp_path):
 
 
 def test_an_imported_model_is_snapshotted_at_once(where):
-    from service.schemas import ModelWeights
-    from service.weights import export_weights, import_weights
+    from worldplan.service.schemas import ModelWeights
+    from worldplan.service.weights import export_weights, import_weights
 
     first = registry(where)
     agent = first.create(build(REQUEST), REQUEST)
@@ -190,8 +190,8 @@ def test_a_stream_of_a_reloaded_agent_closes_with_1012(tmp_path):
     from fastapi.testclient import TestClient
     from starlette.websockets import WebSocketDisconnect
 
-    from service.app import create_app
-    from service.settings import Settings
+    from worldplan.service.app import create_app
+    from worldplan.service.settings import Settings
 
     app = create_app(Settings(jit=False, data=str(tmp_path)))
     with TestClient(app) as client:
@@ -220,7 +220,7 @@ def test_postgres_refuses_a_store_of_another_schema_version(postgres_url):
 
 
 def test_postgres_unreachable_is_one_line_naming_the_url_but_not_the_password():
-    from client.local_server import free_port
+    from worldplan.client.local_server import free_port
 
     url = f"postgresql://worldplan:secret@127.0.0.1:{free_port()}/agents"
     with pytest.raises(StoreError) as refused:

@@ -12,12 +12,12 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from client import LocalServer
-from models.errors import NotFound
-from service.registry import MemoryRegistry, RegistryFull
-from service.routes.stream import GONE
-from service.schemas import AgentCreate
 from tests.service.conftest import SMALL
+from worldplan.client import LocalServer
+from worldplan.models.errors import NotFound
+from worldplan.service.registry import MemoryRegistry, RegistryFull
+from worldplan.service.routes.stream import GONE
+from worldplan.service.schemas import AgentCreate
 
 CAP = 1 << 20  # the service's default body cap
 

@@ -9,12 +9,12 @@ import time
 import numpy as np
 import pytest
 
-from models import Objective, StateTerm, Transitions
-from models.agent import Agent
-from models.value import ValueFunction
-from service.schemas import AgentCreate
 from tests.models.test_value import GAMMA, A, B, _riccati
 from tests.service.conftest import SMALL
+from worldplan.models import Objective, StateTerm, Transitions
+from worldplan.models.agent import Agent
+from worldplan.models.value import ValueFunction
+from worldplan.service.schemas import AgentCreate
 
 VALUE = {
     "enabled": True,
@@ -138,8 +138,8 @@ def test_the_novelty_drive_learns_online_and_survives_a_restart(tmp_path):
     come back with a stored agent."""
     from fastapi.testclient import TestClient
 
-    from service.app import create_app
-    from service.settings import Settings
+    from worldplan.service.app import create_app
+    from worldplan.service.settings import Settings
 
     body = {**SMALL, "value": {"enabled": True, "hidden_sizes": [8], "min_transitions": 5}}
     body["value"]["novelty_weight"] = 0.5

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from dm_env import test_utils
 
-from sims.arm_ball import ARM_JOINTS, CONTACT_RADIUS, HAND_FLOOR, MAX_JOINT_CHANGE, load
+from worldplan.sims.arm_ball import ARM_JOINTS, CONTACT_RADIUS, HAND_FLOOR, MAX_JOINT_CHANGE, load
 
 
 class ArmBallIsADmEnvironment(test_utils.EnvironmentTestMixin, unittest.TestCase):

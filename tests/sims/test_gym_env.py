@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from cli.main import main
-from sims.gym_env import GymEnvironment
-from sims.runner import Args, run
+from worldplan.cli.main import main
+from worldplan.sims.gym_env import GymEnvironment
+from worldplan.sims.runner import Args, run
 
 
 class Corridor(gymnasium.Env):

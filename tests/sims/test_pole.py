@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from dm_control import suite
 
-from sims.pole import failed, load
+from worldplan.sims.pole import failed, load
 
 
 @pytest.mark.parametrize(

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cli.main import main
-from sims.runner import Args, flatten, merged, run
+from worldplan.cli.main import main
+from worldplan.sims.runner import Args, flatten, merged, run
 
 
 @pytest.mark.slow
