@@ -42,3 +42,13 @@ class Statistics:
     """Steps of the frozen agent (`evaluate`), which `steps` does not count."""
     last_plan_ms: float | None = None
     created: float = field(default_factory=time.time)
+
+
+PAPER_PRESET = {
+    "model": {"hidden_sizes": [32], "updates_per_transition": 1},
+    "planner": {"horizon": 4, "iterations": 10, "step_rule": "fixed", "solver": "gradient"},
+    "value": {"enabled": False},
+}
+"""`"preset": "paper"`, section by section under whatever a request sets itself: the paper's
+planner (N = 4, 10 fixed steps of eta = 0.05, no cost-to-go) and the model its rows here
+were measured with (32 units, one gradient step per transition)."""

@@ -5,7 +5,6 @@ Pydantic lives only in `service/`; `to_core` methods convert to the core's datac
 """
 
 from worldplan.service.schemas.agents import (
-    PAPER_PRESET,
     AgentCreate,
     AgentInfo,
     AgentList,
@@ -106,7 +105,6 @@ __all__ = [
     "Number",
     "ObjectiveSchema",
     "OptimizerName",
-    "PAPER_PRESET",
     "PlanRequest",
     "PlanResponse",
     "PlannerSettings",

@@ -12,7 +12,7 @@ from worldplan.models import (
     ModelConfig,
     PlannerConfig,
 )
-from worldplan.models.agent import AgentConfig
+from worldplan.models.agent.config import PAPER_PRESET, AgentConfig
 from worldplan.models.errors import InvalidArgument
 from worldplan.models.novelty import FEATURES, HIDDEN_UNITS
 from worldplan.models.planner import SAMPLING_DEFAULTS
@@ -31,15 +31,6 @@ from worldplan.service.schemas.settings import (
     PlannerSettings,
     ValueSettings,
 )
-
-PAPER_PRESET = {
-    "model": {"hidden_sizes": [32], "updates_per_transition": 1},
-    "planner": {"horizon": 4, "iterations": 10, "step_rule": "fixed", "solver": "gradient"},
-    "value": {"enabled": False},
-}
-"""`"preset": "paper"`: the paper's planner (N = 4, 10 fixed steps of eta = 0.05, no
-cost-to-go) and the model its rows here were measured with (32 units, one gradient step
-per transition), under whatever the request sets itself."""
 
 
 class AgentCreate(Body):
