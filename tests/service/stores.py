@@ -34,13 +34,17 @@ REQUEST = AgentCreate.model_validate(
 ).model_dump()
 
 
-def drive(agent, steps: int, start: int = 0) -> list[list[float]]:
-    """A damped point mass, stepped through the agent; the actions it answered."""
+def drive(
+    agent, steps: int, start: int = 0, episode: int = 40, evaluate: bool = False
+) -> list[list[float]]:
+    """A damped point mass, stepped through the agent in episodes cut by a time limit after
+    `episode` steps (`evaluate`: as the frozen agent); the actions it answered."""
     rng = np.random.default_rng(start)
     state, reinforcement, actions = rng.normal(size=2), None, []
     for t in range(steps):
+        cut = t % episode == episode - 1
         with agent.lock:
-            result = agent.step(state.tolist(), reinforcement, False, truncated=t % 40 == 39)
+            result = agent.step(state.tolist(), reinforcement, False, cut, None, evaluate)
         if result is None:
             state, reinforcement = rng.normal(size=2), None
             continue

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.service.stores import build, registry, same
+from tests.service.stores import build, drive, registry, same
 from worldplan.models.agent import EVALUATION, Agent
 from worldplan.service.schemas import AgentCreate
 
@@ -30,18 +30,8 @@ def _agent() -> Agent:
 
 
 def _episode(agent: Agent, seed: int, steps: int, evaluate: bool = False) -> list[list[float]]:
-    """A damped point mass, one episode ended by its time limit; the actions answered."""
-    rng = np.random.default_rng(seed)
-    state, reinforcement, actions = rng.normal(size=2), None, []
-    for t in range(steps):
-        result = agent.step(state.tolist(), reinforcement, False, t == steps - 1, None, evaluate)
-        if result is None:
-            break
-        action = result.action
-        actions.append(action.tolist())
-        state = np.array([state[0] + 0.1 * state[1], 0.9 * state[1] + 0.1 * action[0]])
-        reinforcement = [float(np.exp(-(state[0] ** 2)))]
-    return actions
+    """One episode of the damped point mass, ended by its time limit; the actions answered."""
+    return drive(agent, steps, seed, episode=steps, evaluate=evaluate)
 
 
 def test_evaluation_episodes_between_learning_ones_change_nothing_it_learns():
@@ -100,9 +90,9 @@ def test_the_frozen_stream_survives_a_snapshot():
 def test_evaluation_steps_are_journaled_and_replayed(tmp_path):
     first = registry(tmp_path)
     agent = first.create(build(REQUEST), REQUEST)
+    _episode(agent, 0, 20)
+    _episode(agent, 1, 8, evaluate=True)
     with agent.lock:
-        _episode(agent, 0, 20)
-        _episode(agent, 1, 8, evaluate=True)
         agent.step([0.1, 0.2], None, False, evaluate=True)
     agent.journal = None  # the process "dies"; a second registry opens the same file
     again = registry(tmp_path).get(agent.id)
