@@ -6,20 +6,12 @@ import numpy as np
 import pytest
 
 from tests.conftest import linear_model
+from tests.models.known_plans import HORIZON, OBJECTIVE, least_squares_plan
 from worldplan.models import (
     Objective,
     Planner,
     PlannerConfig,
     RecedingHorizon,
-    StateTerm,
-    WorldModel,
-)
-
-HORIZON = 4
-# Reinforcement is the next position; target 1 and a velocity penalty make the energy a
-# strictly convex quadratic in the plan.
-OBJECTIVE = Objective(
-    reinforcement_target=1.0, terms=(StateTerm((0.0, 1.0), target=0.0, weight=0.5),)
 )
 
 
@@ -37,34 +29,10 @@ def _config(**overrides) -> PlannerConfig:
     return PlannerConfig(**settings)
 
 
-def _least_squares_plan(model: WorldModel, state: np.ndarray) -> tuple[np.ndarray, float]:
-    """The optimal plan in closed form: the energy is a sum of squared affine residuals."""
-    graph = model.graph
-    ns = graph.arch.state_dim
-
-    def residuals(plan: np.ndarray) -> np.ndarray:
-        s, out = state, []
-        for a in plan:
-            s_next, r, _ = (
-                np.array(v).ravel() for v in graph.step(s, a, [], model.theta, model.norm_vector())
-            )
-            out += [np.sqrt(0.5) * (1.0 - r[0]), np.sqrt(0.5) * s_next[1]]
-            s = s_next
-        return np.array(out)
-
-    base = residuals(np.zeros((HORIZON, 1)))
-    jacobian = np.column_stack(
-        [residuals(np.eye(HORIZON)[k][:, None]) - base for k in range(HORIZON)]
-    )
-    plan, *_ = np.linalg.lstsq(jacobian, -base, rcond=None)
-    assert ns == 2
-    return plan[:, None], float(np.sum((base + jacobian @ plan) ** 2))
-
-
 @pytest.mark.parametrize("gradient", ["reverse", "forward"])
 def test_gradient_descent_reaches_the_closed_form_optimum(double_integrator, gradient):
     state = np.array([0.0, 0.0])
-    optimum, best_energy = _least_squares_plan(double_integrator, state)
+    optimum, best_energy = least_squares_plan(double_integrator, state)
     planner = Planner(double_integrator, _config(gradient=gradient, iterations=3000), OBJECTIVE)
     result = planner.plan(state)
     energies = np.array(result.energies)
@@ -77,7 +45,7 @@ def test_gradient_descent_reaches_the_closed_form_optimum(double_integrator, gra
 
 def test_ipopt_is_no_worse_than_gradient_descent_on_a_convex_case(double_integrator):
     state = np.array([0.2, -0.1])
-    optimum, best_energy = _least_squares_plan(double_integrator, state)
+    optimum, best_energy = least_squares_plan(double_integrator, state)
     descent = Planner(double_integrator, _config(iterations=20), OBJECTIVE).plan(state)
     ipopt = Planner(double_integrator, _config(solver="ipopt", iterations=100), OBJECTIVE).plan(
         state
@@ -141,7 +109,7 @@ def test_the_fused_descent_returns_the_lowest_energy_plan_and_its_rollout(double
         double_integrator, _config(iterations=30, step_size=0.51, record_plans=True), OBJECTIVE
     )
     assert planner.solver.fused
-    optimum, _ = _least_squares_plan(double_integrator, np.zeros(2))
+    optimum, _ = least_squares_plan(double_integrator, np.zeros(2))
     result = planner.plan(np.zeros(2), initial_plan=optimum + [[0.0], [0.0], [0.0], [1.0]])
     lowest = int(np.argmin(result.energies))
     assert 0 < lowest < len(result.energies) - 1  # neither the first nor the last plan

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import random_model
-from tests.models.test_planner import OBJECTIVE, _least_squares_plan
+from tests.models.known_plans import OBJECTIVE, least_squares_plan
 from worldplan.models import Planner, PlannerConfig
 from worldplan.models.solvers import SOLVERS
 
@@ -34,7 +34,7 @@ def test_every_solver_is_tested():
 @pytest.mark.parametrize("solver", sorted(SOLVERS))
 def test_every_solver_reaches_the_closed_form_optimum(double_integrator, solver):
     state = np.array([0.3, -0.2])
-    optimum, best_energy = _least_squares_plan(double_integrator, state)
+    optimum, best_energy = least_squares_plan(double_integrator, state)
     config = {"action_low": -10.0, "action_high": 10.0, **CONVERGED[solver]}
     result = _planner(double_integrator, solver, **config).plan(state)
     assert result.energy == pytest.approx(best_energy, rel=1e-3, abs=1e-9)

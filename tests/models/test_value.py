@@ -7,32 +7,10 @@ import numpy as np
 import pytest
 
 from tests.conftest import linear_model
+from tests.models.lqr import GAMMA, Q_TERMS, R_COST, A, B, q, riccati
 from worldplan.models import Objective, Planner, PlannerConfig, StateTerm
 from worldplan.models.replay import ReplayBuffer
 from worldplan.models.value import Backup, ValueConfig, ValueFunction
-
-GAMMA = 0.9
-A = np.array([[1.0, 0.2], [-0.3, 0.9]])
-B = np.array([[0.0], [0.5]])
-Q_TERMS = (((1.0, 0.0), 1.0), ((0.3, 1.0), 0.5))
-"""State terms (coefficients, weight): Q = sum w c c^T on the next state."""
-R_COST = 0.4
-"""Action cost R a^2, as the eq. (3) term of a reinforcement unit r = a with target 0."""
-
-
-def _q() -> np.ndarray:
-    return sum(w * np.outer(c, c) for c, w in Q_TERMS)
-
-
-def _riccati() -> tuple[np.ndarray, np.ndarray]:
-    """P of J(s) = s' P s and the LQR gain K (a = -K s) for the cost R a^2 + s'^T Q s' of
-    each step, discounted by GAMMA: J(s) = min_a R a^2 + s'^T (Q + gamma P) s'."""
-    P = np.zeros((2, 2))
-    for _ in range(2000):
-        M = _q() + GAMMA * P
-        K = np.linalg.solve(R_COST + B.T @ M @ B, B.T @ M @ A)
-        P = A.T @ M @ A - A.T @ M @ B @ K
-    return P, K
 
 
 def _objective() -> Objective:
@@ -92,7 +70,7 @@ NORM = (np.zeros(2), np.ones(2))
 
 
 def test_td_recovers_the_discounted_riccati_value():
-    P, K = _riccati()
+    P, K = riccati()
     value = _value(learning_rate=3e-3, target_rate=0.05)
     replay = _closed_loop_replay(K, 2000, seed=0)
     stage = _objective().stage_arrays(2, 1, 2)
@@ -106,7 +84,7 @@ def test_td_recovers_the_discounted_riccati_value():
 
 @pytest.mark.parametrize("horizon", [1, 3])
 def test_with_the_exact_value_a_short_plan_takes_the_lqr_action(horizon):
-    P, K = _riccati()
+    P, K = riccati()
     value = _value(min_transitions=0)
     _set_quadratic(value, P)
     state = np.array([0.7, -0.4])
@@ -127,7 +105,7 @@ def test_with_the_exact_value_a_short_plan_takes_the_lqr_action(horizon):
 
 
 def test_without_a_ready_value_the_energy_is_the_papers():
-    P, _ = _riccati()
+    P, _ = riccati()
     value = _value(min_transitions=10)
     _set_quadratic(value, P)
     config = PlannerConfig(horizon=2, jit=False)
@@ -150,7 +128,7 @@ def test_the_initial_cost_is_js_value_at_every_state_before_td(nonnegative, cost
     start = max(cost, 1e-3) if nonnegative else cost
     for state in states:
         assert value(state, NORM) * (1 - GAMMA) == pytest.approx(start, rel=1e-12)
-    replay = _closed_loop_replay(_riccati()[1], 64, seed=5)
+    replay = _closed_loop_replay(riccati()[1], 64, seed=5)
     value.train(replay, NORM, _objective().stage_arrays(2, 1, 2), steps=50)
     assert len({round(value(state, NORM), 12) for state in states}) > 1  # it learns from there
 
@@ -163,7 +141,7 @@ def test_a_bad_initial_cost_is_refused_naming_it(cost):
 
 def test_an_overflowing_cost_leaves_no_nan_in_the_value():
     value = _value(min_transitions=0)
-    replay = _closed_loop_replay(_riccati()[1], 64, seed=3)
+    replay = _closed_loop_replay(riccati()[1], 64, seed=3)
     replay.data["reinforcements"][:5] = 1e200  # its stage energy overflows to inf
     before = value.phi.copy()
     value.train(replay, NORM, _objective().stage_arrays(2, 1, 2), steps=20)
@@ -240,11 +218,11 @@ def _backup(low: float = -3.0, high: float = 3.0) -> Backup:
 def _stage_cost(s: np.ndarray, a: float) -> float:
     """R a^2 + s'^T Q s' of one step of the linear system."""
     s1 = A @ s + B[:, 0] * a
-    return R_COST * a**2 + s1 @ _q() @ s1
+    return R_COST * a**2 + s1 @ q() @ s1
 
 
 def test_the_backup_target_is_the_lowest_of_the_observed_and_each_drawn_actions():
-    P, K = _riccati()
+    P, K = riccati()
     value = _value(model_actions=5, batch_size=8)
     _set_quadratic(value, P)
     value.phi_target[:] = value.phi
@@ -272,7 +250,7 @@ def test_the_backup_target_is_the_lowest_of_the_observed_and_each_drawn_actions(
 
 @pytest.mark.slow
 def test_model_backups_learn_the_optimal_value_from_a_behaviour_that_does_nothing():
-    P, K = _riccati()
+    P, K = riccati()
     replay = _closed_loop_replay(np.zeros_like(K), 2000, seed=0)  # every action 0
     stage = _objective().stage_arrays(2, 1, 2)
     held_out = np.random.default_rng(1).normal(size=(200, 2))
@@ -300,7 +278,7 @@ def test_a_restored_value_draws_the_same_backup_actions():
 
 
 def test_the_margin_raises_every_backup_before_the_comparison():
-    P, K = _riccati()
+    P, K = riccati()
     stage, starts = _objective().stage_arrays(2, 1, 2), np.arange(8)
     replay = _closed_loop_replay(np.zeros_like(K), 8, seed=6)
     targets = {}

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from tests.models.test_value import GAMMA, A, B, _riccati
+from tests.models.lqr import GAMMA, A, B, riccati
 from tests.service.conftest import SMALL
 from worldplan.models import Objective, StateTerm, Transitions
 from worldplan.models.agent import Agent
@@ -30,7 +30,7 @@ VALUE = {
 
 
 def _lqr_batch(count: int, seed: int) -> Transitions:
-    _, K = _riccati()
+    _, K = riccati()
     rng = np.random.default_rng(seed)
     states = rng.normal(size=(count, 2))
     actions = -states @ K.T
