@@ -87,7 +87,7 @@ def _settings(args: Args, task: str, seed: int, url: str) -> dict[str, Any]:
 
 def run_one(args: Args, task: str, seed: int, url: str) -> dict[str, Any]:
     """One (task, seed): its episode returns, the frozen agent's returns and what the run
-    cost (`COST_KEYS`), from the saved run if its settings match."""
+    cost (`PER_SEED`), from the saved run if its settings match."""
     folder = args.runs_dir / "suite" / task / f"seed{seed}"
     saved = folder / "returns.json"
     settings = _settings(args, task, seed, url)

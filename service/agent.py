@@ -10,11 +10,9 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from worldplan.models.agent import EVALUATION, MAX_STREAMS, Agent, AgentConfig
+from worldplan.models.agent import Agent, AgentConfig
 from worldplan.models.objective import Objective
 from worldplan.service.trace import Trace
-
-__all__ = ["EVALUATION", "MAX_STREAMS", "AgentConfig", "ServedAgent"]
 
 
 class ServedAgent(Agent):

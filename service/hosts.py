@@ -28,9 +28,10 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
+from worldplan.models.agent import AgentConfig
 from worldplan.models.errors import NotFound, WorldplanError
 from worldplan.service import operations
-from worldplan.service.agent import AgentConfig, ServedAgent
+from worldplan.service.agent import ServedAgent
 from worldplan.service.registry import (
     AgentRegistry,
     DurableRegistry,

@@ -16,8 +16,9 @@ from dataclasses import dataclass
 from pydantic import ValidationError
 
 from worldplan.models import validation as check
+from worldplan.models.agent import EVALUATION
 from worldplan.models.errors import InvalidArgument
-from worldplan.service.agent import EVALUATION, ServedAgent
+from worldplan.service.agent import ServedAgent
 from worldplan.service.costs import MAX_BATCH_SECONDS
 from worldplan.service.schemas import (
     AgentCreate,

@@ -10,8 +10,9 @@ import uuid
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 
+from worldplan.models.agent import AgentConfig
 from worldplan.models.errors import NotFound
-from worldplan.service.agent import AgentConfig, ServedAgent
+from worldplan.service.agent import ServedAgent
 from worldplan.service.snapshots import load_checked
 from worldplan.service.store import (
     AgentStore,

@@ -18,10 +18,11 @@ import zipfile
 import numpy as np
 from numpy.typing import NDArray
 
+from worldplan.models.agent import EVALUATION
 from worldplan.models.errors import InvalidArgument
 from worldplan.models.persistence import prefixed, section
 from worldplan.models.validation import MAX_VALUE
-from worldplan.service.agent import EVALUATION, ServedAgent
+from worldplan.service.agent import ServedAgent
 from worldplan.service.limits import SNAPSHOT_TYPE
 from worldplan.service.store import SCHEMA_VERSION, decode_state, encode_state
 

@@ -102,7 +102,6 @@ class Agent(Refitting, JournalReplay):
                 "needs a feed-forward world model without observe_change",
             )
         value = ValueFunction(config.value, config.model.state_dim)
-        self.value = value  # `_backup` reads it
         value.prepare(
             config.model.reinforcement_dim, config.planner.max_objective_terms, self._backup()
         )
@@ -322,7 +321,7 @@ class Agent(Refitting, JournalReplay):
 
     def _backup(self) -> Backup | None:
         """The world model as J's one-step backups use it (None unless they are asked for)."""
-        if self.value is None or self.value.config.model_actions == 0:
+        if self.config.value is None or self.config.value.model_actions == 0:
             return None
         model = self.model
         return Backup(model.graph.step, model.theta, model.norm_vector(), *self._bounds)
@@ -486,7 +485,7 @@ class Agent(Refitting, JournalReplay):
             elif self.previous is not None:
                 self.model.advance_context(*self.previous)
             self.stats.evaluation_steps += 1
-            return None if ended else self._act(state, False, explore=False)
+            return self._act(state, ended, explore=False)
         finally:
             self._switch(0)
 
