@@ -48,11 +48,13 @@ class StepReply:
     model_error: float | None
     solve_ms: float
     value_in_energy: bool
+    plans: list[list[list[float]]] | None = None
+    """With the agent's `planner.record_plans`: the descent's iterates, the initial plan first."""
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> StepReply:
         """Build from a decoded response body."""
-        return cls(**{name: data[name] for name in cls.__slots__})
+        return cls(**{name: data[name] for name in cls.__slots__ if name in data})
 
 
 @dataclass(frozen=True, slots=True)

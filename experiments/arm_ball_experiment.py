@@ -21,7 +21,6 @@ the mean over seeds with a 95 % interval, against the targets of TARGETS.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import json
 import math
 from dataclasses import asdict, dataclass, field
@@ -249,9 +248,9 @@ def _strategies(
     created: list[str] = []
     learning, body, weights = _learned(planner, body, args, created)
 
-    def frozen(horizon: int, iterations: int, step_scale: float = 1.0) -> str:
+    def frozen(horizon: int, iterations: int, step_scale: float = 1.0, record=False) -> str:
         settings = copy.deepcopy(body)
-        settings["planner"].update(horizon=horizon, iterations=iterations)
+        settings["planner"].update(horizon=horizon, iterations=iterations, record_plans=record)
         if settings["planner"].get("step_size") is not None:  # Adam's steps: as they are
             settings["planner"]["step_size"] *= step_scale
         settings["planner"]["exploration_noise"] = 0.0
@@ -289,7 +288,8 @@ def _strategies(
     )
     runs["from above"] = evaluate(switched, "from above", approach)
     runs["untouched"] = planner.get_model(switched) == weights
-    runs["refinement"] = plan_refinement(body, weights, seeds[0])
+    recording, rollout = frozen(horizon, iterations, record=True), frozen(horizon, 0)
+    runs["refinement"] = plan_refinement(planner, recording, rollout, seeds[0])
     runs["agent"] = body
     for agent in created:
         planner.delete_agent(agent)
@@ -375,31 +375,22 @@ def summary(results: dict[str, Any]) -> str:
     )
 
 
-def plan_refinement(body: dict[str, Any], weights: dict[str, Any], seed: int) -> dict[str, Any]:
+def plan_refinement(
+    planner: PlannerClient, recording: str, rollout: str, seed: int
+) -> dict[str, Any]:
     """Fig. 3b: the initial plan and every optimised plan of the first step of an episode,
-    as hand paths predicted by the learned model (the library in process, on the weights
-    the service exported)."""
-    from worldplan.models import Planner
-    from worldplan.models.agent import Agent
-    from worldplan.service.schemas import AgentCreate, ModelWeights
-    from worldplan.service.weights import import_weights
-
-    request = AgentCreate(**{**body, "learning": False})
-    agent = Agent("refinement", request.to_core(jit=False))
-    import_weights(agent, ModelWeights(**weights))
-    state = np.asarray(flatten(load(seed).reset().observation))
-    recording = dataclasses.replace(agent.planner.config, record_plans=True)
-    result = Planner(agent.model, recording, agent.planner.objective, agent.experience).plan(state)
-    rollout = Planner(
-        agent.model,
-        dataclasses.replace(agent.planner.config, iterations=0),
-        agent.planner.objective,
-    )
+    as hand paths predicted by the learned model: `recording` (the frozen agent, with
+    `planner.record_plans`) answers the descent's iterates, and `rollout` (its twin with no
+    iterations) each iterate's predicted states."""
+    state = flatten(load(seed).reset().observation)
+    result = planner.plan(recording, state)
     paths = [
-        np.vstack([state[:3], rollout.plan(state, initial_plan=plan).states[:, :3]]).tolist()
+        np.vstack(
+            [state[:3], np.asarray(planner.plan(rollout, state, plan).predicted_states)[:, :3]]
+        ).tolist()
         for plan in result.plans
     ]
-    return {"paths": paths, "ball": state[4:6].tolist(), "energies": result.energies}
+    return {"paths": paths, "ball": list(state[4:6]), "energies": result.energy}
 
 
 def _shown_episode(results: dict[str, Any]) -> int:

@@ -20,6 +20,7 @@ from worldplan.service.costs import MAX_STEP_SECONDS, StepCost, mlp_weights, ste
 from worldplan.service.schemas.fields import (
     MAX_AGENT_BYTES,
     MAX_DIM,
+    MAX_RECORDED,
     Body,
     Bound,
     as_tuple,
@@ -108,6 +109,12 @@ class AgentCreate(Body):
     def _bounded_cost(self) -> AgentCreate:
         """Each size is capped on its own; their products must stay bounded too (the sizes
         as the core's `Architecture` counts them)."""
+        recorded = (self.planner.iterations + 1) * self.planner.horizon * self.action_dim
+        if self.planner.record_plans and recorded > MAX_RECORDED:
+            raise ValueError(
+                f"planner.record_plans=true would put {recorded} numbers of plans in every "
+                f"reply ((iterations + 1) x horizon x action_dim), over {MAX_RECORDED}"
+            )
         try:
             arch = self._model_config(jit=False).architecture
             core = self._planner_config(jit=False)

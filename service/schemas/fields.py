@@ -36,6 +36,9 @@ MAX_REPLAY = 200_000
 MAX_SAMPLES = 4096
 MAX_AGENT_BYTES = 256 * 2**20
 """Cap on the replay memory one agent may hold."""
+MAX_RECORDED = 100_000
+"""Cap on the numbers of the recorded plans one reply may carry: (iterations + 1) x horizon x
+action_dim, with `planner.record_plans`."""
 
 
 class Body(BaseModel):

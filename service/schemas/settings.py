@@ -19,6 +19,7 @@ from worldplan.models.value import MAX_HEADS, MAX_MODEL_ACTIONS, ValueConfig
 from worldplan.service.schemas.fields import (
     MAX_HORIZON,
     MAX_ITERATIONS,
+    MAX_RECORDED,
     MAX_REPLAY,
     MAX_SAMPLES,
     MAX_TERMS,
@@ -143,6 +144,12 @@ class PlannerSettings(Body):
     min_improvement: float = Field(core(PlannerConfig, "min_improvement"), ge=0, le=MAX_VALUE)
     max_objective_terms: int = Field(core(PlannerConfig, "max_objective_terms"), ge=0, le=MAX_TERMS)
     smoothed_gradients: bool = core(PlannerConfig, "smoothed_gradients")
+    record_plans: bool = Field(
+        core(PlannerConfig, "record_plans"),
+        description="Every reply also carries `plans`: the descent's iterates, the initial plan "
+        "first (Fig. 3b of the paper); (iterations + 1) x horizon x action_dim at most "
+        f"{MAX_RECORDED:,} numbers",
+    )
     ipopt_max_wall_time: float = Field(core(PlannerConfig, "ipopt_max_wall_time"), ge=1e-3, le=10)
     time_limit: float = Field(
         core(PlannerConfig, "time_limit"),

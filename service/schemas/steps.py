@@ -132,6 +132,11 @@ class PlanResponse(BaseModel):
     value_in_energy: bool = Field(
         False, description="The learned cost-to-go J closed this plan's energy"
     )
+    plans: list[list[list[float]]] | None = Field(
+        None,
+        description="With planner.record_plans: every iterate of the descent (N x action_dim "
+        "each), the initial plan first; empty for a sampling solver, null otherwise",
+    )
 
     @classmethod
     def from_result(
@@ -163,6 +168,7 @@ class PlanResponse(BaseModel):
             model_error=model_error,
             solve_ms=result.solve_time * 1e3,
             value_in_energy=result.value_in_energy,
+            plans=None if result.plans is None else [p.tolist() for p in result.plans],
         )
 
 

@@ -89,6 +89,9 @@ def test_a_short_experiment_writes_every_field_and_figure(tmp_path, live_url):
         np.greater(results["greedy_steps"], results["min_steps"])
     )
     assert results["models_untouched_by_the_switch"] is True
+    refinement = results["refinement"]  # Fig. 3b: one predicted hand path per iterate
+    assert len(refinement["paths"]) == len(refinement["energies"]) > 1
+    assert all(path[0] == refinement["paths"][0][0] for path in refinement["paths"])
     assert f"greedy {results['greedy_mean_steps']:.1f}" in summary(results)
     assert str(tmp_path / "arm-ball") in summary(results)
     folder = tmp_path / "arm-ball"

@@ -76,6 +76,31 @@ def test_plan_records_and_learns_nothing(client, agent_id):
     assert after == transitions
 
 
+def test_a_recording_agent_answers_every_iterate_of_the_descent(client, agent_id):
+    """Fig. 3b over HTTP: the initial plan first, one plan per energy, the answer the best."""
+    plain = client.post(f"/v1/agents/{agent_id}/plan", json={"state": [0.5, 0.0]}).json()
+    assert plain["plans"] is None
+    recording = client.post(
+        "/v1/agents", json={**SMALL, "planner": {"iterations": 6, "record_plans": True}}
+    ).json()["agent_id"]
+    _episode(client, recording, 5)
+    start = [[0.1], [-0.2], [0.3], [0.0]]
+    reply = client.post(
+        f"/v1/agents/{recording}/plan", json={"state": [0.5, 0.0], "initial_plan": start}
+    ).json()
+    plans, energy = reply["plans"], reply["energy"]
+    assert plans[0] == start and len(plans) == len(energy) == reply["iterations"] + 1
+    assert reply["plan"] == plans[int(np.argmin(energy))]
+    assert len({str(plan) for plan in plans}) == len(plans)  # each iterate moved the plan
+
+
+def test_recorded_plans_are_bounded_per_reply(client):
+    body = {**SMALL, "planner": {"horizon": 100, "iterations": 1000, "record_plans": True}}
+    reply = client.post("/v1/agents", json=body)
+    assert reply.status_code == 422 and "planner.record_plans=true" in reply.text
+    assert "100100 numbers" in reply.text
+
+
 def test_transitions_batch_is_learned(client, agent_id):
     rng = np.random.default_rng(0)
     batch = []
