@@ -13,7 +13,7 @@ BELOW = {
     "service": {"models"},  # the FastAPI service around the core
     "client": set(),  # the light client: httpx and websockets only
     "sims": {"client"},  # simulators, which reach the planner through the client
-    "experiments": {"models", "service", "client", "sims"},  # experiments and yardsticks
+    "experiments": {"models", "client", "sims"},  # experiments: the service over HTTP
     "bench": {"models", "service", "client", "sims", "experiments"},  # benchmarks
     "cli": {"models", "service", "client", "sims", "experiments", "bench"},  # on top
 }
