@@ -55,7 +55,7 @@ bench: $(DEV)
 	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
 	$(BIN)/worldplan bench engine
 	$(BIN)/worldplan bench plans
-	$(BIN)/worldplan bench costs
+	$(BIN)/worldplan bench step-time
 	$(BIN)/worldplan bench service
 	$(BIN)/worldplan bench store
 	$(BIN)/worldplan bench load --ray

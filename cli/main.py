@@ -276,7 +276,7 @@ def _bench_command(commands) -> None:
     )
     bench.add_argument(
         "target",
-        choices=["engine", "service", "plans", "costs", "store", "load"],
+        choices=["engine", "service", "plans", "step-time", "store", "load"],
         help="what to measure",
     )
     bench.add_argument(
@@ -527,12 +527,13 @@ def run_simulation(args: argparse.Namespace) -> None:
 
 def bench(args: argparse.Namespace) -> None:
     """`worldplan bench TARGET`: the benchmark's table, its JSON in runs/bench/ by default."""
-    module = importlib.import_module(f"worldplan.bench.{args.target}")
+    name = args.target.replace("-", "_")  # step-time: bench/step_time.py
+    module = importlib.import_module(f"worldplan.bench.{name}")
+    output = args.output or Path(f"runs/bench/{name}.json")
     if args.target == "load":
-        output = args.output or Path("runs/bench/load.json")
         module.main(output, args.agents, args.seconds, args.ray)
     else:
-        module.main(args.output or Path(f"runs/bench/{args.target}.json"))
+        module.main(output)
 
 
 if __name__ == "__main__":

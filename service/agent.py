@@ -1,6 +1,6 @@
 """The agent as the service holds it: the core's agent (`models/agent/`) with what serving it
 needs besides its numbers: the settings it shows, its tenant, when it was last used, who to
-tell when it goes, its predicted step cost and the live view's trace.
+tell when it goes, its predicted step time and the live view's trace.
 
 Routes only translate JSON; everything an agent does to its numbers happens in the core.
 """
@@ -33,8 +33,8 @@ class ServedAgent(Agent):
         """Set with `deleted` when a durable registry replaced the agent by its stored self."""
         self.on_delete: list[Callable[[], None]] = []
         """Called once the agent is deleted (open streams close themselves)."""
-        self.step_cost = None
-        """The service's predicted cost of one step of these settings, once asked for."""
+        self.step_time = None
+        """The service's predicted time of one step of these settings, once asked for."""
         self.trace = Trace()  # for the live view; never learned from or stored
 
     def _swap(self, objective: Objective) -> None:

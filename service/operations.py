@@ -19,7 +19,6 @@ from worldplan.models import validation as check
 from worldplan.models.agent import EVALUATION
 from worldplan.models.errors import InvalidArgument
 from worldplan.service.agent import ServedAgent
-from worldplan.service.costs import MAX_BATCH_SECONDS
 from worldplan.service.schemas import (
     AgentCreate,
     AgentInfo,
@@ -36,6 +35,7 @@ from worldplan.service.schemas import (
     as_vector,
 )
 from worldplan.service.snapshots import export_snapshot
+from worldplan.service.step_time import MAX_BATCH_SECONDS
 from worldplan.service.weights import export_weights, import_weights
 
 
@@ -139,7 +139,7 @@ def step(agent: ServedAgent, body: StepRequest) -> Done:
 def steps(agent: ServedAgent, body: BatchStepRequest) -> Done:
     """`POST .../steps`: `step` for K environments at once (`Agent.step_batch`); a batch
     whose steps would take over MAX_BATCH_SECONDS is refused with the size that fits."""
-    check_cost(agent, "states", len(body.states), "step", lambda cost: cost.total)
+    check_work(agent, "states", len(body.states), "step", lambda time: time.total)
     columns = body.columns()
     # lists of another length than `states` are refused by the agent, naming the field
     ended = [t or u for t, u in zip(columns["terminals"], columns["truncated"], strict=False)]
@@ -221,7 +221,7 @@ def add_transitions(agent: ServedAgent, body: TransitionBatch) -> TransitionsAcc
     """`POST .../transitions`: learn from a batch of recorded transitions; a batch that
     would take over MAX_BATCH_SECONDS is refused with the size that fits."""
     arch = agent.model.graph.arch
-    check_cost(
+    check_work(
         agent, "transitions", len(body.transitions), "learn from", lambda c: c.per_transition
     )
     batch = body.to_core()
@@ -269,13 +269,14 @@ def snapshot(agent: ServedAgent) -> bytes:
         return export_snapshot(agent)
 
 
-def check_cost(agent: ServedAgent, field: str, size: int, verb: str, part) -> None:
-    """Refuse a batch whose `part` of the step cost, `size` times, passes MAX_BATCH_SECONDS."""
-    if agent.step_cost is None:  # the cost model of its settings, computed once
+def check_work(agent: ServedAgent, field: str, size: int, verb: str, part) -> None:
+    """Refuse a batch whose `part` of the predicted step time, `size` times, passes
+    MAX_BATCH_SECONDS."""
+    if agent.step_time is None:  # the step-time model of its settings, computed once
         request = AgentCreate.model_validate(agent.request)
         core = request.to_core(jit=False)
-        agent.step_cost = request.step_cost(core.model.architecture, core.planner)
-    each = part(agent.step_cost)
+        agent.step_time = request.step_time(core.model.architecture, core.planner)
+    each = part(agent.step_time)
     if size * each > MAX_BATCH_SECONDS:
         fits = max(int(MAX_BATCH_SECONDS / each), 1)
         raise InvalidArgument(

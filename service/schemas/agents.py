@@ -1,4 +1,4 @@
-"""Creating an agent (with the cost model behind its caps), and what GET shows of one: its
+"""Creating an agent (with the step-time model behind its caps), and what GET shows of one: its
 info, statistics and trace."""
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ from worldplan.models.agent.config import PAPER_PRESET, AgentConfig
 from worldplan.models.errors import InvalidArgument
 from worldplan.models.novelty import FEATURES, HIDDEN_UNITS
 from worldplan.models.planner import SAMPLING_DEFAULTS
-from worldplan.service.costs import MAX_STEP_SECONDS, StepCost, mlp_weights, step_cost
 from worldplan.service.schemas.fields import (
     MAX_AGENT_BYTES,
     MAX_DIM,
@@ -32,6 +31,7 @@ from worldplan.service.schemas.settings import (
     PlannerSettings,
     ValueSettings,
 )
+from worldplan.service.step_time import MAX_STEP_SECONDS, StepTime, mlp_weights, step_time
 
 
 class AgentCreate(Body):
@@ -106,7 +106,7 @@ class AgentCreate(Body):
         return data
 
     @model_validator(mode="after")
-    def _bounded_cost(self) -> AgentCreate:
+    def _bounded_work(self) -> AgentCreate:
         """Each size is capped on its own; their products must stay bounded too (the sizes
         as the core's `Architecture` counts them)."""
         recorded = (self.planner.iterations + 1) * self.planner.horizon * self.action_dim
@@ -120,12 +120,13 @@ class AgentCreate(Body):
             core = self._planner_config(jit=False)
         except InvalidArgument:
             return self  # inconsistent settings: `to_core` names them
-        cost = self.step_cost(arch, core)
-        if cost.total > MAX_STEP_SECONDS:
+        predicted = self.step_time(arch, core)
+        if predicted.total > MAX_STEP_SECONDS:
             raise ValueError(
-                f"a step would take about {cost.total:.2g} s on the slowest path ({cost.parts()}),"
-                f" over the {MAX_STEP_SECONDS:g} s cap: plan fewer stages, iterations or "
-                f"samples, learn in fewer or smaller batches, or use smaller networks"
+                f"a step would take about {predicted.total:.2g} s on the slowest path "
+                f"({predicted.parts()}), over the {MAX_STEP_SECONDS:g} s cap: plan fewer "
+                "stages, iterations or samples, learn in fewer or smaller batches, or use "
+                "smaller networks"
             )
         row = 2 * self.state_dim + self.action_dim + self.reinforcement_dim + arch.context_dim
         replay_bytes = self.model.replay_capacity * row * 8
@@ -136,14 +137,14 @@ class AgentCreate(Body):
             )
         return self
 
-    def step_cost(self, arch, core: PlannerConfig) -> StepCost:
-        """What one step of this agent costs on the slowest path (`service.costs`)."""
+    def step_time(self, arch, core: PlannerConfig) -> StepTime:
+        """How long one step of this agent takes on the slowest path (`service.step_time`)."""
         planner, model, value, experience = self.planner, self.model, self.value, self.experience
         rollouts = 0
         if planner.solver in SAMPLING_DEFAULTS:
             rollouts = core.resolved("samples") * core.resolved("sampling_iterations")
         input_dim = self.state_dim + arch.context_dim
-        return step_cost(
+        return step_time(
             horizon=planner.horizon,
             iterations=planner.iterations,
             rollouts=rollouts,

@@ -301,14 +301,14 @@ def test_an_ipopt_failure_status_is_reported_with_its_best_plan(client):
     assert len(reply.json()["plan"]) == 4
 
 
-def test_the_step_cost_counts_the_weights_the_core_builds():
+def test_the_step_time_counts_the_weights_the_core_builds():
     """The cap multiplies the weights of the graph the agent would get (head, context and
     observed change included), not an estimate of its own."""
     from pydantic import ValidationError
 
     from worldplan.models.model_graph import ModelGraph
-    from worldplan.service.costs import MAX_STEP_SECONDS, PLAN_SECONDS
     from worldplan.service.schemas import AgentCreate
+    from worldplan.service.step_time import MAX_STEP_SECONDS, PLAN_SECONDS
 
     model = {"kind": "elman", "hidden_sizes": [64, 64], "observe_change": True}
     model["updates_per_transition"] = 1
@@ -321,4 +321,4 @@ def test_the_step_cost_counts_the_weights_the_core_builds():
         AgentCreate(**body, planner={"horizon": 100, "iterations": iterations})
     fits = AgentCreate(**body, planner={"horizon": 100, "iterations": iterations - 3})
     core = fits.to_core(jit=False)
-    assert fits.step_cost(core.model.architecture, core.planner).total <= MAX_STEP_SECONDS
+    assert fits.step_time(core.model.architecture, core.planner).total <= MAX_STEP_SECONDS

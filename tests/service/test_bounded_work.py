@@ -73,7 +73,7 @@ def test_concurrent_creations_of_one_shape_share_one_set_of_graphs():
 
 
 def test_a_batch_of_transitions_too_costly_to_learn_from_is_refused_with_the_size_that_fits():
-    from worldplan.service.costs import MAX_BATCH_SECONDS
+    from worldplan.service.step_time import MAX_BATCH_SECONDS
 
     body = {**SMALL, "model": {"hidden_sizes": [256, 256], "updates_per_transition": 4}}
     body["planner"] = {"horizon": 2}

@@ -1,4 +1,4 @@
-"""`worldplan bench costs`: the step cost model of `service.costs` against measured steps.
+"""`worldplan bench step-time`: the step-time model of `service.step_time` against steps.
 
 Each case runs in a child process of its own (so that its peak memory is its own): build
 the agent as the service would on its slowest path (the interpreted graph, `jit` off),
@@ -65,7 +65,7 @@ from worldplan.service.schemas import AgentCreate
 body = json.loads(sys.argv[1])
 request = AgentCreate(**body)
 core = request.to_core(jit=False)
-cost = request.step_cost(core.model.architecture, core.planner)
+predicted = request.step_time(core.model.architecture, core.planner)
 started = time.perf_counter()
 agent = Agent("bench", core)
 created = time.perf_counter() - started
@@ -81,8 +81,8 @@ for k in range(75):
     numbers = np.concatenate([np.ravel(result.energies), np.ravel(result.actions)])
     finite = finite and bool(np.isfinite(numbers).all())
 print(json.dumps({
-    "predicted_s": cost.total,
-    "predicted_parts": cost.parts(),
+    "predicted_s": predicted.total,
+    "predicted_parts": predicted.parts(),
     "step_p50_s": statistics.median(times[60:]),
     "created_s": created,
     "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
@@ -113,7 +113,7 @@ def main(output: Path) -> None:
         rows.append(row)
         print(f"{name}: {row['step_p50_s'] * 1e3:.1f} ms", file=sys.stderr)
     print_table(
-        "Step cost, interpreted (the slowest path): the model's prediction against the median",
+        "Step time, interpreted (the slowest path): the model's prediction against the median",
         [
             {
                 **row,

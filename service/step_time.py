@@ -1,13 +1,13 @@
-"""What one step of an agent costs on this machine, before the agent exists: the cost model
-behind the cap on what a creation request may ask for.
+"""How long one step of an agent takes on this machine, predicted before the agent exists: the
+step-time model, behind the cap on what a creation request may ask for.
 
 A step plans (the descent, or a sampler) and learns (the world model and its twin, the
 cost-to-go, the experience network). Each part's time is a measured rate times a count of
 network weights touched. The rates are those of the slowest path an agent runs on: the
 interpreted CasADi graph (while its C compiles, or without gcc), and past
 `models.chain.EXPAND_LIMIT` the MX graph. They were fitted on this project's 2-core machine,
-2026-12-16, to whole steps timed by `worldplan bench costs` (seven agents from the default
-to a predicted second, `docs/data/bench/costs.json`), rounded up so that the prediction
+2026-12-16, to whole steps timed by `worldplan bench step-time` (seven agents from the default
+to a predicted second, `docs/data/bench/step_time.json`), rounded up so that the prediction
 bounds the measured median; compiled kernels, what an agent normally runs on, are 3-6x
 faster (scratch timings of the default case: a plan 0.052 ms compiled against 0.26 ms
 interpreted, a model step 0.12 against 0.19 ms, a TD step 0.31 against 0.94 ms).
@@ -34,7 +34,7 @@ MAX_BATCH_SECONDS = 10.0
 
 
 @dataclass(frozen=True)
-class StepCost:
+class StepTime:
     """Predicted seconds per step, by part."""
 
     plan: float
@@ -68,7 +68,7 @@ def mlp_weights(sizes: list[int] | tuple[int, ...]) -> int:
     return Network(sizes, ["linear"] * (len(sizes) - 1)).n_weights
 
 
-def step_cost(
+def step_time(
     *,
     horizon: int,
     iterations: int,
@@ -84,8 +84,8 @@ def step_cost(
     drive_weights: int = 0,
     value_window: int = 1,
     value_backups: int = 0,
-) -> StepCost:
-    """The cost model: `rollouts` is samples x sampling iterations (0 for the descent);
+) -> StepTime:
+    """The step-time model: `rollouts` is samples x sampling iterations (0 for the descent);
     `model_updates` is updates per transition x batch x window; a zero weight count means
     the part is off. `drive_weights` counts both of the novelty drive's networks: every stage
     of a plan runs them, and every TD step scores the `value_window` next states of each
@@ -96,7 +96,7 @@ def step_cost(
     plan += ROLLOUT_SECONDS * rollouts * horizon * per_stage
     td_weights = value_weights + drive_weights * (value_window + 1)
     td_weights += value_backups * (model_weights + value_weights)
-    return StepCost(
+    return StepTime(
         plan=plan,
         model_training=TRAIN_SECONDS * model_updates * model_weights * (2 if twin else 1),
         value_training=TD_SECONDS * value_updates * value_batch * td_weights,
