@@ -103,15 +103,15 @@ def _planner(
     stage."""
     settings = {"step_rule": "fixed", **overrides}
     config = PlannerConfig(horizon=case.horizon, iterations=case.iterations, **settings)
-    cost_to_go = None
+    j = None
     if value:
         weight = NOVELTY_WEIGHT if novelty else 0.0
         size = {} if value_hidden is None else {"hidden_sizes": value_hidden}
         config_value = ValueConfig(min_transitions=0, novelty_weight=weight, **size)
-        cost_to_go = ValueFunction(config_value, case.state_dim)
+        j = ValueFunction(config_value, case.state_dim)
         if novelty:
-            cost_to_go.novelty.mean_error = 1.0  # as if trained: the drive is in the energy
-    return Planner(model, config, _objective(case.state_dim), value=cost_to_go)
+            j.novelty.mean_error = 1.0  # as if trained: the drive is in the energy
+    return Planner(model, config, _objective(case.state_dim), value=j)
 
 
 Timed = dict[tuple[str, str], tuple[Callable[[np.ndarray], object], np.ndarray, int]]
@@ -425,7 +425,7 @@ def case_table(case: Case, rows: dict[str, dict], times: dict) -> list[dict]:
     return table
 
 
-def cost_to_go_table(rows: list[dict]) -> list[dict]:
+def value_table(rows: list[dict]) -> list[dict]:
     """Per case, the plan with the cost-to-go against the plan without it: whole plan and
     compiled kernel (p50 time), and one descent step's instructions, the arithmetic yardstick
     the kernel's time ratio follows."""
@@ -520,7 +520,7 @@ def main(output: Path) -> dict:
     result = {
         "machine": _machine(),
         **_tables(prepared, planners, times),
-        "cost_to_go_widths": widths,
+        "value_widths": widths,
     }
     write_json(output, result)
     print(f"wrote {output}")
@@ -594,7 +594,7 @@ def _tables(prepared: list, planners: dict, times: dict) -> dict:
         bitwise,
         ["case", "kernel_p50_us", "before_p50_us", "ratio"],
     )
-    value_cost = cost_to_go_table(rows)
+    value_cost = value_table(rows)
     print_table(
         "The cost-to-go's cost: plan, kernel and one descent step's instructions, against the "
         "same without it (target for the plan: at most 1.2x)",
@@ -604,7 +604,7 @@ def _tables(prepared: list, planners: dict, times: dict) -> dict:
     return {
         "latency": rows,
         "bit_for_bit_cost": bitwise,
-        "cost_to_go": value_cost,
+        "value": value_cost,
         "scaling": scaling,
         "scaling_fit": fit,
         "training": training,

@@ -18,9 +18,9 @@ from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, gene
 from prometheus_client.multiprocess import MultiProcessCollector
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from worldplan.service.schemas import CostToGoState
+from worldplan.service.schemas import ValueState
 
-STATES = get_args(CostToGoState)
+STATES = get_args(ValueState)
 LATENCY_BUCKETS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 0.1, 0.5, 2.0)
 
 
@@ -61,12 +61,12 @@ class Metrics:
             "worldplan_value_td_error",
             "Recent RMS TD error of the learned cost-to-go per agent",
         )
-        self.cost_to_go = Gauge(  # an enum as gauges (1 for the state it is in), which
+        self.value_state = Gauge(  # an enum as gauges (1 for the state it is in), which
             # several processes can share
-            "worldplan_cost_to_go",
+            "worldplan_value_state",
             "State of the learned cost-to-go per agent at its last step or objective swap "
             "(off: no value term): 1 for its state, 0 for the others",
-            ["agent_id", "worldplan_cost_to_go"],
+            ["agent_id", "worldplan_value_state"],
             registry=self.registry,
             multiprocess_mode="mostrecent",
         )
@@ -94,9 +94,9 @@ class Metrics:
         children = self._children.get(agent_id)
         if children is None:  # looked up once per agent, not per step
             children = [series.labels(agent_id) for series in self._per_agent]
-            children.append({s: self.cost_to_go.labels(agent_id, s) for s in STATES})
+            children.append({s: self.value_state.labels(agent_id, s) for s in STATES})
             self._children[agent_id] = children
-        model_error, td_error, novelty_error, cost_to_go = children
+        model_error, td_error, novelty_error, value_state = children
         for note in notes:
             if note.solve_time is not None:
                 self.plan.observe(note.solve_time)
@@ -104,9 +104,9 @@ class Metrics:
                 model_error.set(note.model_error)
             if note.td_error is not None:
                 td_error.set(note.td_error)
-            if note.cost_to_go is not None:
-                for state, child in cost_to_go.items():
-                    child.set(1.0 if state == note.cost_to_go else 0.0)
+            if note.value_state is not None:
+                for state, child in value_state.items():
+                    child.set(1.0 if state == note.value_state else 0.0)
             if note.novelty_error is not None:
                 novelty_error.set(note.novelty_error)
 
@@ -138,7 +138,7 @@ class Metrics:
                 pass
         for state in STATES:
             try:
-                self.cost_to_go.remove(agent_id, state)
+                self.value_state.remove(agent_id, state)
             except KeyError:
                 pass
 

@@ -47,8 +47,8 @@ class Note:
     """Seconds the plan took, or None when the step ended an episode without planning."""
     model_error: float | None
     td_error: float | None = None
-    cost_to_go: str | None = None
-    """The cost-to-go's state (`statistics.cost_to_go`), None where the note does not say."""
+    value_state: str | None = None
+    """The cost-to-go's state (`statistics.value_state`), None where the note does not say."""
     novelty_error: float | None = None
 
 
@@ -87,7 +87,7 @@ def _info(agent: ServedAgent) -> AgentInfo:
             last_plan_ms=stats.last_plan_ms,
             compiled=agent.planner.compiled,
             jit_pending=agent.jit_pending,
-            cost_to_go="off" if agent.value is None else agent.value.status,
+            value_state="off" if agent.value is None else agent.value.status,
             value_td_error=None if agent.value is None else agent.value.td_error,
             novelty_error=_novelty_error(agent),
             warnings=agent.warnings,

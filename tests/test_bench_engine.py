@@ -10,7 +10,7 @@ from worldplan.bench import engine
 from worldplan.models import networks
 
 
-def test_the_cost_to_go_adds_instructions_to_a_descent_step_and_the_table_divides():
+def test_the_value_term_adds_instructions_to_a_descent_step_and_the_table_divides():
     case = engine.Case("tiny", 3, 1, 8, 3, 2, 0)
     model = engine.trained_looking_model(case)
     plain = engine._step_instructions(engine._planner(model, case, jit=False))
@@ -27,12 +27,12 @@ def test_the_cost_to_go_adds_instructions_to_a_descent_step_and_the_table_divide
         row("reverse, cost-to-go", 50.0, closed),
         row("reverse, cost-to-go, kernel only", 26.0),
     ]
-    (table,) = engine.cost_to_go_table(rows)
+    (table,) = engine.value_table(rows)
     assert table["plan_ratio"] == 1.25 and table["kernel_ratio"] == 1.3
     assert table["instruction_ratio"] == closed / plain
 
 
-def test_the_width_table_grows_with_j_and_its_default_width_is_the_cost_to_go_row():
+def test_the_width_table_grows_with_j_and_its_default_width_is_the_value_row():
     case = engine.Case("tiny", 3, 1, 8, 3, 2, 0)
     rows = engine.value_width_table(case)
     assert [r["value_hidden"] for r in rows] == list(engine.VALUE_WIDTHS)

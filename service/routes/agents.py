@@ -143,7 +143,7 @@ async def set_objective(
 ) -> AgentInfo:
     """Replace the objective at run time; no model or network is retrained (section 3)."""
     info = await host.call(agent_id, operations.set_objective, body)
-    metrics.record(agent_id, (Note(None, None, cost_to_go=info.statistics.cost_to_go),))
+    metrics.record(agent_id, (Note(None, None, value_state=info.statistics.value_state),))
     return info
 
 

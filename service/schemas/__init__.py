@@ -10,9 +10,9 @@ from worldplan.service.schemas.agents import (
     AgentList,
     AgentStatistics,
     AgentTrace,
-    CostToGoState,
     TraceReturns,
     TraceSteps,
+    ValueState,
 )
 from worldplan.service.schemas.fields import (
     MAX_AGENT_BYTES,
@@ -83,7 +83,7 @@ __all__ = [
     "BatchStepResponse",
     "Body",
     "Bound",
-    "CostToGoState",
+    "ValueState",
     "ExperienceSettings",
     "GradientMode",
     "Hidden",

@@ -220,7 +220,7 @@ class AgentCreate(Body):
         )
 
 
-CostToGoState = Literal["off", "learning", "refitting", "ready"]
+ValueState = Literal["off", "learning", "refitting", "ready"]
 """The learned cost-to-go's state, in GET agent and in /metrics."""
 
 
@@ -241,7 +241,7 @@ class AgentStatistics(BaseModel):
         description="Kernels are still compiling (the numbers are the same either way; runs "
         "that time their plans wait for false)"
     )
-    cost_to_go: CostToGoState = Field(
+    value_state: ValueState = Field(
         "off",
         description=(
             "The learned cost-to-go: off, learning (too few TD steps yet), refitting (to a "

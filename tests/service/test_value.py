@@ -78,7 +78,7 @@ def test_a_swapped_objective_refits_the_value_from_the_replay_alone():
 def test_the_value_learns_online_and_reports_itself(client):
     body = {**SMALL, "value": {"enabled": True, "hidden_sizes": [8], "min_transitions": 5}}
     agent_id = client.post("/v1/agents", json=body).json()["agent_id"]
-    assert client.get(f"/v1/agents/{agent_id}").json()["statistics"]["cost_to_go"] == "learning"
+    assert client.get(f"/v1/agents/{agent_id}").json()["statistics"]["value_state"] == "learning"
     rng = np.random.default_rng(0)
     replies = [client.post(f"/v1/agents/{agent_id}/step", json={"state": [0.0, 0.0]}).json()]
     for _ in range(10):
@@ -89,15 +89,13 @@ def test_the_value_learns_online_and_reports_itself(client):
         replies.append(reply.json())
     assert not replies[0]["value_in_energy"] and replies[-1]["value_in_energy"]
     statistics = client.get(f"/v1/agents/{agent_id}").json()["statistics"]
-    assert statistics["cost_to_go"] == "ready"
+    assert statistics["value_state"] == "ready"
     assert statistics["value_td_error"] > 0
     exposition = client.get("/metrics").text
     assert f'worldplan_value_td_error{{agent_id="{agent_id}"}}' in exposition
-    ready = f'worldplan_cost_to_go{{agent_id="{agent_id}",worldplan_cost_to_go="ready"}} 1.0'
-    assert ready in exposition
-    assert f'worldplan_cost_to_go{{agent_id="{agent_id}",worldplan_cost_to_go="learning"}} 0.0' in (
-        exposition
-    )
+    state = f'worldplan_value_state{{agent_id="{agent_id}",worldplan_value_state='
+    assert f'{state}"ready"}} 1.0' in exposition
+    assert f'{state}"learning"}} 0.0' in exposition
 
     weights = client.get(f"/v1/agents/{agent_id}/model").json()
     assert len(weights["value_phi"]) == len(weights["value_phi_target"]) > 0
@@ -105,11 +103,11 @@ def test_the_value_learns_online_and_reports_itself(client):
     assert client.put(f"/v1/agents/{agent_id}/model", json=changed).status_code == 200
     assert client.get(f"/v1/agents/{agent_id}/model").json()["value_phi"] == changed["value_phi"]
     fresh = client.post("/v1/agents", json=body).json()["agent_id"]  # a copy, e.g. frozen
-    assert client.get(f"/v1/agents/{fresh}").json()["statistics"]["cost_to_go"] == "learning"
+    assert client.get(f"/v1/agents/{fresh}").json()["statistics"]["value_state"] == "learning"
     client.put(f"/v1/agents/{fresh}/model", json={**weights, "value_updates": 2})
-    assert client.get(f"/v1/agents/{fresh}").json()["statistics"]["cost_to_go"] == "learning"
+    assert client.get(f"/v1/agents/{fresh}").json()["statistics"]["value_state"] == "learning"
     client.put(f"/v1/agents/{fresh}/model", json={**weights, "value_updates": None})
-    assert client.get(f"/v1/agents/{fresh}").json()["statistics"]["cost_to_go"] == "ready"
+    assert client.get(f"/v1/agents/{fresh}").json()["statistics"]["value_state"] == "ready"
     client.delete(f"/v1/agents/{fresh}")
 
     client.delete(f"/v1/agents/{agent_id}")
@@ -191,12 +189,12 @@ def test_a_swap_over_http_says_refitting_until_the_next_step_puts_the_value_back
     client.post(f"/v1/agents/{agent_id}/step", json={"state": [0.0, 0.0]})
     client.post(f"/v1/agents/{agent_id}/step", json={"state": [0.1, 0.0], "reinforcement": 1.0})
     reply = client.put(f"/v1/agents/{agent_id}/objective", json={"reinforcement_target": 0.5})
-    state = reply.json()["statistics"]["cost_to_go"]
+    state = reply.json()["statistics"]["value_state"]
     assert state in ("refitting", "ready")
-    swapped = f'worldplan_cost_to_go{{agent_id="{agent_id}",worldplan_cost_to_go="{state}"}} 1.0'
+    swapped = f'worldplan_value_state{{agent_id="{agent_id}",worldplan_value_state="{state}"}} 1.0'
     assert swapped in client.get("/metrics").text
     client.post(f"/v1/agents/{agent_id}/step", json={"state": [0.2, 0.0], "reinforcement": 1.0})
-    assert client.get(f"/v1/agents/{agent_id}").json()["statistics"]["cost_to_go"] == "ready"
+    assert client.get(f"/v1/agents/{agent_id}").json()["statistics"]["value_state"] == "ready"
 
 
 @pytest.mark.parametrize(
