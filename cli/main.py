@@ -406,7 +406,7 @@ def _experiment_settings(args: argparse.Namespace) -> tuple:
             learn_episodes=60 if args.episodes is None else args.episodes,
             video=args.video,
             runs_dir=args.runs_dir,
-            agent=merged(arm_ball_experiment.default_agent(), args.agent),
+            agent=merged(arm_ball_experiment.paper_agent(), args.agent),
         )
     if args.name == "cartpole":
         return cartpole_curves, cartpole_curves.Args(seed=args.seed, runs_dir=args.runs_dir)

@@ -45,7 +45,7 @@ MOVING = 0.003
 """A ball that moved more than this (m) in a step still rolls."""
 
 
-def default_agent() -> dict[str, Any]:
+def paper_agent() -> dict[str, Any]:
     """The paper's settings: Elman model, experience network, N = 4, 9 iterations,
     g(tau) = 1.3^tau, step size 0.05 * 0.9^tau. The model also sees each step's observed
     change (`observe_change`): trained by gradient descent, the Elman context alone
@@ -156,7 +156,7 @@ class Args:
     video: bool = False
     """Also render the episode of `approaches.png`, for each strategy, as `approaches.gif`
     (MuJoCo offscreen rendering: needs $MUJOCO_GL=egl or osmesa before dm_control loads)."""
-    agent: dict[str, Any] = field(default_factory=default_agent)
+    agent: dict[str, Any] = field(default_factory=paper_agent)
 
 
 def episode(

@@ -42,7 +42,7 @@ eta(tau) = 0.05 * 0.9^tau."""
 N_8 = {"planner": {"horizon": 8}}
 """Eight model copies in the chain instead of the paper's four: a look-ahead of 0.4 s (eight
 0.05 s control steps), about a quarter of a typical approach."""
-_PAPER = arm_ball_experiment.default_agent()
+_PAPER = arm_ball_experiment.paper_agent()
 _TARGET_2_ADAM = merged(merged(_PAPER, TARGET_2), ADAM)
 MORE_EPISODES = 150
 """Learning episodes of the `-150` rows, instead of the experiment's `--episodes` (60)."""

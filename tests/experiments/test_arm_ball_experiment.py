@@ -12,9 +12,9 @@ from worldplan.client import PlannerClient
 from worldplan.experiments.arm_ball_experiment import (
     Args,
     _ratio_where,
-    default_agent,
     episode,
     hover_objective,
+    paper_agent,
     run,
     summary,
 )
@@ -27,7 +27,7 @@ def test_the_elman_model_learns_to_predict_the_ball(live_url):
     """The ball's velocity is hidden; the recurrent model's one-step ball prediction error
     falls as it learns online."""
     with PlannerClient(live_url) as planner:
-        agent = planner.create_agent(**agent_body(load(0), 0, default_agent()))["agent_id"]
+        agent = planner.create_agent(**agent_body(load(0), 0, paper_agent()))["agent_id"]
         env = load(0)
         with planner.stream(agent) as stream:
             episodes = [episode(env, stream) for _ in range(6)]
@@ -48,7 +48,7 @@ def test_the_moving_ball_ratio_counts_only_the_steps_where_it_rolls():
 @pytest.mark.slow
 def test_switching_the_objective_changes_the_plan_and_nothing_learned(live_url):
     with PlannerClient(live_url) as planner:
-        body = agent_body(load(1), 1, default_agent())
+        body = agent_body(load(1), 1, paper_agent())
         agent = planner.create_agent(**body)["agent_id"]
         env = load(1)
         with planner.stream(agent) as stream:
