@@ -256,6 +256,13 @@ def _experiment_command(commands) -> None:
         "--video", action="store_true", help="arm-ball: render approaches.gif (EGL, headless)"
     )
     experiment.add_argument(
+        "--setting",
+        choices=["table", "bowl"],
+        default="table",
+        help="arm-ball: the ball rolls to rest on the table (the paper's), or circles in a bowl "
+        "faster than the hand (where planning has a short cut to find)",
+    )
+    experiment.add_argument(
         "--agent",
         type=_json_object,
         default={},
@@ -407,6 +414,8 @@ def _experiment_settings(args: argparse.Namespace) -> tuple:
             video=args.video,
             runs_dir=args.runs_dir,
             agent=merged(arm_ball_experiment.paper_agent(), args.agent),
+            setting=args.setting,
+            name="arm-ball" if args.setting == "table" else f"arm-ball-{args.setting}",
         )
     if args.name == "cartpole":
         return cartpole_curves, cartpole_curves.Args(seed=args.seed, runs_dir=args.runs_dir)

@@ -142,10 +142,36 @@ def fewest_steps(env: Any, limit: int = STEP_LIMIT) -> tuple[int, np.ndarray | N
     return None
 
 
-def min_steps(seed: int, limit: int = STEP_LIMIT) -> int | None:
+def min_steps(seed: int, limit: int = STEP_LIMIT, setting: str = "table") -> int | None:
     """The fewest control steps in which any controller could reach the ball in the episode
-    `load(seed)` starts (None if not within `limit` steps)."""
-    env = load(seed)
+    `load(seed, setting=setting)` starts (None if not within `limit` steps)."""
+    env = load(seed, setting=setting)
     env.reset()
     fewest = fewest_steps(env, limit)
     return None if fewest is None else fewest[0]
+
+
+def follow_steps(seed: int, setting: str = "table", limit: int = STEP_LIMIT) -> int | None:
+    """Steps of an ideal follower in the episode `load(seed, setting=setting)` starts (None:
+    not within `limit`): each step it takes, of a grid of five changes per joint, the one
+    that puts the hand's tip nearest the ball where the ball is now, from the true
+    kinematics. What following alone achieves without any model error: the bound's excess
+    over it is the room a prediction of the ball can win."""
+    env = load(seed, setting=setting)
+    env.reset()
+    kin = Kinematics(env.physics)
+    grid = np.stack(
+        np.meshgrid(*[np.linspace(-MAX_JOINT_CHANGE, MAX_JOINT_CHANGE, 5)] * 4, indexing="ij"),
+        axis=-1,
+    ).reshape(-1, 4)
+    joints = list(ARM_JOINTS)
+    for k in range(1, limit + 1):
+        tips = kin.tip(env.physics.named.data.qpos[joints] + grid)
+        distance = np.linalg.norm(tips - env.physics.named.data.geom_xpos["ball"], axis=1)
+        below = np.maximum(HAND_FLOOR - tips[:, 2], 0.0)  # the table would lift the hand
+        time_step = env.step(grid[np.argmin(distance + 10 * below)])
+        if env.physics.reached():
+            return k
+        if time_step.last():
+            return None
+    return None

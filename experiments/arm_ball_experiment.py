@@ -157,6 +157,9 @@ class Args:
     """Also render the episode of `approaches.png`, for each strategy, as `approaches.gif`
     (MuJoCo offscreen rendering: needs $MUJOCO_GL=egl or osmesa before dm_control loads)."""
     agent: dict[str, Any] = field(default_factory=paper_agent)
+    setting: str = "table"
+    """The ball's: "table" (the paper's, rolling to rest) or "bowl" (circling without rest,
+    faster than the hand: `sims.arm_ball`)."""
 
 
 def episode(
@@ -223,7 +226,7 @@ def from_above(result: dict[str, Any], tolerance: float, steps: int) -> bool:
 
 def run(args: Args, url: str) -> dict[str, Any]:
     """Learn, compare greedy and planning, switch the objective; write results and plots."""
-    body = agent_body(load(args.seed), args.seed, args.agent)
+    body = agent_body(load(args.seed, setting=args.setting), args.seed, args.agent)
     seeds = [EVALUATION_SEED + 100 * args.seed + k for k in range(args.eval_episodes)]
     with PlannerClient(url) as planner:
         runs = _strategies(planner, body, args, seeds)
@@ -264,7 +267,7 @@ def _strategies(
     def evaluate(agent: str, name: str, objective: FromAbove | None = None) -> list:
         with planner.stream(agent) as stream:
             return [
-                episode(load(seed), stream, trace=True, objective=objective)
+                episode(load(seed, setting=args.setting), stream, trace=True, objective=objective)
                 for seed in tqdm(seeds, desc=name, unit="episode")
             ]
 
@@ -289,7 +292,8 @@ def _strategies(
     runs["from above"] = evaluate(switched, "from above", approach)
     runs["untouched"] = planner.get_model(switched) == weights
     recording, rollout = frozen(horizon, iterations, record=True), frozen(horizon, 0)
-    runs["refinement"] = plan_refinement(planner, recording, rollout, seeds[0])
+    start = flatten(load(seeds[0], setting=args.setting).reset().observation)
+    runs["refinement"] = plan_refinement(planner, recording, rollout, start)
     runs["agent"] = body
     for agent in created:
         planner.delete_agent(agent)
@@ -303,7 +307,7 @@ def _learned(planner: PlannerClient, body: dict[str, Any], args: Args, created: 
     created.append(learner)
     planner.wait_settled(learner)  # plan times of compiled code from the first step
     body = planner.get_agent(learner)["config"]
-    env = load(args.seed)
+    env = load(args.seed, setting=args.setting)
     with planner.stream(learner) as stream:
         learning = [
             episode(env, stream)
@@ -323,7 +327,7 @@ def _measured(args: Args, seeds: list[int], runs: dict[str, Any]) -> dict[str, A
     greedy, planning, matched = runs["greedy"], runs["planning"], runs["greedy, matched step"]
     greedy_steps = [r["steps"] for r in greedy]
     planning_steps = [r["steps"] for r in planning]
-    bound = [min_steps(seed) for seed in seeds]  # None: not within the time limit
+    bound = [min_steps(seed, setting=args.setting) for seed in seeds]  # None: timed out
     fewest = [math.inf if b is None else b for b in bound]
     reachable = [b for b in bound if b is not None]
     return {
@@ -376,13 +380,12 @@ def summary(results: dict[str, Any]) -> str:
 
 
 def plan_refinement(
-    planner: PlannerClient, recording: str, rollout: str, seed: int
+    planner: PlannerClient, recording: str, rollout: str, state: list[float]
 ) -> dict[str, Any]:
-    """Fig. 3b: the initial plan and every optimised plan of the first step of an episode,
+    """Fig. 3b: the initial plan and every optimised plan of the first step from `state`,
     as hand paths predicted by the learned model: `recording` (the frozen agent, with
     `planner.record_plans`) answers the descent's iterates, and `rollout` (its twin with no
     iterations) each iterate's predicted states."""
-    state = flatten(load(seed).reset().observation)
     result = planner.plan(recording, state)
     paths = [
         np.vstack(

@@ -42,6 +42,8 @@ eta(tau) = 0.05 * 0.9^tau."""
 N_8 = {"planner": {"horizon": 8}}
 """Eight model copies in the chain instead of the paper's four: a look-ahead of 0.4 s (eight
 0.05 s control steps), about a quarter of a typical approach."""
+N_16 = {"planner": {"horizon": 16}}
+"""Sixteen copies: a look-ahead of 0.8 s, about half a circle of the ball in the bowl."""
 _PAPER = arm_ball_experiment.paper_agent()
 _TARGET_2_ADAM = merged(merged(_PAPER, TARGET_2), ADAM)
 MORE_EPISODES = 150
@@ -53,12 +55,14 @@ ROWS = {
     "target-2-adam-n8": merged(_TARGET_2_ADAM, N_8),
     f"target-2-adam-{MORE_EPISODES}": _TARGET_2_ADAM,
     f"target-2-adam-n8-{MORE_EPISODES}": merged(_TARGET_2_ADAM, N_8),
+    f"target-2-adam-n16-{MORE_EPISODES}": merged(_TARGET_2_ADAM, N_16),
 }
 ROWS = {name: copy.deepcopy(settings) for name, settings in ROWS.items()}  # none shares a dict
 """The paper's settings (N = 4, 9 fixed steps, g = 1.3^tau, eta = 0.05 * 0.9^tau); the same
-with the reinforcement target 2; that with Adam steps as well; that at N = 8; and the third
-and fourth rows learning from MORE_EPISODES episodes instead of 60 (LEARN_EPISODES). The
-model and its learning settings are the paper row's in all six."""
+with the reinforcement target 2; that with Adam steps as well; that at N = 8; the third
+and fourth rows learning from MORE_EPISODES episodes instead of 60 (LEARN_EPISODES); and the
+third at N = 16 from as many, the look-ahead the bowl's circling ball asks for. The model and
+its learning settings are the paper row's in all seven."""
 LEARN_EPISODES = {name: MORE_EPISODES for name in ROWS if name.endswith(f"-{MORE_EPISODES}")}
 """Rows that learn from more episodes than the experiment's `--episodes`: more of the
 transitions near the workspace's edges (the table, the arm's reach, the ball at a wall),
@@ -67,18 +71,31 @@ STALL = 1.5
 """An episode over this times its bound is a stall."""
 EDGE = 0.01
 """A ball that ends within this (m) of its slides' range has stopped at the table's edge."""
+STALLS = "at most 1 planning stall in 30 episodes on every seed"
+FROM_ABOVE = "from above at least 80 %"
 TARGETS = {
-    "planning's excess over the bound at most half of greedy's": lambda m: (
-        m["planning_excess"] <= 0.5 * m["greedy_excess"]
-    ),
-    "at most 1 planning stall in 30 episodes on every seed": lambda m: (
-        m["max_planning_stalls"] <= 1
-    ),
-    "from above at least 80 %": lambda m: m["from_above"] >= 0.8,
-    "from above at least 70 % on every seed": lambda m: m["min_from_above"] >= 0.7,
-    "default objective from above at most 20 %": lambda m: m["default_above"] <= 0.2,
+    "table": {
+        "planning within 2 steps of the bound": lambda m: m["planning_excess"] <= 2,
+        "planning no worse than greedy": lambda m: m["planning_excess"] <= m["greedy_excess"],
+        STALLS: lambda m: m["max_planning_stalls"] <= 1,
+        FROM_ABOVE: lambda m: m["from_above"] >= 0.8,
+        "from above at least 70 % on every seed": lambda m: m["min_from_above"] >= 0.7,
+        "default objective from above at most 20 %": lambda m: m["default_above"] <= 0.2,
+    },
+    "bowl": {
+        "planning's excess over the bound at most half of greedy's": lambda m: (
+            m["planning_excess"] <= 0.5 * m["greedy_excess"]
+        ),
+        "planning's excess below greedy's on all seeds but one": lambda m: (
+            m["seeds_planning_below_greedy"] >= m["seeds"] - 1
+        ),
+        STALLS: lambda m: m["max_planning_stalls"] <= 1,
+        FROM_ABOVE: lambda m: m["from_above"] >= 0.8,
+    },
 }
-"""On the mean over seeds; they must hold for at least one row."""
+"""Per setting of the ball, on the mean over seeds (or on every seed where they say so); they
+must hold for at least one row. The table's: planning near the bound, since following is
+already within a few steps of it there; the bowl's: planning's short cut."""
 T_975 = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306}
 """Student's t at 97.5 % by number of seeds (n - 1 degrees of freedom); 1.96 past 9."""
 
@@ -168,9 +185,15 @@ def over_seeds(entries: list[dict[str, Any]]) -> dict[str, Any]:
     return {"mean": mean, "interval": interval}
 
 
-def judged(entries: list[dict[str, Any]], mean: dict[str, float]) -> dict[str, bool]:
-    """Each target of TARGETS, on this row."""
+def judged(
+    entries: list[dict[str, Any]], mean: dict[str, float], setting: str = "table"
+) -> dict[str, bool]:
+    """Each target of TARGETS[setting], on this row."""
     measures = {
+        "seeds": len(entries),
+        "seeds_planning_below_greedy": sum(
+            e["planning_excess"] < e["greedy_excess"] for e in entries
+        ),
         "planning_excess": mean["planning_excess"],
         "greedy_excess": mean["greedy_excess"],
         "max_planning_stalls": max(e["planning_stalls"] for e in entries),
@@ -178,7 +201,7 @@ def judged(entries: list[dict[str, Any]], mean: dict[str, float]) -> dict[str, b
         "min_from_above": min(e["from_above_fraction"] for e in entries),
         "default_above": mean["default_above_fraction"],
     }
-    return {name: bool(test(measures)) for name, test in TARGETS.items()}
+    return {name: bool(test(measures)) for name, test in TARGETS[setting].items()}
 
 
 WORKERS = min(2, os.cpu_count() or 1)
@@ -205,7 +228,7 @@ def run_seeds(
         dataclasses.replace(
             args,
             seed=seed,
-            name=f"arm-ball/{name}/seed{seed}",
+            name=f"{_folder(args)}/{name}/seed{seed}",
             agent=agent,
             video=False,
             learn_episodes=LEARN_EPISODES.get(name, args.learn_episodes),
@@ -221,16 +244,22 @@ def run_seeds(
             "agent": agent,
             "seeds": entries,
             **stats,
-            "targets": judged(entries, stats["mean"]),
+            "targets": judged(entries, stats["mean"], args.setting),
         }
     table["targets_met_by"] = [
         name for name, row in table["rows"].items() if all(row["targets"].values())
     ]
-    folder = args.runs_dir / "arm-ball"
+    table["setting"] = args.setting
+    folder = args.runs_dir / _folder(args)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "results.json").write_text(json.dumps(table, indent=1) + "\n")
     (folder / "seeds.md").write_text(summary(table) + "\n")
     return table
+
+
+def _folder(args: arm_ball_experiment.Args) -> str:
+    """Where a setting's runs go under the runs folder: arm-ball/ (the table), arm-ball-bowl/."""
+    return "arm-ball" if args.setting == "table" else f"arm-ball-{args.setting}"
 
 
 def _run_all(
@@ -281,6 +310,7 @@ def _finished(args: arm_ball_experiment.Args) -> dict[str, Any] | None:
         return None
     results = json.loads(path.read_text())
     ran = {k: v for k, v in results["args"].items() if k != "runs_dir"}  # moved: the same run
+    ran.setdefault("setting", "table")  # runs from before the bowl
     if {k: v for k, v in dataclasses.asdict(args).items() if k != "runs_dir"} != ran:
         raise ValueError(
             f"{path.parent} holds a run with other settings; give another --runs-dir, or "

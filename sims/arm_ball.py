@@ -9,6 +9,17 @@ A dm-control domain in the suite's own shape (an MJCF model, a `Physics` and a `
   (its pitch in the world) and the ball position (x', y'); the ball's velocity is hidden;
 - the reinforcement falls linearly with the hand-ball distance and is 1 at contact;
 - an episode ends when the hand is within `CONTACT_RADIUS` of the ball, or at the time limit.
+
+Two settings of the ball (`load(seed, setting)`):
+- "table", the paper's: the ball rolls from a random place in a random direction and comes
+  to rest within a second or two, so following it is already within a few steps of the
+  fewest any controller could take;
+- "bowl": the table is a shallow bowl, and the ball circles its centre without coming to
+  rest, faster than the hand can move. Following the ball chases it round; reaching it
+  early means predicting where it will pass (section 3's short cut). The bowl is modelled
+  to first order, as a spring pulling the ball towards the centre: a bowl of radius of
+  curvature R pulls with m g / R, so a period of `BOWL_PERIOD` is a bowl of
+  R = g (BOWL_PERIOD / 2 pi)^2, 0.56 m.
 """
 
 from __future__ import annotations
@@ -41,7 +52,14 @@ REWARD_MARGIN = 1.0
 CONTROL_TIMESTEP = 0.05
 TIME_LIMIT = 10.0
 BALL_SPEED = (0.2, 0.5)
-"""Range of the ball's initial speed, m/s."""
+"""Range of the ball's initial speed, m/s (the table)."""
+BOWL_CENTRE = (0.5, 0.0)
+"""Where the bowl is deepest (x, y), metres."""
+BOWL_PERIOD = 1.5
+"""Seconds of one circle of the ball in the bowl (30 control steps)."""
+BOWL_RADIUS = (0.12, 0.2)
+"""Range of the radius of the ball's circle, metres: 0.5-0.84 m/s, above the hand's speed."""
+SETTINGS = ("table", "bowl")
 
 
 class Physics(mujoco.Physics):
@@ -75,6 +93,12 @@ class Physics(mujoco.Physics):
 class ArmBall(base.Task):
     """Reach the rolling ball with the hand."""
 
+    def __init__(self, setting: str = "table", random: Any = None) -> None:
+        if setting not in SETTINGS:
+            raise ValueError(f"setting: {setting!r} is not one of {list(SETTINGS)}")
+        self.setting = setting
+        super().__init__(random=random)
+
     def action_spec(self, physics: Physics) -> specs.BoundedArray:
         """One joint-angle change per arm joint, in radians, at most `MAX_JOINT_CHANGE`."""
         bound = np.full(len(ARM_JOINTS), MAX_JOINT_CHANGE)
@@ -87,7 +111,11 @@ class ArmBall(base.Task):
             arm = self.random.uniform(ranges[:, 0], ranges[:, 1])
             arm[1] = self.random.uniform(-0.2, 0.4)
             physics.named.data.qpos[list(ARM_JOINTS)] = arm
-            ball = self.random.uniform((0.35, -0.3), (0.65, 0.3))
+            if self.setting == "bowl":
+                radius, phase = self.random.uniform(*BOWL_RADIUS), self.random.uniform(0, 2 * np.pi)
+                ball = np.add(BOWL_CENTRE, radius * np.array([np.cos(phase), np.sin(phase)]))
+            else:
+                ball = self.random.uniform((0.35, -0.3), (0.65, 0.3))
             physics.named.data.qpos[list(BALL_JOINTS)] = ball
             physics.forward()
             hand = physics.hand_position()
@@ -95,13 +123,30 @@ class ArmBall(base.Task):
             if 0.2 <= hand[2] <= 0.3 and 0.3 <= reach <= 0.8:
                 if np.linalg.norm(hand[:2] - ball) >= 0.3:
                     break
-        speed = self.random.uniform(*BALL_SPEED)
-        heading = self.random.uniform(0.0, 2 * np.pi)
         physics.named.data.qvel[:] = 0.0
-        physics.named.data.qvel[list(BALL_JOINTS)] = speed * np.array(
-            [np.cos(heading), np.sin(heading)]
-        )
+        if self.setting == "bowl":
+            self._circle(physics, ball)
+        else:
+            speed = self.random.uniform(*BALL_SPEED)
+            heading = self.random.uniform(0.0, 2 * np.pi)
+            physics.named.data.qvel[list(BALL_JOINTS)] = speed * np.array(
+                [np.cos(heading), np.sin(heading)]
+            )
         super().initialize_episode(physics)
+
+    def _circle(self, physics: Physics, ball: np.ndarray) -> None:
+        """The bowl: a spring of stiffness m (2 pi / BOWL_PERIOD)^2 towards its centre, no
+        friction, and the speed of a circle through `ball`, either way round."""
+        joints = list(BALL_JOINTS)
+        omega = 2 * np.pi / BOWL_PERIOD
+        model = physics.named.model
+        model.jnt_stiffness[joints] = float(model.body_mass["ball"]) * omega**2
+        model.qpos_spring[joints] = BOWL_CENTRE
+        model.dof_damping[joints] = 0.0
+        model.dof_frictionloss[joints] = 0.0
+        radial = ball - np.asarray(BOWL_CENTRE)
+        turn = self.random.choice([-1.0, 1.0])
+        physics.named.data.qvel[joints] = turn * omega * np.array([-radial[1], radial[0]])
 
     def before_step(self, action: np.ndarray, physics: Physics) -> None:
         """Turn the joints by the bounded changes; where that would put the hand into the
@@ -159,14 +204,15 @@ class ArmBall(base.Task):
 def load(
     seed: int | np.random.RandomState | None = None,
     time_limit: float = TIME_LIMIT,
+    setting: str = "table",
     **environment_kwargs: Any,
 ) -> control.Environment:
-    """The arm-ball environment, deterministic from `seed`."""
+    """The arm-ball environment in `setting` ("table" or "bowl"), deterministic from `seed`."""
     xml = (Path(__file__).with_name("arm_ball.xml")).read_text()
     physics = Physics.from_xml_string(xml, common.ASSETS)
     return control.Environment(
         physics,
-        ArmBall(random=seed),
+        ArmBall(setting, random=seed),
         time_limit=time_limit,
         control_timestep=CONTROL_TIMESTEP,
         **environment_kwargs,

@@ -1,5 +1,6 @@
 """The project's own tasks, run like dm-control's suite (`worldplan run DOMAIN TASK`):
-section 3's arm and rolling ball, and section 4's pole with the paper's failure signal."""
+section 3's arm and rolling ball (on the table, or circling in a bowl), and section 4's pole
+with the paper's failure signal."""
 
 from __future__ import annotations
 
@@ -14,6 +15,10 @@ POLE_TIME_LIMIT = 200.0
 TASKS: dict[tuple[str, str], tuple[Callable[[int], Any], int]] = {
     ("arm_ball", "reach"): (
         arm_ball.load,
+        round(arm_ball.TIME_LIMIT / arm_ball.CONTROL_TIMESTEP),
+    ),
+    ("arm_ball", "bowl"): (
+        lambda seed: arm_ball.load(seed, setting="bowl"),
         round(arm_ball.TIME_LIMIT / arm_ball.CONTROL_TIMESTEP),
     ),
     ("pole", "balance"): (

@@ -68,3 +68,19 @@ def test_no_sampled_pose_reaches_the_ball_a_step_before_the_bound(seed):
     tips = kin.tip(np.random.default_rng(seed).uniform(low, high, (200_000, 4)))
     touching = (np.linalg.norm(tips - ball, axis=1) <= CONTACT_RADIUS) & (tips[:, 2] >= HAND_FLOOR)
     assert not touching.any()
+
+
+@pytest.mark.parametrize("setting", ["table", "bowl"])
+def test_the_ideal_follower_never_beats_the_bound_and_in_the_bowl_it_lags(setting):
+    from worldplan.experiments.arm_ball_bound import STEP_LIMIT, follow_steps
+
+    seeds = range(10_000, 10_010)  # the first evaluation episodes of the experiment's seed 0
+    excess = []
+    for seed in seeds:
+        follower, bound = follow_steps(seed, setting), min_steps(seed, setting=setting)
+        assert bound is not None and (follower is None or follower >= bound)
+        excess.append((follower or STEP_LIMIT) - bound)
+    if setting == "bowl":  # the room a prediction can win (2026-12-24: 12.4 over 30 of them)
+        assert np.mean(excess) >= 8
+    else:
+        assert np.mean(excess) <= 3

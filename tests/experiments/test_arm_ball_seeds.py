@@ -56,10 +56,18 @@ def test_the_mean_over_seeds_has_student_s_interval_and_the_targets_are_judged()
     stats = arm_ball_seeds.over_seeds(entries)
     assert stats["mean"]["planning_excess"] == pytest.approx(3.0)
     assert stats["interval"]["planning_excess"] == pytest.approx(4.303 * 1.0 / math.sqrt(3))
-    targets = arm_ball_seeds.judged(entries, stats["mean"])
-    assert targets["planning's excess over the bound at most half of greedy's"]  # 3 <= 5
-    assert targets["from above at least 70 % on every seed"]
-    assert targets["at most 1 planning stall in 30 episodes on every seed"]
+    table = arm_ball_seeds.judged(entries, stats["mean"])
+    assert not table["planning within 2 steps of the bound"]  # 3 steps over it
+    assert table["planning no worse than greedy"]  # 3 against 10
+    assert table["from above at least 70 % on every seed"]
+    assert table["at most 1 planning stall in 30 episodes on every seed"]
+    bowl = arm_ball_seeds.judged(entries, stats["mean"], "bowl")
+    assert bowl["planning's excess over the bound at most half of greedy's"]  # 3 <= 5
+    assert bowl["planning's excess below greedy's on all seeds but one"]  # 3 of 3
+    level = [{**e, "planning_excess": e["greedy_excess"]} for e in entries[:2]] + entries[2:]
+    assert not arm_ball_seeds.judged(level, stats["mean"], "bowl")[
+        "planning's excess below greedy's on all seeds but one"
+    ]  # 1 of 3
 
 
 @pytest.mark.slow

@@ -105,3 +105,36 @@ def test_the_table_stops_the_hand_and_it_slides_along():
     assert min(heights) >= HAND_FLOOR - 1e-9
     assert heights[-1] == pytest.approx(HAND_FLOOR, abs=1e-4)  # on the table...
     assert np.linalg.norm(places[-1] - places[-10]) > 0.05  # ...and still moving over it
+
+
+def test_in_the_bowl_the_ball_circles_its_centre_at_its_speed_and_never_rests():
+    from worldplan.sims.arm_ball import BOWL_CENTRE, BOWL_PERIOD, BOWL_RADIUS, CONTROL_TIMESTEP
+
+    env = load(seed=3, setting="bowl")
+    env.reset()
+    physics = env.physics
+    start = physics.ball_position()
+    radius = np.linalg.norm(start - BOWL_CENTRE)
+    assert BOWL_RADIUS[0] <= radius <= BOWL_RADIUS[1]
+    speed = 2 * np.pi * radius / BOWL_PERIOD
+    np.testing.assert_allclose(np.linalg.norm(physics.ball_velocity()), speed)
+    hold = np.zeros(len(ARM_JOINTS))
+    steps = round(BOWL_PERIOD / CONTROL_TIMESTEP)
+    radii, speeds = [], []
+    for _ in range(steps):
+        env.step(hold)
+        radii.append(np.linalg.norm(physics.ball_position() - BOWL_CENTRE))
+        speeds.append(np.linalg.norm(physics.ball_velocity()))
+    np.testing.assert_allclose(radii, radius, rtol=0.02)  # a circle, not a spiral
+    np.testing.assert_allclose(speeds, speed, rtol=0.02)  # no friction brings it to rest
+    np.testing.assert_allclose(physics.ball_position(), start, atol=0.01)  # round in a period
+
+
+def test_the_table_is_the_default_setting_and_an_unknown_one_is_refused():
+    table, default = load(seed=5, setting="table"), load(seed=5)
+    np.testing.assert_array_equal(
+        np.concatenate(list(table.reset().observation.values())),
+        np.concatenate(list(default.reset().observation.values())),
+    )
+    with pytest.raises(ValueError, match="setting: 'lake'"):
+        load(seed=0, setting="lake")
