@@ -543,6 +543,9 @@ def bench(args: argparse.Namespace) -> None:
         module.main(output, args.agents, args.seconds, args.ray)
     else:
         module.main(output)
+    from worldplan.bench.report import write_tables
+
+    write_tables(output.with_suffix(".md"), f"worldplan bench {args.target}")
 
 
 if __name__ == "__main__":
