@@ -31,7 +31,7 @@ import numpy as np
 from tqdm import tqdm
 
 from worldplan.client import PlannerClient
-from worldplan.experiments.arm_ball_bound import min_steps
+from worldplan.experiments.arm_ball_bound import follow_steps, min_steps
 from worldplan.sims.arm_ball import load
 from worldplan.sims.figures import pyplot, save_figure
 from worldplan.sims.runner import agent_body, flatten
@@ -340,6 +340,7 @@ def _measured(args: Args, seeds: list[int], runs: dict[str, Any]) -> dict[str, A
         "planning_to_greedy": float(np.mean(planning_steps) / np.mean(greedy_steps)),
         "planning_faster_fraction": float(np.mean(np.less(planning_steps, greedy_steps))),
         "min_steps": bound,
+        "follow_steps": [follow_steps(seed, args.setting) for seed in seeds],  # None: timed out
         "min_mean_steps": float(np.mean(reachable)) if reachable else None,
         "greedy_at_min": int(np.sum(np.equal(greedy_steps, fewest))),
         "planning_at_min": int(np.sum(np.equal(planning_steps, fewest))),
@@ -503,7 +504,8 @@ def _plot_steps(plt, folder: Path, results: dict) -> None:
     axis.plot(
         episodes, np.asarray(results["greedy_steps"])[order], "o", mfc="none", label="greedy, N = 1"
     )
-    axis.plot(episodes, np.asarray(results["planning_steps"])[order], "x", label="planning, N = 4")
+    label = f"planning, N = {_horizon(results)}"
+    axis.plot(episodes, np.asarray(results["planning_steps"])[order], "x", label=label)
     axis.set(
         xlabel="evaluation episode (by its bound)",
         ylabel="steps to reach the ball",
@@ -513,13 +515,18 @@ def _plot_steps(plt, folder: Path, results: dict) -> None:
     save_figure(figure, folder / "steps.png")
 
 
+def _horizon(results: dict) -> int:
+    """The planning strategy's chain length."""
+    return results["args"]["agent"]["planner"]["horizon"]
+
+
 def _plot_approaches(plt, folder: Path, results: dict, strategies: tuple) -> None:
     """approaches.png (Figs. 4-6): one evaluation episode under each strategy, from the top."""
     episode = _shown_episode(results)
     figure, axes = plt.subplots(1, 3, figsize=(14, 4.2))
     for axis, name, runs in zip(
         axes,
-        ("greedy, N = 1", "planning, N = 4", "from above"),
+        ("greedy, N = 1", f"planning, N = {_horizon(results)}", "from above"),
         strategies,
         strict=True,
     ):

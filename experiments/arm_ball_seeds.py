@@ -2,10 +2,12 @@
 for each row of settings, judged against the fewest steps any controller could take.
 
 Each (row, seed) is one run of `arm_ball_experiment.run` (its own learning episodes, agent
-seed and evaluation episodes, its figures under `arm-ball/ROW/seedS/`); a run already there
+seed and evaluation episodes, its figures under `arm-ball/ROW/seedS/`, or `arm-ball-bowl/`
+for the bowl); a run already there
 with the same settings is read back, so a long invocation can be resumed. The table gives, per
 seed and as the mean over seeds with a 95 % interval (Student's t): greedy's and planning's
-mean steps, the bound's, each one's excess over the bound, episodes at the bound, stalls
+mean steps, the bound's, each one's excess over the bound (and the ideal follower's of
+`arm_ball_bound.follow_steps`: the room a prediction can win), episodes at the bound, stalls
 (episodes over 1.5x the bound), time-outs (episodes that never reached the ball) and how many
 of those ended with the ball stopped at the table's edge, and the from-above fractions.
 `arm-ball/results.json` keeps, per row, one entry per seed with the per-episode lists.
@@ -29,6 +31,7 @@ import numpy as np
 
 from worldplan.client import LocalServer
 from worldplan.experiments import arm_ball_experiment
+from worldplan.experiments.arm_ball_bound import STEP_LIMIT
 from worldplan.sims import arm_ball
 from worldplan.sims.runner import merged
 
@@ -112,6 +115,7 @@ def entry(seed: int, results: dict[str, Any]) -> dict[str, Any]:
         return sum(1 for k in reach if test(steps[k], bound[k]))
 
     greedy, planning = results["greedy_steps"], results["planning_steps"]
+    follower = [STEP_LIMIT if f is None else f for f in results.get("follow_steps", [])]
     timeouts = {
         who: [k for k in reach if not results[f"{who}_reached"][k]]
         for who in ("greedy", "planning")
@@ -129,6 +133,7 @@ def entry(seed: int, results: dict[str, Any]) -> dict[str, Any]:
         "bound_mean": float(np.mean([bound[k] for k in reach])) if reach else math.nan,
         "greedy_excess": excess(greedy),
         "planning_excess": excess(planning),
+        "follower_excess": excess(follower) if follower else math.nan,  # older runs: none
         "greedy_at_bound": count(greedy, lambda s, b: s == b),
         "planning_at_bound": count(planning, lambda s, b: s == b),
         "greedy_stalls": count(greedy, lambda s, b: s > STALL * b),
@@ -160,6 +165,7 @@ MEASURES = (
     "bound_mean",
     "greedy_excess",
     "planning_excess",
+    "follower_excess",
     "greedy_at_bound",
     "planning_at_bound",
     "greedy_stalls",
@@ -324,10 +330,11 @@ def summary(table: dict[str, Any]) -> str:
     targets."""
     head = (
         "| row | seed | greedy | planning | bound | greedy excess | planning excess | "
+        "ideal follower's excess | "
         "at bound (greedy, planning) | stalls (greedy, planning) | time-outs (greedy, planning) "
         "| of them, ball at the table's edge | from above | default above |"
     )
-    lines = [head, "|" + "---|" * 13]
+    lines = [head, "|" + "---|" * 14]
     for name, row in table["rows"].items():
         for e in row["seeds"]:
             lines.append(_line(name, str(e["seed"]), e, None))
@@ -352,6 +359,7 @@ def _line(row: str, seed: str, values: dict, interval: dict | None) -> str:
     return (
         f"| {row} | {seed} | {cell('greedy_mean')} | {cell('planning_mean')} | "
         f"{cell('bound_mean')} | {cell('greedy_excess')} | {cell('planning_excess')} | "
+        f"{cell('follower_excess')} | "
         f"{cell('greedy_at_bound', count)}, {cell('planning_at_bound', count)} | "
         f"{cell('greedy_stalls', count)}, {cell('planning_stalls', count)} | "
         f"{cell('greedy_timeouts', count)}, {cell('planning_timeouts', count)} | "

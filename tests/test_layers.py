@@ -84,3 +84,44 @@ def test_every_package_installs_under_the_worldplan_namespace():
         if "build" not in init.relative_to(ROOT).parts  # a wheel's build of the client
     }
     assert listed == folders
+
+
+@pytest.mark.slow
+def test_the_wheel_installs_beside_a_users_own_package_called_models(tmp_path):
+    """The built wheel holds only `worldplan/...`, and imported from it, worldplan's core and
+    service stand beside a user's own top-level `models`, which stays theirs."""
+    import subprocess
+    import sys
+    import zipfile
+
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q"]
+        + ["-w", str(tmp_path), str(ROOT)],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = tmp_path.glob("worldplan-*.whl")
+    with zipfile.ZipFile(wheel) as archive:
+        tops = {name.split("/")[0] for name in archive.namelist()}
+        archive.extractall(tmp_path / "site")
+    assert {top for top in tops if not top.endswith(".dist-info")} == {"worldplan"}
+    theirs = tmp_path / "project" / "models"
+    theirs.mkdir(parents=True)
+    (theirs / "__init__.py").write_text('OWNER = "theirs"\n')
+    script = (
+        "import models, worldplan.models, worldplan.service.app; "
+        "from worldplan.models import Planner; "
+        "print(models.OWNER); print(worldplan.models.__file__)"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        cwd=tmp_path / "project",
+        env={"PYTHONPATH": str(tmp_path / "site"), "PATH": "/usr/bin:/bin"},
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert done.stdout.split() == [
+        "theirs",
+        str(tmp_path / "site" / "worldplan" / "models" / "__init__.py"),
+    ]
