@@ -1,9 +1,9 @@
 """MkDocs hooks: the pages that are made from another source when the site is built.
 
 - `index.md` holds `{{ readme }}`: the README, its links into docs/ made relative to the site.
-- `benchmarks.md` holds `{{ bench NAME }}`: the tables of the checked-in run of `worldplan
-  bench NAME` (docs/data/bench/NAME.md, written beside its JSON by the command itself), so
-  that the page shows one run's tables as that run printed them.
+- `benchmarks.md` holds `{{ bench RUN/NAME }}`: the tables of `worldplan bench NAME` in the
+  checked-in run RUN of `make bench` (docs/data/bench/RUN/NAME.md, written beside its JSON
+  by the command itself), so that the page shows one run's tables as that run printed them.
 - `reference/settings.md` holds `{{ settings }}`: one table per section of the agent's
   creation body, rendered from openapi/openapi.json (every field, its default, what it
   accepts and its description), so that the reference is the contract and cannot drift from
@@ -27,7 +27,7 @@ def on_page_markdown(markdown: str, page, config, files) -> str:  # noqa: ARG001
         readme = (TOP / "README.md").read_text().replace("](docs/", "](")
         markdown = markdown.replace("{{ readme }}", readme)
     markdown = re.sub(
-        r"\{\{ bench ([a-z_]+) \}\}",
+        r"\{\{ bench ([a-z0-9_/-]+) \}\}",
         lambda found: (BENCH / f"{found.group(1)}.md").read_text(),
         markdown,
     )

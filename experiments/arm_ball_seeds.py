@@ -45,8 +45,11 @@ eta(tau) = 0.05 * 0.9^tau."""
 N_8 = {"planner": {"horizon": 8}}
 """Eight model copies in the chain instead of the paper's four: a look-ahead of 0.4 s (eight
 0.05 s control steps), about a quarter of a typical approach."""
-N_16 = {"planner": {"horizon": 16}}
-"""Sixteen copies: a look-ahead of 0.8 s, about half a circle of the ball in the bowl."""
+FLAT = {"objective": {"stage_weight_base": 1.0}}
+"""Every stage of the chain weighs alike in the energy, instead of the paper's g(tau) =
+1.3^tau, which puts the last stage's distance 2.2x (N = 4) to 6.3x (N = 8) above the first's:
+a plan that meets a moving ball soon gains as much as one that is near it at the chain's
+end. In the bowl, where the ball keeps moving, the look-ahead then aims at the intercept."""
 _PAPER = arm_ball_experiment.paper_agent()
 _TARGET_2_ADAM = merged(merged(_PAPER, TARGET_2), ADAM)
 MORE_EPISODES = 150
@@ -58,14 +61,14 @@ ROWS = {
     "target-2-adam-n8": merged(_TARGET_2_ADAM, N_8),
     f"target-2-adam-{MORE_EPISODES}": _TARGET_2_ADAM,
     f"target-2-adam-n8-{MORE_EPISODES}": merged(_TARGET_2_ADAM, N_8),
-    f"target-2-adam-n16-{MORE_EPISODES}": merged(_TARGET_2_ADAM, N_16),
+    f"target-2-adam-n8-flat-{MORE_EPISODES}": merged(merged(_TARGET_2_ADAM, N_8), FLAT),
 }
 ROWS = {name: copy.deepcopy(settings) for name, settings in ROWS.items()}  # none shares a dict
 """The paper's settings (N = 4, 9 fixed steps, g = 1.3^tau, eta = 0.05 * 0.9^tau); the same
 with the reinforcement target 2; that with Adam steps as well; that at N = 8; the third
 and fourth rows learning from MORE_EPISODES episodes instead of 60 (LEARN_EPISODES); and the
-third at N = 16 from as many, the look-ahead the bowl's circling ball asks for. The model and
-its learning settings are the paper row's in all seven."""
+last of those with every stage weighed alike (FLAT), the energy the bowl's circling ball
+asks for. The model and its learning settings are the paper row's in all seven."""
 LEARN_EPISODES = {name: MORE_EPISODES for name in ROWS if name.endswith(f"-{MORE_EPISODES}")}
 """Rows that learn from more episodes than the experiment's `--episodes`: more of the
 transitions near the workspace's edges (the table, the arm's reach, the ball at a wall),
@@ -89,8 +92,8 @@ TARGETS = {
         "planning's excess over the bound at most half of greedy's": lambda m: (
             m["planning_excess"] <= 0.5 * m["greedy_excess"]
         ),
-        "planning's excess below greedy's on all seeds but one": lambda m: (
-            m["seeds_planning_below_greedy"] >= m["seeds"] - 1
+        "planning's excess below greedy's on 4 of 5 seeds": lambda m: (
+            m["seeds_planning_below_greedy"] >= math.ceil(0.8 * m["seeds"])
         ),
         STALLS: lambda m: m["max_planning_stalls"] <= 1,
         FROM_ABOVE: lambda m: m["from_above"] >= 0.8,

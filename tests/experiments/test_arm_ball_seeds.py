@@ -63,11 +63,11 @@ def test_the_mean_over_seeds_has_student_s_interval_and_the_targets_are_judged()
     assert table["at most 1 planning stall in 30 episodes on every seed"]
     bowl = arm_ball_seeds.judged(entries, stats["mean"], "bowl")
     assert bowl["planning's excess over the bound at most half of greedy's"]  # 3 <= 5
-    assert bowl["planning's excess below greedy's on all seeds but one"]  # 3 of 3
+    assert bowl["planning's excess below greedy's on 4 of 5 seeds"]  # 3 of 3
     level = [{**e, "planning_excess": e["greedy_excess"]} for e in entries[:2]] + entries[2:]
     assert not arm_ball_seeds.judged(level, stats["mean"], "bowl")[
-        "planning's excess below greedy's on all seeds but one"
-    ]  # 1 of 3
+        "planning's excess below greedy's on 4 of 5 seeds"
+    ]  # 1 of 3, where 4 of 5 asks for 3
 
 
 @pytest.mark.slow
