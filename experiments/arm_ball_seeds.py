@@ -136,7 +136,7 @@ def entry(seed: int, results: dict[str, Any]) -> dict[str, Any]:
         "bound_mean": float(np.mean([bound[k] for k in reach])) if reach else math.nan,
         "greedy_excess": excess(greedy),
         "planning_excess": excess(planning),
-        "follower_excess": excess(follower) if follower else math.nan,  # older runs: none
+        "follower_excess": excess(follower) if follower else None,  # older runs: none
         "greedy_at_bound": count(greedy, lambda s, b: s == b),
         "planning_at_bound": count(planning, lambda s, b: s == b),
         "greedy_stalls": count(greedy, lambda s, b: s > STALL * b),
@@ -188,7 +188,7 @@ def over_seeds(entries: list[dict[str, Any]]) -> dict[str, Any]:
     t = T_975.get(n, 1.96)
     mean, interval = {}, {}
     for name in MEASURES:
-        values = np.array([e[name] for e in entries], dtype=float)
+        values = np.array([np.nan if e[name] is None else e[name] for e in entries])
         mean[name] = float(values.mean())
         interval[name] = float(t * values.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan
     return {"mean": mean, "interval": interval}
@@ -353,6 +353,8 @@ def summary(table: dict[str, Any]) -> str:
 def _line(row: str, seed: str, values: dict, interval: dict | None) -> str:
     def cell(name: str, digits: int = 1, percent: bool = False) -> str:
         scale = 100 if percent else 1
+        if values[name] is None or math.isnan(values[name]):
+            return "-"  # not measured in this run
         text = f"{values[name] * scale:.{digits}f}"
         if interval is not None and not math.isnan(interval[name]):
             text += f" ± {interval[name] * scale:.{digits}f}"
