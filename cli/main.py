@@ -9,6 +9,7 @@ import os
 from pathlib import Path
 
 from worldplan.client import version
+from worldplan.experiments import EXPERIMENTS
 
 
 def _json_object(text: str) -> dict:
@@ -212,9 +213,7 @@ def _experiment_command(commands) -> None:
     experiment = commands.add_parser(
         "experiment", help="reproduce an experiment of the paper", formatter_class=_Help
     )
-    experiment.add_argument(
-        "name", choices=["pole-balancing", "arm-ball", "cartpole", "suite", "probes"]
-    )
+    experiment.add_argument("name", choices=list(EXPERIMENTS))
     experiment.add_argument("--seed", type=int, default=0, help="seeds the task and the agent")
     experiment.add_argument(
         "--seeds",
@@ -343,37 +342,20 @@ def _seeds(text: str) -> tuple[int, ...]:
     return seeds
 
 
-def _probes_args(args: argparse.Namespace, plan_probes):
-    """`worldplan experiment probes`' settings."""
-    if args.tasks is not None and len(args.tasks) != 1:
-        raise SystemExit(f"--tasks: probes runs one task, not {list(args.tasks)}")
-    defaults = plan_probes.Args()
-    try:
-        return plan_probes.Args(
-            task=args.tasks[0] if args.tasks else defaults.task,
-            seeds=args.seeds or defaults.seeds,
-            episodes=defaults.episodes if args.episodes is None else args.episodes,
-            agent=args.agent,
-            runs_dir=args.runs_dir,
-        )
-    except ValueError as exc:
-        raise SystemExit(f"worldplan experiment probes: {exc}") from None
-
-
 def experiment(args: argparse.Namespace) -> None:
     """Run `worldplan experiment NAME` on the service and print its summary."""
     from contextlib import nullcontext
 
     if args.video:  # MuJoCo reads this when dm_control is first imported
         os.environ.setdefault("MUJOCO_GL", "egl")
+    from worldplan import experiments
     from worldplan.client import LocalServer
     from worldplan.experiments import arm_ball_seeds
 
-    if args.agent and args.name == "cartpole":
-        raise SystemExit("--agent: the cartpole experiment's configurations set their own agents")
     if args.rows is not None and (args.name != "arm-ball" or args.seeds is None):
         raise SystemExit("--rows: only for arm-ball with --seeds")
-    module, settings = _experiment_settings(args)
+    module = experiments.load(args.name)
+    settings = module.args_from(args)
     if args.name == "arm-ball" and args.seeds is not None:  # its workers start their servers
         rows = arm_ball_seeds.ROWS
         if args.rows is not None:
@@ -386,50 +368,6 @@ def experiment(args: argparse.Namespace) -> None:
         return
     with LocalServer() if args.url is None else nullcontext(args.url) as url:
         print(module.summary(module.run(settings, url)))
-
-
-def _experiment_settings(args: argparse.Namespace) -> tuple:
-    """The experiment's module and its `Args` from the flags (each module has `run(settings,
-    url)` and `summary(results)`)."""
-    from worldplan.experiments import (
-        arm_ball_experiment,
-        cartpole_curves,
-        plan_probes,
-        pole_balancing,
-    )
-    from worldplan.experiments import suite as suite_experiment
-    from worldplan.sims.runner import merged
-
-    if args.name == "pole-balancing":
-        return pole_balancing, pole_balancing.Args(
-            seed=args.seed,
-            max_failures=args.max_failures,
-            runs_dir=args.runs_dir,
-            agent=merged(pole_balancing.Args().agent, args.agent),
-        )
-    if args.name == "arm-ball":
-        return arm_ball_experiment, arm_ball_experiment.Args(
-            seed=args.seed,
-            learn_episodes=60 if args.episodes is None else args.episodes,
-            video=args.video,
-            runs_dir=args.runs_dir,
-            agent=merged(arm_ball_experiment.paper_agent(), args.agent),
-            setting=args.setting,
-            name="arm-ball" if args.setting == "table" else f"arm-ball-{args.setting}",
-        )
-    if args.name == "cartpole":
-        return cartpole_curves, cartpole_curves.Args(seed=args.seed, runs_dir=args.runs_dir)
-    if args.name == "probes":
-        return plan_probes, _probes_args(args, plan_probes)
-    return suite_experiment, suite_experiment.Args(
-        tasks=args.tasks or tuple(suite_experiment.TDMPC2_100K),
-        seeds=args.seeds or suite_experiment.Args().seeds,
-        steps=args.steps,
-        action_repeat=args.action_repeat,
-        eval_episodes=args.eval_episodes,
-        agent=args.agent,
-        runs_dir=args.runs_dir,
-    )
 
 
 def write_openapi(output: Path) -> None:
@@ -453,8 +391,9 @@ def main(argv: list[str] | None = None) -> None:
         _check_task(parser, args)
     try:
         _run(args)
-    except ValueError as exc:  # a setting the runner or the environment refused
-        parser.exit(2, f"worldplan {args.command}: {exc}\n")
+    except ValueError as exc:  # a setting the runner, an experiment or the environment refused
+        what = f"{args.command} {args.name}" if args.command == "experiment" else args.command
+        parser.exit(2, f"worldplan {what}: {exc}\n")
     except PlannerError as exc:  # the service refused a request: say what, not where
         parser.exit(2, f"worldplan {args.command}: the service answered {exc}\n")
     except httpx.TransportError as exc:  # --url names nothing that answers

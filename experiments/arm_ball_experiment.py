@@ -34,7 +34,7 @@ from worldplan.client import PlannerClient
 from worldplan.experiments.arm_ball_bound import follow_steps, min_steps
 from worldplan.sims.arm_ball import load
 from worldplan.sims.figures import pyplot, save_figure
-from worldplan.sims.runner import agent_body, flatten
+from worldplan.sims.runner import agent_body, flatten, merged
 
 BALL_HEIGHT = 0.04
 """Height of the ball's centre above the table."""
@@ -222,6 +222,20 @@ def from_above(result: dict[str, Any], tolerance: float, steps: int) -> bool:
     offsets = np.linalg.norm(hand[last, :2] - ball[last], axis=1)
     heights = hand[last, 2] - BALL_HEIGHT
     return bool(np.all(offsets <= tolerance) and np.all(heights > 0))
+
+
+def args_from(flags: Any) -> Args:
+    """The settings from `worldplan experiment arm-ball`'s flags (one seed; `--seeds` runs
+    `arm_ball_seeds` over them)."""
+    return Args(
+        seed=flags.seed,
+        learn_episodes=Args.learn_episodes if flags.episodes is None else flags.episodes,
+        video=flags.video,
+        runs_dir=flags.runs_dir,
+        agent=merged(paper_agent(), flags.agent),
+        setting=flags.setting,
+        name="arm-ball" if flags.setting == "table" else f"arm-ball-{flags.setting}",
+    )
 
 
 def run(args: Args, url: str) -> dict[str, Any]:

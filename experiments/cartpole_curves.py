@@ -59,6 +59,13 @@ class Args:
     """(task, label, extra agent settings, environment steps, seeds added to `seed`)."""
 
 
+def args_from(flags: Any) -> Args:
+    """The settings from `worldplan experiment cartpole`'s flags."""
+    if flags.agent:
+        raise ValueError("--agent: the cartpole experiment's configurations set their own agents")
+    return Args(seed=flags.seed, runs_dir=flags.runs_dir)
+
+
 def run(args: Args, url: str) -> dict[str, Any]:
     """Run every configuration; write runs/cartpole/results.json and curves.png."""
     folder = args.runs_dir / "cartpole"

@@ -137,6 +137,20 @@ class Probe:
             self.client.delete_agent(twin)
 
 
+def args_from(flags: Any) -> Args:
+    """The settings from `worldplan experiment probes`' flags."""
+    if flags.tasks is not None and len(flags.tasks) != 1:
+        raise ValueError(f"--tasks: probes runs one task, not {list(flags.tasks)}")
+    defaults = Args()
+    return Args(
+        task=flags.tasks[0] if flags.tasks else defaults.task,
+        seeds=flags.seeds or defaults.seeds,
+        episodes=defaults.episodes if flags.episodes is None else flags.episodes,
+        agent=flags.agent,
+        runs_dir=flags.runs_dir,
+    )
+
+
 def run_one(args: Args, seed: int, url: str) -> dict[str, Any]:
     """One seed: the run's episode returns and its probes (probes.json in its folder), read
     back instead of run again when a run with the same settings left them."""

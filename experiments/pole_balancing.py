@@ -30,7 +30,7 @@ from worldplan.experiments import pole_horizon  # noqa: E402
 from worldplan.sims.figures import pyplot, save_figure  # noqa: E402
 from worldplan.sims.pole import failure  # noqa: E402
 from worldplan.sims.pole import load as environment  # noqa: E402
-from worldplan.sims.runner import flatten  # noqa: E402
+from worldplan.sims.runner import flatten, merged  # noqa: E402
 
 TRACE_STEPS = 2000
 """Steps of the first evaluation run recorded in the results (lean, cart position)."""
@@ -86,6 +86,16 @@ def trial(env: Any, act, limit: int) -> int:
         action = act(flatten(time_step.observation), time_step.reward, False)
     act(flatten(time_step.observation), time_step.reward, True)
     return limit
+
+
+def args_from(flags: Any) -> Args:
+    """The settings from `worldplan experiment pole-balancing`'s flags."""
+    return Args(
+        seed=flags.seed,
+        max_failures=flags.max_failures,
+        runs_dir=flags.runs_dir,
+        agent=merged(Args().agent, flags.agent),
+    )
 
 
 def run(args: Args, url: str) -> dict[str, Any]:

@@ -85,6 +85,19 @@ def _settings(args: Args, task: str, seed: int, url: str) -> dict[str, Any]:
     return settings
 
 
+def args_from(flags: Any) -> Args:
+    """The settings from `worldplan experiment suite`'s flags."""
+    return Args(
+        tasks=flags.tasks or tuple(TDMPC2_100K),
+        seeds=flags.seeds or Args().seeds,
+        steps=flags.steps,
+        action_repeat=flags.action_repeat,
+        eval_episodes=flags.eval_episodes,
+        agent=flags.agent,
+        runs_dir=flags.runs_dir,
+    )
+
+
 def run_one(args: Args, task: str, seed: int, url: str) -> dict[str, Any]:
     """One (task, seed): its episode returns, the frozen agent's returns and what the run
     cost (`PER_SEED`), from the saved run if its settings match."""

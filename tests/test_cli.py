@@ -49,8 +49,11 @@ def test_arm_ball_rows_must_be_rows_of_the_table():
 
 def test_probes_take_one_task_and_name_a_bad_setting():
     done = _worldplan("experiment", "probes", "--tasks", "pendulum-swingup,reacher-easy")
-    assert done.returncode == 1
-    assert "--tasks: probes runs one task, not ['pendulum-swingup', 'reacher-easy']" in done.stderr
+    assert done.returncode == 2
+    assert (
+        "worldplan experiment probes: --tasks: probes runs one task, not "
+        "['pendulum-swingup', 'reacher-easy']" in done.stderr
+    )
     done = _worldplan("experiment", "probes", "--tasks", "pendulum", "--episodes", "3")
     assert "worldplan experiment probes: task='pendulum': not a dm-control task" in done.stderr
     done = _worldplan("experiment", "probes", "--episodes", "0")  # not the default's 20
@@ -75,3 +78,18 @@ def test_run_against_a_shared_server_deletes_its_agent_and_says_what_ran(live_ur
     assert results["agent_config"]["planner"]["horizon"] >= 1  # every default filled in
     assert results["version"] and results["finished"].endswith("+00:00")
     assert results["commit"] is None or len(results["commit"].split("+")[0]) == 40
+
+
+def test_every_experiment_is_one_module_with_the_same_four_names():
+    """`worldplan experiment NAME` needs of a module only its entry in EXPERIMENTS: settings
+    (`Args`), them from the command's flags (`args_from`), `run` and `summary`."""
+    from worldplan import experiments
+    from worldplan.cli.main import _parser
+
+    parser = _parser()
+    for name in experiments.EXPERIMENTS:
+        module = experiments.load(name)
+        for attribute in ("Args", "args_from", "run", "summary"):
+            assert callable(getattr(module, attribute)), f"{name}: {attribute}"
+        flags = parser.parse_args(["experiment", name])
+        assert isinstance(module.args_from(flags), module.Args)
