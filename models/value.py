@@ -306,23 +306,12 @@ class ValueGraph:
         td_target += bootstrap_weight * nu_target
         model_inputs: list[ca.SX] = []
         if step is not None and model_actions > 0:  # one-step optimality backups
-            theta, norm = ca.SX.sym("theta", step.size1_in(3)), ca.SX.sym("norm", step.size1_in(4))
-            actions = ca.SX.sym("A", step.size1_in(1), model_actions)
-            backed = td_target
-            for j in range(model_actions):
-                s_next, r_next, _ = step(s, actions[:, j], ca.SX(0, 1), theta, norm)
-                cost = stage_energy(s_next, r_next, target, g, C, targets, w, delta)
-                nu_next = self.pessimistic(s_next, phi_target, mean, std)
-                backed = ca.fmin(backed, (1 - gamma) * cost + gamma * nu_next + margin)
-            td_target = done[0] * td_target + (1 - done[0]) * backed
-            model_inputs = [theta, norm, actions]
-        if self.heads == 1:
-            error = self.expression(s, phi, mean, std) - td_target
-            half_square = 0.5 * error**2
-        else:  # every head learns the same target; the error noted is the mean head's
-            errors = [self._head(s, w, mean, std) - td_target for w in self._split(phi)]
-            error = sum(errors) / self.heads
-            half_square = 0.5 * sum(e**2 for e in errors)
+            stage = (target, g, C, targets, w, delta)
+            backed, model_inputs = self._backups(td_target, s, step, model_actions, stage)
+            td_target = done[0] * td_target + (1 - done[0]) * backed(
+                phi_target, mean, std, gamma, margin
+            )
+        error, half_square = self._error(s, phi, mean, std, td_target)
         inputs = [phi, phi_target, mean, std, *model_inputs[:2], s, s1, r, done, valid, explore]
         inputs += [*model_inputs[2:], target, g, C, targets, w, delta, gamma]
         names = [*SHARED_INPUTS[: 4 + len(model_inputs[:2])]]
@@ -334,6 +323,33 @@ class ValueGraph:
             "td_error", {"cse": True}
         )
         return one, model_inputs
+
+    def _backups(self, td_target, s, step: ca.Function, model_actions: int, stage: tuple):
+        """The one-step optimality backups through the world model `step` from `s`: a
+        function of (phi_target, mean, std, gamma, margin) giving the lowest of `td_target`
+        and each backup plus the margin, and the model's inputs it adds (theta, norm, A)."""
+        theta, norm = ca.SX.sym("theta", step.size1_in(3)), ca.SX.sym("norm", step.size1_in(4))
+        actions = ca.SX.sym("A", step.size1_in(1), model_actions)
+
+        def backed(phi_target, mean, std, gamma, margin):
+            lowest = td_target
+            for j in range(model_actions):
+                s_next, r_next, _ = step(s, actions[:, j], ca.SX(0, 1), theta, norm)
+                cost = stage_energy(s_next, r_next, *stage)
+                nu_next = self.pessimistic(s_next, phi_target, mean, std)
+                lowest = ca.fmin(lowest, (1 - gamma) * cost + gamma * nu_next + margin)
+            return lowest
+
+        return backed, [theta, norm, actions]
+
+    def _error(self, s, phi, mean, std, td_target) -> tuple:
+        """J's error against `td_target` and its half square (with heads: the mean head's
+        error, and the sum of every head's half square, each head learning the target)."""
+        if self.heads == 1:
+            error = self.expression(s, phi, mean, std) - td_target
+            return error, 0.5 * error**2
+        errors = [self._head(s, w, mean, std) - td_target for w in self._split(phi)]
+        return sum(errors) / self.heads, 0.5 * sum(e**2 for e in errors)
 
     @owned
     def td_steps(self, count: int, loss: ca.Function) -> ca.Function:
