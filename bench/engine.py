@@ -544,26 +544,26 @@ def _timed_rounds() -> tuple[list, dict, dict]:
     return prepared, planners, times
 
 
+LATENCY_COLUMNS = [
+    "case",
+    "variant",
+    "compiled",
+    "p50_us",
+    "p99_us",
+    "speedup_vs_numpy_p50",
+    "time_vs_reverse_p50",
+    "time_vs_jax_p50",
+    "first_plan_ms",
+    "step_instructions",
+]
+"""The plan latency table's columns."""
+
+
 def _tables(prepared: list, planners: dict, times: dict) -> dict:
     """Print the tables of one run's times; return them by their JSON names."""
     rows = [row for case, case_rows, *_ in prepared for row in case_table(case, case_rows, times)]
     scaling, fit = scaling_table(planners, times)
-    print_table(
-        "Plan latency, warm, in process (microseconds)",
-        rows,
-        [
-            "case",
-            "variant",
-            "compiled",
-            "p50_us",
-            "p99_us",
-            "speedup_vs_numpy_p50",
-            "time_vs_reverse_p50",
-            "time_vs_jax_p50",
-            "first_plan_ms",
-            "step_instructions",
-        ],
-    )
+    print_table("Plan latency, warm, in process (microseconds)", rows, LATENCY_COLUMNS)
     print_table(
         "Plan time against N (reverse, hidden 32, 10 iterations)",
         scaling,

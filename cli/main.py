@@ -245,22 +245,7 @@ def _experiment_command(commands) -> None:
     experiment.add_argument(
         "--episodes", type=int, default=None, help="arm-ball: to learn (60); probes: to run (20)"
     )
-    experiment.add_argument(
-        "--rows",
-        type=lambda text: tuple(text.split(",")),
-        default=None,
-        help="arm-ball --seeds: only these rows of settings, ROW,... (default: every row)",
-    )
-    experiment.add_argument(
-        "--video", action="store_true", help="arm-ball: render approaches.gif (EGL, headless)"
-    )
-    experiment.add_argument(
-        "--setting",
-        choices=["table", "bowl"],
-        default="table",
-        help="arm-ball: the ball rolls to rest on the table (the paper's), or circles in a bowl "
-        "faster than the hand (where planning has a short cut to find)",
-    )
+    _arm_ball_flags(experiment)
     experiment.add_argument(
         "--agent",
         type=_json_object,
@@ -272,6 +257,26 @@ def _experiment_command(commands) -> None:
     experiment.add_argument("--url", default=None, help="a running service; default: start one")
     experiment.add_argument(
         "--runs-dir", type=Path, default=Path("runs"), help="where results go (default runs/)"
+    )
+
+
+def _arm_ball_flags(experiment: argparse.ArgumentParser) -> None:
+    """The flags only `worldplan experiment arm-ball` reads."""
+    experiment.add_argument(
+        "--rows",
+        type=lambda text: tuple(text.split(",")),
+        default=None,
+        help="arm-ball --seeds: only these rows of settings, ROW,... (default: every row)",
+    )
+    experiment.add_argument(
+        "--video", action="store_true", help="arm-ball: render approaches.gif (EGL, headless)"
+    )
+    experiment.add_argument(
+        "--setting",
+        choices=["table", "bowl"],  # sims.arm_ball.SETTINGS, without importing dm-control
+        default="table",
+        help="arm-ball: the ball rolls to rest on the table (the paper's), or circles in a bowl "
+        "faster than the hand (where planning has a short cut to find)",
     )
 
 

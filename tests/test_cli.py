@@ -93,3 +93,15 @@ def test_every_experiment_is_one_module_with_the_same_four_names():
             assert callable(getattr(module, attribute)), f"{name}: {attribute}"
         flags = parser.parse_args(["experiment", name])
         assert isinstance(module.args_from(flags), module.Args)
+
+
+def test_the_arm_ball_settings_flag_offers_the_domains_settings(capsys):
+    from worldplan.cli.main import _parser
+    from worldplan.sims.arm_ball import SETTINGS
+
+    parser = _parser()
+    for setting in SETTINGS:
+        assert parser.parse_args(["experiment", "arm-ball", "--setting", setting]).setting == setting
+    with pytest.raises(SystemExit):
+        parser.parse_args(["experiment", "arm-ball", "--setting", "lake"])
+    assert "invalid choice: 'lake'" in capsys.readouterr().err
