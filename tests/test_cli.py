@@ -101,7 +101,8 @@ def test_the_arm_ball_settings_flag_offers_the_domains_settings(capsys):
 
     parser = _parser()
     for setting in SETTINGS:
-        assert parser.parse_args(["experiment", "arm-ball", "--setting", setting]).setting == setting
+        flags = parser.parse_args(["experiment", "arm-ball", "--setting", setting])
+        assert flags.setting == setting
     with pytest.raises(SystemExit):
         parser.parse_args(["experiment", "arm-ball", "--setting", "lake"])
     assert "invalid choice: 'lake'" in capsys.readouterr().err
