@@ -71,11 +71,14 @@ def paper_agent() -> dict[str, Any]:
     }
 
 
-def _hand_at(height: float, horizontal: float, vertical: float) -> dict[str, Any]:
+def _hand_at(
+    height: float, horizontal: float, vertical: float, base: float = 1.3
+) -> dict[str, Any]:
     """Energy terms minimal with the hand exactly over the ball at `height`, the squared
-    horizontal offset weighted `horizontal` and the squared height error `vertical`; no
+    horizontal offset weighted `horizontal` and the squared height error `vertical`, each
+    stage weighted base^tau (the agent's own stage weights: the paper's 1.3 by default); no
     reinforcement term. State: hand x, y, z, hand angle, ball x, y."""
-    g = {"stage_weight_base": 1.3}
+    g = {"stage_weight_base": base}
     return {
         **g,
         "reinforcement_weight": 0.0,
@@ -87,22 +90,23 @@ def _hand_at(height: float, horizontal: float, vertical: float) -> dict[str, Any
     }
 
 
-def hover_objective(height: float) -> dict[str, Any]:
+def hover_objective(height: float, base: float = 1.3) -> dict[str, Any]:
     """First phase of the approach from above: the hand exactly over the ball, `height` up
     (out of contact), the height weighted more than the offset so the hand stays up."""
-    return _hand_at(height, horizontal=1.0, vertical=5.0)
+    return _hand_at(height, horizontal=1.0, vertical=5.0, base=base)
 
 
-def descent_objective() -> dict[str, Any]:
+def descent_objective(base: float = 1.3) -> dict[str, Any]:
     """Second phase: the hand at the ball's centre, the offset weighted more than the
     height so that the hand stays over the ball on its way down."""
-    return _hand_at(BALL_HEIGHT, horizontal=3.0, vertical=1.0)
+    return _hand_at(BALL_HEIGHT, horizontal=3.0, vertical=1.0, base=base)
 
 
 class FromAbove:
     """The approach from above, driven through PUT .../objective: hover over the ball,
     descend once the observed hand is within `switch_offset` of being over it, and hover
-    again should the rolling ball leave it more than `tolerance` off on the way down."""
+    again should the rolling ball leave it more than `tolerance` off on the way down. Both
+    objectives weigh their stages by `base`^tau, the agent's own objective's."""
 
     def __init__(
         self,
@@ -111,14 +115,16 @@ class FromAbove:
         height: float,
         switch_offset: float,
         tolerance: float,
+        base: float = 1.3,
     ) -> None:
         self.planner, self.agent = planner, agent
         self.height, self.switch_offset, self.tolerance = height, switch_offset, tolerance
+        self.base = base
         self.descending = False
 
     def start(self) -> None:
         """Before an episode: hover first."""
-        self.planner.set_objective(self.agent, **hover_objective(self.height))
+        self.planner.set_objective(self.agent, **hover_objective(self.height, self.base))
         self.descending = False
 
     def observe(self, state: list[float]) -> None:
@@ -126,10 +132,10 @@ class FromAbove:
         it is no longer."""
         offset = float(np.linalg.norm(np.subtract(state[:2], state[4:6])))
         if not self.descending and offset <= self.switch_offset:
-            self.planner.set_objective(self.agent, **descent_objective())
+            self.planner.set_objective(self.agent, **descent_objective(self.base))
             self.descending = True
         elif self.descending and offset > self.tolerance:
-            self.planner.set_objective(self.agent, **hover_objective(self.height))
+            self.planner.set_objective(self.agent, **hover_objective(self.height, self.base))
             self.descending = False
 
 
@@ -301,7 +307,12 @@ def _strategies(
     switched = frozen(horizon, 2 * iterations)
     runs["default objective"] = evaluate(switched, "default objective, doubled iterations")
     approach = FromAbove(
-        planner, switched, args.hover_height, args.switch_offset, args.above_tolerance
+        planner,
+        switched,
+        args.hover_height,
+        args.switch_offset,
+        args.above_tolerance,
+        base,  # the agent's own stage weights
     )
     runs["from above"] = evaluate(switched, "from above", approach)
     runs["untouched"] = planner.get_model(switched) == weights
