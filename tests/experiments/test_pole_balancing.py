@@ -66,6 +66,11 @@ def test_the_experiment_command_writes_where_it_is_told(tmp_path, live_url, caps
     assert results["args"]["agent"]["model"] == Args().agent["model"]
 
 
-def test_the_cartpole_experiment_refuses_agent_settings():
-    with pytest.raises(SystemExit, match="--agent"):
+def test_the_cartpole_experiment_refuses_agent_settings(capsys):
+    with pytest.raises(SystemExit) as refused:
         main(["experiment", "cartpole", "--agent", '{"planner": {"horizon": 6}}'])
+    assert refused.value.code == 2
+    assert capsys.readouterr().err == (
+        "worldplan experiment cartpole: --agent: the cartpole experiment's configurations "
+        "set their own agents\n"
+    )
