@@ -266,7 +266,8 @@ def _arm_ball_flags(experiment: argparse.ArgumentParser) -> None:
         "--rows",
         type=lambda text: tuple(text.split(",")),
         default=None,
-        help="arm-ball --seeds: only these rows of settings, ROW,... (default: every row)",
+        help="arm-ball --seeds: these rows of settings, ROW,... (default: the paper's and the "
+        "setting's best)",
     )
     experiment.add_argument(
         "--video", action="store_true", help="arm-ball: render approaches.gif (EGL, headless)"
@@ -363,11 +364,11 @@ def experiment(args: argparse.Namespace) -> None:
     settings = module.args_from(args)
     if args.name == "arm-ball" and args.seeds is not None:  # its workers start their servers
         rows = arm_ball_seeds.ROWS
-        if args.rows is not None:
-            unknown = [name for name in args.rows if name not in rows]
-            if unknown:
-                raise SystemExit(f"--rows: unknown {unknown}; the rows are {list(rows)}")
-            rows = {name: rows[name] for name in args.rows}
+        chosen = arm_ball_seeds.DEFAULT_ROWS[args.setting] if args.rows is None else args.rows
+        unknown = [name for name in chosen if name not in rows]
+        if unknown:
+            raise SystemExit(f"--rows: unknown {unknown}; the rows are {list(rows)}")
+        rows = {name: rows[name] for name in chosen}
         table = arm_ball_seeds.run_seeds(settings, args.seeds, args.url, args.agent, rows)
         print(arm_ball_seeds.summary(table))
         return

@@ -69,6 +69,11 @@ with the reinforcement target 2; that with Adam steps as well; that at N = 8; th
 and fourth rows learning from MORE_EPISODES episodes instead of 60 (LEARN_EPISODES); and the
 last of those with every stage weighed alike (FLAT), the energy the bowl's circling ball
 asks for. The model and its learning settings are the paper row's in all seven."""
+DEFAULT_ROWS = {
+    "table": ("paper", f"target-2-adam-{MORE_EPISODES}"),
+    "bowl": ("paper", f"target-2-adam-n8-flat-{MORE_EPISODES}"),
+}
+"""What `--seeds` runs without `--rows`, per setting: the paper's row and the best one there."""
 LEARN_EPISODES = {name: MORE_EPISODES for name in ROWS if name.endswith(f"-{MORE_EPISODES}")}
 """Rows that learn from more episodes than the experiment's `--episodes`: more of the
 transitions near the workspace's edges (the table, the arm's reach, the ball at a wall),

@@ -119,3 +119,11 @@ def test_seeds_run_side_by_side_give_what_one_after_the_other_gives(tmp_path):
     two = arm_ball_seeds.run_seeds(args, (0, 1), None, rows=rows, workers=2)
     assert two["rows"]["paper"]["seeds"] == one["rows"]["paper"]["seeds"]
     assert (tmp_path / "two" / "arm-ball" / "paper" / "seed1" / "results.json").exists()
+
+
+def test_every_setting_runs_the_paper_s_row_and_a_row_that_exists_by_default():
+    from worldplan.sims.arm_ball import SETTINGS
+
+    assert set(arm_ball_seeds.DEFAULT_ROWS) == set(SETTINGS) == set(arm_ball_seeds.TARGETS)
+    for rows in arm_ball_seeds.DEFAULT_ROWS.values():
+        assert rows[0] == "paper" and set(rows) <= set(arm_ball_seeds.ROWS)
