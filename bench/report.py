@@ -54,14 +54,13 @@ def write_json(path: Path, result: dict) -> None:
 
 
 def machine() -> str:
-    """The processor's model name and the core count: what "this machine" was."""
-    cpuinfo = Path("/proc/cpuinfo")
-    names = [
-        line.split(":", 1)[1].strip()
-        for line in (cpuinfo.read_text().splitlines() if cpuinfo.exists() else [])
-        if line.startswith("model name")
-    ]
-    return f"{names[0] if names else 'unknown processor'}, {os.cpu_count()} cores"
+    """The processor's model name and the core count: what "this machine" was (the model
+    name from what the kernels' cache keys on, `cpu_identity`)."""
+    from worldplan.models.kernel import cpu_identity
+
+    lines = cpu_identity().splitlines()
+    names = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
+    return f"{names[0] if names else lines[0]}, {os.cpu_count()} cores"
 
 
 def write_tables(path: Path, command: str) -> None:

@@ -224,7 +224,7 @@ def _experiment_command(commands) -> None:
     )
     experiment.add_argument(
         "--tasks",
-        type=lambda text: tuple(text.split(",")),
+        type=_names,
         default=None,
         help="suite: DOMAIN-TASK,... (default: all eight); probes: one task (default "
         "pendulum-swingup)",
@@ -264,7 +264,7 @@ def _arm_ball_flags(experiment: argparse.ArgumentParser) -> None:
     """The flags only `worldplan experiment arm-ball` reads."""
     experiment.add_argument(
         "--rows",
-        type=lambda text: tuple(text.split(",")),
+        type=_names,
         default=None,
         help="arm-ball --seeds: these rows of settings, ROW,... (default: the paper's and the "
         "setting's best)",
@@ -331,6 +331,11 @@ def transfer(args: argparse.Namespace) -> None:
                 raise SystemExit(f"worldplan agent import: {exc}") from None
             created = client.import_agent(data)
             print(f"imported as agent {created['agent_id']} on {args.url}")
+
+
+def _names(text: str) -> tuple[str, ...]:
+    """'a,b' -> ('a', 'b'): the tasks or rows a flag lists."""
+    return tuple(text.split(","))
 
 
 def _seeds(text: str) -> tuple[int, ...]:

@@ -240,8 +240,13 @@ def args_from(flags: Any) -> Args:
         runs_dir=flags.runs_dir,
         agent=merged(paper_agent(), flags.agent),
         setting=flags.setting,
-        name="arm-ball" if flags.setting == "table" else f"arm-ball-{flags.setting}",
+        name=runs_folder(flags.setting),
     )
+
+
+def runs_folder(setting: str) -> str:
+    """Where a setting's runs go under the runs folder: arm-ball (the table), arm-ball-bowl."""
+    return "arm-ball" if setting == "table" else f"arm-ball-{setting}"
 
 
 def run(args: Args, url: str) -> dict[str, Any]:

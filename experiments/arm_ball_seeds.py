@@ -242,7 +242,7 @@ def run_seeds(
         dataclasses.replace(
             args,
             seed=seed,
-            name=f"{_folder(args)}/{name}/seed{seed}",
+            name=f"{arm_ball_experiment.runs_folder(args.setting)}/{name}/seed{seed}",
             agent=agent,
             video=False,
             learn_episodes=LEARN_EPISODES.get(name, args.learn_episodes),
@@ -264,16 +264,11 @@ def run_seeds(
         name for name, row in table["rows"].items() if all(row["targets"].values())
     ]
     table["setting"] = args.setting
-    folder = args.runs_dir / _folder(args)
+    folder = args.runs_dir / arm_ball_experiment.runs_folder(args.setting)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "results.json").write_text(json.dumps(table, indent=1) + "\n")
     (folder / "seeds.md").write_text(summary(table) + "\n")
     return table
-
-
-def _folder(args: arm_ball_experiment.Args) -> str:
-    """Where a setting's runs go under the runs folder: arm-ball/ (the table), arm-ball-bowl/."""
-    return "arm-ball" if args.setting == "table" else f"arm-ball-{args.setting}"
 
 
 def _run_all(

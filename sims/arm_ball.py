@@ -135,18 +135,13 @@ class ArmBall(base.Task):
         super().initialize_episode(physics)
 
     def _circle(self, physics: Physics, ball: np.ndarray) -> None:
-        """The bowl: a spring of stiffness m (2 pi / BOWL_PERIOD)^2 towards its centre, no
-        friction, and the speed of a circle through `ball`, either way round."""
-        joints = list(BALL_JOINTS)
-        omega = 2 * np.pi / BOWL_PERIOD
-        model = physics.named.model
-        model.jnt_stiffness[joints] = float(model.body_mass["ball"]) * omega**2
-        model.qpos_spring[joints] = BOWL_CENTRE
-        model.dof_damping[joints] = 0.0
-        model.dof_frictionloss[joints] = 0.0
+        """The speed of a circle through `ball` around the bowl's centre, either way round."""
         radial = ball - np.asarray(BOWL_CENTRE)
         turn = self.random.choice([-1.0, 1.0])
-        physics.named.data.qvel[joints] = turn * omega * np.array([-radial[1], radial[0]])
+        omega = 2 * np.pi / BOWL_PERIOD
+        physics.named.data.qvel[list(BALL_JOINTS)] = (
+            turn * omega * np.array([-radial[1], radial[0]])
+        )
 
     def before_step(self, action: np.ndarray, physics: Physics) -> None:
         """Turn the joints by the bounded changes; where that would put the hand into the
@@ -210,10 +205,24 @@ def load(
     """The arm-ball environment in `setting` ("table" or "bowl"), deterministic from `seed`."""
     xml = (Path(__file__).with_name("arm_ball.xml")).read_text()
     physics = Physics.from_xml_string(xml, common.ASSETS)
+    task = ArmBall(setting, random=seed)
+    if setting == "bowl":
+        _shape_bowl(physics)
     return control.Environment(
         physics,
-        ArmBall(setting, random=seed),
+        task,
         time_limit=time_limit,
         control_timestep=CONTROL_TIMESTEP,
         **environment_kwargs,
     )
+
+
+def _shape_bowl(physics: Physics) -> None:
+    """The bowl, once for the model: a spring of stiffness m (2 pi / BOWL_PERIOD)^2 pulling
+    the ball towards its centre, and no friction."""
+    joints = list(BALL_JOINTS)
+    model = physics.named.model
+    model.jnt_stiffness[joints] = float(model.body_mass["ball"]) * (2 * np.pi / BOWL_PERIOD) ** 2
+    model.qpos_spring[joints] = BOWL_CENTRE
+    model.dof_damping[joints] = 0.0
+    model.dof_frictionloss[joints] = 0.0
