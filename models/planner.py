@@ -38,9 +38,10 @@ SAMPLING_DEFAULTS = {
     "cem": {"samples": 500, "sampling_iterations": 5, "elites": 50},
     "mppi": {"samples": 500, "sampling_iterations": 5, "elites": 50},
     "cem+gradient": {"samples": 64, "sampling_iterations": 2, "elites": 8},
+    "mppi+gradient": {"samples": 64, "sampling_iterations": 2, "elites": 8},
 }
 """Per-solver defaults of the sampling settings left None (mbrl-lib's CEM: population 500,
-5 iterations, 10 % elites; CEM before a descent needs far fewer)."""
+5 iterations, 10 % elites; a sampler before a descent needs far fewer)."""
 MAX_SAMPLES = 10_000
 MAX_SAMPLING_ITERATIONS = 100
 DEFAULT_STEP_SIZES = {"adam": 0.2, "fixed": 0.05}
@@ -70,7 +71,8 @@ class PlannerConfig:
     """"reverse" (backpropagation through the chain) or "forward" (eqs. (1), (2), (4))."""
     solver: str = "gradient"
     """One of `models.solvers.SOLVERS`: "gradient" (projected gradient descent), "ipopt"
-    (for comparison), "cem", "mppi" or "cem+gradient"."""
+    (for comparison), "cem", "mppi", or either refined by the descent: "cem+gradient",
+    "mppi+gradient"."""
     action_low: tuple[float, ...] | float = -1.0
     """Lower action bounds: one value for all components or one per component."""
     action_high: tuple[float, ...] | float = 1.0
@@ -89,11 +91,12 @@ class PlannerConfig:
     record_plans: bool = False
     """Return every intermediate plan (Fig. 3b)."""
     samples: int | None = None
-    """Plans sampled per iteration by "cem", "mppi" and "cem+gradient" (None: 500, 500, 64)."""
+    """Plans sampled per iteration by the sampling solvers (None: 500 for "cem" and "mppi",
+    64 before the descent)."""
     sampling_iterations: int | None = None
-    """Sampling iterations per plan (None: 5, 5, 2)."""
+    """Sampling iterations per plan (None: 5, or 2 before the descent)."""
     elites: int | None = None
-    """Best samples CEM refits its Gaussian to (None: 50 for "cem", 8 for "cem+gradient")."""
+    """Best samples CEM refits its Gaussian to (None: 50 for "cem", 8 before the descent)."""
     initial_std: float = 0.5
     """Std of the first samples around the warm start, in half action ranges (mbrl-lib's
     initial variance (high - low)^2 / 16)."""

@@ -1,17 +1,17 @@
 """Plan solvers behind one seam (`Solver.solve(initial, problem) -> Outcome`), chosen by name.
 
 Each is a file: `descent` (the paper's gradient descent, fixed or Adam steps), `ipopt` (for
-comparison), `cem` and `mppi` (sampling), and `cem_gradient` (CEM refined by the descent).
+comparison), `cem` and `mppi` (sampling), and `refined` (either sampler, then the descent).
 """
 
 from __future__ import annotations
 
 from worldplan.models.solvers.base import Outcome, PlanningProblem, Solver
 from worldplan.models.solvers.cem import CrossEntropy
-from worldplan.models.solvers.cem_gradient import CrossEntropyGradient
 from worldplan.models.solvers.descent import GradientDescent
 from worldplan.models.solvers.ipopt import IpoptSolver
 from worldplan.models.solvers.mppi import PathIntegral
+from worldplan.models.solvers.refined import Refined
 from worldplan.models.solvers.settings import DescentSettings, IpoptSettings, SamplingSettings
 
 SOLVERS: dict[str, type[Solver]] = {
@@ -19,8 +19,10 @@ SOLVERS: dict[str, type[Solver]] = {
     "ipopt": IpoptSolver,
     "cem": CrossEntropy,
     "mppi": PathIntegral,
-    "cem+gradient": CrossEntropyGradient,
+    "cem+gradient": Refined,
+    "mppi+gradient": Refined,
 }
+"""Each name's solver; "SAMPLER+gradient" is the sampler refined by the descent."""
 
 
 def make_solver(
@@ -35,8 +37,9 @@ def make_solver(
         return GradientDescent(chain, descent)
     if name == "ipopt":
         return IpoptSolver(chain, ipopt)
-    if name == "cem+gradient":
-        return CrossEntropyGradient(chain, sampling, descent)
+    if name.endswith("+gradient"):
+        sampler = SOLVERS[name.removesuffix("+gradient")]
+        return Refined(chain, sampler, sampling, descent)
     return SOLVERS[name](chain, sampling)
 
 

@@ -22,11 +22,7 @@ class CrossEntropy(SamplingSolver):
         super().__init__(chain, config)
         self.iterations, self.elites = config.iterations, config.elites
 
-    def search(
-        self, initial: NDArray, problem: PlanningProblem
-    ) -> tuple[NDArray, float, list[float], list[NDArray], str]:
-        """(best plan, its energy, the best energy after each iteration, the means, the
-        status: "max_iterations", or "time_limit" when the deadline stopped it)."""
+    def solve(self, initial: NDArray, problem: PlanningProblem) -> Outcome:
         config = self.config
         low, high = problem.low[:, None], problem.high[:, None]
         mean = initial.copy()
@@ -50,8 +46,5 @@ class CrossEntropy(SamplingSolver):
             std = alpha * std + (1 - alpha) * elite.std(axis=0)
             trace.append(best_energy)
             means.append(mean.copy())
-        return np.asfortranarray(best), best_energy, trace, means, rounds.status
-
-    def solve(self, initial: NDArray, problem: PlanningProblem) -> Outcome:
-        best, energy, trace, means, status = self.search(initial, problem)
-        return Outcome(best, trace, len(trace) - 1, status, means, energy)
+        best = np.asfortranarray(best)
+        return Outcome(best, trace, len(trace) - 1, rounds.status, means, best_energy)

@@ -106,19 +106,19 @@ class PlannerSettings(Body):
         core(PlannerConfig, "samples"),
         ge=1,
         le=MAX_SAMPLES,
-        description="Plans sampled per iteration (cem, mppi: 500; cem+gradient: 64)",
+        description="Plans sampled per iteration (cem, mppi: 500; before the descent: 64)",
     )
     sampling_iterations: int | None = Field(
         core(PlannerConfig, "sampling_iterations"),
         ge=1,
         le=100,
-        description="Sampling iterations per plan (5; cem+gradient: 2)",
+        description="Sampling iterations per plan (5; before the descent: 2)",
     )
     elites: int | None = Field(
         core(PlannerConfig, "elites"),
         ge=1,
         le=MAX_SAMPLES,
-        description="CEM's elites (50; cem+gradient: 8)",
+        description="CEM's elites (50; before the descent: 8)",
     )
     initial_std: float = Field(
         core(PlannerConfig, "initial_std"), ge=0, le=100, description="In half action ranges"

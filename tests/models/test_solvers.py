@@ -18,8 +18,9 @@ CONVERGED = {
     "cem": {"samples": 1000, "sampling_iterations": 40, "elites": 50},
     "mppi": {"samples": 1000, "sampling_iterations": 60, "initial_std": 0.01, "temperature": 0.1},
     "cem+gradient": {"iterations": 300},
+    "mppi+gradient": {"iterations": 300},
 }
-SAMPLING = ("cem", "mppi", "cem+gradient")
+SAMPLING = ("cem", "mppi", "cem+gradient", "mppi+gradient")
 
 
 def _planner(model, solver: str, **settings) -> Planner:
@@ -113,8 +114,9 @@ def test_fused_and_stepwise_adam_give_the_same_plan():
         ("cem", {"sampling_iterations": 50}),
         ("mppi", {"sampling_iterations": 50}),
         ("cem+gradient", {"sampling_iterations": 50}),
+        ("mppi+gradient", {"sampling_iterations": 50}),
     ],
-    ids=["stepwise-descent", "cem", "mppi", "cem+gradient"],
+    ids=["stepwise-descent", "cem", "mppi", "cem+gradient", "mppi+gradient"],
 )
 def test_a_plan_past_its_time_limit_answers_its_best_so_far(solver, settings):
     model = random_model("mlp", seed=3)

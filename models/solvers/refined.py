@@ -1,5 +1,6 @@
-"""CEM refined by the paper's descent (GradCEM / CEM-GD in the literature): a small
-population finds the basin, the gradient through the chain finds its floor."""
+"""A sampler refined by the paper's descent (GradCEM / CEM-GD in the literature, and MPPI
+before the descent as TD-MPC2's planner with a gradient step): a small population finds the
+basin, the gradient through the chain finds its floor."""
 
 from __future__ import annotations
 
@@ -8,20 +9,25 @@ from numpy.typing import NDArray
 from worldplan.models.chain import ModelChain
 from worldplan.models.kernel import Kernel
 from worldplan.models.solvers.base import TIME_LIMIT, Outcome, PlanningProblem, Solver
-from worldplan.models.solvers.cem import CrossEntropy
 from worldplan.models.solvers.descent import GradientDescent
+from worldplan.models.solvers.population import SamplingSolver
 from worldplan.models.solvers.settings import DescentSettings, SamplingSettings
 
 
-class CrossEntropyGradient(Solver):
-    """`CrossEntropy` with its own smaller defaults, then `GradientDescent` (the configured
-    step rule and `iterations`) from CEM's best plan; the lower of the two wins."""
+class Refined(Solver):
+    """`sampler` (`CrossEntropy` or `PathIntegral`, with the small defaults of
+    `planner.SAMPLING_DEFAULTS`), then `GradientDescent` (the configured step rule and
+    `iterations`) from the sampler's plan; the lower of the two wins."""
 
     def __init__(
-        self, chain: ModelChain, sampling: SamplingSettings, descent: DescentSettings
+        self,
+        chain: ModelChain,
+        sampler: type[SamplingSolver],
+        sampling: SamplingSettings,
+        descent: DescentSettings,
     ) -> None:
         super().__init__(chain, descent)
-        self.sampling = CrossEntropy(chain, sampling)
+        self.sampling = sampler(chain, sampling)
         self.descent = GradientDescent(chain, descent)
 
     @property
@@ -29,22 +35,23 @@ class CrossEntropyGradient(Solver):
         return (*self.sampling.kernels, *self.descent.kernels)
 
     def solve(self, initial: NDArray, problem: PlanningProblem) -> Outcome:
-        start, start_energy, trace, means, status = self.sampling.search(initial, problem)
-        if status == TIME_LIMIT:  # no time left to refine
-            return Outcome(start, trace, len(trace) - 1, status, means, start_energy)
+        sampled = self.sampling.solve(initial, problem)
+        start, start_energy, trace = sampled.actions, sampled.energy, sampled.energies
+        if sampled.status == TIME_LIMIT:  # no time left to refine
+            return sampled
         refined = self.descent.solve(start, problem)
         energies = trace + refined.energies[1:]
         if refined.energy <= start_energy:
             plan, energy, predictions = refined.actions, refined.energy, refined.predictions
         else:
             plan, energy, predictions = start, start_energy, None
-        iterations = len(trace) - 1 + refined.iterations
+        iterations = sampled.iterations + refined.iterations
         return Outcome(
             plan,
             energies,
             iterations,
             refined.status,
-            means + refined.plans[1:],
+            sampled.plans + refined.plans[1:],
             energy,
             predictions,
         )
