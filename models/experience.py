@@ -91,6 +91,8 @@ class ExperienceNetwork:
         self.targets = np.zeros((config.replay_capacity, self.low.size))
         self.samples = 0
         self._policy = Kernel(self.graph.policy)
+        self._policies: dict[int, Kernel] = {}
+        """The policy mapped over batches of states, by batch width (`propose_actions`)."""
         self._loss = Kernel(self.graph.loss)
 
     @property
@@ -110,6 +112,21 @@ class ExperienceNetwork:
             state, context, self.phi, self._norm_vector(), self._bounds_vector()
         )
         return action.ravel().copy()
+
+    def propose_actions(self, states: NDArray) -> NDArray[np.float64]:
+        """The actions proposed at each of `states` (state_dim x B, a model without context):
+        action_dim x B."""
+        width = states.shape[1]
+        if width not in self._policies:
+            shared = [2, 3, 4]  # phi, norm and bounds: the same for every state
+            mapped = self.graph.policy.map(
+                f"experience_policy_x{width}", "serial", width, shared, []
+            )
+            self._policies[width] = Kernel(mapped)
+        (actions,) = self._policies[width](
+            states, np.zeros((0, width)), self.phi, self._norm_vector(), self._bounds_vector()
+        )
+        return np.array(actions)
 
     def propose_plan(
         self, model: Any, state: NDArray, context: NDArray, horizon: int

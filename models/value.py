@@ -43,6 +43,10 @@ MAX_HEADS = 8
 """Networks J's ensemble may hold (`ValueConfig.heads`)."""
 
 
+BACKUP_ACTIONS = ("uniform", "experience")
+"""Where J's backup actions come from (`ValueConfig.backup_actions`)."""
+
+
 REFIT_CHUNK = 100
 """TD steps of a re-fit between checks that a newer objective has not superseded it."""
 
@@ -107,6 +111,12 @@ class ValueConfig:
     average stage costs: the target is min(observed, min_a backup(a) + m). Against the low
     bias of a minimum over K noisy estimates where the actions differ by less than J's
     error; 0: none."""
+    backup_actions: str = "uniform"
+    """Where the K backup actions of each replay state come from: "uniform" draws them
+    within the action bounds; "experience" makes the first of them the experience network's
+    proposal at that state (the others uniform), so that the backups follow the policy that
+    proposes the plans, as TD-MPC2's value bootstraps through its policy. Needs the
+    experience network; until it is ready, every action is drawn."""
     heads: int = 1
     """Networks in J's ensemble, each of `hidden_sizes` with its own initial draw: the plan
     uses their mean, and every TD target bootstraps from the highest of their target copies
@@ -142,6 +152,7 @@ class ValueConfig:
                 "model_actions", self.model_actions, f"must be at most {MAX_MODEL_ACTIONS}"
             )
         check.finite_float("backup_margin", self.backup_margin, low=0.0, high=1e6)
+        check.choice("backup_actions", self.backup_actions, BACKUP_ACTIONS)
         check.positive_int("heads", self.heads, maximum=MAX_HEADS)
         check.non_negative_int("seed", self.seed)
 
@@ -428,17 +439,33 @@ def stage_energy(s1, r, target, g, C, targets, w, delta):
 @dataclass(frozen=True, slots=True)
 class Backup:
     """What J's one-step optimality backups take from the world model (`model_actions`):
-    its step Function, weights and normalisation vector, and the action bounds."""
+    its step Function, weights and normalisation vector, the action bounds, and the policy
+    whose proposals lead the backups' actions (`backup_actions`; None: all drawn)."""
 
     step: ca.Function
     theta: NDArray[np.float64]
     norm: NDArray[np.float64]
     low: NDArray[np.float64]
     high: NDArray[np.float64]
+    propose: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None
+    """States (state_dim x B) to the actions (action_dim x B) the policy proposes there."""
 
     def snapshot(self) -> Backup:
         """The same backup on copies of the weights (a re-fit runs beside learning)."""
-        return Backup(self.step, self.theta.copy(), self.norm.copy(), self.low, self.high)
+        theta, norm = self.theta.copy(), self.norm.copy()
+        return Backup(self.step, theta, norm, self.low, self.high, self.propose)
+
+    def actions(
+        self, states: NDArray[np.float64], fraction: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """The backups' actions for `states` (state_dim x B), K per state side by side: the
+        drawn `fraction`s (action_dim x K*B, in [0, 1)) of the bounds, the first of each
+        state's K replaced by the policy's proposal where there is one."""
+        actions = self.low[:, None] + fraction * (self.high - self.low)[:, None]
+        if self.propose is not None:
+            per_state = actions.shape[1] // states.shape[1]
+            actions[:, ::per_state] = self.propose(states)
+        return actions
 
 
 @shared
@@ -581,13 +608,15 @@ class ValueFunction:
         drawn = self.rng.integers(replay.oldest, replay.total, (count, config.batch_size))
         batch, active = self._batch(replay, drawn.ravel(), norm_s, count, learn=True)
         if step is not None:  # actions drawn for the steps that run, in their order
-            per_step = config.model_actions * config.batch_size
+            b, per_step = config.batch_size, config.model_actions * config.batch_size
             fraction = np.zeros((count, backup.low.size, per_step))
             fraction[active > 0] = self._actions_rng.random(
                 (int(active.sum()), backup.low.size, per_step)
             )
-            width = (backup.high - backup.low)[:, None]
-            batch["A"] = np.hstack([backup.low[:, None] + f * width for f in fraction])
+            states = batch["S"]
+            batch["A"] = np.hstack(
+                [backup.actions(states[:, k * b : (k + 1) * b], f) for k, f in enumerate(fraction)]
+            )
         optimizer = self.optimizer
         state = zip([f"opt.{n}" for n in Adam.STATE], optimizer.state_values(), strict=True)
         kernel.set_named(
@@ -634,7 +663,7 @@ class ValueFunction:
         if step is not None:
             count = self.config.model_actions * len(starts)
             fraction = self._actions_rng.random((backup.low.size, count))
-            batch["A"] = backup.low[:, None] + fraction * (backup.high - backup.low)[:, None]
+            batch["A"] = backup.actions(batch["S"], fraction)
         kernel.set_named({**batch, "phi": self.phi, "phi_target": self.phi_target})
         kernel.trigger()
         return kernel.outputs[kernel.index_out["errors"]].ravel().copy()

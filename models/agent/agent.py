@@ -101,6 +101,14 @@ class Agent(Refitting, JournalReplay):
                 config.value.model_actions,
                 "needs a feed-forward world model without observe_change",
             )
+        if config.value.backup_actions == "experience" and (
+            config.experience is None or config.value.model_actions == 0
+        ):
+            raise InvalidArgument(
+                "value.backup_actions",
+                config.value.backup_actions,
+                "needs the experience network and value.model_actions of at least 1",
+            )
         value = ValueFunction(config.value, config.model.state_dim)
         value.prepare(
             config.model.reinforcement_dim, config.planner.max_objective_terms, self._backup()
@@ -323,8 +331,11 @@ class Agent(Refitting, JournalReplay):
         """The world model as J's one-step backups use it (None unless they are asked for)."""
         if self.config.value is None or self.config.value.model_actions == 0:
             return None
-        model = self.model
-        return Backup(model.graph.step, model.theta, model.norm_vector(), *self._bounds)
+        model, experience = self.model, self.experience
+        propose = None
+        if self.config.value.backup_actions == "experience" and experience.ready:
+            propose = experience.propose_actions
+        return Backup(model.graph.step, model.theta, model.norm_vector(), *self._bounds, propose)
 
     def _norm_s(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         parts = self.model.graph.split_norm(self.model.norm_vector())

@@ -18,6 +18,7 @@ from worldplan.models.optimizers import OPTIMIZERS
 from worldplan.models.solvers import SOLVERS
 from worldplan.models.solvers.descent import STEP_RULES
 from worldplan.models.validation import MAX_VALUE
+from worldplan.models.value import BACKUP_ACTIONS
 from worldplan.models.world_model import KINDS
 from worldplan.models.world_model import MAX_HIDDEN_LAYERS as MAX_CORE_LAYERS
 
@@ -74,6 +75,7 @@ StepRule = Literal[tuple(STEP_RULES)]
 GradientMode = Literal[tuple(MODES)]
 Solver = Literal[tuple(SOLVERS)]
 Loss = Literal[LOSSES]
+BackupActions = Literal[BACKUP_ACTIONS]
 
 
 def core(config: type, name: str) -> Any:

@@ -24,6 +24,7 @@ from worldplan.service.schemas.fields import (
     MAX_SAMPLES,
     MAX_TERMS,
     Activation,
+    BackupActions,
     Body,
     Bound,
     GradientMode,
@@ -315,6 +316,14 @@ class ValueSettings(Body):
         le=1e6,
         description="m: a drawn action's backup lowers the TD target only by what it gains "
         "beyond m (average stage costs): min(observed, min_a backup(a) + m); 0: none",
+    )
+
+    backup_actions: BackupActions = Field(
+        core(ValueConfig, "backup_actions"),
+        description="Where the backups' K actions come from: uniform within the bounds, or "
+        "(experience) the first of each state's the experience network's proposal there, so "
+        "that J backs up through the policy that proposes the plans (needs experience and "
+        "model_actions >= 1)",
     )
 
     heads: int = Field(

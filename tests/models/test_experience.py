@@ -75,3 +75,13 @@ def test_experience_proposes_a_whole_plan_through_the_model_chain():
     assert plan.shape == (4, 1)
     assert abs(plan[0, 0] - 0.7) < 0.1
     assert np.all(plan >= -3.0) and np.all(plan <= 3.0)
+
+
+def test_the_batched_proposals_are_the_one_state_proposals_side_by_side():
+    _, _, experience = _setup()
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        experience.train(rng.normal(size=2), np.zeros(0), rng.uniform(-3, 3, size=1))
+    states = rng.normal(size=(2, 7))
+    one_by_one = [experience.propose_action(s, np.zeros(0)) for s in states.T]
+    np.testing.assert_allclose(experience.propose_actions(states), np.hstack(one_by_one)[None])

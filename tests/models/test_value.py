@@ -265,6 +265,35 @@ def test_model_backups_learn_the_optimal_value_from_a_behaviour_that_does_nothin
     assert errors[16] < 0.15
 
 
+def test_a_policys_proposal_leads_each_states_backup_actions():
+    """backup_actions = "experience": the first of each state's K actions is the policy's
+    (here the optimal gain's), the others the same draws as without it."""
+    P, K = riccati()
+    value = _value(model_actions=3, batch_size=8)
+    _set_quadratic(value, P)
+    value.phi_target[:] = value.phi
+    value.phi[:] = 0.0
+    replay = _closed_loop_replay(np.zeros_like(K), 8, seed=6)
+    stage, starts = _objective().stage_arrays(2, 1, 2), np.arange(8)
+    draws = np.random.default_rng()
+    draws.bit_generator.state = value._actions_rng.bit_generator.state
+    policy = lambda states: -K @ states  # noqa: E731
+    uniform = _backup()
+    led = Backup(uniform.step, uniform.theta, uniform.norm, uniform.low, uniform.high, policy)
+    errors = value.td_errors(replay, NORM, stage, starts, led)
+    actions = -3.0 + 6.0 * draws.random((1, 3 * 8))
+    observed = value.td_errors(replay, NORM, stage, starts)
+    nu = lambda s: (1 - GAMMA) * s @ P @ s  # noqa: E731
+    for k in range(8):
+        s = replay.data["states"][k]
+        tried = [float(-K[0] @ s), *actions[0, 3 * k + 1 : 3 * (k + 1)]]
+        backed = [(1 - GAMMA) * _stage_cost(s, a) + GAMMA * nu(A @ s + B[:, 0] * a) for a in tried]
+        assert -errors[k] == pytest.approx(min(-observed[k], *backed), rel=1e-10)
+    # the optimal action's backup is the optimal cost-to-go itself: no drawn action beats it
+    optimal = [(1 - GAMMA) * s @ P @ s for s in replay.data["states"][:8]]
+    np.testing.assert_allclose(-errors, np.minimum(-observed, optimal), rtol=1e-9)
+
+
 def test_a_restored_value_draws_the_same_backup_actions():
     replay = _closed_loop_replay(np.zeros((1, 2)), 64, seed=2)
     stage = _objective().stage_arrays(2, 1, 2)
@@ -297,6 +326,11 @@ def test_the_margin_raises_every_backup_before_the_comparison():
 def test_a_bad_backup_margin_is_refused_naming_it(margin):
     with pytest.raises(ValueError, match="backup_margin"):
         ValueConfig(backup_margin=margin)
+
+
+def test_a_bad_backup_actions_is_refused_naming_it():
+    with pytest.raises(ValueError, match="backup_actions"):
+        ValueConfig(backup_actions="policy")
 
 
 @pytest.mark.parametrize("actions", [-1, 65, 2.5, "8", True])

@@ -130,6 +130,43 @@ def test_model_backups_reach_the_agents_td_steps_and_its_refit():
     assert not np.array_equal(phis[0], phis[4])
 
 
+def test_the_experience_networks_proposals_lead_the_agents_backups():
+    """With backup_actions = "experience", once the experience network is ready its
+    proposal at each replay state is the first backup action: J learns other weights than
+    with uniform draws alone, from the same steps."""
+    phis = {}
+    for actions in ("uniform", "experience"):
+        value = {"hidden_sizes": [8], "min_transitions": 5, "model_actions": 1}
+        body = {
+            **SMALL,
+            "experience": {"enabled": True, "min_samples": 4},
+            "value": {**value, "backup_actions": actions},
+        }
+        agent = Agent("a", AgentCreate(**body).to_core(jit=False))
+        state = np.zeros(SMALL["state_dim"])
+        for k in range(12):
+            with agent.lock:
+                agent.step(list(state), [0.1 * k], False)
+            state = 0.1 * np.arange(1, SMALL["state_dim"] + 1) * (k + 1)
+        assert agent.experience.ready and agent.value.updates > 0
+        assert np.all(np.isfinite(agent.value.phi))
+        phis[actions] = agent.value.phi.copy()
+    assert not np.array_equal(phis["uniform"], phis["experience"])
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [{"value": {"model_actions": 1}}, {"experience": {"enabled": True}, "value": {}}],
+    ids=["no-experience", "no-backups"],
+)
+def test_policy_backups_need_the_experience_network_and_backups(client, settings):
+    value = {**settings["value"], "backup_actions": "experience"}
+    response = client.post("/v1/agents", json={**SMALL, **settings, "value": value})
+    assert response.status_code == 422
+    assert "value.backup_actions='experience'" in response.json()["detail"]
+    assert client.get("/v1/agents").json()["agents"] == []
+
+
 def test_the_novelty_drive_learns_online_and_survives_a_restart(tmp_path):
     """Over HTTP with the drive on: it trains with J, its weights and e_bar travel in
     GET/PUT .../model (refused for an agent without the drive, or given by halves), and they
@@ -214,6 +251,7 @@ def test_a_swap_over_http_says_refitting_until_the_next_step_puts_the_value_back
         ({"model_actions": 65}, r"value.model_actions=65"),
         ({"model_actions": 2.5}, r"value.model_actions=2.5"),
         ({"backup_margin": -0.01}, r"value.backup_margin=-0.01"),
+        ({"backup_actions": "greedy"}, r"value.backup_actions='greedy'"),
     ],
     ids=[
         "discount-1",
@@ -230,6 +268,7 @@ def test_a_swap_over_http_says_refitting_until_the_next_step_puts_the_value_back
         "backups-cap",
         "backups-float",
         "negative-margin",
+        "backup-actions",
     ],
 )
 def test_bad_value_settings_get_a_problem_naming_them(client, value, match):
