@@ -4,6 +4,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEV := $(VENV)/.installed-dev
+# pytest-xdist: the tests run in two worker processes, one per core of the machines they are
+# timed on (the Ray tests on one of them, `xdist_group("ray")`); WORKERS= runs them in one.
+WORKERS ?= -n 2 --dist loadgroup
 
 .PHONY: install demo test check docs bench video openapi lint format
 
@@ -39,11 +42,11 @@ test: $(DEV)
 			--no-install-recommends $$missing >/dev/null) \
 		|| echo "not installed:$$missing; the tests that need it will be skipped"; \
 	fi
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(WORKERS)
 
 # The fast tier: every test not marked slow (pytest -m slow lists those), no Debian packages.
 check: $(DEV)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q $(WORKERS) -m "not slow"
 
 # The documentation site, from docs/ and openapi/openapi.json, into site/ (MkDocs with
 # Material; nothing is fetched from the network when the site is read; --strict fails on a

@@ -8,6 +8,7 @@ import pytest
 from worldplan.bench import load
 
 pytest.importorskip("ray")
+pytestmark = pytest.mark.xdist_group("ray")  # beside test_ray's, on one worker
 
 
 @pytest.mark.slow

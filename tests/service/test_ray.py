@@ -24,6 +24,7 @@ from worldplan.client import LocalServer, PlannerClient, PlannerError
 from worldplan.client.local_server import free_port
 
 pytest.importorskip("ray")
+pytestmark = pytest.mark.xdist_group("ray")  # one worker runs the Ray instances, one at a time
 
 
 def ray_server(**env: str) -> LocalServer:
