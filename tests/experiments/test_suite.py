@@ -52,7 +52,9 @@ def test_an_unknown_task_is_refused():
 
 @pytest.mark.slow
 def test_a_changed_agent_setting_is_a_different_run(tmp_path, live_url):
-    args = suite.Args(tasks=("cartpole-balance",), seeds=(0,), steps=20, runs_dir=tmp_path)
+    args = suite.Args(
+        tasks=("cartpole-balance",), seeds=(0,), steps=20, eval_episodes=0, runs_dir=tmp_path
+    )
     suite.run(args, live_url)
     saved = tmp_path / "suite" / "cartpole-balance" / "seed0" / "returns.json"
     before = json.loads(saved.read_text())
@@ -61,6 +63,7 @@ def test_a_changed_agent_setting_is_a_different_run(tmp_path, live_url):
         tasks=("cartpole-balance",),
         seeds=(0,),
         steps=20,
+        eval_episodes=0,
         runs_dir=tmp_path,
         agent={"value": {"enabled": False}},
     )
@@ -71,7 +74,10 @@ def test_a_changed_agent_setting_is_a_different_run(tmp_path, live_url):
 
 def _invocation(seed: int, runs_dir, url: str) -> None:
     suite.run(
-        suite.Args(tasks=("cartpole-balance",), seeds=(seed,), steps=20, runs_dir=runs_dir), url
+        suite.Args(
+            tasks=("cartpole-balance",), seeds=(seed,), steps=20, eval_episodes=0, runs_dir=runs_dir
+        ),
+        url,
     )
 
 
