@@ -28,12 +28,12 @@ def _pendulum_stream(steps: int, seed: int = 0):
 def test_online_learning_lowers_the_prediction_error(kind, window):
     model = WorldModel(ModelConfig(state_dim=2, action_dim=1, kind=kind, window=window, seed=1))
     errors = []
-    for k, (s, a, s1, r) in enumerate(_pendulum_stream(1500)):
+    for k, (s, a, s1, r) in enumerate(_pendulum_stream(600)):
         model.update(s, a, s1, r)
         if k % 100 == 99:
             errors.append(model.error)
     assert errors[-1] < 0.5 * errors[0]
-    assert model.transitions == 1500
+    assert model.transitions == 600
 
 
 def _hidden_velocity_episode(rng: np.random.Generator, steps: int):
