@@ -9,6 +9,7 @@ of world models.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -91,8 +92,6 @@ class ExperienceNetwork:
         self.targets = np.zeros((config.replay_capacity, self.low.size))
         self.samples = 0
         self._policy = Kernel(self.graph.policy)
-        self._policies: dict[int, Kernel] = {}
-        """The policy mapped over batches of states, by batch width (`propose_actions`)."""
         self._loss = Kernel(self.graph.loss)
 
     @property
@@ -113,20 +112,19 @@ class ExperienceNetwork:
         )
         return action.ravel().copy()
 
-    def propose_actions(self, states: NDArray) -> NDArray[np.float64]:
-        """The actions proposed at each of `states` (state_dim x B, a model without context):
-        action_dim x B."""
-        width = states.shape[1]
-        if width not in self._policies:
-            shared = [2, 3, 4]  # phi, norm and bounds: the same for every state
-            mapped = self.graph.policy.map(
-                f"experience_policy_x{width}", "serial", width, shared, []
-            )
-            self._policies[width] = Kernel(mapped)
-        (actions,) = self._policies[width](
-            states, np.zeros((0, width)), self.phi, self._norm_vector(), self._bounds_vector()
-        )
-        return np.array(actions)
+    def proposer(self) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+        """The policy as it is now, apart from later learning (its weights and normalisation
+        copied): states (state_dim x B, a model without context) to the actions proposed at
+        each (action_dim x B). Safe to call from another thread (a re-fit's)."""
+        graph, phi = self.graph, self.phi.copy()
+        norm, bounds = self._norm_vector(), self._bounds_vector()
+
+        def propose(states: NDArray[np.float64]) -> NDArray[np.float64]:
+            width = states.shape[1]
+            policy = graph.mapped_policy(width)
+            return np.array(policy(states, np.zeros((0, width)), phi, norm, bounds))
+
+        return propose
 
     def propose_plan(
         self, model: Any, state: NDArray, context: NDArray, horizon: int
@@ -222,6 +220,16 @@ class PolicyGraph:
         self.loss = ca.Function(
             "experience_loss", [phis, norms, boundss, X, A], [loss, ca.gradient(loss, phis)]
         )
+        self._mapped: dict[int, ca.Function] = {}
+
+    def mapped_policy(self, width: int) -> ca.Function:
+        """`policy` over `width` states side by side, the weights, normalisation and bounds
+        shared by them (built on first use)."""
+        if width not in self._mapped:
+            self._mapped[width] = self.policy.map(
+                f"experience_policy_x{width}", "serial", width, [2, 3, 4], []
+            )
+        return self._mapped[width]
 
 
 @shared

@@ -334,7 +334,7 @@ class Agent(Refitting, JournalReplay):
         model, experience = self.model, self.experience
         propose = None
         if self.config.value.backup_actions == "experience" and experience.ready:
-            propose = experience.propose_actions
+            propose = experience.proposer()
         return Backup(model.graph.step, model.theta, model.norm_vector(), *self._bounds, propose)
 
     def _norm_s(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

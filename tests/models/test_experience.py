@@ -84,4 +84,8 @@ def test_the_batched_proposals_are_the_one_state_proposals_side_by_side():
         experience.train(rng.normal(size=2), np.zeros(0), rng.uniform(-3, 3, size=1))
     states = rng.normal(size=(2, 7))
     one_by_one = [experience.propose_action(s, np.zeros(0)) for s in states.T]
-    np.testing.assert_allclose(experience.propose_actions(states), np.hstack(one_by_one)[None])
+    proposer = experience.proposer()
+    np.testing.assert_allclose(proposer(states), np.hstack(one_by_one)[None])
+    experience.train(rng.normal(size=2), np.zeros(0), rng.uniform(-3, 3, size=1))
+    np.testing.assert_array_equal(proposer(states), proposer(states))  # apart from learning
+    assert not np.allclose(experience.proposer()(states), proposer(states))

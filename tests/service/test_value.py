@@ -136,7 +136,7 @@ def test_the_experience_networks_proposals_lead_the_agents_backups():
     with uniform draws alone, from the same steps."""
     phis = {}
     for actions in ("uniform", "experience"):
-        value = {"hidden_sizes": [8], "min_transitions": 5, "model_actions": 1}
+        value = {"hidden_sizes": [8], "min_transitions": 5, "model_actions": 1, "refit_steps": 50}
         body = {
             **SMALL,
             "experience": {"enabled": True, "min_samples": 4},
@@ -149,6 +149,9 @@ def test_the_experience_networks_proposals_lead_the_agents_backups():
                 agent.step(list(state), [0.1 * k], False)
             state = 0.1 * np.arange(1, SMALL["state_dim"] + 1) * (k + 1)
         assert agent.experience.ready and agent.value.updates > 0
+        with agent.lock:
+            agent.set_objective(_objective(2.0))  # the re-fit backs up through a copy
+        assert agent.wait_refit(60) and agent.value.status == "ready"
         assert np.all(np.isfinite(agent.value.phi))
         phis[actions] = agent.value.phi.copy()
     assert not np.array_equal(phis["uniform"], phis["experience"])
