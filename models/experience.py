@@ -9,6 +9,7 @@ of world models.
 from __future__ import annotations
 
 import json
+import threading
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -48,6 +49,8 @@ class ExperienceConfig:
     """Pairs seen before its proposals are used."""
     seed: int = 0
     """Seed of initialisation and sampling."""
+    jit: bool = True
+    """Compile the policy and loss Functions to C in the background (the same numbers)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.hidden_sizes, tuple) or not 1 <= len(self.hidden_sizes) <= 4:
@@ -91,8 +94,15 @@ class ExperienceNetwork:
         self.inputs = np.zeros((config.replay_capacity, state_dim + context_dim))
         self.targets = np.zeros((config.replay_capacity, self.low.size))
         self.samples = 0
-        self._policy = Kernel(self.graph.policy)
-        self._loss = Kernel(self.graph.loss)
+        self._policy = Kernel(self.graph.policy, config.jit)
+        self._loss = Kernel(self.graph.loss, config.jit)
+        self._mapped = threading.local()
+        """Per thread, the kernels of the policy over a batch of states, by its width."""
+
+    @property
+    def kernels(self) -> list[Kernel]:
+        """The compiled kernels of the proposal and of learning."""
+        return [self._policy, self._loss]
 
     @property
     def ready(self) -> bool:
@@ -115,16 +125,22 @@ class ExperienceNetwork:
     def proposer(self) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
         """The policy as it is now, apart from later learning (its weights and normalisation
         copied): states (state_dim x B, a model without context) to the actions proposed at
-        each (action_dim x B). Safe to call from another thread (a re-fit's)."""
-        graph, phi = self.graph, self.phi.copy()
-        norm, bounds = self._norm_vector(), self._bounds_vector()
+        each (action_dim x B). Safe to call from another thread (a re-fit's): each thread
+        calls its own kernel."""
+        phi, norm, bounds = self.phi.copy(), self._norm_vector(), self._bounds_vector()
 
         def propose(states: NDArray[np.float64]) -> NDArray[np.float64]:
-            width = states.shape[1]
-            policy = graph.mapped_policy(width)
-            return np.array(policy(states, np.zeros((0, width)), phi, norm, bounds))
+            (actions,) = self._mapped_kernel(states.shape[1])(states, None, phi, norm, bounds)
+            return actions.copy()
 
         return propose
+
+    def _mapped_kernel(self, width: int) -> Kernel:
+        """This thread's kernel of the policy over `width` states (built on first use)."""
+        kernels = self._mapped.__dict__.setdefault("by_width", {})
+        if width not in kernels:
+            kernels[width] = Kernel(self.graph.mapped_policy(width), self.config.jit)
+        return kernels[width]
 
     def propose_plan(
         self, model: Any, state: NDArray, context: NDArray, horizon: int

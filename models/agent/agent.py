@@ -299,15 +299,17 @@ class Agent(Refitting, JournalReplay):
     @property
     def jit_pending(self) -> bool:
         """Whether any of the agent's kernels is still being compiled."""
-        value = self.value is not None and self.value.jit_pending
-        return self.planner.jit_pending or self.model.jit_pending or value
+        return any(kernel.pending for kernel in self.kernels)
 
     @property
     def kernels(self) -> list:
-        """Every compiled kernel the agent runs: planner, world model, cost-to-go."""
+        """Every compiled kernel the agent runs: planner, world model, cost-to-go,
+        experience network."""
         kernels = [*self.planner.kernels, *self.model.kernels]
         if self.value is not None:
             kernels += self.value.kernels
+        if self.experience is not None:
+            kernels += self.experience.kernels
         return kernels
 
     def wait_compiled(self) -> None:

@@ -203,6 +203,7 @@ class AgentCreate(Body):
                 min_samples=e.min_samples,
                 replay_capacity=e.replay_capacity,
                 seed=self.seed,
+                jit=jit,
             )
             if e.enabled
             else None
