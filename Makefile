@@ -13,14 +13,18 @@ WORKERS ?= -n 2 --dist loadgroup
 # What worldplan needs to run; the tests, the docs and the benchmarks add the dev extra.
 install: $(STAMP)
 
-$(STAMP): pyproject.toml
+# uv installs the packages (pip's work, faster); constraints.txt holds every version, so
+# that a fresh machine computes the checked-in numbers.
+UV := $(BIN)/uv pip install --quiet --python $(BIN)/python -c constraints.txt
+
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e .
+	$(BIN)/python -m pip install --quiet -c constraints.txt uv
+	$(UV) -e .
 	touch $(STAMP)
 
 $(DEV): $(STAMP)
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(UV) -e '.[dev]'
 	touch $(DEV)
 
 # The README's first run: an agent learns dm-control's cartpole balance online through a
@@ -55,7 +59,7 @@ docs: $(DEV)
 	$(BIN)/mkdocs build --strict --quiet
 
 bench: $(DEV)
-	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
+	$(UV) -e '.[dev,bench]'
 	$(BIN)/worldplan bench engine
 	$(BIN)/worldplan bench plans
 	$(BIN)/worldplan bench step-time
