@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from tests.conftest import linear_model
@@ -37,7 +39,7 @@ def _setup():
         jit=False,
     )
     experience = ExperienceNetwork(
-        ExperienceConfig(hidden_sizes=(16,), learning_rate=1e-2, min_samples=1, seed=0),
+        ExperienceConfig(hidden_sizes=(16,), learning_rate=1e-2, min_samples=1, seed=0, jit=False),
         state_dim=2,
         context_dim=0,
         action_low=config.bounds(1)[0],
@@ -89,3 +91,18 @@ def test_the_batched_proposals_are_the_one_state_proposals_side_by_side():
     experience.train(rng.normal(size=2), np.zeros(0), rng.uniform(-3, 3, size=1))
     np.testing.assert_array_equal(proposer(states), proposer(states))  # apart from learning
     assert not np.allclose(experience.proposer()(states), proposer(states))
+
+
+def test_two_threads_proposing_at_once_get_what_each_would_alone():
+    """A re-fit's thread and learning may propose at once: each thread has its own kernel."""
+    _, _, experience = _setup()
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        experience.train(rng.normal(size=2), np.zeros(0), rng.uniform(-3, 3, size=1))
+    proposer = experience.proposer()
+    batches = [rng.normal(size=(2, 64)) for _ in range(2)]
+    alone = [proposer(states).copy() for states in batches]
+    with ThreadPoolExecutor(2) as pool:
+        answers = list(pool.map(lambda k: proposer(batches[k % 2]), range(400)))
+    for k, answer in enumerate(answers):
+        np.testing.assert_array_equal(answer, alone[k % 2])

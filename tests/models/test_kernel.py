@@ -12,7 +12,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from worldplan.models import ModelConfig, Planner, PlannerConfig, WorldModel, networks
+from worldplan.models import (
+    ExperienceConfig,
+    ExperienceNetwork,
+    ModelConfig,
+    Planner,
+    PlannerConfig,
+    WorldModel,
+    networks,
+)
 from worldplan.models import kernel as kernel_module
 from worldplan.models.kernel import Kernel
 from worldplan.models.value import Backup, ValueConfig, ValueFunction
@@ -107,6 +115,12 @@ def _kernels() -> dict[str, ca.Function]:
         planner = Planner(model, PlannerConfig(**settings, **overrides), value=value)
         for kernel in planner.kernels:
             functions[f"{name}: {kernel.function.name()}"] = kernel.function
+    experience = ExperienceNetwork(
+        ExperienceConfig(hidden_sizes=(5,), batch_size=4, jit=False), 3, 0, -np.ones(1), np.ones(1)
+    )
+    for kernel in experience.kernels:  # its proposal and its batch loss's gradient
+        functions[f"experience: {kernel.function.name()}"] = kernel.function
+    functions["experience: the backups' proposals"] = experience.graph.mapped_policy(4)
     return functions
 
 
@@ -116,7 +130,7 @@ def test_every_compiled_kernel_equals_its_interpreted_function_bit_for_bit(monke
     interpreted, and when the swap came, changes no bit of any output."""
     monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
     functions = _kernels()
-    assert len(functions) >= 14, sorted(functions)
+    assert len(functions) >= 17, sorted(functions)
     rng = np.random.default_rng(0)
     for name, function in functions.items():
         compiled = kernel_module.compile_function(function)
