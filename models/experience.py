@@ -137,7 +137,7 @@ class ExperienceNetwork:
 
     def _mapped_kernel(self, width: int) -> Kernel:
         """This thread's kernel of the policy over `width` states (built on first use)."""
-        kernels = self._mapped.__dict__.setdefault("by_width", {})
+        kernels = vars(self._mapped).setdefault("by_width", {})
         if width not in kernels:
             kernels[width] = Kernel(self.graph.mapped_policy(width), self.config.jit)
         return kernels[width]
