@@ -101,8 +101,13 @@ class ExperienceNetwork:
 
     @property
     def kernels(self) -> list[Kernel]:
-        """The compiled kernels of the proposal and of learning."""
-        return [self._policy, self._loss]
+        """The compiled kernels of the proposal, of learning and of this thread's batched
+        proposals."""
+        return [self._policy, self._loss, *self._mapped_kernels().values()]
+
+    def _mapped_kernels(self) -> dict[int, Kernel]:
+        """This thread's kernels of the policy over a batch of states, by its width."""
+        return vars(self._mapped).setdefault("by_width", {})
 
     @property
     def ready(self) -> bool:
@@ -137,7 +142,7 @@ class ExperienceNetwork:
 
     def _mapped_kernel(self, width: int) -> Kernel:
         """This thread's kernel of the policy over `width` states (built on first use)."""
-        kernels = vars(self._mapped).setdefault("by_width", {})
+        kernels = self._mapped_kernels()
         if width not in kernels:
             kernels[width] = Kernel(self.graph.mapped_policy(width), self.config.jit)
         return kernels[width]

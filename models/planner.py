@@ -347,11 +347,6 @@ class Planner:
         """Whether the compiled planning Functions are built (and used from the next plan)."""
         return all(kernel.ready for kernel in self.kernels)
 
-    @property
-    def jit_pending(self) -> bool:
-        """Whether a planning kernel is still being compiled."""
-        return any(kernel.pending for kernel in self.kernels)
-
     def wait_compiled(self, timeout: float | None = None) -> bool:
         """Block until the compiled planning Functions are in use (benchmarks only)."""
         return all(kernel.wait_compiled(timeout) for kernel in self.kernels)

@@ -739,11 +739,6 @@ class ValueFunction:
         return True
 
     @property
-    def jit_pending(self) -> bool:
-        """Whether a value or TD kernel is still being compiled."""
-        return any(k.pending for k in self.kernels)
-
-    @property
     def kernels(self) -> tuple[Kernel, ...]:
         """J's own kernel, the novelty drive's and the TD kernels built so far."""
         novelty = () if self._novelty is None else (self._novelty,)

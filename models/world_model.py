@@ -211,11 +211,6 @@ class WorldModel:
         """The prediction and training kernels."""
         return (self._step, *self._training.values())
 
-    @property
-    def jit_pending(self) -> bool:
-        """Whether a training or prediction kernel is still being compiled."""
-        return any(kernel.pending for kernel in self.kernels)
-
     def _training_kernel(self, count: int) -> Kernel:
         """The kernel of `count` gradient steps (`ModelGraph.training_steps`)."""
         if count not in self._training:
