@@ -8,13 +8,14 @@ third episode on two machines of this kind (2026-12-24), and equal runs once num
 at AVX2 on both. `pin()` holds it there (NPY_DISABLE_CPU_FEATURES, and OpenBLAS's Haswell
 kernels, AVX2 with FMA), which every x86-64 server since 2013 runs. It must run before numpy
 is imported: `models/__init__.py` and the command line do it first; `pinned()` says whether
-it took effect.
+it took effect, and a program that imported numpy before worldplan is warned.
 """
 
 from __future__ import annotations
 
 import os
 import sys
+import warnings
 
 DISABLED = "X86_V4 AVX512_ICL AVX512_SPR AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL"
 """numpy's AVX-512 dispatch targets, by the names of numpy 2.4 and of earlier releases."""
@@ -23,8 +24,17 @@ SETTINGS = {"NPY_DISABLE_CPU_FEATURES": DISABLED, "OPENBLAS_CORETYPE": "Haswell"
 
 def pin() -> None:
     """Hold numpy at AVX2 in this process and its children, unless numpy is already imported
-    (then nothing changes here; `pinned` tells) or the environment says otherwise."""
+    (then nothing changes here, and a RuntimeWarning says so where numpy runs its AVX-512
+    kernels) or the environment says otherwise."""
     if "numpy" in sys.modules:
+        if not pinned():
+            warnings.warn(
+                "numpy was imported before worldplan and runs its AVX-512 kernels, so this "
+                "process's runs differ in the last bit from the same seeds run elsewhere: "
+                "import worldplan first, or set NPY_DISABLE_CPU_FEATURES as models/cpu.py does",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         return
     for name, value in SETTINGS.items():
         os.environ.setdefault(name, value)

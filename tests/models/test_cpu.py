@@ -25,3 +25,15 @@ def test_the_tests_run_numpy_without_its_avx512_kernels():
 def test_the_command_line_pins_numpy_before_importing_it():
     code = "import worldplan.cli.main, numpy; from worldplan.models import cpu; print(cpu.pinned())"
     assert _pinned_in_a_fresh_process(code) == "True"
+
+
+def test_a_program_that_imports_numpy_first_is_warned_where_numpy_runs_avx512():
+    code = (
+        "import warnings; warnings.simplefilter('always'); import numpy\n"
+        "with warnings.catch_warnings(record=True) as seen:\n"
+        "    import worldplan.models\n"
+        "from worldplan.models import cpu\n"
+        "print(cpu.pinned(), any('AVX-512' in str(w.message) for w in seen))"
+    )
+    pinned, warned = _pinned_in_a_fresh_process(code).split()
+    assert warned == str(pinned == "False")  # warned exactly where numpy is not held
