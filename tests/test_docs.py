@@ -135,3 +135,23 @@ def test_the_first_run_s_lines_are_the_reference_run_s():
         f"{run['random_return']:.1f} on average"
     )
     assert summary in README
+
+
+def test_every_checked_in_result_the_docs_name_is_in_the_repository():
+    """Each docs/data path the README and the pages name (placeholders in capitals left out)
+    exists, and git would keep it: a path that .gitignore swallows is missing from every
+    clone, however well it reads here."""
+    named = {
+        path.rstrip(".,")
+        for text in (README, *PAGES.values())
+        for path in re.findall(r"docs/data/[\w./-]+", text)
+        if not re.search(r"[A-Z]|\.\.\.", path.split("docs/data/", 1)[1])
+    }
+    assert len(named) > 50
+    missing = [path for path in sorted(named) if not (TOP / path).exists()]
+    assert not missing, f"named in the docs, not in the tree: {missing}"
+    if (TOP / ".git").exists():
+        ignored = subprocess.run(
+            ["git", "check-ignore", *sorted(named)], cwd=TOP, capture_output=True, text=True
+        ).stdout.split()
+        assert not ignored, f"named in the docs, ignored by git: {ignored}"
