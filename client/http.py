@@ -50,6 +50,11 @@ class StepReply:
     value_in_energy: bool
     plans: list[list[list[float]]] | None = None
     """With the agent's `planner.record_plans`: the descent's iterates, the initial plan first."""
+    value: float | None = None
+    """J at the state sent, in energy units (None without J in the energy)."""
+    stage_energy: float | None = None
+    """The energy of the stage the step received: the realized cost `value` predicts the
+    discounted sum of (None without a reinforcement)."""
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> StepReply:

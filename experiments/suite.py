@@ -40,10 +40,18 @@ LAST_EPISODES = 5
 PER_SEED = ("eval", "wall_s", "plan_ms")
 """What results.json keeps per seed besides the learning returns (`seeds`): the frozen
 agent's returns, the learning's wall time in seconds and its median plan time in ms."""
-EPISODE_KEYS = ("return", "steps", "first_state", "last_state", "mean_abs_action")
+EPISODE_KEYS = (
+    "return",
+    "steps",
+    "first_state",
+    "last_state",
+    "mean_abs_action",
+    "value",
+    "realized",
+)
 """What returns.json keeps of each episode besides its return (the runner's results.json,
-with its per-step trace, is large): where an episode started and ended, and how hard it
-pushed."""
+with its per-step trace, is large): where an episode started and ended, how hard it
+pushed, and J beside the cost-to-go the episode realized (`sims/calibration.py`)."""
 
 
 @dataclass

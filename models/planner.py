@@ -253,6 +253,10 @@ class PlanResult:
     executed: NDArray[np.float64] | None = None
     """(action_dim,): the action a controller sent for this plan (its first, with any
     exploration noise, clipped to the bounds); None for a plan alone."""
+    value: float | None = None
+    """J at the state a controller planned from, in energy units (the discounted sum of the
+    stage energies it expects from there); None without J in the energy, or for a plan
+    alone."""
 
     @property
     def action(self) -> NDArray[np.float64]:

@@ -436,6 +436,17 @@ def stage_energy(s1, r, target, g, C, targets, w, delta):
     return reinforcement + state
 
 
+def stage_energy_function(state_dim: int, reinforcement_dim: int, max_terms: int) -> ca.Function:
+    """`stage_energy` as a Function of (s', r', the objective's stage arrays): the energy of
+    an observed stage as J's TD targets count it (without the novelty drive)."""
+    s1, r = ca.SX.sym("s1", state_dim), ca.SX.sym("r", reinforcement_dim)
+    target, g = ca.SX.sym("reinf_target", reinforcement_dim), ca.SX.sym("g", reinforcement_dim)
+    C, targets = ca.SX.sym("C", state_dim, max_terms), ca.SX.sym("targets", max_terms)
+    w, delta = ca.SX.sym("w", max_terms), ca.SX.sym("reinf_delta", reinforcement_dim)
+    stage = (target, g, C, targets, w, delta)
+    return ca.Function("stage_energy", [s1, r, *stage], [stage_energy(s1, r, *stage)])
+
+
 @dataclass(frozen=True, slots=True)
 class Backup:
     """What J's one-step optimality backups take from the world model (`model_actions`):

@@ -133,7 +133,9 @@ def step(agent: ServedAgent, body: StepRequest) -> Done:
         traced=[(reinforcement, ended)],
         stream=EVALUATION if body.evaluate else 0,
     )
-    return done(PlanResponse.from_result(result, error).model_dump_json())
+    (energy,) = _stage_energies(agent, [state], [reinforcement])
+    reply = PlanResponse.from_result(result, error, stage_energy=energy)
+    return done(reply.model_dump_json())
 
 
 def steps(agent: ServedAgent, body: BatchStepRequest) -> Done:
@@ -149,8 +151,22 @@ def steps(agent: ServedAgent, body: BatchStepRequest) -> Done:
         body.request_id,
         traced=list(zip(columns["reinforcements"], ended, strict=False)),
     )
-    replies = [PlanResponse.from_result(result, error) for result in results]
+    energies = _stage_energies(agent, body.states, columns["reinforcements"])
+    replies = [
+        PlanResponse.from_result(result, error, stage_energy=energy)
+        for result, energy in zip(results, energies, strict=True)
+    ]
     return done(BatchStepResponse(steps=replies).model_dump_json())
+
+
+def _stage_energies(agent: ServedAgent, states: list, reinforcements: list) -> list:
+    """The energy of each stage a step received (None where no reinforcement came), under
+    the agent's lock: its objective may be swapped by another request."""
+    with agent.lock:
+        return [
+            None if r is None else agent.stage_energy(s, r)
+            for s, r in zip(states, reinforcements, strict=True)
+        ]
 
 
 def plan(agent: ServedAgent, body: PlanRequest) -> Done:

@@ -32,6 +32,7 @@ from tqdm import tqdm  # noqa: E402
 
 from worldplan.client import LocalServer, PlannerClient, StepReply, version  # noqa: E402
 from worldplan.sims import tasks  # noqa: E402
+from worldplan.sims.calibration import calibration  # noqa: E402
 from worldplan.sims.figures import pyplot, save_figure  # noqa: E402
 from worldplan.sims.gym_env import PREFIX, GymEnvironment  # noqa: E402
 
@@ -179,10 +180,11 @@ def run(args: Args, observe: Observer | None = None) -> dict[str, Any]:
                     flush=True,
                 )
             planner.wait_settled(agent)  # plan times of compiled code from the first step
-            episodes = _learn(env, planner, agent, args, name, trace, observe)
+            discount = created["config"]["value"]["discount"]
+            episodes = _learn(env, planner, agent, args, name, trace, observe, discount)
             total = sum(e["steps"] for e in episodes)
             evaluation = [
-                _episode(env, planner, agent, args, total, None, None, k, evaluate=True)
+                _episode(env, planner, agent, args, total, None, None, k, None, discount, True)
                 for k in range(args.eval_episodes)
             ]
             statistics = planner.get_agent(agent)["statistics"]
@@ -215,9 +217,9 @@ def run(args: Args, observe: Observer | None = None) -> dict[str, Any]:
     return results
 
 
-def _learn(env, planner, agent, args, name, trace, observe) -> list[dict[str, Any]]:
+def _learn(env, planner, agent, args, name, trace, observe, discount) -> list[dict[str, Any]]:
     """The learning episodes, until `args.episodes` or `args.steps` ends them, each with its
-    wall time, under one progress bar."""
+    wall time, under one progress bar (`discount`: J's, for the episodes' calibration)."""
     episodes: list[dict[str, Any]] = []
     total = 0
     episode_steps = getattr(env, "episode_steps", None) or 1000  # dm-control's: 1000
@@ -227,7 +229,9 @@ def _learn(env, planner, agent, args, name, trace, observe) -> list[dict[str, An
             if args.steps is not None and total >= args.steps:
                 break
             started = time.perf_counter()
-            result = _episode(env, planner, agent, args, total, trace, progress, episode, observe)
+            result = _episode(
+                env, planner, agent, args, total, trace, progress, episode, observe, discount
+            )
             total += result["steps"]
             result["wall_s"] = time.perf_counter() - started
             episodes.append(result)
@@ -272,17 +276,19 @@ def _commit() -> str | None:
 
 
 def _episode(
-    env, planner, agent, args, total, trace, progress, episode, observe=None, evaluate=False
+    env, planner, agent, args, total, trace, progress, episode, observe, discount, evaluate=False
 ) -> dict[str, Any]:
     """One episode: step the task with the service's actions until it ends. Besides the
     return, it keeps the first and the last state and the mean |action| per simulator step
-    (in the action's units): where an episode failed, whether the plan sat still or moved.
-    `evaluate`: an episode of the frozen agent, after `total` learning steps, neither
-    budgeted, traced nor shown."""
+    (in the action's units): where an episode failed, whether the plan sat still or moved;
+    and, with J's `discount`, the mean J the replies reported beside the mean cost-to-go
+    the episode realized from the same states (`calibration`). `evaluate`: an episode of
+    the frozen agent, after `total` learning steps, neither budgeted, traced nor shown."""
     time_step = env.reset()
     first = flatten(time_step.observation)
     reply = planner.step(agent, first, None, evaluate=evaluate)
     episode_return, steps, action_size = 0.0, 0, 0.0
+    values, energies = [reply.value], []
     budget = None if evaluate else args.steps
     while not time_step.last() and (budget is None or total + steps < budget):
         rewards = []
@@ -303,6 +309,8 @@ def _episode(
             truncated=time_step.last() and time_step.discount != 0,  # its time limit
             evaluate=evaluate,
         )
+        energies.append(reply.stage_energy)
+        values.append(reply.value)
         if evaluate:
             continue
         if observe is not None and reply.action is not None:
@@ -317,6 +325,8 @@ def _episode(
                 err=f"{trace['model_error'][-1]:.3f}",
                 plan_ms=f"{reply.solve_ms:.2f}",
             )
+    terminal = time_step.last() and time_step.discount == 0
+    judged = None if discount is None else calibration(values, energies, discount, terminal)
     return {
         "episode": episode,
         "return": episode_return,
@@ -325,6 +335,8 @@ def _episode(
         "first_state": first,
         "last_state": flatten(time_step.observation),
         "mean_abs_action": action_size / max(steps, 1),
+        "value": None if judged is None else judged["value"],
+        "realized": None if judged is None else judged["realized"],
     }
 
 

@@ -37,7 +37,7 @@ from worldplan.models.persistence import prefixed, section
 from worldplan.models.planner import Planner, PlanResult
 from worldplan.models.receding import RecedingHorizon
 from worldplan.models.replay import Transitions
-from worldplan.models.value import Backup, ValueFunction
+from worldplan.models.value import Backup, ValueFunction, stage_energy_function
 from worldplan.models.world_model import WorldModel
 
 
@@ -70,6 +70,10 @@ class Agent(Refitting, JournalReplay):
         )
         self._refit: Refit | None = None
         self._stage: tuple[Objective, list[NDArray[np.float64]]] | None = None
+        arch = self.model.graph.arch
+        self._stage_energy = stage_energy_function(
+            arch.state_dim, arch.reinforcement_dim, config.planner.max_objective_terms
+        )
         self.controller = RecedingHorizon(
             self.planner, config.exploration_noise, config.seed, train_experience=config.learning
         )
@@ -353,6 +357,13 @@ class Agent(Refitting, JournalReplay):
             self._stage = (objective, arrays)
         return self._stage[1]
 
+    def stage_energy(self, state: list[float], reinforcement: list[float]) -> float:
+        """The energy of an observed stage, the reinforcement received in `state` (eq. 3)
+        and the objective's state terms on it, as J's TD targets count it (without the
+        novelty drive): the realized cost that J(s) predicts the discounted sum of."""
+        s, r = self._checked(state, reinforcement, "state", "reinforcement")
+        return float(self._stage_energy(s, r, *self._stage_arrays()))
+
     def _learn(self, starts: NDArray[np.int64]) -> None:
         """The world model's gradient steps on `starts`, then as many TD steps for J per
         transition as it asks (none while a re-fit runs)."""
@@ -513,6 +524,9 @@ class Agent(Refitting, JournalReplay):
         self.previous = (state, action)
         self._count_plan(result)
         result.executed = action  # exploration noise included
+        if result.value_in_energy:
+            value = self.value(state, self._norm_s())
+            result.value = value if np.isfinite(value) else None
         return result
 
     def _learn_or_wait(self, starts: NDArray[np.int64] | None) -> None:

@@ -137,12 +137,28 @@ class PlanResponse(BaseModel):
         description="With planner.record_plans: every iterate of the descent (N x action_dim "
         "each), the initial plan first; empty for a sampling solver, null otherwise",
     )
+    value: float | None = Field(
+        None,
+        description="J at the state sent, in energy units: the discounted sum of stage "
+        "energies the agent expects from there (null without J in the energy, and for /plan)",
+    )
+    stage_energy: float | None = Field(
+        None,
+        description="The energy of the stage just received (the reinforcement sent and the "
+        "objective's state terms on the state sent), as J's targets count it: the realized "
+        "cost whose discounted sum `value` predicts (null without a reinforcement)",
+    )
 
     @classmethod
     def from_result(
-        cls, result: PlanResult | None, model_error: float | None, with_action: bool = True
+        cls,
+        result: PlanResult | None,
+        model_error: float | None,
+        with_action: bool = True,
+        stage_energy: float | None = None,
     ) -> PlanResponse:
-        """Translate a core `PlanResult` (None: a terminal step)."""
+        """Translate a core `PlanResult` (None: a terminal step), with the energy of the
+        stage the step received."""
         if result is None:
             return cls(
                 action=None,
@@ -155,6 +171,7 @@ class PlanResponse(BaseModel):
                 status="terminal",
                 model_error=model_error,
                 solve_ms=0.0,
+                stage_energy=stage_energy,
             )
         return cls(
             action=result.action.tolist() if with_action else None,
@@ -169,6 +186,8 @@ class PlanResponse(BaseModel):
             solve_ms=result.solve_time * 1e3,
             value_in_energy=result.value_in_energy,
             plans=None if result.plans is None else [p.tolist() for p in result.plans],
+            value=result.value,
+            stage_energy=stage_energy,
         )
 
 

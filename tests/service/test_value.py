@@ -88,6 +88,12 @@ def test_the_value_learns_online_and_reports_itself(client):
         )
         replies.append(reply.json())
     assert not replies[0]["value_in_energy"] and replies[-1]["value_in_energy"]
+    # J at each state sent once it closes the energy (a softplus: above 0), and the energy
+    # of each stage received, 1/2 (1 - 0.5)^2, none with the first state
+    assert [r["value"] is None for r in replies] == [not r["value_in_energy"] for r in replies]
+    assert replies[-1]["value"] > 0
+    assert replies[0]["stage_energy"] is None
+    assert {r["stage_energy"] for r in replies[1:]} == {0.125}
     statistics = client.get(f"/v1/agents/{agent_id}").json()["statistics"]
     assert statistics["value_state"] == "ready"
     assert statistics["value_td_error"] > 0
@@ -112,6 +118,30 @@ def test_the_value_learns_online_and_reports_itself(client):
 
     client.delete(f"/v1/agents/{agent_id}")
     assert agent_id not in client.get("/metrics").text
+
+
+def test_a_step_reports_j_at_its_state_and_the_energy_of_the_stage_it_received():
+    """J in energy units (the network's average stage cost over 1 - gamma), and the stage
+    energy with the objective's state terms on the state received, as the TD targets
+    count it."""
+    body = {**SMALL, "value": {"enabled": True, "hidden_sizes": [8], "min_transitions": 5}}
+    agent = Agent("a", AgentCreate(**body).to_core(jit=False))
+    agent.add_transitions(_lqr_batch(40, seed=3))
+    term = StateTerm(coefficients=(1.0, -2.0), target=0.5, weight=3.0)
+    agent.set_objective(Objective(reinforcement_target=0.9, terms=(term,)))
+    assert agent.wait_refit(60)
+    state = [0.3, -0.2]
+    result = agent.step(state, None, False)
+    assert result.value_in_energy
+    (net,) = agent.value._value(np.array(state), agent.value.phi, *agent._norm_s())
+    assert result.value == pytest.approx(float(net[0, 0]) / (1 - agent.value.config.discount))
+    energy = agent.stage_energy(state, [0.4])
+    assert energy == pytest.approx(0.5 * (0.9 - 0.4) ** 2 + 3.0 * (0.3 + 0.4 - 0.5) ** 2)
+    with pytest.raises(ValueError, match="reinforcement"):
+        agent.stage_energy(state, [0.4, 0.1])
+    huge = StateTerm(coefficients=(1.0, 0.0), weight=1e12)  # the largest inputs allowed
+    agent.set_objective(Objective(terms=(huge,)))
+    assert np.isfinite(agent.stage_energy([1e12, 0.0], [1e12]))  # no infinity in a reply
 
 
 def test_model_backups_reach_the_agents_td_steps_and_its_refit():

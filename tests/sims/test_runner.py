@@ -42,13 +42,17 @@ def test_runner_steps_a_suite_task_through_the_service(tmp_path, live_url):
 
 @pytest.mark.slow
 def test_evaluation_episodes_follow_the_learning_and_learn_nothing(tmp_path, live_url):
-    args = Args("cartpole", "balance", steps=60, eval_episodes=1, url=live_url, runs_dir=tmp_path)
+    args = Args("cartpole", "balance", steps=300, eval_episodes=1, url=live_url, runs_dir=tmp_path)
     results = run(args)
     (frozen,) = results["evaluation"]
     assert frozen["steps"] == 1000 and 0 < frozen["return"] <= 1000  # a whole episode
     stats = results["statistics"]
-    assert (stats["transitions"], stats["evaluation_steps"]) == (60, 1001)
-    assert len(results["trace"]["plan_ms"]) == 60  # the learning steps' only
+    assert (stats["transitions"], stats["evaluation_steps"]) == (300, 1001)
+    assert len(results["trace"]["plan_ms"]) == 300  # the learning steps' only
+    # J (ready after 64 transitions) beside the cost-to-go the frozen episode realized; the
+    # learning episode, cut after 300 steps, has no step whose unseen rest is negligible
+    assert frozen["value"] > 0 and frozen["realized"] > 0
+    assert results["episodes"][0]["value"] is None is results["episodes"][0]["realized"]
 
 
 def test_a_bad_number_of_evaluation_episodes_is_refused():
