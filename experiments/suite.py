@@ -37,9 +37,10 @@ step = 100000). Chosen for variety: sparse rewards (balance_sparse, pendulum, ba
 contacts (ball_in_cup, finger), more than one action (reacher 2, finger 2, cheetah 6) and
 locomotion (cheetah)."""
 LAST_EPISODES = 5
-PER_SEED = ("eval", "wall_s", "plan_ms")
+PER_SEED = ("eval", "wall_s", "plan_ms", "calibration")
 """What results.json keeps per seed besides the learning returns (`seeds`): the frozen
-agent's returns, the learning's wall time in seconds and its median plan time in ms."""
+agent's returns, the learning's wall time in seconds, its median plan time in ms, and J
+beside the realized cost-to-go over the last five episodes (`_calibration`)."""
 EPISODE_KEYS = (
     "return",
     "steps",
@@ -140,9 +141,20 @@ def run_one(args: Args, task: str, seed: int, url: str) -> dict[str, Any]:
         "episodes": [{key: e[key] for key in EPISODE_KEYS} for e in learning],
         "wall_s": float(sum(e["wall_s"] for e in learning)),
         "plan_ms": float(np.nanmedian(result["trace"]["plan_ms"])),
+        "calibration": _calibration(learning),
     }
     saved.write_text(json.dumps(data) + "\n")
     return data
+
+
+def _calibration(episodes: list[dict[str, Any]]) -> list[float] | None:
+    """[J, realized]: the means over the last five episodes of the mean J the replies
+    reported at their states and of the cost-to-go the episodes realized from them (None if
+    any of them has none): J far below what failing episodes cost is an optimistic J."""
+    last = episodes[-LAST_EPISODES:]
+    if not last or any(e["value"] is None for e in last):
+        return None
+    return [float(np.mean([e[key] for e in last])) for key in ("value", "realized")]
 
 
 def score(returns_by_seed: dict[str, list[float]]) -> float:
@@ -170,6 +182,11 @@ def _score(entry: dict[str, Any]) -> None:
         steps = entry["settings"]["steps"]
         entry["step_ms"] = float(np.median([1e3 * w / steps for w in walls.values()]))
         entry["plan_ms_median"] = float(np.median(list(entry["plan_ms"].values())))
+    judged = [c for c in entry.get("calibration", {}).values() if c is not None]
+    if judged:
+        entry["value_realized"] = np.mean(judged, axis=0).tolist()
+    else:
+        entry.pop("value_realized", None)
 
 
 def run(args: Args, url: str) -> dict[str, Any]:
@@ -226,9 +243,9 @@ def summary(results: dict[str, Any]) -> str:
     what the task cost."""
     lines = [
         "| task | score (mean of seeds' last 5) | seeds | frozen agent (mean of seeds) | "
-        "random | TD-MPC2 100k | hours | step ms | plan ms |"
+        "random | TD-MPC2 100k | hours | step ms | plan ms | J / realized cost-to-go |"
     ]
-    lines.append("|---|---|---|---|---|---|---|---|---|")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|")
     met, frozen_met, hours = 0, 0, 0.0
     for task, entry in results["tasks"].items():
         per_seed = [np.mean(r[-LAST_EPISODES:]) for r in entry["seeds"].values()]
@@ -239,9 +256,11 @@ def summary(results: dict[str, Any]) -> str:
             if "hours" in entry
             else " | | "
         )
+        judged = entry.get("value_realized")
+        calibrated = "" if judged is None else f"{judged[0]:.2f} / {judged[1]:.2f}"
         lines.append(
             f"| {task} | {entry['score']:.1f} | {spread} | {frozen} | {entry['random']:.1f} | "
-            f"{entry['tdmpc2_100k']:.1f} | {cost} |"
+            f"{entry['tdmpc2_100k']:.1f} | {cost} | {calibrated} |"
         )
         met += entry["within_10_percent"]
         frozen_met += entry.get("eval_within_10_percent", False)

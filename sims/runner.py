@@ -348,9 +348,10 @@ def _plot(
     random_return: float,
 ) -> None:
     """Return per episode against simulator steps (beside a random policy's), model error
-    and plan time per step, as PNG; `title` names the task and the settings."""
+    and plan time per step, and J against the cost-to-go each episode realized, as PNG;
+    `title` names the task and the settings."""
     plt = pyplot()
-    figure, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    figure, axes = plt.subplots(1, 4, figsize=(17, 3.8))
     axes[0].plot([e["end_step"] for e in episodes], [e["return"] for e in episodes], "o-")
     axes[0].axhline(random_return, color="grey", linestyle=":", label="random actions")
     axes[0].set(xlabel="simulator steps", ylabel="episode return", title="Learning curve")
@@ -361,5 +362,12 @@ def _plot(
     axes[2].plot(trace["plan_ms"])
     axes[2].set(xlabel="actions", ylabel="plan time, ms", title="Plan time")
     axes[2].set_ylim(bottom=0)
+    judged = [e for e in episodes if e["value"] is not None]
+    ends = [e["end_step"] for e in judged]
+    axes[3].plot(ends, [e["value"] for e in judged], "o-", ms=3, label="J at its states")
+    axes[3].plot(ends, [e["realized"] for e in judged], "s--", ms=3, label="realized")
+    axes[3].set(xlabel="simulator steps", ylabel="cost-to-go, mean over an episode")
+    axes[3].set(title="J against the realized cost-to-go")
+    axes[3].legend(loc="best", fontsize="small")
     figure.suptitle(title, fontsize="medium")
     save_figure(figure, folder / "learning.png")

@@ -45,6 +45,23 @@ def test_a_short_suite_writes_its_results_and_resumes(tmp_path, live_url, monkey
     assert again["tasks"]["cartpole-balance"]["seeds"] == entry["seeds"]
 
 
+def test_the_table_sets_j_beside_the_cost_to_go_the_last_five_episodes_realized():
+    early = [{"value": None, "realized": None}]  # before J closed the energy
+    late = [{"value": 1.0 + k, "realized": 2.0 * k} for k in range(6)]
+    assert suite._calibration(early + late[:4]) is None  # one of the last five has no J
+    assert suite._calibration(early + late) == [4.0, 6.0]  # the means over episodes 1-5
+    entry = {
+        "tdmpc2_100k": 997.8,
+        "random": 1.0,
+        "seeds": {"0": [900.0], "1": [500.0]},
+        "calibration": {"0": [4.0, 6.0], "1": [2.0, 10.0]},
+    }
+    suite._score(entry)
+    assert entry["value_realized"] == [3.0, 8.0]
+    row = suite.summary({"tasks": {"cartpole-balance": entry}, "runs_dir": "runs"})
+    assert "| 3.00 / 8.00 |" in row
+
+
 def test_an_unknown_task_is_refused():
     with pytest.raises(ValueError, match=r"tasks: 'cartpole-dance' is not one of"):
         suite.Args(tasks=("cartpole-dance",))
