@@ -3,7 +3,8 @@
 An MLP from state (and the model's context) to action, bounded by a tanh output scaled to
 the action bounds, trained online on (state, optimised first action) pairs. It proposes
 the action appended to a shifted plan, and whole plans by rolling itself through the chain
-of world models.
+of world models. With `value_weight`, it also descends the cost-to-go of its own action
+through one world-model copy and J, as TD-MPC2's policy ascends its Q.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from worldplan.models.normalizer import RunningNormalizer
 from worldplan.models.optimizers import Adam
 from worldplan.models.persistence import prefixed, section
 from worldplan.models.sharing import owned, shared
+from worldplan.models.value import ValueGraph, stage_energy
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,6 +49,15 @@ class ExperienceConfig:
     """Pairs kept for replay."""
     min_samples: int = 32
     """Pairs seen before its proposals are used."""
+    value_weight: float = 0.0
+    """lambda of the value term: besides imitating the planner's first action, each
+    gradient step lowers lambda * mean over its batch's states s of the one-step backup
+    (1 - gamma) c(f(s, pi(s))) + gamma net(f(s, pi(s))), the stage energy of the world
+    model's prediction under the proposal and J there (in average stage costs, as J's
+    targets bootstrap through the proposal with `value.backup_actions` "experience"), so
+    that the proposals seek what J prefers and not only what the last plans did. Used once
+    J closes the energy; needs J and a world model without context. 0: imitation alone
+    (the paper's)."""
     seed: int = 0
     """Seed of initialisation and sampling."""
     jit: bool = True
@@ -63,6 +74,7 @@ class ExperienceConfig:
         check.positive_int("updates_per_sample", self.updates_per_sample, maximum=100)
         check.positive_int("replay_capacity", self.replay_capacity, maximum=1_000_000)
         check.non_negative_int("min_samples", self.min_samples)
+        check.finite_float("value_weight", self.value_weight, low=0.0, high=1e6)
         check.non_negative_int("seed", self.seed)
 
     def to_dict(self) -> dict[str, Any]:
@@ -96,6 +108,8 @@ class ExperienceNetwork:
         self.samples = 0
         self._policy = Kernel(self.graph.policy, config.jit)
         self._loss = Kernel(self.graph.loss, config.jit)
+        self._critic: Kernel | None = None
+        """The value term's loss and gradient (`learn_from_value`), if any."""
         self._mapped = threading.local()
         """Per thread, the kernels of the policy over a batch of states, by its width."""
 
@@ -103,7 +117,8 @@ class ExperienceNetwork:
     def kernels(self) -> list[Kernel]:
         """The compiled kernels of the proposal, of learning and of this thread's batched
         proposals."""
-        return [self._policy, self._loss, *self._mapped_kernels().values()]
+        critic = [] if self._critic is None else [self._critic]
+        return [self._policy, self._loss, *critic, *self._mapped_kernels().values()]
 
     def _mapped_kernels(self) -> dict[int, Kernel]:
         """This thread's kernels of the policy over a batch of states, by its width."""
@@ -163,8 +178,21 @@ class ExperienceNetwork:
         )
         return np.array(plan).T
 
-    def train(self, state: NDArray, context: NDArray, action: NDArray) -> None:
-        """Learn one (state, optimised first action) pair: store it, take gradient steps."""
+    def learn_from_value(self, model: ModelGraph, value: ValueGraph, max_terms: int) -> None:
+        """Build the value term's kernel (`value_weight`) for this world model and J, with
+        objectives of up to `max_terms` state terms; `train` then takes its inputs."""
+        loss = _critic_loss(self.graph, model, value, max_terms, self.config.batch_size)
+        self._critic = Kernel(loss, self.config.jit)
+
+    def train(
+        self,
+        state: NDArray,
+        context: NDArray,
+        action: NDArray,
+        critic: tuple[NDArray, ...] | None = None,
+    ) -> None:
+        """Learn one (state, optimised first action) pair: store it, take gradient steps.
+        `critic`: the value term's inputs (`value_loss`) where it counts, else None."""
         x = np.concatenate([state, context])
         slot = self.samples % self.config.replay_capacity
         self.inputs[slot], self.targets[slot] = x, action
@@ -174,14 +202,13 @@ class ExperienceNetwork:
         for _ in range(self.config.updates_per_sample):
             picks = self.rng.integers(0, stored, self.config.batch_size)
             picks[0] = slot
-            _, grad = self._loss(
-                self.phi,
-                self._norm_vector(),
-                self._bounds_vector(),
-                self.inputs[picks].T,
-                self.targets[picks].T,
-            )
-            self.optimizer.step(self.phi, grad.ravel().copy())  # refuses an overflowing step
+            norm, bounds, inputs = self._norm_vector(), self._bounds_vector(), self.inputs[picks].T
+            _, grad = self._loss(self.phi, norm, bounds, inputs, self.targets[picks].T)
+            grad = grad.ravel().copy()
+            if critic is not None and self._critic is not None:
+                _, value_grad = self._critic(self.phi, norm, bounds, inputs, *critic)
+                grad += self.config.value_weight * value_grad.ravel()
+            self.optimizer.step(self.phi, grad)  # refuses an overflowing step
 
     def state_dict(self) -> dict[str, NDArray]:
         """Every number of the network."""
@@ -280,3 +307,44 @@ def _plan_rollout(policy: PolicyGraph, model: ModelGraph, horizon: int) -> ca.Fu
     params = [ca.MX.sym(name, v.shape) for name, v in zip(names, symbols, strict=True)]
     _, _, plan = copy.mapaccum("experience_chain", horizon, 2)(x0, c0, *params)
     return ca.Function("experience_rollout", [x0, c0, *params], [plan])
+
+
+@owned
+def _critic_loss(
+    policy: PolicyGraph, model: ModelGraph, value: ValueGraph, max_terms: int, batch_size: int
+) -> ca.Function:
+    """The value term of the experience network's loss over a batch (`value_weight`):
+    (phi, norm, bounds, X, theta, model_norm, value_phi, s_mean, s_std, the objective's stage
+    arrays, gamma) -> (the mean over X's states of the one-step backup (1 - gamma)
+    c(f(s, pi(s))) + gamma net(f(s, pi(s))), its gradient in phi). A model without context."""
+    arch = model.arch
+    ns, nr, na = arch.state_dim, arch.reinforcement_dim, arch.action_dim
+    s, none = ca.SX.sym("s", ns), ca.SX(0, 1)
+    phi = ca.SX.sym("phi", policy.network.n_weights)
+    norm, bounds = ca.SX.sym("norm", 2 * ns), ca.SX.sym("bounds", 2 * na)
+    theta, model_norm = ca.SX.sym("theta", model.n_weights), ca.SX.sym("mnorm", arch.norm_dim)
+    value_phi = ca.SX.sym("value_phi", value.n_weights)
+    mean, std = ca.SX.sym("s_mean", ns), ca.SX.sym("s_std", ns)
+    stage = [
+        ca.SX.sym("reinf_target", nr),
+        ca.SX.sym("g", nr),
+        ca.SX.sym("C", ns, max_terms),
+        ca.SX.sym("targets", max_terms),
+        ca.SX.sym("w", max_terms),
+        ca.SX.sym("reinf_delta", nr),
+    ]
+    gamma = ca.SX.sym("gamma")
+    action = policy.policy(s, none, phi, norm, bounds)
+    s1, r1, _ = model.step(s, action, none, theta, model_norm)
+    backup = (1 - gamma) * stage_energy(s1, r1, *stage) + gamma * value.expression(
+        s1, value_phi, mean, std
+    )
+    shared_inputs = [phi, norm, bounds, theta, model_norm, value_phi, mean, std, *stage, gamma]
+    one = ca.Function("experience_backup", [s, *shared_inputs], [backup])
+    shared_positions = list(range(1, 1 + len(shared_inputs)))
+    mapped = one.map("experience_backups", "serial", batch_size, shared_positions, [])
+    X = ca.MX.sym("X", ns, batch_size)
+    symbols = [ca.MX.sym(f"x{k}", *x.shape) for k, x in enumerate(shared_inputs)]
+    loss = ca.sum2(mapped(X, *symbols)) / batch_size
+    order = [*symbols[:3], X, *symbols[3:]]
+    return ca.Function("experience_value_loss", order, [loss, ca.gradient(loss, symbols[0])])

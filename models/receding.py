@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -18,8 +20,11 @@ class RecedingHorizon:
         exploration_noise: float = 0.0,
         seed: int = 0,
         train_experience: bool = True,
+        critic: Callable[[], tuple[NDArray, ...] | None] | None = None,
     ) -> None:
         self.planner = planner
+        self.critic = critic
+        """The experience network's value-term inputs at each step (None: none)."""
         self.exploration_noise = check.finite_float("exploration_noise", exploration_noise, low=0.0)
         self.train_experience = train_experience
         self.rng = np.random.default_rng(seed)
@@ -45,7 +50,8 @@ class RecedingHorizon:
         experience = planner.experience
         if experience is not None and self.train_experience and explore:
             c0 = np.zeros(0) if context is None else np.asarray(context, dtype=np.float64)
-            experience.train(np.asarray(state, dtype=np.float64), c0, first)
+            critic = None if self.critic is None else self.critic()
+            experience.train(np.asarray(state, dtype=np.float64), c0, first, critic)
         self.next_plan = self.shifted(result)
         action = first
         if self.exploration_noise > 0 and explore:

@@ -84,13 +84,15 @@ def step_time(
     drive_weights: int = 0,
     value_window: int = 1,
     value_backups: int = 0,
+    experience_backups: bool = False,
 ) -> StepTime:
     """The step-time model: `rollouts` is samples x sampling iterations (0 for the descent);
     `model_updates` is updates per transition x batch x window; a zero weight count means
     the part is off. `drive_weights` counts both of the novelty drive's networks: every stage
     of a plan runs them, and every TD step scores the `value_window` next states of each
     sample and trains on its first; `value_backups` actions per sample each run the world
-    model and J once more."""
+    model and J once more; with `experience_backups` every sample of the experience network's
+    batch runs the world model and J too (its value term)."""
     per_stage = model_weights + drive_weights
     plan = PLAN_SECONDS * horizon * (iterations + 1) * per_stage
     plan += ROLLOUT_SECONDS * rollouts * horizon * per_stage
@@ -100,5 +102,7 @@ def step_time(
         plan=plan,
         model_training=TRAIN_SECONDS * model_updates * model_weights * (2 if twin else 1),
         value_training=TD_SECONDS * value_updates * value_batch * td_weights,
-        experience_training=TRAIN_SECONDS * experience_batch * experience_weights,
+        experience_training=TRAIN_SECONDS
+        * experience_batch
+        * (experience_weights + (model_weights + value_weights if experience_backups else 0)),
     )

@@ -65,6 +65,7 @@ class Agent(Refitting, JournalReplay):
             else None
         )
         self.value = self._value_function()
+        self._learn_experience_from_value()
         self.planner = Planner(
             self.model, config.planner, config.objective, self.experience, self.value
         )
@@ -75,7 +76,11 @@ class Agent(Refitting, JournalReplay):
             arch.state_dim, arch.reinforcement_dim, config.planner.max_objective_terms
         )
         self.controller = RecedingHorizon(
-            self.planner, config.exploration_noise, config.seed, train_experience=config.learning
+            self.planner,
+            config.exploration_noise,
+            config.seed,
+            train_experience=config.learning,
+            critic=self._critic_inputs,
         )
         self.stats = Statistics()
         self.previous: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
@@ -332,6 +337,32 @@ class Agent(Refitting, JournalReplay):
             for kernel in self.kernels
             if kernel.failed
         ]
+
+    def _learn_experience_from_value(self) -> None:
+        """Give the experience network its value term (`ExperienceConfig.value_weight`)."""
+        experience = self.config.experience
+        if experience is None or experience.value_weight == 0:
+            return
+        if self.value is None or self.model.graph.arch.context_dim > 0:
+            raise InvalidArgument(
+                "experience.value_weight",
+                experience.value_weight,
+                "needs the cost-to-go and a feed-forward world model without observe_change",
+            )
+        terms = self.config.planner.max_objective_terms
+        self.experience.learn_from_value(self.model.graph, self.value.graph, terms)
+
+    def _critic_inputs(self) -> tuple[NDArray[np.float64], ...] | None:
+        """The experience network's value-term inputs now (the world model, J and the
+        objective's stage arrays), once J closes the energy; None without the term."""
+        experience, value = self.config.experience, self.value
+        if experience is None or experience.value_weight == 0 or not value.ready:
+            return None
+        model = self.model
+        stage = self._stage_arrays()
+        norm = self._norm_s()
+        gamma = np.array(value.config.discount)
+        return (model.theta, model.norm_vector(), value.phi, *norm, *stage, gamma)
 
     def _backup(self) -> Backup | None:
         """The world model as J's one-step backups use it (None unless they are asked for)."""

@@ -165,6 +165,7 @@ class AgentCreate(Body):
             if experience.enabled
             else 0,
             experience_batch=experience.batch_size,
+            experience_backups=experience.enabled and value.enabled and experience.value_weight > 0,
         )
 
     def _model_config(self, jit: bool) -> ModelConfig:
@@ -202,6 +203,7 @@ class AgentCreate(Body):
                 batch_size=e.batch_size,
                 min_samples=e.min_samples,
                 replay_capacity=e.replay_capacity,
+                value_weight=e.value_weight,
                 seed=self.seed,
                 jit=jit,
             )

@@ -226,6 +226,15 @@ class ExperienceSettings(Body):
     batch_size: int = Field(core(ExperienceConfig, "batch_size"), ge=1, le=512)
     min_samples: int = Field(core(ExperienceConfig, "min_samples"), ge=0, le=MAX_REPLAY)
     replay_capacity: int = Field(core(ExperienceConfig, "replay_capacity"), ge=1, le=MAX_REPLAY)
+    value_weight: float = Field(
+        core(ExperienceConfig, "value_weight"),
+        ge=0,
+        le=1e6,
+        description="lambda: each gradient step also lowers lambda times the one-step backup "
+        "of the proposal through the world model and J, (1 - gamma) c(f(s, pi(s))) + gamma "
+        "net(f(s, pi(s))), as TD-MPC2's policy ascends its Q (needs the cost-to-go and a "
+        "world model without context); 0: imitating the planner alone, the paper's",
+    )
 
 
 @described_by(ValueConfig)

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
 
+import casadi as ca
 import numpy as np
+import pytest
 
 from tests.conftest import linear_model
 from worldplan.models import (
@@ -16,8 +18,10 @@ from worldplan.models import (
     RecedingHorizon,
     StateTerm,
 )
+from worldplan.models.value import ValueConfig, ValueFunction, stage_energy_function
 
 OBJECTIVE = Objective(terms=(StateTerm((0.0, 1.0), weight=0.5),))
+MAX_TERMS = 2
 
 
 def _setup():
@@ -106,3 +110,58 @@ def test_two_threads_proposing_at_once_get_what_each_would_alone():
         answers = list(pool.map(lambda k: proposer(batches[k % 2]), range(400)))
     for k, answer in enumerate(answers):
         np.testing.assert_array_equal(answer, alone[k % 2])
+
+
+def _with_value_term(value_weight: float):
+    """An experience network learning from the linear model and a random J, its value term's
+    inputs, and a batch of states."""
+    model, _, _ = _setup()
+    config = ExperienceConfig(
+        hidden_sizes=(6,), batch_size=4, value_weight=value_weight, seed=1, jit=False
+    )
+    experience = ExperienceNetwork(config, 2, 0, np.array([-3.0]), np.array([3.0]))
+    value = ValueFunction(ValueConfig(hidden_sizes=(5,), seed=2, jit=False), state_dim=2)
+    experience.learn_from_value(model.graph, value.graph, MAX_TERMS)
+    stage = OBJECTIVE.stage_arrays(2, 1, MAX_TERMS)
+    mean, std = np.array([0.1, -0.2]), np.array([1.5, 0.7])
+    critic = (model.theta, model.norm_vector(), value.phi, mean, std, *stage, np.array(0.9))
+    states = np.random.default_rng(4).normal(size=(2, 4))
+    return model, value, experience, critic, states
+
+
+def test_the_value_term_is_the_mean_one_step_backup_and_its_gradient_central_differences():
+    model, value, experience, critic, states = _with_value_term(1.0)
+    stage, gamma = critic[5:11], 0.9
+    norm, bounds = experience._norm_vector(), experience._bounds_vector()
+    loss, grad = experience._critic(experience.phi, norm, bounds, states, *critic)
+    energy = stage_energy_function(2, 1, MAX_TERMS)
+    backups = []
+    for s in states.T:
+        action = experience.propose_action(s, np.zeros(0))
+        s1, r1, _ = model.graph.step(s, action, ca.DM(0, 1), model.theta, model.norm_vector())
+        net = value.graph.value(s1, value.phi, critic[3], critic[4])
+        cost = float(energy(s1, r1, *stage))
+        backups.append((1 - gamma) * cost + gamma * float(net))
+    assert loss.item() == pytest.approx(np.mean(backups), rel=1e-12)
+
+    def at(phi):
+        return experience._critic(phi, norm, bounds, states, *critic)[0].item()
+
+    h, phi = 1e-6, experience.phi
+    central = [(at(phi + h * e) - at(phi - h * e)) / (2 * h) for e in np.eye(phi.size)]
+    np.testing.assert_allclose(np.ravel(grad), central, rtol=1e-5, atol=1e-9)
+
+
+def test_the_value_term_moves_the_proposals_to_lower_backups():
+    """From the same start, on the same pairs, the network that also descends the value
+    term ends with a lower backup on the pairs' states than the one that imitates alone."""
+    ends = {}
+    for weight in (0.0, 10.0):
+        _, _, experience, critic, states = _with_value_term(weight)
+        for k in range(200):
+            s = states[:, k % 4]
+            experience.train(s, np.zeros(0), np.array([0.0]), critic if weight else None)
+        norm, bounds = experience._norm_vector(), experience._bounds_vector()
+        (end, _) = experience._critic(experience.phi, norm, bounds, states, *critic)
+        ends[weight] = end.item()
+    assert ends[10.0] < ends[0.0]

@@ -187,6 +187,42 @@ def test_the_experience_networks_proposals_lead_the_agents_backups():
     assert not np.array_equal(phis["uniform"], phis["experience"])
 
 
+def test_the_agents_steps_train_the_experience_network_on_j_once_j_is_ready():
+    """With `value_weight`, the proposals the steps train differ from imitation alone once
+    J closes the energy, and not before."""
+    trained = {}
+    for weight in (0.0, 1.0):
+        experience = {"enabled": True, "min_samples": 4, "value_weight": weight}
+        value = {"enabled": True, "hidden_sizes": [8], "min_transitions": 40}
+        body = {**SMALL, "experience": experience, "value": value}
+        agent = Agent("a", AgentCreate(**body).to_core(jit=False))
+        rng = np.random.default_rng(0)
+        agent.step([0.0, 0.0], None, False)
+        phis = []
+        for _ in range(30):
+            agent.step(rng.uniform(-1, 1, 2).tolist(), [0.5], False)
+            phis.append((agent.value.ready, agent.experience.phi.copy()))
+        trained[weight] = phis
+    for (ready, alone), (_, with_j) in zip(trained[0.0], trained[1.0], strict=True):
+        assert np.array_equal(alone, with_j) != ready
+    assert trained[0.0][-1][0], "J became ready within the run"
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [{"value": {"enabled": False}}, {"model": {"kind": "elman"}}],
+    ids=["no-value", "elman"],
+)
+def test_a_value_term_of_the_experience_network_needs_j_and_a_model_without_context(
+    client, settings
+):
+    experience = {"enabled": True, "value_weight": 1.0}
+    response = client.post("/v1/agents", json={**SMALL, **settings, "experience": experience})
+    assert response.status_code == 422
+    assert "experience.value_weight=1.0: needs the cost-to-go" in response.json()["detail"]
+    assert client.get("/v1/agents").json()["agents"] == []
+
+
 @pytest.mark.parametrize(
     "settings",
     [{"value": {"model_actions": 1}}, {"experience": {"enabled": True}, "value": {}}],
