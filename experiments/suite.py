@@ -11,7 +11,7 @@ A task's score is the mean over its seeds of each seed's last five episode retur
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -115,7 +115,11 @@ def run_one(args: Args, task: str, seed: int, url: str) -> dict[str, Any]:
     settings = _settings(args, task, seed, url)
     if saved.exists():
         data = json.loads(saved.read_text())
-        if data["settings"] == settings:
+        if data["settings"] == settings or _same_run(
+            data["settings"],
+            settings,
+            _settings(replace(args, agent={}), task, seed, url),
+        ):
             return data
     domain, name = _split(task)
     result = runner.run(
@@ -155,6 +159,25 @@ def _calibration(episodes: list[dict[str, Any]]) -> list[float] | None:
     if not last or any(e["value"] is None for e in last):
         return None
     return [float(np.mean([e[key] for e in last])) for key in ("value", "realized")]
+
+
+def _same_run(saved: Any, current: Any, defaults: Any) -> bool:
+    """Whether settings saved by a run are `current`, where a setting the saved run lacks
+    is the same if it holds its default (`defaults`: the settings without the override): a
+    setting added to the service after the run, at the value that does what the service
+    did before."""
+    if not isinstance(saved, dict) or not isinstance(current, dict):
+        return saved == current
+    if set(saved) - set(current):
+        return False  # a setting the service no longer has
+    for key, value in current.items():
+        default = defaults.get(key) if isinstance(defaults, dict) else None
+        if key not in saved:
+            if value != default:
+                return False
+        elif not _same_run(saved[key], value, default):
+            return False
+    return True
 
 
 def score(returns_by_seed: dict[str, list[float]]) -> float:

@@ -62,6 +62,19 @@ def test_the_table_sets_j_beside_the_cost_to_go_the_last_five_episodes_realized(
     assert "| 3.00 / 8.00 |" in row
 
 
+def test_a_setting_added_after_a_run_at_its_default_is_the_same_run():
+    saved = {"steps": 100, "config": {"value": {"heads": 2}}}
+    defaults = {"steps": 100, "config": {"value": {"heads": 1, "new": 0.0}}}
+    assert suite._same_run(
+        saved, {"steps": 100, "config": {"value": {"heads": 2, "new": 0.0}}}, defaults
+    )
+    assert not suite._same_run(
+        saved, {"steps": 100, "config": {"value": {"heads": 2, "new": 1.0}}}, defaults
+    )  # added, but not at its default: another run
+    assert not suite._same_run(saved, {"steps": 100, "config": {"value": {"heads": 1}}}, defaults)
+    assert not suite._same_run(saved, {"steps": 100, "config": {"value": {}}}, defaults)  # gone
+
+
 def test_an_unknown_task_is_refused():
     with pytest.raises(ValueError, match=r"tasks: 'cartpole-dance' is not one of"):
         suite.Args(tasks=("cartpole-dance",))
