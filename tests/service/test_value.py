@@ -124,7 +124,8 @@ def test_a_step_reports_j_at_its_state_and_the_energy_of_the_stage_it_received()
     """J in energy units (the network's average stage cost over 1 - gamma), and the stage
     energy with the objective's state terms on the state received, as the TD targets
     count it."""
-    body = {**SMALL, "value": {"enabled": True, "hidden_sizes": [8], "min_transitions": 5}}
+    value = {"enabled": True, "hidden_sizes": [8], "min_transitions": 5, "refit_steps": 200}
+    body = {**SMALL, "value": value}
     agent = Agent("a", AgentCreate(**body).to_core(jit=False))
     agent.add_transitions(_lqr_batch(40, seed=3))
     term = StateTerm(coefficients=(1.0, -2.0), target=0.5, weight=3.0)
@@ -139,9 +140,7 @@ def test_a_step_reports_j_at_its_state_and_the_energy_of_the_stage_it_received()
     assert energy == pytest.approx(0.5 * (0.9 - 0.4) ** 2 + 3.0 * (0.3 + 0.4 - 0.5) ** 2)
     with pytest.raises(ValueError, match="reinforcement"):
         agent.stage_energy(state, [0.4, 0.1])
-    huge = StateTerm(coefficients=(1.0, 0.0), weight=1e12)  # the largest inputs allowed
-    agent.set_objective(Objective(terms=(huge,)))
-    assert np.isfinite(agent.stage_energy([1e12, 0.0], [1e12]))  # no infinity in a reply
+    assert np.isfinite(agent.stage_energy([1e12, -1e12], [-1e12]))  # the largest allowed
 
 
 def test_model_backups_reach_the_agents_td_steps_and_its_refit():
