@@ -3,8 +3,8 @@
 An MLP from state (and the model's context) to action, bounded by a tanh output scaled to
 the action bounds, trained online on (state, optimised first action) pairs. It proposes
 the action appended to a shifted plan, and whole plans by rolling itself through the chain
-of world models. With `value_weight`, it also descends the cost-to-go of its own action
-through one world-model copy and J, as TD-MPC2's policy ascends its Q.
+of world models. With `value_weight`, it also descends the cost-to-go of its own actions
+through `value_steps` world-model copies and J, as TD-MPC2's policy ascends its Q.
 """
 
 from __future__ import annotations
@@ -30,6 +30,9 @@ from worldplan.models.persistence import prefixed, section
 from worldplan.models.sharing import owned, shared
 from worldplan.models.value import ValueGraph, stage_energy
 
+MAX_VALUE_STEPS = 64
+"""World-model copies the value term may roll the network through (`value_steps`)."""
+
 
 @dataclass(frozen=True, slots=True)
 class ExperienceConfig:
@@ -51,13 +54,17 @@ class ExperienceConfig:
     """Pairs seen before its proposals are used."""
     value_weight: float = 0.0
     """lambda of the value term: besides imitating the planner's first action, each
-    gradient step lowers lambda * mean over its batch's states s of the one-step backup
-    (1 - gamma) c(f(s, pi(s))) + gamma net(f(s, pi(s))), the stage energy of the world
-    model's prediction under the proposal and J there (in average stage costs, as J's
-    targets bootstrap through the proposal with `value.backup_actions` "experience"), so
-    that the proposals seek what J prefers and not only what the last plans did. Used once
-    J closes the energy; needs J and a world model without context. 0: imitation alone
-    (the paper's)."""
+    gradient step lowers lambda * mean over its batch's states s of the cost-to-go of the
+    network's own actions through a chain of K = `value_steps` world-model copies,
+    (1 - gamma) sum_k gamma^k c(s_k+1) + gamma^K net(s_K), s_0 = s and s_k+1 = f(s_k,
+    pi(s_k)) (in average stage costs; K = 1 is the backup J's targets bootstrap through with
+    `value.backup_actions` "experience"), so that the proposals seek what J prefers and not
+    only what the last plans did. Used once J closes the energy; needs J and a world model
+    without context. 0: imitation alone (the paper's)."""
+    value_steps: int = 1
+    """K: world-model copies the value term rolls the network through before J closes it
+    (an action's effect on one step of a fine-grained simulator is small; over K steps of
+    the policy it is not)."""
     seed: int = 0
     """Seed of initialisation and sampling."""
     jit: bool = True
@@ -75,6 +82,7 @@ class ExperienceConfig:
         check.positive_int("replay_capacity", self.replay_capacity, maximum=1_000_000)
         check.non_negative_int("min_samples", self.min_samples)
         check.finite_float("value_weight", self.value_weight, low=0.0, high=1e6)
+        check.positive_int("value_steps", self.value_steps, maximum=MAX_VALUE_STEPS)
         check.non_negative_int("seed", self.seed)
 
     def to_dict(self) -> dict[str, Any]:
@@ -181,7 +189,10 @@ class ExperienceNetwork:
     def learn_from_value(self, model: ModelGraph, value: ValueGraph, max_terms: int) -> None:
         """Build the value term's kernel (`value_weight`) for this world model and J, with
         objectives of up to `max_terms` state terms; `train` then takes its inputs."""
-        loss = _critic_loss(self.graph, model, value, max_terms, self.config.batch_size)
+        config = self.config
+        loss = _critic_loss(
+            self.graph, model, value, max_terms, config.batch_size, config.value_steps
+        )
         self._critic = Kernel(loss, self.config.jit)
 
     def train(
@@ -311,12 +322,17 @@ def _plan_rollout(policy: PolicyGraph, model: ModelGraph, horizon: int) -> ca.Fu
 
 @owned
 def _critic_loss(
-    policy: PolicyGraph, model: ModelGraph, value: ValueGraph, max_terms: int, batch_size: int
+    policy: PolicyGraph,
+    model: ModelGraph,
+    value: ValueGraph,
+    max_terms: int,
+    batch_size: int,
+    steps: int,
 ) -> ca.Function:
     """The value term of the experience network's loss over a batch (`value_weight`):
     (phi, norm, bounds, X, theta, model_norm, value_phi, s_mean, s_std, the objective's stage
-    arrays, gamma) -> (the mean over X's states of the one-step backup (1 - gamma)
-    c(f(s, pi(s))) + gamma net(f(s, pi(s))), its gradient in phi). A model without context."""
+    arrays, gamma) -> (the mean over X's states of the policy's cost-to-go through `steps`
+    world-model copies closed by J, its gradient in phi). A model without context."""
     arch = model.arch
     ns, nr, na = arch.state_dim, arch.reinforcement_dim, arch.action_dim
     s, none = ca.SX.sym("s", ns), ca.SX(0, 1)
@@ -334,11 +350,13 @@ def _critic_loss(
         ca.SX.sym("reinf_delta", nr),
     ]
     gamma = ca.SX.sym("gamma")
-    action = policy.policy(s, none, phi, norm, bounds)
-    s1, r1, _ = model.step(s, action, none, theta, model_norm)
-    backup = (1 - gamma) * stage_energy(s1, r1, *stage) + gamma * value.expression(
-        s1, value_phi, mean, std
-    )
+    backup, state, discount = 0, s, 1
+    for _ in range(steps):  # the chain of copies, each acting by the policy
+        action = policy.policy(state, none, phi, norm, bounds)
+        state, reinforcement, _ = model.step(state, action, none, theta, model_norm)
+        backup += discount * (1 - gamma) * stage_energy(state, reinforcement, *stage)
+        discount = discount * gamma
+    backup += discount * value.expression(state, value_phi, mean, std)
     shared_inputs = [phi, norm, bounds, theta, model_norm, value_phi, mean, std, *stage, gamma]
     one = ca.Function("experience_backup", [s, *shared_inputs], [backup])
     shared_positions = list(range(1, 1 + len(shared_inputs)))

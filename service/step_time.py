@@ -84,15 +84,15 @@ def step_time(
     drive_weights: int = 0,
     value_window: int = 1,
     value_backups: int = 0,
-    experience_backups: bool = False,
+    experience_backups: int = 0,
 ) -> StepTime:
     """The step-time model: `rollouts` is samples x sampling iterations (0 for the descent);
     `model_updates` is updates per transition x batch x window; a zero weight count means
     the part is off. `drive_weights` counts both of the novelty drive's networks: every stage
     of a plan runs them, and every TD step scores the `value_window` next states of each
     sample and trains on its first; `value_backups` actions per sample each run the world
-    model and J once more; with `experience_backups` every sample of the experience network's
-    batch runs the world model and J too (its value term)."""
+    model and J once more; every sample of the experience network's batch runs the world
+    model `experience_backups` times more, and J once, with its value term."""
     per_stage = model_weights + drive_weights
     plan = PLAN_SECONDS * horizon * (iterations + 1) * per_stage
     plan += ROLLOUT_SECONDS * rollouts * horizon * per_stage
@@ -104,5 +104,9 @@ def step_time(
         value_training=TD_SECONDS * value_updates * value_batch * td_weights,
         experience_training=TRAIN_SECONDS
         * experience_batch
-        * (experience_weights + (model_weights + value_weights if experience_backups else 0)),
+        * (
+            experience_weights
+            + experience_backups * (experience_weights + model_weights)
+            + (value_weights if experience_backups else 0)
+        ),
     )

@@ -165,7 +165,9 @@ class AgentCreate(Body):
             if experience.enabled
             else 0,
             experience_batch=experience.batch_size,
-            experience_backups=experience.enabled and value.enabled and experience.value_weight > 0,
+            experience_backups=experience.value_steps
+            if experience.enabled and value.enabled and experience.value_weight > 0
+            else 0,
         )
 
     def _model_config(self, jit: bool) -> ModelConfig:
@@ -204,6 +206,7 @@ class AgentCreate(Body):
                 min_samples=e.min_samples,
                 replay_capacity=e.replay_capacity,
                 value_weight=e.value_weight,
+                value_steps=e.value_steps,
                 seed=self.seed,
                 jit=jit,
             )

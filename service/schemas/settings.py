@@ -14,6 +14,7 @@ from worldplan.models import (
     PlannerConfig,
     StateTerm,
 )
+from worldplan.models.experience import MAX_VALUE_STEPS
 from worldplan.models.validation import MAX_VALUE
 from worldplan.models.value import MAX_HEADS, MAX_MODEL_ACTIONS, ValueConfig
 from worldplan.service.schemas.fields import (
@@ -234,6 +235,13 @@ class ExperienceSettings(Body):
         "of the proposal through the world model and J, (1 - gamma) c(f(s, pi(s))) + gamma "
         "net(f(s, pi(s))), as TD-MPC2's policy ascends its Q (needs the cost-to-go and a "
         "world model without context); 0: imitating the planner alone, the paper's",
+    )
+    value_steps: int = Field(
+        core(ExperienceConfig, "value_steps"),
+        ge=1,
+        le=MAX_VALUE_STEPS,
+        description="K: the value term rolls the network through K world-model copies "
+        "before J closes it (1: the one-step backup)",
     )
 
 

@@ -112,12 +112,17 @@ def test_two_threads_proposing_at_once_get_what_each_would_alone():
         np.testing.assert_array_equal(answer, alone[k % 2])
 
 
-def _with_value_term(value_weight: float):
-    """An experience network learning from the linear model and a random J, its value term's
-    inputs, and a batch of states."""
+def _with_value_term(value_weight: float, steps: int = 1):
+    """An experience network learning from the linear model and a random J through `steps`
+    copies, its value term's inputs, and a batch of states."""
     model, _, _ = _setup()
     config = ExperienceConfig(
-        hidden_sizes=(6,), batch_size=4, value_weight=value_weight, seed=1, jit=False
+        hidden_sizes=(6,),
+        batch_size=4,
+        value_weight=value_weight,
+        value_steps=steps,
+        seed=1,
+        jit=False,
     )
     experience = ExperienceNetwork(config, 2, 0, np.array([-3.0]), np.array([3.0]))
     value = ValueFunction(ValueConfig(hidden_sizes=(5,), seed=2, jit=False), state_dim=2)
@@ -129,19 +134,28 @@ def _with_value_term(value_weight: float):
     return model, value, experience, critic, states
 
 
-def test_the_value_term_is_the_mean_one_step_backup_and_its_gradient_central_differences():
-    model, value, experience, critic, states = _with_value_term(1.0)
+@pytest.mark.parametrize("steps", [1, 3])
+def test_the_value_term_is_the_policys_cost_to_go_and_its_gradient_central_differences(steps):
+    """The mean over the batch of (1 - gamma) sum_k gamma^k c(s_k+1) + gamma^K net(s_K),
+    the network acting through K copies of the model; its gradient against central
+    differences."""
+    model, value, experience, critic, states = _with_value_term(1.0, steps)
     stage, gamma = critic[5:11], 0.9
     norm, bounds = experience._norm_vector(), experience._bounds_vector()
-    loss, grad = experience._critic(experience.phi, norm, bounds, states, *critic)
+    loss, grad = (
+        x.copy() for x in experience._critic(experience.phi, norm, bounds, states, *critic)
+    )
     energy = stage_energy_function(2, 1, MAX_TERMS)
     backups = []
     for s in states.T:
-        action = experience.propose_action(s, np.zeros(0))
-        s1, r1, _ = model.graph.step(s, action, ca.DM(0, 1), model.theta, model.norm_vector())
-        net = value.graph.value(s1, value.phi, critic[3], critic[4])
-        cost = float(energy(s1, r1, *stage))
-        backups.append((1 - gamma) * cost + gamma * float(net))
+        backup = 0.0
+        for k in range(steps):
+            action = experience.propose_action(s, np.zeros(0))
+            s, r, _ = model.graph.step(s, action, ca.DM(0, 1), model.theta, model.norm_vector())
+            s = np.array(s).ravel()
+            backup += gamma**k * (1 - gamma) * float(energy(s, r, *stage))
+        net = value.graph.value(s, value.phi, critic[3], critic[4])
+        backups.append(backup + gamma**steps * float(net))
     assert loss.item() == pytest.approx(np.mean(backups), rel=1e-12)
 
     def at(phi):
