@@ -203,7 +203,9 @@ class ExperienceNetwork:
         critic: tuple[NDArray, ...] | None = None,
     ) -> None:
         """Learn one (state, optimised first action) pair: store it, take gradient steps.
-        `critic`: the value term's inputs (`value_loss`) where it counts, else None."""
+        `critic`: where the value term counts, its inputs after the batch (the world model's
+        weights and normalisation, J's weights and state statistics, the objective's stage
+        arrays and gamma: `Agent._critic_inputs`), else None."""
         x = np.concatenate([state, context])
         slot = self.samples % self.config.replay_capacity
         self.inputs[slot], self.targets[slot] = x, action
