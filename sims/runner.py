@@ -281,8 +281,8 @@ def _episode(
     """One episode: step the task with the service's actions until it ends. Besides the
     return, it keeps the first and the last state and the mean |action| per simulator step
     (in the action's units): where an episode failed, whether the plan sat still or moved;
-    and, with J's `discount`, the mean J the replies reported beside the mean cost-to-go
-    the episode realized from the same states (`calibration`). `evaluate`: an episode of
+    and the mean J the replies reported beside the mean cost-to-go the episode realized
+    from the same states at J's `discount` (`calibration`). `evaluate`: an episode of
     the frozen agent, after `total` learning steps, neither budgeted, traced nor shown."""
     time_step = env.reset()
     first = flatten(time_step.observation)
@@ -326,7 +326,7 @@ def _episode(
                 plan_ms=f"{reply.solve_ms:.2f}",
             )
     terminal = time_step.last() and time_step.discount == 0
-    judged = None if discount is None else calibration(values, energies, discount, terminal)
+    judged = calibration(values, energies, discount, terminal)
     return {
         "episode": episode,
         "return": episode_return,
