@@ -28,7 +28,7 @@ from worldplan.models.normalizer import RunningNormalizer
 from worldplan.models.optimizers import Adam
 from worldplan.models.persistence import prefixed, section
 from worldplan.models.sharing import owned, shared
-from worldplan.models.value import ValueGraph, stage_energy
+from worldplan.models.value import ValueGraph, stage_energy, stage_symbols
 
 MAX_VALUE_STEPS = 64
 """World-model copies the value term may roll the network through (`value_steps`)."""
@@ -343,14 +343,7 @@ def _critic_loss(
     theta, model_norm = ca.SX.sym("theta", model.n_weights), ca.SX.sym("mnorm", arch.norm_dim)
     value_phi = ca.SX.sym("value_phi", value.n_weights)
     mean, std = ca.SX.sym("s_mean", ns), ca.SX.sym("s_std", ns)
-    stage = [
-        ca.SX.sym("reinf_target", nr),
-        ca.SX.sym("g", nr),
-        ca.SX.sym("C", ns, max_terms),
-        ca.SX.sym("targets", max_terms),
-        ca.SX.sym("w", max_terms),
-        ca.SX.sym("reinf_delta", nr),
-    ]
+    stage = stage_symbols(ns, nr, max_terms)
     gamma = ca.SX.sym("gamma")
     backup, state, discount = 0, s, 1
     for _ in range(steps):  # the chain of copies, each acting by the policy

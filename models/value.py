@@ -299,9 +299,7 @@ class ValueGraph:
         s, s1, r = ca.SX.sym("s", ns), ca.SX.sym("s1", ns, n), ca.SX.sym("r", nr, n)
         done, valid = ca.SX.sym("done", 1, n), ca.SX.sym("valid", 1, n)
         explore = ca.SX.sym("explore", 1, n)
-        target, g = ca.SX.sym("reinf_target", nr), ca.SX.sym("g", nr)
-        C, targets, w = ca.SX.sym("C", ns, m), ca.SX.sym("targets", m), ca.SX.sym("w", m)
-        delta = ca.SX.sym("reinf_delta", nr)
+        target, g, C, targets, w, delta = stage_symbols(ns, nr, m)
         gamma = ca.SX.sym("gamma")
         td_target, alive, discount = 0, 1, 1
         bootstrap_weight, bootstrap_state = 0, ca.SX.zeros(ns)
@@ -436,14 +434,25 @@ def stage_energy(s1, r, target, g, C, targets, w, delta):
     return reinforcement + state
 
 
+def stage_symbols(state_dim: int, reinforcement_dim: int, max_terms: int) -> list[ca.SX]:
+    """Symbols of one stage's objective arrays, in `stage_energy`'s order after s' and r':
+    reinf', g, C, targets, w, delta (`Objective.stage_arrays` gives their values)."""
+    nr, m = reinforcement_dim, max_terms
+    return [
+        ca.SX.sym("reinf_target", nr),
+        ca.SX.sym("g", nr),
+        ca.SX.sym("C", state_dim, m),
+        ca.SX.sym("targets", m),
+        ca.SX.sym("w", m),
+        ca.SX.sym("reinf_delta", nr),
+    ]
+
+
 def stage_energy_function(state_dim: int, reinforcement_dim: int, max_terms: int) -> ca.Function:
     """`stage_energy` as a Function of (s', r', the objective's stage arrays): the energy of
     an observed stage as J's TD targets count it (without the novelty drive)."""
     s1, r = ca.SX.sym("s1", state_dim), ca.SX.sym("r", reinforcement_dim)
-    target, g = ca.SX.sym("reinf_target", reinforcement_dim), ca.SX.sym("g", reinforcement_dim)
-    C, targets = ca.SX.sym("C", state_dim, max_terms), ca.SX.sym("targets", max_terms)
-    w, delta = ca.SX.sym("w", max_terms), ca.SX.sym("reinf_delta", reinforcement_dim)
-    stage = (target, g, C, targets, w, delta)
+    stage = stage_symbols(state_dim, reinforcement_dim, max_terms)
     return ca.Function("stage_energy", [s1, r, *stage], [stage_energy(s1, r, *stage)])
 
 

@@ -231,10 +231,11 @@ class ExperienceSettings(Body):
         core(ExperienceConfig, "value_weight"),
         ge=0,
         le=1e6,
-        description="lambda: each gradient step also lowers lambda times the one-step backup "
-        "of the proposal through the world model and J, (1 - gamma) c(f(s, pi(s))) + gamma "
-        "net(f(s, pi(s))), as TD-MPC2's policy ascends its Q (needs the cost-to-go and a "
-        "world model without context); 0: imitating the planner alone, the paper's",
+        description="lambda: each gradient step also lowers lambda times the network's own "
+        "cost-to-go through value_steps world-model copies closed by J (one copy: (1 - gamma) "
+        "c(f(s, pi(s))) + gamma net(f(s, pi(s)))), as TD-MPC2's policy ascends its Q (needs "
+        "the cost-to-go and a world model without context); 0: imitating the planner alone, "
+        "the paper's",
     )
     value_steps: int = Field(
         core(ExperienceConfig, "value_steps"),
