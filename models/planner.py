@@ -2,7 +2,8 @@
 
 `Planner.plan` turns (state, context, initial plan) into an optimised plan of N actions.
 The initial plan is the caller's, else the experience network's (section 2.3), else the
-action nearest zero. Gradients come from the model's smoothed twin when it has one
+action nearest zero; with `experience_start`, whichever of the caller's and the experience
+network's has the lower energy. Gradients come from the model's smoothed twin when it has one
 (section 4); predictions always come from the model itself.
 """
 
@@ -28,7 +29,9 @@ from worldplan.models.solvers import (
     SamplingSettings,
     make_solver,
 )
+from worldplan.models.solvers.base import PlanningKernel
 from worldplan.models.solvers.descent import STEP_RULES
+from worldplan.models.solvers.population import population_energy
 from worldplan.models.value import ValueFunction
 from worldplan.models.world_model import WorldModel
 
@@ -82,6 +85,11 @@ class PlannerConfig:
     min_improvement: float = 0.0
     """Stop once an iteration lowers the energy by less than this (0: never); with an
     experience network this is how planning shortens as it learns (section 2.3)."""
+    experience_start: bool = False
+    """Start each plan from whichever of the given plan (the receding horizon's shifted plan)
+    and the experience network's whole proposal has the lower energy (section 2.3 proposes
+    every plan from the network; TD-MPC2's planner keeps its policy's plans in the
+    population). Without a ready experience network, the given plan."""
     variable_horizon: bool = False
     """Look ahead only while the first action's effect exceeds the model error (section 2.2)."""
     max_objective_terms: int = 8
@@ -292,6 +300,11 @@ class Planner:
         self._rollout = Kernel(self.chain.rollout, config.jit)
         self._gradients: dict[str, Kernel] = {}  # built on first use: only tests and tools ask
         self._effect: Kernel | None = None  # built on first use: only variable horizons ask
+        self._starts = (  # the energies of the two starts `experience_start` compares
+            PlanningKernel(population_energy(self.chain, 2), config.jit)
+            if config.experience_start and experience is not None
+            else None
+        )
         self.solver = make_solver(
             config.solver, self.chain, config.descent(), config.sampling(), config.ipopt()
         )
@@ -358,7 +371,8 @@ class Planner:
     @property
     def kernels(self) -> tuple[Kernel, ...]:
         """Every compiled-or-compiling Function the planner calls."""
-        return (self._rollout, *self.solver.kernels)
+        starts = () if self._starts is None else (self._starts,)
+        return (self._rollout, *starts, *self.solver.kernels)
 
     # ---- inputs --------------------------------------------------------------------------
 
@@ -475,6 +489,8 @@ class Planner:
             theta_predict=self.model.theta,
             version=(self._objective_version, horizon, closed),
         )
+        if initial_plan is not None and self._starts is not None and self.experience.ready:
+            initial = self._lower_start(initial, self._initial_rows(x0, c0).T, problem)
         outcome = self.solver.solve(initial, problem)
         predictions = outcome.predictions or self._rollout(
             x0, c0, outcome.actions, self.model.theta, norm
@@ -495,6 +511,17 @@ class Planner:
             plans=[p.T.copy() for p in outcome.plans] if self.config.record_plans else None,
             value_in_energy=closed,
         )
+
+    def _lower_start(self, given: NDArray, proposed: NDArray, problem: PlanningProblem) -> NDArray:
+        """Whichever of two starts (action_dim x N) has the lower energy: the given one on a
+        tie or when neither is finite, and the plan length is the given one's (under
+        `variable_horizon`)."""
+        kernel = self._starts
+        kernel.bind(problem, np.concatenate([given, proposed], axis=1))
+        kernel.trigger()
+        given_energy, proposed_energy = kernel.outputs[kernel.index_out["E"]].ravel()
+        better = np.isfinite(proposed_energy) and not given_energy <= proposed_energy
+        return proposed if better else given
 
 
 def _bounds(name: str, value: tuple[float, ...] | float) -> NDArray[np.float64]:

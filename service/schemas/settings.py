@@ -134,6 +134,7 @@ class PlannerSettings(Body):
         le=1e6,
         description="MPPI's lambda, in stds of the population's energies",
     )
+    experience_start: bool = core(PlannerConfig, "experience_start")
     variable_horizon: bool = core(PlannerConfig, "variable_horizon")
     exploration_noise: float = Field(
         0.0,

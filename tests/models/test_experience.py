@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
@@ -81,6 +82,28 @@ def test_experience_proposes_a_whole_plan_through_the_model_chain():
     assert plan.shape == (4, 1)
     assert abs(plan[0, 0] - 0.7) < 0.1
     assert np.all(plan >= -3.0) and np.all(plan <= 3.0)
+
+
+@pytest.mark.parametrize("experience_start", [False, True])
+def test_experience_start_begins_from_the_lower_energy_of_the_given_and_proposed_plans(
+    experience_start,
+):
+    model, planner, experience = _setup()
+    config = replace(planner.config, iterations=0, experience_start=experience_start)
+    planner = Planner(model, config, OBJECTIVE, experience)
+    state = np.array([0.3, -0.2])
+    for _ in range(50):
+        experience.train(state, np.zeros(0), np.array([0.7]))
+    proposed = planner.default_plan(state)
+    starts = {"proposed": proposed, "zeros": np.zeros((4, 1)), "far": np.full((4, 1), 3.0)}
+    energy = {name: planner.energy_and_gradient(state, plan)[0] for name, plan in starts.items()}
+    assert energy["zeros"] < energy["proposed"] < energy["far"]  # one start better, one worse
+    kept = planner.plan(state, initial_plan=np.zeros((4, 1)))
+    np.testing.assert_array_equal(kept.initial_plan, np.zeros((4, 1)))
+    replaced = planner.plan(state, initial_plan=np.full((4, 1), 3.0))
+    expected = proposed if experience_start else np.full((4, 1), 3.0)
+    np.testing.assert_array_equal(replaced.initial_plan, expected)
+    assert replaced.energy == pytest.approx(energy["proposed" if experience_start else "far"])
 
 
 def test_the_batched_proposals_are_the_one_state_proposals_side_by_side():

@@ -52,6 +52,21 @@ def test_step_learns_and_plans(client, agent_id):
     assert stats["steps"] == 60 and stats["transitions"] == 59 and stats["plans"] == 60
 
 
+def test_experience_start_reaches_the_planner_once_the_experience_network_is_ready(client):
+    plans = {}
+    for start in (False, True):
+        body = {
+            **SMALL,
+            "planner": {"experience_start": start},
+            "experience": {"enabled": True, "min_samples": 8},
+        }
+        created = client.post("/v1/agents", json=body).json()
+        assert created["config"]["planner"]["experience_start"] is start
+        plans[start] = [reply["plan"] for reply in _episode(client, created["agent_id"], 30)]
+    assert plans[True][:8] == plans[False][:8]  # the same until the network proposes
+    assert plans[True] != plans[False]
+
+
 def test_terminal_step_records_and_ends_the_episode(client, agent_id):
     _episode(client, agent_id, 3)
     reply = client.post(
