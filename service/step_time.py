@@ -85,6 +85,7 @@ def step_time(
     value_window: int = 1,
     value_backups: int = 0,
     experience_backups: int = 0,
+    proposals: int = 0,
 ) -> StepTime:
     """The step-time model: `rollouts` is samples x sampling iterations (0 for the descent);
     `model_updates` is updates per transition x batch x window; a zero weight count means
@@ -92,10 +93,13 @@ def step_time(
     of a plan runs them, and every TD step scores the `value_window` next states of each
     sample and trains on its first; `value_backups` actions per sample each run the world
     model and J once more; every sample of the experience network's batch runs the world
-    model `experience_backups` times more, and J once, with its value term."""
+    model `experience_backups` times more, and J once, with its value term; `proposals` whole
+    plans of the experience network are rolled through the chain per step (beside the
+    model, each stage runs the network)."""
     per_stage = model_weights + drive_weights
     plan = PLAN_SECONDS * horizon * (iterations + 1) * per_stage
     plan += ROLLOUT_SECONDS * rollouts * horizon * per_stage
+    plan += ROLLOUT_SECONDS * proposals * horizon * (per_stage + experience_weights)
     td_weights = value_weights + drive_weights * (value_window + 1)
     td_weights += value_backups * (model_weights + value_weights)
     return StepTime(

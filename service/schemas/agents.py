@@ -143,6 +143,9 @@ class AgentCreate(Body):
         rollouts = 0
         if planner.solver in SAMPLING_DEFAULTS:
             rollouts = core.resolved("samples") * core.resolved("sampling_iterations")
+        starts = planner.experience_start and experience.enabled
+        if starts:  # the energies of the shifted plan and of the network's
+            rollouts += 2
         input_dim = self.state_dim + arch.context_dim
         return step_time(
             horizon=planner.horizon,
@@ -168,6 +171,7 @@ class AgentCreate(Body):
             experience_backups=experience.value_steps
             if experience.enabled and value.enabled and experience.value_weight > 0
             else 0,
+            proposals=1 if starts else 0,
         )
 
     def _model_config(self, jit: bool) -> ModelConfig:

@@ -87,3 +87,22 @@ def test_a_batch_of_transitions_too_costly_to_learn_from_is_refused_with_the_siz
         fits = int(detail.rsplit("send at most ", 1)[1].split()[0])
         assert 1 <= fits < 5000
         assert client.get(f"/v1/agents/{agent}").json()["statistics"]["transitions"] == 0
+
+
+def test_the_step_time_counts_the_experience_networks_start():
+    """With `experience_start`, each plan also rolls the network's plan through the chain and
+    takes the energies of two starts: the plan's part of the step time grows by those."""
+    from worldplan.service.schemas import AgentCreate
+    from worldplan.service.step_time import ROLLOUT_SECONDS, mlp_weights
+
+    experience = {"enabled": True, "hidden_sizes": [16]}
+    times = {}
+    for start in (False, True):
+        request = AgentCreate(**SMALL, experience=experience, planner={"experience_start": start})
+        core = request.to_core(jit=False)
+        times[start] = request.step_time(core.model.architecture, core.planner)
+    model_weights, horizon = core.model.architecture.n_weights, core.planner.horizon
+    network = mlp_weights([SMALL["state_dim"], 16, SMALL["action_dim"]])
+    added = ROLLOUT_SECONDS * horizon * (2 * model_weights + model_weights + network)
+    assert times[True].plan - times[False].plan == pytest.approx(added)
+    assert times[True].model_training == times[False].model_training
