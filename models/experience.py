@@ -170,21 +170,15 @@ class ExperienceNetwork:
             kernels[width] = Kernel(self.graph.mapped_policy(width), self.config.jit)
         return kernels[width]
 
-    def propose_plan(
-        self, model: Any, state: NDArray, context: NDArray, horizon: int
-    ) -> NDArray[np.float64]:
-        """A whole initial plan (horizon, action_dim): the network rolled through the chain."""
-        rollout = _plan_rollout(self.graph, model.graph, horizon)
-        plan = rollout(
-            state,
-            context,
-            self.phi,
-            self._norm_vector(),
-            self._bounds_vector(),
-            model.theta,
-            model.norm_vector(),
-        )
-        return np.array(plan).T
+    def plan_rollout(self, model: ModelGraph, horizon: int) -> ca.Function:
+        """The network rolled through a chain of `horizon` copies of `model` (Fig. 3a):
+        (x0, c0, phi, norm, bounds, theta, model_norm) -> the initial plan (na x horizon),
+        its own inputs given by `plan_inputs`."""
+        return _plan_rollout(self.graph, model, horizon)
+
+    def plan_inputs(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """The network's inputs to `plan_rollout`, as they are now: phi, norm, bounds."""
+        return self.phi, self._norm_vector(), self._bounds_vector()
 
     def learn_from_value(self, model: ModelGraph, value: ValueGraph, max_terms: int) -> None:
         """Build the value term's kernel (`value_weight`) for this world model and J, with

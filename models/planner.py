@@ -300,6 +300,11 @@ class Planner:
         self._rollout = Kernel(self.chain.rollout, config.jit)
         self._gradients: dict[str, Kernel] = {}  # built on first use: only tests and tools ask
         self._effect: Kernel | None = None  # built on first use: only variable horizons ask
+        self._proposal = (  # the experience network's initial plan, rolled through the chain
+            None
+            if experience is None
+            else Kernel(experience.plan_rollout(model.graph, config.horizon), config.jit)
+        )
         self._starts = (  # the energies of the two starts `experience_start` compares
             PlanningKernel(population_energy(self.chain, 2), config.jit)
             if config.experience_start and experience is not None
@@ -371,8 +376,8 @@ class Planner:
     @property
     def kernels(self) -> tuple[Kernel, ...]:
         """Every compiled-or-compiling Function the planner calls."""
-        starts = () if self._starts is None else (self._starts,)
-        return (self._rollout, *starts, *self.solver.kernels)
+        extras = tuple(k for k in (self._proposal, self._starts) if k is not None)
+        return (self._rollout, *extras, *self.solver.kernels)
 
     # ---- inputs --------------------------------------------------------------------------
 
@@ -400,8 +405,11 @@ class Planner:
 
     def _initial_rows(self, x0: NDArray, c0: NDArray) -> NDArray[np.float64]:
         if self.experience is not None and self.experience.ready:
-            plan = self.experience.propose_plan(self.model, x0, c0, self.config.horizon)
-            return np.clip(plan, self.low, self.high)
+            model = self.model
+            (plan,) = self._proposal(
+                x0, c0, *self.experience.plan_inputs(), model.theta, model.norm_vector()
+            )
+            return np.clip(plan.T, self.low, self.high)  # a copy of the kernel's output
         return self._resting_plan.copy()
 
     # ---- planning ------------------------------------------------------------------------

@@ -65,7 +65,7 @@ def _kernels() -> dict[str, ca.Function]:
     """Every kind of Function the project compiles, in small shapes: the plans of each solver
     and gradient mode, the model's step and fused gradient steps (feed-forward and Elman,
     Adam and momentum, with the twin), J's value and fused TD steps (with the novelty drive
-    and with model backups), the drive's batch."""
+    and with model backups), the drive's batch, the experience network's proposals."""
     functions: dict[str, ca.Function] = {}
     for kind in ("mlp", "elman"):
         model = WorldModel(
@@ -121,6 +121,7 @@ def _kernels() -> dict[str, ca.Function]:
     for kernel in experience.kernels:  # its proposal and its batch loss's gradient
         functions[f"experience: {kernel.function.name()}"] = kernel.function
     functions["experience: the backups' proposals"] = experience.graph.mapped_policy(4)
+    functions["experience: the initial plan"] = experience.plan_rollout(model.graph, 3)
     return functions
 
 
@@ -130,7 +131,7 @@ def test_every_compiled_kernel_equals_its_interpreted_function_bit_for_bit(monke
     interpreted, and when the swap came, changes no bit of any output."""
     monkeypatch.setenv("WORLDPLAN_CACHE_DIR", str(tmp_path))
     functions = _kernels()
-    assert len(functions) >= 17, sorted(functions)
+    assert len(functions) >= 18, sorted(functions)
     rng = np.random.default_rng(0)
     for name, function in functions.items():
         compiled = kernel_module.compile_function(function)
