@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
+import signal
 import subprocess
 import tempfile
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 
 import httpx
 import pytest
@@ -81,7 +83,9 @@ class Page:
 @contextmanager
 def browser(url: str) -> Iterator[Page]:
     port = free_port()
-    with tempfile.TemporaryDirectory() as profile:
+    # Chromium's helpers (renderer, crash handler) may still write into the profile for a
+    # moment after they are signalled: its removal must not fail the test.
+    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
         process = subprocess.Popen(
             [
                 CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu",
@@ -89,7 +93,7 @@ def browser(url: str) -> Iterator[Page]:
                 "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
                 f"--remote-debugging-port={port}", url,
             ],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
         )  # fmt: skip
         try:
             deadline = time.monotonic() + 30
@@ -103,8 +107,9 @@ def browser(url: str) -> Iterator[Page]:
                         raise
                     time.sleep(0.2)
             yield Page(page["webSocketDebuggerUrl"])
-        finally:
-            process.terminate()
+        finally:  # the browser and every helper it started: they share its session
+            with suppress(ProcessLookupError):  # nothing of it left to signal
+                os.killpg(process.pid, signal.SIGTERM)
             process.wait(timeout=30)
 
 
